@@ -1,0 +1,1 @@
+"""The live runtime: run configs, the async supervisor, failsafe rules, demo orchestration."""
