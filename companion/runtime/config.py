@@ -39,8 +39,19 @@ class BusConfig:
     url: str = "memory://"
     username: str | None = None
     password: str | None = None
+    password_file: Path | None = None  # read when connecting, so a config checks anywhere
     keepalive_s: float = 5.0
     tcp_nodelay: bool = True
+
+    def resolve_password(self) -> str | None:
+        """The password, read from `password_file` if one is configured."""
+        if self.password_file is None:
+            return self.password
+        try:
+            return self.password_file.read_text(encoding="utf-8").strip()
+        except OSError as err:
+            raise ConfigError(str(self.password_file), "bus.password_file",
+                              f"cannot read the password file: {err.strerror}") from err
 
     @property
     def kind(self) -> str:
@@ -183,13 +194,10 @@ def run_config_from_dict(data: Mapping[str, Any], *, source: str = "<string>",
         raise bus_r.error("url", f"expected memory:// or mqtt://host:port, got {bus_url!r}")
     password = bus_r.get("password", str, None)
     password_file = bus_r.get("password_file", str, None)
-    if password_file is not None:
-        pw_path = (base_dir / password_file)
-        try:
-            password = pw_path.read_text(encoding="utf-8").strip()
-        except OSError as err:
-            raise bus_r.error("password_file", f"cannot read {pw_path}: {err.strerror}") from err
+    if password is not None and password_file is not None:
+        raise bus_r.error("password_file", "give password or password_file, not both")
     bus = BusConfig(url=bus_url, username=bus_r.get("username", str, None), password=password,
+                    password_file=(base_dir / password_file) if password_file else None,
                     keepalive_s=bus_r.positive("keepalive_s", 5.0),
                     tcp_nodelay=bus_r.get("tcp_nodelay", bool, True))
     if bus.kind == "mqtt":

@@ -1,0 +1,89 @@
+"""Run config loading: the shipped examples load; every error names file, key path, reason."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from companion.errors import ConfigError
+from companion.runtime.config import load_run_config, run_config_from_dict
+
+ROOT = Path(__file__).resolve().parents[2]
+FIELD = sorted((ROOT / "configs" / "field").glob("*.toml"))
+
+
+def _base(tmp_path: Path) -> dict:
+    scenario = tmp_path / "s.toml"
+    scenario.write_text("# placeholder scenario path for config tests\n")
+    return {
+        "mission": {"scenario": "s.toml"},
+        "vehicle": [{"id": "uav1", "url": "udpin://127.0.0.1:14540", "sysid": 1}],
+    }
+
+
+@pytest.mark.parametrize("path", FIELD, ids=[p.name for p in FIELD])
+def test_shipped_field_configs_load(path: Path) -> None:
+    cfg = load_run_config(path)
+    assert cfg.scenario_path.is_file()
+    assert len({v.sysid for v in cfg.vehicles}) == len(cfg.vehicles)
+    assert cfg.setpoint_rate_hz >= 10
+
+
+def test_defaults(tmp_path: Path) -> None:
+    cfg = run_config_from_dict(_base(tmp_path), base_dir=tmp_path)
+    assert cfg.bus.kind == "memory"
+    assert cfg.companion_sysid == 245 and cfg.companion_compid == 191
+    assert cfg.vehicles[0].autopilot == "px4"
+    assert cfg.vehicle("uav1").sysid == 1
+
+
+def test_mqtt_host_port(tmp_path: Path) -> None:
+    data = _base(tmp_path) | {"bus": {"url": "mqtt://127.0.0.1:18830"}}
+    cfg = run_config_from_dict(data, base_dir=tmp_path)
+    assert cfg.bus.host_port == ("127.0.0.1", 18830)
+
+
+@pytest.mark.parametrize(
+    ("edit", "path", "reason"),
+    [
+        (lambda d: d["vehicle"][0].update(sysid=300), "vehicle[0].sysid", "1..255"),
+        (lambda d: d["vehicle"][0].update(url="http://x"), "vehicle[0].url", "udpin://"),
+        (lambda d: d["vehicle"][0].update(autopilot="inav"), "vehicle[0].autopilot", "px4"),
+        (lambda d: d["vehicle"][0].update(colour="red"), "vehicle[0].colour", "unknown key"),
+        (lambda d: d["vehicle"].append(dict(d["vehicle"][0])), "vehicle[1].id", "duplicate"),
+        (lambda d: d["vehicle"][0].update(sysid=245), "vehicle[0].sysid", "companion"),
+        (lambda d: d["mission"].update(scenario="nope.toml"), "mission.scenario", "not exist"),
+        (lambda d: d["mission"].update(speed_factor=-1), "mission.speed_factor", "> 0"),
+        (lambda d: d.update(bus={"url": "amqp://h"}), "bus.url", "mqtt://"),
+        (lambda d: d.update(companion={"setpoint_rate_hz": 2}), "companion.setpoint_rate_hz",
+         "10 Hz"),
+        (lambda d: d.update(failsafe={"link_timeout_s": "3"}), "failsafe.link_timeout_s",
+         "number"),
+        (lambda d: d.pop("vehicle"), "vehicle", "missing"),
+    ],
+)
+def test_errors_name_path_and_reason(tmp_path: Path, edit, path: str, reason: str) -> None:
+    data = _base(tmp_path)
+    edit(data)
+    with pytest.raises(ConfigError) as info:
+        run_config_from_dict(data, source="field.toml", base_dir=tmp_path)
+    assert info.value.file == "field.toml"
+    assert info.value.path == path
+    assert reason in info.value.reason
+
+
+def test_password_file_read_at_connect(tmp_path: Path) -> None:
+    data = _base(tmp_path) | {"bus": {"url": "mqtt://127.0.0.1:1883", "password_file": "pw"}}
+    cfg = run_config_from_dict(data, base_dir=tmp_path)
+    with pytest.raises(ConfigError, match="password"):
+        cfg.bus.resolve_password()
+    (tmp_path / "pw").write_text("s3cret\n")
+    assert cfg.bus.resolve_password() == "s3cret"
+
+
+def test_bad_toml(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[mission\n")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_run_config(bad)
