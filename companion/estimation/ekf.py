@@ -15,8 +15,9 @@ Models (the paper gives neither f nor Q nor R: NOTES.md "Target prediction"):
   ω, vertical motion is constant velocity. The Jacobian is analytic, with a Taylor
   series for |ω·dt| small. ω is a random walk of spectral density
   ``turn_noise_rps2²`` (default ``process_noise_mps2 / 1000 m/s``, chosen on the 6.4
-  circle target: ω is nearly constant for the targets of section 6). `state`, `covariance` and `predict_path` expose only the
-  six-state part; `turn_rate_rps` gives ω.
+  circle target: ω is nearly constant for the targets of section 6). `state`,
+  `covariance` and `predict_path` expose only the six-state part; `turn_rate_rps`
+  gives ω.
 
 R = noise_m² I₃ with a floor of (1 mm)² so that a noise-free sensor keeps S invertible.
 The filter is initialised from the first observation: position = z with
