@@ -1,0 +1,180 @@
+"""IIFDS (section 4.1, eqs. 16–20, Table 1): the modulation of an initial flow by obstacles.
+
+Owns `modulate` (ū = M̄(u − v) + v), `weights` (normalised ω̃), `tangent_basis`
+(n̂, t̂1, t̂2 of eqs. 16–17) and `streamline` (RK4 integration of the modulated field,
+for tests and the section 6.2 comparison). Pure numpy, broadcast over any leading batch
+shape; no Python loop over points or obstacles.
+
+Per obstacle w (n = ∇Γ_w, unit vectors throughout):
+    t = cos θ t̂1 + sin θ t̂2,  t1 = [Γy, −Γx, 0],  t2 = n × t1 = [Γx Γz, Γy Γz, −(Γx²+Γy²)]
+    M_w = I − n̂ n̂ᵀ / Γ^{1/ρ} + t̂ n̂ᵀ / Γ^{1/σ}          (eq. 20; "ifds": no t term)
+with Γ clamped ≥ 1 (the UAV is never treated as inside) and powers as exp(−log Γ/ρ).
+Decisions (docs/iifds.md): weights normalised to sum 1; the moving-obstacle velocity is
+v = Σ ω̃_w exp(−(Γ_w − 1)/λ_m) v_w — the paper's exp(−Γ_w/λ_m) shifted by one so that the
+factor is exactly 1 on the surface, which makes n·(ū − v_w) = 0 there (no penetration of
+a moving obstacle), which the paper's form cannot guarantee for any finite λ_m.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from companion.planner.obstacles import ObstacleField, gamma_gradient
+
+__all__ = ["METHODS", "modulate", "streamline", "tangent_basis", "weights"]
+
+METHODS = ("iifds", "ifds")
+_DEGENERATE = 1e-12  # (n̂x² + n̂y²) below this: normal vertical, eq. 16 undefined
+
+
+def weights(gammas: ArrayLike) -> NDArray[np.float64]:
+    """Normalised weights ω̃ (..., W) of Table 1 from Γ (..., W); they sum to 1.
+
+    ω_w = Π_{i≠w} g_i / (g_i + g_w), g = max(Γ − 1, 0); a point on the surface of one
+    obstacle (g_w = 0) gets ω̃_w = 1 (shared equally between surfaces it touches).
+    """
+    g = np.maximum(np.asarray(gammas, dtype=np.float64) - 1.0, 0.0)
+    w = g.shape[-1]
+    if w <= 1:
+        return np.ones_like(g)
+    gi = g[..., None, :]  # i along the last axis
+    gw = g[..., :, None]  # w along the one before
+    den = gi + gw
+    both_zero = den == 0.0
+    factor = np.where(both_zero, 1.0, gi / np.where(both_zero, 1.0, den))
+    factor[..., np.arange(w), np.arange(w)] = 1.0
+    omega = factor.prod(axis=-1)
+    return omega / omega.sum(axis=-1, keepdims=True)
+
+
+def _unit(v: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(v/‖v‖, ‖v‖) without overflow (scaled by max |component| first); 0 stays 0."""
+    scale = np.abs(v).max(axis=-1, keepdims=True)
+    safe = np.where(scale > 0.0, scale, 1.0)
+    vs = v / safe
+    norm = np.sqrt((vs * vs).sum(axis=-1, keepdims=True))
+    unit = np.where(norm > 0.0, vs / np.where(norm > 0.0, norm, 1.0), 0.0)
+    return unit, norm * safe
+
+
+def tangent_basis(
+    grad: ArrayLike, u: ArrayLike
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Orthonormal (n̂, t̂1, t̂2), each (..., 3), from ∇Γ (..., 3) and the flow u (..., 3).
+
+    t̂1 ∝ [Γy, −Γx, 0], t̂2 = n̂ × t̂1 (= t2 of eq. 17 normalised). When the normal is
+    vertical (straight above/below the obstacle) t̂1 is the horizontal unit vector
+    ∝ [u_y, −u_x, 0] orthogonal to u (east if u is vertical too). n̂ = 0 where ∇Γ = 0.
+    """
+    n_hat, _ = _unit(np.asarray(grad, dtype=np.float64))
+    u = np.asarray(u, dtype=np.float64)
+    nx, ny = n_hat[..., 0], n_hat[..., 1]
+    horiz2 = nx * nx + ny * ny
+    degenerate = horiz2 < _DEGENERATE
+    ux, uy = np.broadcast_arrays(u[..., 0], u[..., 1])
+    ux = np.broadcast_to(ux, nx.shape)
+    uy = np.broadcast_to(uy, nx.shape)
+    u_h2 = ux * ux + uy * uy
+    fx = np.where(u_h2 > 0.0, uy, 1.0)
+    fy = np.where(u_h2 > 0.0, -ux, 0.0)
+    t1x = np.where(degenerate, fx, ny)
+    t1y = np.where(degenerate, fy, -nx)
+    t1 = np.stack([t1x, t1y, np.zeros_like(t1x)], axis=-1)
+    t1, _ = _unit(t1)
+    t2 = np.cross(n_hat, t1)
+    return n_hat, t1, t2
+
+
+def _check_positive(name: str, value: ArrayLike) -> NDArray[np.float64]:
+    arr = np.asarray(value, dtype=np.float64)
+    if not np.all(arr > 0.0):
+        raise ValueError(f"modulate: {name} must be > 0 (finite), got {value!r}")
+    return arr
+
+
+def modulate(
+    points_m: ArrayLike,
+    u_mps: ArrayLike,
+    field: ObstacleField,
+    rho: ArrayLike,
+    sigma: ArrayLike,
+    theta_rad: ArrayLike,
+    method: str = "iifds",
+    moving_decay: float = 10.0,
+) -> NDArray[np.float64]:
+    """The disturbed flow ū (..., 3) = M̄(u − v) + v at `points_m` (..., 3) for flow u (..., 3).
+
+    rho, sigma, theta_rad: scalars or arrays broadcastable to (..., W) (per obstacle, per
+    batch row). method "iifds" or "ifds" (tangential term off). moving_decay = λ_m > 0.
+    W = 0 returns u unchanged (broadcast to the points' shape).
+    """
+    if method not in METHODS:
+        raise ValueError(f"modulate: method must be one of {METHODS}, got {method!r}")
+    if not moving_decay > 0.0:
+        raise ValueError(f"modulate: moving_decay (λ_m) must be > 0, got {moving_decay!r}")
+    p = np.asarray(points_m, dtype=np.float64)
+    u = np.asarray(u_mps, dtype=np.float64)
+    if u.shape[-1:] != (3,):
+        raise ValueError(f"modulate: u_mps must have shape (..., 3), got {u.shape}")
+    if field.size == 0:
+        return np.array(np.broadcast_to(u, np.broadcast_shapes(p.shape, u.shape)))
+    rho_a = _check_positive("rho", rho)
+    gam, grad = gamma_gradient(field, p)  # (..., W), (..., W, 3)
+    log_g = np.log(np.maximum(gam, 1.0))  # Γ clamped ≥ 1
+    u_b = u[..., None, :]
+    n_hat, t1, t2 = tangent_basis(grad, u_b)
+    omega = weights(gam)
+    # v = Σ ω̃ exp(−(Γ−1)/λ_m) v_w  (the paper's exp(−Γ/λ_m) shifted, see module doc)
+    v_fac = omega * np.exp(-(np.maximum(gam, 1.0) - 1.0) / moving_decay)
+    v = (v_fac[..., None] * field.velocity_mps).sum(axis=-2)  # (..., 3)
+    rel = u - v
+    n_rel = (n_hat * rel[..., None, :]).sum(axis=-1)  # (..., W)  n̂·(u − v)
+    # M_w (u − v) = (u − v) − n̂ (n̂·(u−v)) Γ^{-1/ρ} + t̂ (n̂·(u−v)) Γ^{-1/σ}
+    push = (omega * n_rel * np.exp(-log_g / rho_a))[..., None] * n_hat
+    if method == "iifds":
+        sigma_a = _check_positive("sigma", sigma)
+        theta = np.asarray(theta_rad, dtype=np.float64)
+        t_hat = np.cos(theta)[..., None] * t1 + np.sin(theta)[..., None] * t2
+        push = push - (omega * n_rel * np.exp(-log_g / sigma_a))[..., None] * t_hat
+    return rel - push.sum(axis=-2) + v
+
+
+def streamline(
+    p0_m: ArrayLike,
+    u_fn: Callable[[NDArray[np.float64]], NDArray[np.float64]],
+    field: ObstacleField,
+    rho: ArrayLike = 1.0,
+    sigma: ArrayLike = 1.0,
+    theta_rad: ArrayLike = 0.0,
+    method: str = "iifds",
+    moving_decay: float = 10.0,
+    *,
+    dt_s: float,
+    steps: int,
+) -> NDArray[np.float64]:
+    """RK4 streamlines of the modulated field (obstacles frozen in place).
+
+    p0_m (..., 3): one or a batch of starts; u_fn maps points (..., 3) → initial flow
+    (..., 3) (e.g. a sink toward a goal or the LGVF); parameters as in `modulate`
+    (per row (..., W) allowed). Returns the path (steps + 1, ..., 3).
+    """
+    if not (dt_s > 0.0) or int(steps) != steps or steps < 0:
+        raise ValueError(f"streamline: need dt_s > 0 and an integer steps ≥ 0, got {dt_s}, {steps}")
+
+    def f(x: NDArray[np.float64]) -> NDArray[np.float64]:
+        return modulate(x, u_fn(x), field, rho, sigma, theta_rad, method, moving_decay)
+
+    x = np.array(p0_m, dtype=np.float64)
+    path = np.empty((int(steps) + 1,) + x.shape)
+    path[0] = x
+    for k in range(int(steps)):
+        k1 = f(x)
+        k2 = f(x + 0.5 * dt_s * k1)
+        k3 = f(x + 0.5 * dt_s * k2)
+        k4 = f(x + dt_s * k3)
+        x = x + dt_s / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        path[k + 1] = x
+    return path

@@ -1,0 +1,315 @@
+"""The obstacle model of eq. (5): shapes → expanded superquadrics, Γ and ∇Γ, vectorised.
+
+Owns `ObstacleState` (what the planner knows about one obstacle at one instant),
+`ObstacleField` (W obstacles as eq. (5) parameter arrays), `build_field` (true shape +
+buffer → an expanded model that provably CONTAINS the true shape grown by the buffer),
+`virtual_spheres` (the cooperation's virtual obstacles) and `gamma` / `gamma_gradient`.
+
+Eq. (5), in the mission ENU frame (x east, y north, z up, metres):
+    Γ = |(x−x0)/a|^{2p} + |(y−y0)/b|^{2q} + |(z−z0)/c|^{2r},  Γ = 1 on the surface.
+Powers are evaluated in log space (|d/a|^{2p} = exp(2p·log|d/a|)) and each term is capped,
+so Γ stays finite (≤ GAMMA_MAX) for any exponent and any distance, and ∇Γ is finite
+(exactly 0 at the centre). For the cone (`half_space`) the z term is one-sided: it is
+|z−z0|/c above z0 and 0 below (the model continues straight down under the base).
+
+The expansion rules and their containment proofs are in docs/iifds.md.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = [
+    "BOX_EXPONENT",
+    "CYLINDER_Z_EXPONENT",
+    "GAMMA_MAX",
+    "MARGIN_FRACTION",
+    "SHAPES",
+    "ObstacleField",
+    "ObstacleState",
+    "build_field",
+    "gamma",
+    "gamma_gradient",
+    "virtual_spheres",
+]
+
+SHAPES = ("sphere", "cylinder", "cone", "box", "superquadric")
+
+#: Γ is clamped to this (finite, far from float overflow even after a few sums).
+GAMMA_MAX = 1e300
+_LOG_TERM_MAX = math.log(GAMMA_MAX / 3.0)  # each of the 3 terms stays ≤ GAMMA_MAX / 3
+_TINY = 1e-300  # log argument floor: |d/a| = 0 → term exp(2p·log 1e-300) = 0
+
+#: z exponent r of a cylinder's model (2r = 8): flat enough top/bottom to fit the
+#: cylinder with a modest overshoot, soft enough that the normal turns smoothly over
+#: the rim and the repulsion Γ^{-1/ρ} is still felt well outside the surface.
+CYLINDER_Z_EXPONENT = 4.0
+#: Share η of the "budget" Γ ≤ 1 given to the z term at the rim of a cylinder: the
+#: radius grows by 1/√(1−η) (5.4 %), the half-height by η^{-1/(2r)} (33 %).
+CYLINDER_RIM_SHARE = 0.1
+#: p = q = r of a box's model (2p = 8); the half-sizes grow by 3^{1/(2p)} (14.7 %).
+BOX_EXPONENT = 4.0
+#: Margin added to the buffer, as a fraction of it: the model contains the true shape
+#: grown by buffer_m·(1 + MARGIN_FRACTION).
+MARGIN_FRACTION = 0.1
+
+
+def _vec3(value: ArrayLike, what: str) -> NDArray[np.float64]:
+    arr = np.array(value, dtype=np.float64).reshape(-1)
+    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+        raise ValueError(f"{what} must be 3 finite numbers, got {value!r}")
+    arr.flags.writeable = False
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class ObstacleState:
+    """One obstacle at one instant, as the planner sees it (ENU, metres, m/s).
+
+    `reference_m` is `center` for sphere/box/superquadric and `base` for cylinder/cone
+    (same dims as `ObstacleSpec`): `radius_m`/`height_m` for sphere, cylinder, cone;
+    `size_m` (half-sizes a, b, c) for box and superquadric; `exponents` (p, q, r) for a
+    superquadric. Arrays are converted to read-only float64 (3,).
+    """
+
+    id: str
+    shape: str
+    reference_m: NDArray[np.float64]
+    velocity_mps: NDArray[np.float64]
+    radius_m: float | None = None
+    height_m: float | None = None
+    size_m: tuple[float, float, float] | None = None
+    exponents: tuple[float, float, float] | None = None
+
+    def __post_init__(self) -> None:
+        where = f"obstacle {self.id!r}"
+        if self.shape not in SHAPES:
+            raise ValueError(f"{where}: shape {self.shape!r} is not one of {SHAPES}")
+        object.__setattr__(self, "reference_m", _vec3(self.reference_m, f"{where}.reference_m"))
+        object.__setattr__(
+            self, "velocity_mps", _vec3(self.velocity_mps, f"{where}.velocity_mps")
+        )
+        need: tuple[str, ...] = {
+            "sphere": ("radius_m",),
+            "cylinder": ("radius_m", "height_m"),
+            "cone": ("radius_m", "height_m"),
+            "box": ("size_m",),
+            "superquadric": ("size_m", "exponents"),
+        }[self.shape]
+        for key in need:
+            value = getattr(self, key)
+            if value is None:
+                raise ValueError(f"{where}: a {self.shape} needs {key}")
+            vals = np.atleast_1d(np.asarray(value, dtype=np.float64))
+            n = 3 if key in ("size_m", "exponents") else 1
+            if vals.shape != (n,) or not np.all(np.isfinite(vals)) or np.any(vals <= 0):
+                raise ValueError(f"{where}: {key} must be {n} finite number(s) > 0, got {value!r}")
+        if self.shape == "superquadric" and min(self.exponents) < 0.5:  # type: ignore[arg-type]
+            raise ValueError(
+                f"{where}: exponents must be ≥ 0.5 (a convex superquadric), got "
+                f"{self.exponents!r}: the buffer-containment rule needs convexity"
+            )
+
+
+@dataclass(frozen=True, eq=False)
+class ObstacleField:
+    """W obstacles as eq. (5) parameters; every array has W rows (W may be 0).
+
+    center_m (W, 3), axes_m (W, 3) = (a, b, c) > 0, exponents (W, 3) = (p, q, r) > 0,
+    velocity_mps (W, 3), half_space (W,) bool: the z term is one-sided (cone).
+    """
+
+    ids: tuple[str, ...]
+    center_m: NDArray[np.float64]
+    axes_m: NDArray[np.float64]
+    exponents: NDArray[np.float64]
+    velocity_mps: NDArray[np.float64]
+    half_space: NDArray[np.bool_]
+    # derived, for the hot path
+    _two_p: NDArray[np.float64] = field(init=False, repr=False)
+    _grad_log_scale: NDArray[np.float64] = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        w = len(self.ids)
+        arrays = {}
+        for name in ("center_m", "axes_m", "exponents", "velocity_mps"):
+            arr = np.array(getattr(self, name), dtype=np.float64).reshape(-1, 3) if w else (
+                np.zeros((0, 3))
+            )
+            if arr.shape != (w, 3) or not np.all(np.isfinite(arr)):
+                raise ValueError(f"ObstacleField.{name} must be finite ({w}, 3), got {arr.shape}")
+            arrays[name] = arr
+        if np.any(arrays["axes_m"] <= 0) or np.any(arrays["exponents"] <= 0):
+            raise ValueError("ObstacleField: axes_m and exponents must be > 0")
+        hs = np.array(self.half_space, dtype=bool).reshape(-1)
+        if hs.shape != (w,):
+            raise ValueError(f"ObstacleField.half_space must be ({w},), got {hs.shape}")
+        arrays["half_space"] = hs
+        two_p = 2.0 * arrays["exponents"]
+        arrays["_two_p"] = two_p
+        arrays["_grad_log_scale"] = np.log(two_p / arrays["axes_m"])
+        for name, arr in arrays.items():
+            arr.flags.writeable = False
+            object.__setattr__(self, name, arr)
+        object.__setattr__(self, "ids", tuple(self.ids))
+
+    @property
+    def size(self) -> int:
+        """W, the number of obstacles."""
+        return len(self.ids)
+
+    @classmethod
+    def empty(cls) -> ObstacleField:
+        """A field with no obstacles (W = 0)."""
+        z = np.zeros((0, 3))
+        return cls((), z, z, z, z, np.zeros(0, dtype=bool))
+
+    def concat(self, other: ObstacleField) -> ObstacleField:
+        """This field's obstacles followed by `other`'s (e.g. real + virtual)."""
+        return ObstacleField(
+            self.ids + other.ids,
+            np.concatenate([self.center_m, other.center_m]),
+            np.concatenate([self.axes_m, other.axes_m]),
+            np.concatenate([self.exponents, other.exponents]),
+            np.concatenate([self.velocity_mps, other.velocity_mps]),
+            np.concatenate([self.half_space, other.half_space]),
+        )
+
+
+def _expanded_model(
+    st: ObstacleState, expansion: float, grow_m: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], bool]:
+    """(center, axes, exponents, half_space) of a model containing st ⊕ ball(grow_m)."""
+    ref = st.reference_m
+    lam = expansion
+    if st.shape == "sphere":
+        r = float(st.radius_m)  # type: ignore[arg-type]
+        a = max(lam * r, r + grow_m)
+        return ref.copy(), np.full(3, a), np.ones(3), False
+    if st.shape == "cylinder":
+        r, h = float(st.radius_m), float(st.height_m)  # type: ignore[arg-type]
+        rz = CYLINDER_Z_EXPONENT
+        eta = CYLINDER_RIM_SHARE
+        # bounding cylinder of the grown shape, then fit its rim: (A/a)² + (C/c)^{2r} = 1
+        big_a = max(lam * r, r + grow_m)
+        big_c = max(lam * h / 2.0, h / 2.0 + grow_m)
+        a = big_a / math.sqrt(1.0 - eta)
+        c = big_c * eta ** (-1.0 / (2.0 * rz))
+        center = ref + np.array([0.0, 0.0, h / 2.0])
+        return center, np.array([a, a, c]), np.array([1.0, 1.0, rz]), False
+    if st.shape == "cone":
+        r, h = float(st.radius_m), float(st.height_m)  # type: ignore[arg-type]
+        slant = math.hypot(r, h)
+        # the grown cone lies in the cone whose faces are pushed out by grow_m and whose
+        # base is lowered by grow_m; the paraboloid ρ²/a² + (z−z0)/c = 1 through that
+        # cone's base rim and apex contains it.
+        r_base = r + (r / h) * grow_m + grow_m * slant / h
+        h_cone = h + grow_m + grow_m * slant / r
+        a = max(lam * r, r_base)
+        c = max(lam * h, h_cone)
+        center = ref - np.array([0.0, 0.0, grow_m])
+        return center, np.array([a, a, c]), np.array([1.0, 1.0, 0.5]), True
+    if st.shape == "box":
+        half = np.asarray(st.size_m, dtype=np.float64)
+        big = np.maximum(lam * half, half + grow_m)
+        axes = big * 3.0 ** (1.0 / (2.0 * BOX_EXPONENT))
+        return ref.copy(), axes, np.full(3, BOX_EXPONENT), False
+    # superquadric: uniform scale s = 1 + κ so that a ball of radius grow_m fits in the
+    # model with axes κ·a (then convexity gives containment, docs/iifds.md)
+    axes0 = np.asarray(st.size_m, dtype=np.float64)
+    ex = np.asarray(st.exponents, dtype=np.float64)
+    kappa = grow_m * float(np.max(3.0 ** (1.0 / (2.0 * ex)) / axes0))
+    if np.all(ex >= 1.0):
+        kappa = min(kappa, grow_m / float(np.min(axes0)))
+    scale = max(lam, 1.0 + kappa)
+    return ref.copy(), axes0 * scale, ex.copy(), False
+
+
+def build_field(
+    states: Sequence[ObstacleState], expansion: float, buffer_m: float
+) -> ObstacleField:
+    """The expanded eq. (5) models of `states` (the planner's obstacle field).
+
+    Each model contains the true shape grown by buffer_m·(1 + MARGIN_FRACTION) and is at
+    least the paper's λ_d-scaled model (`expansion` = λ_d ≥ 1). Velocities are copied.
+    """
+    if not (math.isfinite(expansion) and expansion >= 1.0):
+        raise ValueError(f"build_field: expansion (λ_d) must be ≥ 1, got {expansion!r}")
+    if not (math.isfinite(buffer_m) and buffer_m >= 0.0):
+        raise ValueError(f"build_field: buffer_m must be ≥ 0, got {buffer_m!r}")
+    if len(states) == 0:
+        return ObstacleField.empty()
+    grow_m = buffer_m * (1.0 + MARGIN_FRACTION)
+    models = [_expanded_model(st, float(expansion), grow_m) for st in states]
+    return ObstacleField(
+        tuple(st.id for st in states),
+        np.array([m[0] for m in models]),
+        np.array([m[1] for m in models]),
+        np.array([m[2] for m in models]),
+        np.array([st.velocity_mps for st in states]),
+        np.array([m[3] for m in models], dtype=bool),
+    )
+
+
+def virtual_spheres(
+    centers_m: ArrayLike, velocities_mps: ArrayLike, radius_m: float, ids: Sequence[str]
+) -> ObstacleField:
+    """K spheres of radius `radius_m` (no expansion: the radius IS the model), e.g. the
+    earlier UAVs as threats of radius d_safe moving with their ū (section 4.2.1).
+
+    centers_m (K, 3), velocities_mps (K, 3), ids K names.
+    """
+    c = np.asarray(centers_m, dtype=np.float64).reshape(-1, 3)
+    v = np.asarray(velocities_mps, dtype=np.float64).reshape(-1, 3)
+    k = len(ids)
+    if c.shape != (k, 3) or v.shape != (k, 3):
+        raise ValueError(
+            f"virtual_spheres: centers {c.shape} and velocities {v.shape} must be ({k}, 3)"
+        )
+    if not (math.isfinite(radius_m) and radius_m > 0):
+        raise ValueError(f"virtual_spheres: radius_m must be > 0, got {radius_m!r}")
+    return ObstacleField(
+        tuple(ids), c, np.full((k, 3), float(radius_m)), np.ones((k, 3)), v,
+        np.zeros(k, dtype=bool),
+    )
+
+
+def _terms(field_: ObstacleField, points_m: ArrayLike):
+    p = np.asarray(points_m, dtype=np.float64)
+    if p.shape[-1:] != (3,):
+        raise ValueError(f"points_m must have shape (..., 3), got {p.shape}")
+    d = p[..., None, :] - field_.center_m  # (..., W, 3)
+    log_r = np.log(np.maximum(np.abs(d) / field_.axes_m, _TINY))
+    # one-sided z term (cone): 0 below the centre
+    keep_z = ~(field_.half_space & (d[..., 2] < 0.0))  # (..., W)
+    return d, log_r, keep_z
+
+
+def gamma(field_: ObstacleField, points_m: ArrayLike) -> NDArray[np.float64]:
+    """Γ of eq. (5) for every point and obstacle: (..., 3) → (..., W), in [0, GAMMA_MAX]."""
+    d, log_r, keep_z = _terms(field_, points_m)
+    terms = np.exp(np.minimum(field_._two_p * log_r, _LOG_TERM_MAX))
+    terms[..., 2] *= keep_z
+    return np.minimum(terms.sum(axis=-1), GAMMA_MAX)
+
+
+def gamma_gradient(
+    field_: ObstacleField, points_m: ArrayLike
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(Γ (..., W), ∇Γ (..., W, 3)) at `points_m` (..., 3); both finite, ∇Γ = 0 at the centre.
+
+    ∂Γ/∂x = sign(d)·(2p/a)·|d/a|^{2p−1}, each component capped at ~GAMMA_MAX/3.
+    """
+    d, log_r, keep_z = _terms(field_, points_m)
+    two_p = field_._two_p
+    terms = np.exp(np.minimum(two_p * log_r, _LOG_TERM_MAX))
+    grad = np.exp(np.minimum(field_._grad_log_scale + (two_p - 1.0) * log_r, _LOG_TERM_MAX))
+    grad *= np.sign(d)
+    terms[..., 2] *= keep_z
+    grad[..., 2] *= keep_z
+    return np.minimum(terms.sum(axis=-1), GAMMA_MAX), grad
