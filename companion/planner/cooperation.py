@@ -1,0 +1,84 @@
+"""Cluster keeping between leader and followers (section 4.2.2, eqs. 21–25).
+
+Owns the switch f(d) (21), the weights w_ij (22), the attraction u_ij (23), the
+extra-attraction fluid u_a (24) and the initial fluid u = u_a + (1 − Σ w f) u_b (25) of
+follower i, built on the already planned velocities ū_j of the UAVs j < i. Collision
+avoidance between UAVs (section 4.2.1) is not here: the planner hands the earlier UAVs
+to IIFDS as virtual spheres.
+
+Decisions: Δd defaults to 0.1 d_inf (NOTES); in (22) 1 − f is clamped ≥ 0 and a 0/0
+term (two UAVs both beyond d_inf) counts ½; the weights are the paper's, not
+normalised, and Σ w f is clipped to [0, 1]; ‖u_ij + ū_j‖ can reach 2 v0, so the result is
+saturated to v_max when one is given. Functions take a leading batch axis.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+FloatArray = NDArray[np.float64]
+
+
+def switch(d_m: ArrayLike, d_inf_m: float, delta_d_m: float) -> FloatArray:
+    """Eq. (21): f = ½[1 + tanh((d − d_inf + Δd/2)/(Δd/8))], in [0, 1]."""
+    if not delta_d_m > 0:
+        raise ValueError(f"switch: delta_d_m must be > 0, got {delta_d_m!r}")
+    d = np.asarray(d_m, dtype=np.float64)
+    return 0.5 * (1.0 + np.tanh((d - d_inf_m + 0.5 * delta_d_m) / (delta_d_m / 8.0)))
+
+
+def cluster_weights(f: ArrayLike) -> FloatArray:
+    """Eq. (22): w_ij over the K = i − 1 earlier UAVs, f (..., K) → (..., K).
+
+    w = 1 for K = 1; otherwise w_j = Π_{k≠j} g_k / (g_k + g_j) with g = 1 − f ≥ 0.
+    """
+    g = np.clip(1.0 - np.asarray(f, dtype=np.float64), 0.0, 1.0)
+    k = g.shape[-1]
+    if k <= 1:
+        return np.ones_like(g)
+    gk = g[..., None, :]                                   # (..., 1, K): index k
+    gj = g[..., :, None]                                   # (..., K, 1): index j
+    den = gk + gj
+    terms = np.where(den > 0, gk / np.where(den > 0, den, 1.0), 0.5)
+    eye = np.eye(k, dtype=bool)
+    terms = np.where(eye, 1.0, terms)
+    return np.prod(terms, axis=-1)
+
+
+def cluster_velocity(i: int, positions_m: ArrayLike, planned_mps: ArrayLike,
+                     u_b: ArrayLike, d_inf: float, delta_d: float, v0: float,
+                     v_max_mps: float | None = None) -> FloatArray:
+    """Eq. (25) for UAV i (0-based; 0 is the leader, which gets u_b unchanged).
+
+    positions_m (..., N, 3); planned_mps (..., N, 3) the ū_j (rows j < i are used);
+    u_b (..., 3) UAV i's own guidance field; d_inf, delta_d in m; v0 in m/s (eq. 23).
+    Returns (..., 3), saturated to ‖·‖ ≤ v_max_mps when given.
+    """
+    p = np.asarray(positions_m, dtype=np.float64)
+    ub = np.asarray(u_b, dtype=np.float64)
+    if not 0 <= i < p.shape[-2]:
+        raise ValueError(f"cluster_velocity: UAV index {i} out of range for "
+                         f"{p.shape[-2]} UAVs")
+    if i == 0:
+        out = ub
+    else:
+        ubar = np.asarray(planned_mps, dtype=np.float64)[..., :i, :]
+        diff = p[..., i:i + 1, :] - p[..., :i, :]          # (..., K, 3) P_i − P_j
+        d = np.linalg.norm(diff, axis=-1)                  # (..., K)
+        f = switch(d, d_inf, delta_d)
+        w = cluster_weights(f)
+        wf = w * f
+        u_ij = -v0 * diff / np.maximum(d, 1e-9)[..., None]
+        u_a = np.sum(wf[..., None] * (u_ij + ubar), axis=-2)
+        out = u_a + (1.0 - np.clip(np.sum(wf, axis=-1), 0.0, 1.0))[..., None] * ub
+    if v_max_mps is not None:
+        out = saturate(out, v_max_mps)
+    return out
+
+
+def saturate(v_mps: ArrayLike, v_max_mps: float) -> FloatArray:
+    """Scale each (..., 3) vector down to ‖v‖ ≤ v_max_mps (direction kept)."""
+    v = np.asarray(v_mps, dtype=np.float64)
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v * np.minimum(1.0, v_max_mps / np.maximum(n, 1e-12))

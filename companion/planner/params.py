@@ -1,0 +1,140 @@
+"""Planner parameters: one frozen bundle of plain floats and tuples, built once per run.
+
+Owns `PlannerParams` (every value of the scenario's [limits], [tracking], [cooperation]
+and [avoidance] sections, plus the team size) and its `from_scenario` constructor. The
+defaults are the paper's Table 2 values (Yao, Wang, Su 2016), so tests and tools can build
+params without a scenario file. The core receives these plain values, never the
+scenario loader's objects.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from companion.planner.limits import FlightLimits
+
+_GUIDANCE = ("lgvf", "goal")
+_METHODS = ("iifds", "ifds")
+
+
+@dataclass(frozen=True)
+class PlannerParams:
+    """Everything the planner needs, in SI units with units in the names.
+
+    `phase_gains` must hold n_uavs − 1 gains k_i (1/s) of eq. (14); a shorter tuple is
+    extended with its last value (the scenario loader does the same), a longer one is an
+    error. `delta_d_m` ≤ 0 means "0.1 · d_inf_m" (NOTES [decision]).
+    """
+
+    n_uavs: int = 3
+    # [limits], eq. (3)
+    v0_mps: float = 50.0
+    v_min_mps: float = 30.0
+    v_max_mps: float = 70.0
+    omega_max_dps: float = 30.0
+    gamma_min_deg: float = -30.0
+    gamma_max_deg: float = 30.0
+    h_min_m: float = 200.0
+    h_max_m: float = 3000.0
+    # [tracking], section 3
+    standoff_radius_m: float = 500.0
+    height_m: float = 500.0
+    height_gain: float = 0.01
+    phase_gains: tuple[float, ...] = (0.005, 0.008)
+    guidance: str = "lgvf"
+    # [cooperation], section 4.2
+    d_safe_m: float = 100.0
+    d_inf_m: float = 2000.0
+    delta_d_m: float = 200.0
+    # [avoidance], section 4.1
+    expansion: float = 1.12
+    buffer_m: float = 100.0
+    rho: float = 1.0
+    sigma: float = 1.0
+    theta_rad: float = 0.0
+    rho_range: tuple[float, float] = (0.1, 5.0)
+    sigma_range: tuple[float, float] = (0.1, 5.0)
+    theta_range_rad: tuple[float, float] = (-math.pi, math.pi)
+    moving_decay: float = 10.0
+    method: str = "iifds"
+    limits: FlightLimits = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        def bad(name: str, why: str) -> ValueError:
+            return ValueError(f"PlannerParams.{name}: {why} (got {getattr(self, name)!r})")
+
+        if int(self.n_uavs) != self.n_uavs or self.n_uavs < 1:
+            raise bad("n_uavs", "must be an integer ≥ 1")
+        gains = tuple(float(k) for k in self.phase_gains)
+        want = self.n_uavs - 1
+        if len(gains) > want:
+            raise bad("phase_gains", f"needs at most n_uavs − 1 = {want} entries")
+        if want > 0 and not gains:
+            raise bad("phase_gains", f"needs {want} entries for {self.n_uavs} UAVs")
+        gains = gains + (gains[-1],) * (want - len(gains)) if want else ()
+        if any(not (k > 0 and math.isfinite(k)) for k in gains):
+            raise bad("phase_gains", "every gain must be a finite number > 0")
+        object.__setattr__(self, "phase_gains", gains)
+        object.__setattr__(self, "n_uavs", int(self.n_uavs))
+        if self.delta_d_m <= 0:
+            object.__setattr__(self, "delta_d_m", 0.1 * float(self.d_inf_m))
+        positive = ("v_min_mps", "omega_max_dps", "h_max_m", "standoff_radius_m",
+                    "height_gain", "d_safe_m", "d_inf_m", "expansion", "rho", "sigma",
+                    "moving_decay")
+        for name in positive:
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise bad(name, "must be a finite number > 0")
+        if not self.v_min_mps <= self.v0_mps <= self.v_max_mps:
+            raise bad("v0_mps", f"must lie in [v_min_mps, v_max_mps] = "
+                                f"[{self.v_min_mps}, {self.v_max_mps}]")
+        if not -90 < self.gamma_min_deg <= 0 <= self.gamma_max_deg < 90:
+            raise bad("gamma_min_deg", "need −90 < gamma_min_deg ≤ 0 ≤ gamma_max_deg < 90")
+        if not 0 <= self.h_min_m < self.h_max_m:
+            raise bad("h_min_m", f"need 0 ≤ h_min_m < h_max_m = {self.h_max_m}")
+        if self.buffer_m < 0 or self.height_m < 0:
+            raise bad("buffer_m" if self.buffer_m < 0 else "height_m", "must be ≥ 0")
+        if self.guidance not in _GUIDANCE:
+            raise bad("guidance", f"must be one of {_GUIDANCE}")
+        if self.method not in _METHODS:
+            raise bad("method", f"must be one of {_METHODS}")
+        object.__setattr__(self, "limits", FlightLimits(
+            v_min_mps=float(self.v_min_mps), v_max_mps=float(self.v_max_mps),
+            omega_max_rad_s=math.radians(self.omega_max_dps),
+            gamma_min_rad=math.radians(self.gamma_min_deg),
+            gamma_max_rad=math.radians(self.gamma_max_deg),
+            h_min_m=float(self.h_min_m), h_max_m=float(self.h_max_m)))
+
+    @property
+    def omega_max_rad_s(self) -> float:
+        return math.radians(self.omega_max_dps)
+
+    @classmethod
+    def from_scenario(cls, sc: Any) -> PlannerParams:
+        """Build from a `companion.scenario.Scenario` (attributes per docs/interfaces.md)."""
+        lim, trk, coop, av = sc.limits, sc.tracking, sc.cooperation, sc.avoidance
+        return cls(
+            n_uavs=len(sc.uavs),
+            v0_mps=float(lim.v0_mps), v_min_mps=float(lim.v_min_mps),
+            v_max_mps=float(lim.v_max_mps), omega_max_dps=float(lim.omega_max_dps),
+            gamma_min_deg=float(lim.gamma_min_deg), gamma_max_deg=float(lim.gamma_max_deg),
+            h_min_m=float(lim.h_min_m), h_max_m=float(lim.h_max_m),
+            standoff_radius_m=float(trk.standoff_radius_m), height_m=float(trk.height_m),
+            height_gain=float(trk.height_gain),
+            phase_gains=tuple(float(k) for k in trk.phase_gains)[: max(len(sc.uavs) - 1, 0)],
+            guidance=str(getattr(trk, "guidance", "lgvf")),
+            d_safe_m=float(coop.d_safe_m), d_inf_m=float(coop.d_inf_m),
+            delta_d_m=float(coop.delta_d_m),
+            expansion=float(av.expansion), buffer_m=float(av.buffer_m), rho=float(av.rho),
+            sigma=float(av.sigma), theta_rad=float(av.theta_rad),
+            rho_range=_pair(av.rho_range), sigma_range=_pair(av.sigma_range),
+            theta_range_rad=_pair(av.theta_range_rad),
+            moving_decay=float(av.moving_decay), method=str(av.method),
+        )
+
+
+def _pair(values: Any) -> tuple[float, float]:
+    lo, hi = values
+    return float(lo), float(hi)
