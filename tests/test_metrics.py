@@ -1,0 +1,182 @@
+"""companion.metrics on hand-built trajectories whose figures are known in closed form."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from companion import metrics as M
+from companion.scenario import scenario_from_dict
+
+R, H, V0 = 500.0, 500.0, 50.0
+
+
+def _scenario(n_uavs: int = 3, obstacles: list | None = None, target=(0, 0, 0)):
+    data = {
+        "scenario": {"name": "unit", "duration_s": 100, "dt_s": 1.0},
+        "uav": [{"id": f"uav{i + 1}", "start": [R, 0, H]} for i in range(n_uavs)],
+        "target": {"position": list(target)},
+    }
+    if obstacles:
+        data["obstacle"] = obstacles
+    return scenario_from_dict(data, source="unit.toml")
+
+
+def _circle(t, phase0, speed=V0, radius=R, z=H, center=(0.0, 0.0)):
+    """A counter-clockwise circle flown at `speed`: positions and velocities (S, 3)."""
+    w = speed / radius
+    a = phase0 + w * t
+    p = np.stack([center[0] + radius * np.cos(a), center[1] + radius * np.sin(a),
+                  np.full_like(t, z)], axis=1)
+    v = np.stack([-speed * np.sin(a), speed * np.cos(a), np.zeros_like(t)], axis=1)
+    return p, v
+
+
+def _team(t, n=3, **kw):
+    uavs = {}
+    for i in range(n):
+        p, v = _circle(t, 2 * math.pi * i / n, **kw)
+        uavs[f"uav{i + 1}"] = M.UavTrack(t, p, v, np.full(len(t), 0.5))
+    return uavs
+
+
+def _target(t, xyz=(0.0, 0.0, 0.0)):
+    true = np.tile(np.asarray(xyz, dtype=float), (len(t), 1))
+    return M.TargetTrack(t, true, true.copy())
+
+
+T = np.arange(0.0, 101.0)
+
+
+def test_circle_at_cruise_is_feasible_with_known_figures():
+    sc = _scenario()
+    m = M.compute_metrics(sc, _team(T), _target(T), {})
+    step_deg = math.degrees(V0 / R)  # 5.73° of heading per 1 s sample
+    for u in m["uav"].values():
+        assert u["feasible"] and u["violations"] == []
+        assert u["speed_h_mps"] == pytest.approx([V0, V0], abs=1e-6)
+        assert u["turn_rate_dps"] == pytest.approx([step_deg, step_deg], rel=1e-6)
+        assert u["gamma_deg"] == pytest.approx([0.0, 0.0], abs=1e-9)
+        assert u["local_smoothness_deg"] == pytest.approx(step_deg, rel=1e-6)
+        assert u["global_smoothness_deg"] == pytest.approx(step_deg, rel=1e-6)
+        assert u["min_clearance_m"] is None  # no obstacle
+    tr = m["tracking"]
+    assert tr["settle_time_s"] == 0.0
+    assert tr["radius_error_rms_m"] == pytest.approx(0.0, abs=1e-6)
+    assert tr["height_error_rms_m"] == pytest.approx(0.0, abs=1e-6)
+    assert tr["phase_error_rms_rad"] == pytest.approx(0.0, abs=1e-9)
+    chord = 2 * R * math.sin(math.pi / 3)
+    for rng in m["spacing_m"].values():
+        assert rng == pytest.approx([chord, chord], rel=1e-9)
+    assert m["planning_ms"] == {"p50": 0.5, "p99": 0.5, "max": 0.5}
+    assert m["samples"] == len(T) and m["feasible"]
+
+
+def test_flying_exactly_on_a_limit_is_not_a_violation():
+    sc = _scenario(n_uavs=1)
+    m = M.compute_metrics(sc, _team(T, n=1, speed=sc.limits.v_max_mps), _target(T), {})
+    assert m["uav"]["uav1"]["feasible"]
+
+
+@pytest.mark.parametrize("what, doctor, by", [
+    ("speed_h > v_max", lambda p, v: v.__setitem__((40, slice(0, 2)), v[40, :2] * 1.5), 5.0),
+    ("z < h_min", lambda p, v: p.__setitem__((55, 2), 150.0), 50.0),
+    ("gamma > gamma_max", lambda p, v: v.__setitem__((60, 2), V0 * math.tan(math.radians(40))),
+     10.0),
+])
+def test_a_breach_is_reported_with_time_and_excess(what, doctor, by):
+    sc = _scenario(n_uavs=1)
+    uavs = _team(T, n=1)
+    p, v = uavs["uav1"].position_m, uavs["uav1"].velocity_mps
+    doctor(p, v)
+    m = M.compute_metrics(sc, uavs, _target(T), {})
+    u = m["uav"]["uav1"]
+    assert not u["feasible"] and not m["feasible"]
+    hits = [x for x in u["violations"] if x["what"] == what]
+    assert len(hits) == 1
+    assert hits[0]["by"] == pytest.approx(by, rel=1e-6)
+    assert hits[0]["t_start_s"] == hits[0]["t_worst_s"] == hits[0]["t_end_s"]
+
+
+def test_turn_beyond_omega_max_is_a_violation_spanning_its_samples():
+    sc = _scenario(n_uavs=1)
+    t = T
+    psi = np.zeros_like(t)
+    psi[30:] = math.radians(45.0)  # 45° in one 1 s sample: 15°/s over ω_max = 30°/s
+    v = np.stack([V0 * np.cos(psi), V0 * np.sin(psi), np.zeros_like(t)], axis=1)
+    p = np.cumsum(v, axis=0) + [0, 0, H]
+    m = M.compute_metrics(sc, {"uav1": M.UavTrack(t, p, v, np.full(len(t), np.nan))},
+                          _target(t), {})
+    (hit,) = m["uav"]["uav1"]["violations"]
+    assert hit["what"] == "|turn_rate| > omega_max"
+    assert hit["t_start_s"] == 30.0 and hit["by"] == pytest.approx(15.0)
+    assert m["planning_ms"] == {"p50": None, "p99": None, "max": None}
+
+
+def test_spacing_outside_dsafe_dinf_is_reported():
+    sc = _scenario(n_uavs=2)
+    p1, v1 = _circle(T, 0.0)
+    p2 = p1 + [50.0, 0.0, 0.0]  # 50 m < d_safe = 100 m
+    uavs = {"uav1": M.UavTrack(T, p1, v1, np.full(len(T), np.nan)),
+            "uav2": M.UavTrack(T, p2, v1.copy(), np.full(len(T), np.nan))}
+    m = M.compute_metrics(sc, uavs, _target(T), {})
+    assert m["spacing_m"]["uav1-uav2"] == pytest.approx([50.0, 50.0])
+    (hit,) = m["spacing_violations"]
+    assert hit["what"] == "spacing(uav1-uav2) < d_safe" and hit["samples"] == len(T)
+    assert not m["feasible"]
+    assert all(u["feasible"] for u in m["uav"].values())  # per-UAV feasible is eq. 3 + buffer
+
+
+def test_settle_time_is_first_time_every_uav_stays_within_ten_percent():
+    sc = _scenario(n_uavs=1)
+    p, v = _circle(T, 0.0)
+    p[:20, 2] = H + 100.0          # 20 % high until t = 19
+    p[35, 2] = H - 60.0            # one excursion past 10 % at t = 35
+    m = M.compute_metrics(sc, {"uav1": M.UavTrack(T, p, v, np.full(len(T), np.nan))},
+                          _target(T), {})
+    assert m["tracking"]["settle_time_s"] == 36.0
+    assert m["tracking"]["height_error_rms_m"] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_never_settled_gives_none():
+    sc = _scenario(n_uavs=1)
+    p, v = _circle(T, 0.0, radius=800.0)
+    m = M.compute_metrics(sc, {"uav1": M.UavTrack(T, p, v, np.full(len(T), np.nan))},
+                          _target(T), {})
+    assert m["tracking"]["settle_time_s"] is None
+    assert m["tracking"]["radius_error_rms_m"] is None
+
+
+def test_unequal_time_grids_are_interpolated():
+    """A live run: UAVs sampled at different telemetry times still give spacing."""
+    t1 = np.arange(0.0, 50.0, 0.1)
+    t2 = np.arange(0.05, 50.0, 0.1)
+    p1 = np.stack([50.0 * t1, np.zeros_like(t1), np.full_like(t1, H)], axis=1)
+    p2 = np.stack([50.0 * t2, np.full_like(t2, 300.0), np.full_like(t2, H)], axis=1)
+    v = lambda t: np.tile([50.0, 0.0, 0.0], (len(t), 1))  # noqa: E731
+    uavs = {"uav1": M.UavTrack(t1, p1, v(t1), np.full(len(t1), np.nan)),
+            "uav2": M.UavTrack(t2, p2, v(t2), np.full(len(t2), np.nan))}
+    sp = M.spacing(uavs)["uav1-uav2"]
+    finite = sp[np.isfinite(sp)]
+    assert len(finite) >= len(t1) - 2
+    assert finite == pytest.approx(np.full(len(finite), 300.0))
+
+
+def test_smoothness_of_a_straight_line_and_a_right_angle():
+    line = np.stack([np.arange(10.0), np.zeros(10), np.zeros(10)], axis=1)
+    assert M.smoothness_deg(line) == pytest.approx((0.0, 0.0), abs=1e-6)
+    corner = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [2, 1, 0]], dtype=float)
+    gs, ls = M.smoothness_deg(corner)
+    assert gs == pytest.approx(90.0) and ls == pytest.approx(45.0)
+
+
+def test_phase_error_of_a_bunched_team():
+    sc = _scenario(n_uavs=3)
+    uavs = {}
+    for i, ph in enumerate((0.0, 0.5, 1.0)):  # 0.5 rad apart instead of 2π/3
+        p, v = _circle(T, ph)
+        uavs[f"uav{i + 1}"] = M.UavTrack(T, p, v, np.full(len(T), np.nan))
+    m = M.compute_metrics(sc, uavs, _target(T), {})
+    assert m["tracking"]["phase_error_rms_rad"] == pytest.approx(2 * math.pi / 3 - 0.5)
