@@ -221,12 +221,9 @@ def clearance_m(spec: Any, track: UavTrack, recorded: ObstacleTrack | None) -> n
     if not active.any():
         return out
     ref = obstacle_reference_m(spec, t, recorded)
-    if getattr(spec, "is_static", False):
-        k = np.flatnonzero(active)
-        out[k] = signed_distance_m(spec, ref[k[0]], pos[k])
-        return out
-    for k in np.flatnonzero(active):
-        out[k] = float(signed_distance_m(spec, ref[k], pos[k]))
+    k = np.flatnonzero(active)
+    # distance depends on p − reference only: one vectorised call for every sample
+    out[k] = signed_distance_m(spec, np.zeros(3), pos[k] - ref[k])
     return out
 
 

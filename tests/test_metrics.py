@@ -180,3 +180,37 @@ def test_phase_error_of_a_bunched_team():
         uavs[f"uav{i + 1}"] = M.UavTrack(T, p, v, np.full(len(T), np.nan))
     m = M.compute_metrics(sc, uavs, _target(T), {})
     assert m["tracking"]["phase_error_rms_rad"] == pytest.approx(2 * math.pi / 3 - 0.5)
+
+
+def test_clearance_to_true_surface_and_buffer_breach():
+    # sphere of radius 200 centred 1000 m east of the target at z = H: the circle
+    # (R = 500, z = H) comes within 1000 − 500 = 500 m of its centre, 300 m of its surface
+    sphere = {"id": "ball", "shape": "sphere", "center": [1000, 0, 500], "radius_m": 200}
+    sc = _scenario(n_uavs=1, obstacles=[sphere])
+    m = M.compute_metrics(sc, _team(T, n=1), _target(T), {})
+    u = m["uav"]["uav1"]
+    assert u["min_clearance_by_obstacle_m"]["ball"] == pytest.approx(300.0, abs=0.5)
+    assert u["feasible"]  # 300 m ≥ buffer 100 m
+    big = dict(sphere, radius_m=450)  # clearance 50 m < buffer
+    m = M.compute_metrics(_scenario(n_uavs=1, obstacles=[big]), _team(T, n=1), _target(T), {})
+    u = m["uav"]["uav1"]
+    assert not u["feasible"]
+    assert {v["what"] for v in u["violations"]} == {"clearance(ball) < buffer"}
+    assert max(v["by"] for v in u["violations"]) == pytest.approx(50.0, abs=0.5)
+
+
+def test_inactive_obstacle_does_not_count_and_moving_reference_is_followed():
+    # a sphere sitting on the circle, present only after the run ends: no clearance at all
+    ghost = {"id": "ghost", "shape": "sphere", "center": [R, 0, H], "radius_m": 50,
+             "start_s": 500}
+    # a sphere that rides along 300 m above UAV1 (moving with it): clearance 300 − 100
+    t = T
+    p, v = _circle(t, 0.0)
+    ride = {"id": "ride", "shape": "sphere", "radius_m": 100,
+            "center": [f"{R}*cos({V0 / R}*t)", f"{R}*sin({V0 / R}*t)", f"{H + 300}"]}
+    sc = _scenario(n_uavs=1, obstacles=[ghost, ride])
+    m = M.compute_metrics(sc, {"uav1": M.UavTrack(t, p, v, np.full(len(t), np.nan))},
+                          _target(t), {})
+    by = m["uav"]["uav1"]["min_clearance_by_obstacle_m"]
+    assert by["ghost"] is None
+    assert by["ride"] == pytest.approx(200.0, abs=1e-6)
