@@ -97,7 +97,9 @@ def _log_gamma_along(logu: np.ndarray, two_p: np.ndarray, log_s: np.ndarray) -> 
     """log Γ(c + s·d) given log|d_i/a_i| (..., 3): logsumexp of 2p_i (log s + log u_i)."""
     e = two_p * (log_s[..., None] + logu)
     m = np.max(e, axis=-1)
-    return m + np.log(np.sum(np.exp(e - m[..., None]), axis=-1))
+    m = np.where(np.isfinite(m), m, 0.0)  # the center itself: every log u_i = −inf
+    with np.errstate(divide="ignore"):
+        return m + np.log(np.sum(np.exp(e - m[..., None]), axis=-1))
 
 
 def _radial_project(d: np.ndarray, half: np.ndarray, two_p: np.ndarray) -> np.ndarray:
