@@ -1,0 +1,120 @@
+"""MQTT faults against the real broker: a killed process, a restarted broker, no broker."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import aiomqtt
+import numpy as np
+import pytest
+
+from companion.bus import MqttBus, MqttSettings, StateMsg, Topics
+from companion.errors import BusError
+
+pytestmark = pytest.mark.integration
+
+TOPICS = Topics("m1")
+PEER = Path(__file__).with_name("peer_process.py")
+
+
+def state(sender: str, t_s: float) -> StateMsg:
+    return StateMsg(sender, 0, t_s, (0.0, 0.0, 100.0), (20.0, 0.0, 0.0), 0.0, 0.0,
+                    "offboard", True, True, 0.0)
+
+
+async def wait_for(pred, timeout_s: float, what: str) -> float:
+    """Poll `pred` until true (bounded); return the seconds it took."""
+    t0 = time.monotonic()
+    try:
+        async with asyncio.timeout(timeout_s):
+            while not pred():
+                await asyncio.sleep(0.01)
+    except TimeoutError:
+        raise AssertionError(f"{what} not within {timeout_s} s") from None
+    return time.monotonic() - t0
+
+
+async def drain(bus: MqttBus) -> None:
+    async for _ in bus.messages():
+        pass
+
+
+async def test_last_will_seen_when_a_client_process_is_killed(mosquitto_broker):
+    keepalive_s = 2
+    proc = subprocess.Popen(
+        [sys.executable, str(PEER), str(mosquitto_broker.port), "m1", "uav9", str(keepalive_s)],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        settings = MqttSettings(port=mosquitto_broker.port, keepalive_s=5)
+        async with MqttBus("uav1", TOPICS, settings) as peer, asyncio.TaskGroup() as tg:
+            task = tg.create_task(drain(peer))
+            await wait_for(lambda: peer.receiver.alive.get("uav9") == "online"
+                           and "uav9" in peer.receiver.states, 20.0, "uav9 online + state")
+            os.kill(proc.pid, signal.SIGKILL)
+            proc.wait(5)
+            took = await wait_for(lambda: peer.receiver.alive.get("uav9") == "offline",
+                                  1.5 * keepalive_s, "uav9's Last Will")
+            assert took < 1.5 * keepalive_s
+            task.cancel()
+        # retained: a client that comes later still reads it
+        async with aiomqtt.Client("127.0.0.1", mosquitto_broker.port, timeout=2.0) as c:
+            await c.subscribe(TOPICS.name("alive", "uav9"), 1)
+            async with asyncio.timeout(3.0):
+                async for m in c.messages:
+                    assert m.retain and b'"status":"offline"' in m.payload
+                    break
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5)
+
+
+async def test_reconnects_resubscribes_and_flows_after_broker_restart(mosquitto_broker):
+    settings = MqttSettings(port=mosquitto_broker.port, keepalive_s=5, op_timeout_s=1.0,
+                            backoff_base_s=0.05, backoff_cap_s=0.5)
+    a = MqttBus("uav1", TOPICS, settings, rng=np.random.default_rng(1))
+    b = MqttBus("uav2", TOPICS, settings, rng=np.random.default_rng(2))
+    async with a, b, asyncio.TaskGroup() as tg:
+        drains = [tg.create_task(drain(x)) for x in (a, b)]
+        await a.publish(state("uav1", 1.0))
+        await wait_for(lambda: "uav1" in b.receiver.states, 5.0, "first state")
+
+        mosquitto_broker.stop()
+        await wait_for(lambda: not a.connected and not b.connected, 5.0, "loss noticed")
+        assert await a.publish(state("uav1", 2.0)) is False
+        assert a.stats.publish_dropped["disconnected"] == 1
+
+        mosquitto_broker.restart()
+        await wait_for(lambda: a.connected and b.connected, 10.0, "reconnect")
+        assert a.stats.reconnects >= 1 and b.stats.reconnects >= 1
+        await wait_for(lambda: b.receiver.alive.get("uav1") == "online"
+                       and a.receiver.alive.get("uav2") == "online", 5.0, "alive republished")
+        # re-subscribed: a new state flows (bounded; QoS 0 may race the subscription)
+        async def newer() -> bool:
+            await a.publish(state("uav1", 3.0))
+            return b.receiver.states["uav1"].t_s == 3.0
+        t0 = time.monotonic()
+        while not await newer():
+            assert time.monotonic() - t0 < 5.0, "no state after reconnect"
+            await asyncio.sleep(0.05)
+        for d in drains:
+            d.cancel()
+
+
+async def test_no_broker_is_a_clear_error_within_the_bound(tmp_path):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from brokers import free_port
+
+    port = free_port()
+    settings = MqttSettings(port=port, first_connect_timeout_s=0.5, backoff_base_s=0.05)
+    t0 = time.monotonic()
+    with pytest.raises(BusError, match=f"127.0.0.1:{port}"):
+        async with MqttBus("uav1", TOPICS, settings):
+            pass
+    assert time.monotonic() - t0 < 3.0
