@@ -51,7 +51,7 @@ class ExpressionError(ValueError):
 
 
 def tokenize(text: str) -> list[tuple[str, str, int]]:
-    """Split `text` into (kind, value, column) tokens; kinds num, name, op, end."""
+    """Split `text` into (kind, value, column) tokens; kinds num, name, op, bad, end."""
     tokens: list[tuple[str, str, int]] = []
     pos = 0
     while True:
@@ -61,7 +61,10 @@ def tokenize(text: str) -> list[tuple[str, str, int]]:
             break
         m = _TOKEN.match(text, pos)
         if m is None or m.end() == pos:
-            raise ExpressionError(text, pos + 1, f"unexpected {text[pos]!r}")
+            # reported by the parser when it reaches it, so errors come in reading order
+            tokens.append(("bad", text[pos], pos + 1))
+            pos += 1
+            continue
         kind = m.lastgroup
         assert kind is not None
         tokens.append((kind, m.group(kind), m.start(kind) + 1))
@@ -224,8 +227,9 @@ def _eval(node: Node, t: np.ndarray) -> np.ndarray:
         return _UFUNC[name](vals[0])
     if tag == "dsel":  # derivative of min/max: derivative of the selected argument
         kind, args, dargs = node[1], node[2], node[3]
-        vals = np.stack(np.broadcast_arrays(*[_eval(a, t) for a in args]))
-        dvals = np.stack(np.broadcast_arrays(*[_eval(d, t) for d in dargs]))
+        both = np.broadcast_arrays(t, *[_eval(a, t) for a in args],
+                                   *[_eval(d, t) for d in dargs])[1:]
+        vals, dvals = np.stack(both[:len(args)]), np.stack(both[len(args):])
         idx = np.argmin(vals, axis=0) if kind == "min" else np.argmax(vals, axis=0)
         return np.take_along_axis(dvals, idx[None, ...], axis=0)[0]
     a, b = _eval(node[1], t), _eval(node[2], t)
