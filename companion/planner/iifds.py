@@ -22,7 +22,7 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from companion.planner.obstacles import ObstacleField, gamma_gradient
+from companion.planner.obstacles import ObstacleField, gamma_normal
 
 __all__ = ["METHODS", "modulate", "streamline", "tangent_basis", "weights"]
 
@@ -41,54 +41,62 @@ def weights(gammas: ArrayLike) -> NDArray[np.float64]:
     if w <= 1:
         return np.ones_like(g)
     gi = g[..., None, :]  # i along the last axis
-    gw = g[..., :, None]  # w along the one before
-    den = gi + gw
-    both_zero = den == 0.0
-    factor = np.where(both_zero, 1.0, gi / np.where(both_zero, 1.0, den))
-    factor[..., np.arange(w), np.arange(w)] = 1.0
-    omega = factor.prod(axis=-1)
+    den = gi + g[..., :, None]  # w along the one before
+    zero = den == 0.0
+    # factor g_i/(g_i + g_w), and 1 for 0/0 (two surfaces touched at once). The diagonal
+    # i = w is not skipped: it is 1/2 for every w with g_w > 0 and 1 when g_w = 0, and
+    # when some g is 0 only the g_w = 0 rows are non-zero, so it is the same for every
+    # row that counts and cancels in the normalisation.
+    omega = ((gi + zero) / (den + zero)).prod(axis=-1)
     return omega / omega.sum(axis=-1, keepdims=True)
 
 
-def _unit(v: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """(v/‖v‖, ‖v‖) without overflow (scaled by max |component| first); 0 stays 0."""
-    scale = np.abs(v).max(axis=-1, keepdims=True)
-    safe = np.where(scale > 0.0, scale, 1.0)
-    vs = v / safe
-    norm = np.sqrt((vs * vs).sum(axis=-1, keepdims=True))
-    unit = np.where(norm > 0.0, vs / np.where(norm > 0.0, norm, 1.0), 0.0)
-    return unit, norm * safe
+def _horizontal_unit(
+    n_hat: NDArray[np.float64], u: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(cx, cy), each (..., W): t̂1 = (cx, cy, 0) ∝ [n̂y, −n̂x, 0], or ∝ [u_y, −u_x, 0] (east
+    if u is vertical too) where the normal is vertical. u (..., 3) is broadcast over W."""
+    nx, ny = n_hat[..., 0], n_hat[..., 1]
+    h2 = nx * nx + ny * ny
+    deg = h2 < _DEGENERATE
+    h = np.sqrt(np.where(deg, 1.0, h2))
+    cx, cy = ny / h, -nx / h
+    if deg.any():
+        ux, uy = u[..., 0:1], u[..., 1:2]
+        uh = np.sqrt(ux * ux + uy * uy)
+        ok = uh > 0.0
+        uh = np.where(ok, uh, 1.0)
+        fx = np.where(ok, uy / uh, 1.0)
+        fy = np.where(ok, -ux / uh, 0.0)
+        cx = np.where(deg, fx, cx)
+        cy = np.where(deg, fy, cy)
+    return cx, cy
 
 
 def tangent_basis(
-    grad: ArrayLike, u: ArrayLike
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    """Orthonormal (n̂, t̂1, t̂2), each (..., 3), from ∇Γ (..., 3) and the flow u (..., 3).
+    n_hat: ArrayLike, u: ArrayLike
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Orthonormal tangents (t̂1, t̂2), each (..., W, 3), for unit normals n̂ (..., W, 3)
+    (from `gamma_normal`) and the flow u (..., 3).
 
-    t̂1 ∝ [Γy, −Γx, 0], t̂2 = n̂ × t̂1 (= t2 of eq. 17 normalised). When the normal is
-    vertical (straight above/below the obstacle) t̂1 is the horizontal unit vector
-    ∝ [u_y, −u_x, 0] orthogonal to u (east if u is vertical too). n̂ = 0 where ∇Γ = 0.
+    t̂1 ∝ [Γy, −Γx, 0] (eq. 16), t̂2 = n̂ × t̂1 (= eq. 17 normalised). When the normal is
+    vertical (straight above/below an obstacle) t̂1 is the horizontal unit vector ∝
+    [u_y, −u_x, 0], orthogonal to u and n̂ (east if u is vertical too).
     """
-    n_hat, _ = _unit(np.asarray(grad, dtype=np.float64))
-    u = np.asarray(u, dtype=np.float64)
-    nx, ny = n_hat[..., 0], n_hat[..., 1]
-    horiz2 = nx * nx + ny * ny
-    degenerate = horiz2 < _DEGENERATE
-    ux, uy = np.broadcast_arrays(u[..., 0], u[..., 1])
-    ux = np.broadcast_to(ux, nx.shape)
-    uy = np.broadcast_to(uy, nx.shape)
-    u_h2 = ux * ux + uy * uy
-    fx = np.where(u_h2 > 0.0, uy, 1.0)
-    fy = np.where(u_h2 > 0.0, -ux, 0.0)
-    t1x = np.where(degenerate, fx, ny)
-    t1y = np.where(degenerate, fy, -nx)
-    t1 = np.stack([t1x, t1y, np.zeros_like(t1x)], axis=-1)
-    t1, _ = _unit(t1)
-    t2 = np.cross(n_hat, t1)
-    return n_hat, t1, t2
+    n = np.asarray(n_hat, dtype=np.float64)
+    uu = np.asarray(u, dtype=np.float64)
+    cx, cy = _horizontal_unit(n, uu)
+    nx, ny, nz = n[..., 0], n[..., 1], n[..., 2]
+    t1 = np.stack([cx, cy, np.zeros_like(cx)], axis=-1)
+    t2 = np.stack([-nz * cy, nz * cx, nx * cy - ny * cx], axis=-1)
+    return t1, t2
 
 
-def _check_positive(name: str, value: ArrayLike) -> NDArray[np.float64]:
+def _check_positive(name: str, value: ArrayLike) -> NDArray[np.float64] | float:
+    if isinstance(value, float | int):
+        if not value > 0.0:
+            raise ValueError(f"modulate: {name} must be > 0, got {value!r}")
+        return float(value)
     arr = np.asarray(value, dtype=np.float64)
     if not np.all(arr > 0.0):
         raise ValueError(f"modulate: {name} must be > 0 (finite), got {value!r}")
@@ -122,23 +130,33 @@ def modulate(
     if field.size == 0:
         return np.array(np.broadcast_to(u, np.broadcast_shapes(p.shape, u.shape)))
     rho_a = _check_positive("rho", rho)
-    gam, grad = gamma_gradient(field, p)  # (..., W), (..., W, 3)
-    log_g = np.log(np.maximum(gam, 1.0))  # Γ clamped ≥ 1
-    u_b = u[..., None, :]
-    n_hat, t1, t2 = tangent_basis(grad, u_b)
+    gam, n_hat = gamma_normal(field, p)  # (..., W), (..., W, 3)
+    g1 = np.maximum(gam, 1.0)  # Γ clamped ≥ 1
+    log_g = np.log(g1)
     omega = weights(gam)
     # v = Σ ω̃ exp(−(Γ−1)/λ_m) v_w  (the paper's exp(−Γ/λ_m) shifted, see module doc)
-    v_fac = omega * np.exp(-(np.maximum(gam, 1.0) - 1.0) / moving_decay)
-    v = (v_fac[..., None] * field.velocity_mps).sum(axis=-2)  # (..., 3)
-    rel = u - v
+    if np.any(field.velocity_mps):
+        v = ((omega * np.exp((1.0 - g1) / moving_decay))[..., None] * field.velocity_mps).sum(
+            axis=-2
+        )
+        rel = u - v  # (..., 3)
+    else:
+        v, rel = 0.0, u
     n_rel = (n_hat * rel[..., None, :]).sum(axis=-1)  # (..., W)  n̂·(u − v)
-    # M_w (u − v) = (u − v) − n̂ (n̂·(u−v)) Γ^{-1/ρ} + t̂ (n̂·(u−v)) Γ^{-1/σ}
-    push = (omega * n_rel * np.exp(-log_g / rho_a))[..., None] * n_hat
+    # Σ ω M_w (u − v) = (u − v) − Σ ω (n̂·(u−v)) [Γ^{-1/ρ} n̂ − Γ^{-1/σ} t̂]
+    w_n = omega * n_rel
+    push = (w_n * np.exp(-log_g / rho_a))[..., None] * n_hat
     if method == "iifds":
         sigma_a = _check_positive("sigma", sigma)
         theta = np.asarray(theta_rad, dtype=np.float64)
-        t_hat = np.cos(theta)[..., None] * t1 + np.sin(theta)[..., None] * t2
-        push = push - (omega * n_rel * np.exp(-log_g / sigma_a))[..., None] * t_hat
+        cx, cy = _horizontal_unit(n_hat, u[..., None, :])
+        nx, ny, nz = n_hat[..., 0], n_hat[..., 1], n_hat[..., 2]
+        c, s = np.cos(theta), np.sin(theta)
+        # t̂ = cos θ t̂1 + sin θ t̂2, t̂1 = (cx, cy, 0), t̂2 = n̂ × t̂1
+        t_hat = np.stack(
+            [c * cx - s * nz * cy, c * cy + s * nz * cx, s * (nx * cy - ny * cx)], axis=-1
+        )
+        push = push - (w_n * np.exp(-log_g / sigma_a))[..., None] * t_hat
     return rel - push.sum(axis=-2) + v
 
 

@@ -17,6 +17,7 @@ The expansion rules and their containment proofs are in docs/iifds.md.
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -35,6 +36,7 @@ __all__ = [
     "build_field",
     "gamma",
     "gamma_gradient",
+    "gamma_normal",
     "virtual_spheres",
 ]
 
@@ -122,6 +124,7 @@ class ObstacleField:
 
     center_m (W, 3), axes_m (W, 3) = (a, b, c) > 0, exponents (W, 3) = (p, q, r) > 0,
     velocity_mps (W, 3), half_space (W,) bool: the z term is one-sided (cone).
+    `moved` gives a copy whose centres/velocities are (..., W, 3) (batched rollouts).
     """
 
     ids: tuple[str, ...]
@@ -133,6 +136,8 @@ class ObstacleField:
     # derived, for the hot path
     _two_p: NDArray[np.float64] = field(init=False, repr=False)
     _grad_log_scale: NDArray[np.float64] = field(init=False, repr=False)
+    _two_p_minus_1: NDArray[np.float64] = field(init=False, repr=False)
+    _any_half_space: bool = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         w = len(self.ids)
@@ -152,11 +157,13 @@ class ObstacleField:
         arrays["half_space"] = hs
         two_p = 2.0 * arrays["exponents"]
         arrays["_two_p"] = two_p
+        arrays["_two_p_minus_1"] = two_p - 1.0
         arrays["_grad_log_scale"] = np.log(two_p / arrays["axes_m"])
         for name, arr in arrays.items():
             arr.flags.writeable = False
             object.__setattr__(self, name, arr)
         object.__setattr__(self, "ids", tuple(self.ids))
+        object.__setattr__(self, "_any_half_space", bool(hs.any()))
 
     @property
     def size(self) -> int:
@@ -168,6 +175,26 @@ class ObstacleField:
         """A field with no obstacles (W = 0)."""
         z = np.zeros((0, 3))
         return cls((), z, z, z, z, np.zeros(0, dtype=bool))
+
+    def moved(self, center_m: ArrayLike, velocity_mps: ArrayLike) -> ObstacleField:
+        """The same models at other centres/velocities, optionally batched.
+
+        center_m, velocity_mps: (..., W, 3), e.g. (B, W, 3) for B candidate rollouts, to be
+        evaluated with points (B, 3) (`gamma`, `modulate` broadcast `points[..., None, :]`
+        against them). Shapes, exponents and half_space are unchanged.
+        """
+        c = np.asarray(center_m, dtype=np.float64)
+        v = np.asarray(velocity_mps, dtype=np.float64)
+        w = self.size
+        if c.shape[-2:] != (w, 3) or v.shape[-2:] != (w, 3):
+            raise ValueError(
+                f"ObstacleField.moved: center_m {c.shape} and velocity_mps {v.shape} must "
+                f"end in ({w}, 3)"
+            )
+        out = copy.copy(self)
+        object.__setattr__(out, "center_m", c)
+        object.__setattr__(out, "velocity_mps", v)
+        return out
 
     def concat(self, other: ObstacleField) -> ObstacleField:
         """This field's obstacles followed by `other`'s (e.g. real + virtual)."""
@@ -286,7 +313,7 @@ def _terms(field_: ObstacleField, points_m: ArrayLike):
     d = p[..., None, :] - field_.center_m  # (..., W, 3)
     log_r = np.log(np.maximum(np.abs(d) / field_.axes_m, _TINY))
     # one-sided z term (cone): 0 below the centre
-    keep_z = ~(field_.half_space & (d[..., 2] < 0.0))  # (..., W)
+    keep_z = ~(field_.half_space & (d[..., 2] < 0.0)) if field_._any_half_space else None
     return d, log_r, keep_z
 
 
@@ -294,7 +321,8 @@ def gamma(field_: ObstacleField, points_m: ArrayLike) -> NDArray[np.float64]:
     """Γ of eq. (5) for every point and obstacle: (..., 3) → (..., W), in [0, GAMMA_MAX]."""
     d, log_r, keep_z = _terms(field_, points_m)
     terms = np.exp(np.minimum(field_._two_p * log_r, _LOG_TERM_MAX))
-    terms[..., 2] *= keep_z
+    if keep_z is not None:
+        terms[..., 2] *= keep_z
     return np.minimum(terms.sum(axis=-1), GAMMA_MAX)
 
 
@@ -310,6 +338,28 @@ def gamma_gradient(
     terms = np.exp(np.minimum(two_p * log_r, _LOG_TERM_MAX))
     grad = np.exp(np.minimum(field_._grad_log_scale + (two_p - 1.0) * log_r, _LOG_TERM_MAX))
     grad *= np.sign(d)
-    terms[..., 2] *= keep_z
-    grad[..., 2] *= keep_z
+    if keep_z is not None:
+        terms[..., 2] *= keep_z
+        grad[..., 2] *= keep_z
     return np.minimum(terms.sum(axis=-1), GAMMA_MAX), grad
+
+
+def gamma_normal(
+    field_: ObstacleField, points_m: ArrayLike
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(Γ (..., W), n̂ (..., W, 3)): Γ and the unit outward normal ∇Γ/‖∇Γ‖.
+
+    The direction is exact for any magnitude of ∇Γ (normalised in log space, so no
+    component saturates); n̂ = 0 where ∇Γ = 0 (the centre).
+    """
+    d, log_r, keep_z = _terms(field_, points_m)
+    terms = np.exp(np.minimum(field_._two_p * log_r, _LOG_TERM_MAX))
+    log_g = field_._grad_log_scale + field_._two_p_minus_1 * log_r
+    if keep_z is not None:
+        terms[..., 2] *= keep_z
+        log_g[..., 2] = np.where(keep_z, log_g[..., 2], -np.inf)
+    # each term ≤ GAMMA_MAX/3, so the sum needs no clamp
+    comp = np.exp(log_g - log_g.max(axis=-1, keepdims=True)) * np.sign(d)
+    norm = np.sqrt((comp * comp).sum(axis=-1, keepdims=True))
+    n_hat = comp / np.where(norm > 0.0, norm, 1.0)
+    return terms.sum(axis=-1), n_hat
