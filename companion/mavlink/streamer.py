@@ -162,7 +162,8 @@ class SetpointStreamer:
         link = self.link
         if isinstance(action, EnterHold):
             log.warning("vehicle %d: hold: %s", link.sysid, action.reason)
-            self._background(C.hold(link.sysid, link.compid, link.dialect), "hold")
+            if self.core.hold_policy == "mode":
+                self._background(C.hold(link.sysid, link.compid, link.dialect), "hold")
             return
         if link.send_velocity_enu(action.velocity_enu_mps):
             self.sent += 1

@@ -68,8 +68,9 @@ def parse_url(url: str) -> Endpoint:
         raise UrlError(f"connection URL {url!r}: {exc}") from None
     if parts.path not in ("", "/") or parts.query:
         raise UrlError(f"connection URL {url!r}: unexpected path or query")
-    if port is None or not (1 <= port <= 65535):
-        raise UrlError(f"connection URL {url!r}: a port 1-65535 is required")
+    lowest = 0 if scheme == "udpin" else 1  # udpin port 0: an ephemeral port (tests)
+    if port is None or not (lowest <= port <= 65535):
+        raise UrlError(f"connection URL {url!r}: a port {lowest}-65535 is required")
     if not host:
         if scheme == "udpin":
             host = "0.0.0.0"
