@@ -1,0 +1,455 @@
+"""Rolling (receding-horizon) optimisation of section 5.2: tune ρ_w, σ_w, θ_w every ΔT.
+
+Owns `RollingConfig`, `Prediction` (target and obstacle motion over the horizon),
+`rollout` (the N-step LGVF + IIFDS + cooperation rollout of a whole batch of candidate
+parameter sets, eq. (3) applied at every sub-step), `rollout_cost` (J of NOTES.md),
+`RollingOptimizer` (the bounded derivative-free search, warm-started) and
+`make_settings_fn` (the `settings_fn(snapshot) -> AvoidanceSettings` hook of the
+simulation and the live runtime).
+
+The rollout re-implements the planner's guidance with a leading batch axis B (one row
+per candidate) on the same functions the `Planner` uses (lgvf, phase, cooperation,
+iifds): leader first, each follower i with cluster keeping (eq. 25) on the already
+planned ū_j, j < i, and the earlier UAVs as virtual spheres of radius d_safe moving with
+their ū (default ρ, σ, θ); then saturation to v_max and `limit_velocity` (eq. 3) against
+the UAV's previous velocity. Obstacles and target move on their prediction.
+
+Decisions (docs/rolling.md):
+- J_i(k) = Σ_j [w1 ln(1 + V_d/R⁴) + w2 (Δψ/(ω_max ΔT))² + w3 (Δγ/γ_max)² + w4 ((v − v_i)/v_i)²]
+  + penalty · (clearance, spacing and eq. (3) violations). NOTES.md has w1 V_d/R⁴: far
+  from the target V_d/R⁴ ~ 10³–10⁴ and its differences swamp every smoothness term, so
+  the logarithm is used (≈ V_d/R⁴ near the circle).
+- Search variables: for each UAV and each obstacle in range, (ρ, σ) on a log scale
+  within their ranges and θ linearly. Cross-entropy search: `iterations` batches of
+  `population` candidates, the first ones being the warm start (last step's optimum)
+  and the scenario's defaults, so the result is never worse than either (on the rollout).
+- `mode = "leader_first"` optimises UAV 1, then UAV 2 given UAV 1's plan, …;
+  `"joint"` all at once on J = Σ J_i.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.planner.cooperation import cluster_velocity, saturate
+from companion.planner.iifds import modulate
+from companion.planner.lgvf import goal_velocity, lgvf_velocity, moving_target_velocity
+from companion.planner.limits import limit_velocity, wrap_angle
+from companion.planner.obstacles import ObstacleField, ObstacleState, build_field, virtual_spheres
+from companion.planner.params import PlannerParams
+from companion.planner.phase import phase_angles, phase_speeds
+
+FloatArray = NDArray[np.float64]
+MODES = ("leader_first", "joint")
+
+
+@dataclass(frozen=True)
+class RollingConfig:
+    """Search and cost settings (weights w1..w4 of J, penalty for violations)."""
+
+    horizon: int = 5
+    population: int = 48
+    iterations: int = 1
+    elite: int = 8
+    substeps: int = 2
+    mode: str = "joint"
+    w_lyapunov: float = 1.0
+    w_turn: float = 1.0
+    w_gamma: float = 1.0
+    w_speed: float = 0.2
+    penalty: float = 1e3
+    init_std: float = 0.25
+    min_std: float = 0.03
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if int(self.horizon) != self.horizon or self.horizon < 1:
+            raise ValueError(f"RollingConfig.horizon must be an integer ≥ 1, got {self.horizon}")
+        if self.mode not in MODES:
+            raise ValueError(f"RollingConfig.mode must be one of {MODES}, got {self.mode!r}")
+        if self.population < 2 or self.iterations < 1 or not 1 <= self.elite <= self.population:
+            raise ValueError("RollingConfig: need population ≥ 2, iterations ≥ 1, "
+                             "1 ≤ elite ≤ population")
+        if self.substeps < 1:
+            raise ValueError(f"RollingConfig.substeps must be ≥ 1, got {self.substeps}")
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """Predicted world at t_k + j ΔT, j = 0..N (row 0 is now).
+
+    target_m / target_vel_mps (N+1, 3); obstacle_m / obstacle_vel_mps (N+1, W, 3) the
+    reference points and velocities of the snapshot's W real obstacles.
+    """
+
+    target_m: FloatArray
+    target_vel_mps: FloatArray
+    obstacle_m: FloatArray
+    obstacle_vel_mps: FloatArray
+
+
+def constant_velocity_prediction(snap: Any, steps: int, dt_s: float) -> Prediction:
+    """Target and obstacles extrapolated at their snapshot velocities."""
+    k = np.arange(steps + 1, dtype=np.float64)[:, None] * dt_s
+    tp = np.asarray(snap.target_position_m, dtype=np.float64)
+    tv = np.asarray(snap.target_velocity_mps, dtype=np.float64)
+    obs = tuple(snap.obstacles)
+    ref = np.array([o.reference_m for o in obs]).reshape(-1, 3)
+    vel = np.array([o.velocity_mps for o in obs]).reshape(-1, 3)
+    return Prediction(tp + k * tv, np.broadcast_to(tv, (steps + 1, 3)).copy(),
+                      ref[None] + k[:, :, None] * vel[None],
+                      np.broadcast_to(vel, (steps + 1,) + vel.shape).copy())
+
+
+def _batched_field(template: ObstacleField, center_m: FloatArray,
+                   velocity_mps: FloatArray) -> ObstacleField:
+    """A copy of `template` whose centres/velocities carry a leading batch axis (B, W, 3).
+
+    `gamma`/`modulate` only broadcast `points[..., None, :] − center_m` and
+    `weights · velocity_mps`, so (B, W, 3) arrays against (B, 3) points give one field
+    per batch row; every derived (private) constant is copied from the template.
+    """
+    f = copy.copy(template)
+    object.__setattr__(f, "center_m", center_m)
+    object.__setattr__(f, "velocity_mps", velocity_mps)
+    return f
+
+
+@dataclass
+class Rollout:
+    """Result of `rollout` for B candidates, U UAVs, S = N·substeps sub-steps.
+
+    positions_m (B, U, S+1, 3) (index 0 = now), speeds_cmd_mps (B, U, S) the phase
+    speeds v_i, gamma_real (B, U, S, W) Γ of the real obstacles' model at each sub-step.
+    """
+
+    positions_m: FloatArray
+    speeds_cmd_mps: FloatArray
+    gamma_real: FloatArray
+
+
+def _phase_speeds(p: PlannerParams, phi: FloatArray, gains: FloatArray,
+                  n_team: int) -> FloatArray:
+    """Eqs. (14)/(15) for the first U ≤ n_team UAVs of a team of n_team (φ_D = 2π/n_team).
+
+    The chain only looks backwards, so the first U speeds equal `phase_speeds` of the
+    whole team; this form lets leader-first stages roll out a prefix of the team.
+    """
+    if phi.shape[-1] == n_team:
+        return phase_speeds(phi, gains, p.v0_mps, p.standoff_radius_m, p.v_min_mps,
+                            p.v_max_mps)
+    e = np.mod(np.diff(phi, axis=-1) - 2.0 * np.pi / n_team + np.pi, 2.0 * np.pi) - np.pi
+    drop = np.cumsum(gains * e, axis=-1)
+    rates = p.v0_mps / p.standoff_radius_m - np.concatenate(
+        [np.zeros(phi.shape[:-1] + (1,)), drop], axis=-1)
+    return np.clip(p.standoff_radius_m * rates, p.v_min_mps, p.v_max_mps)
+
+
+def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: FloatArray,
+            pred: Prediction, real: ObstacleField, rho: FloatArray, sigma: FloatArray,
+            theta: FloatArray, dt_s: float, substeps: int, n_uavs: int | None = None) -> Rollout:
+    """Fly the first `n_uavs` UAVs N = len(pred) − 1 steps for B candidate settings.
+
+    positions/velocities (U, 3) now; rho/sigma/theta (B, U, W) per UAV, per real obstacle.
+    """
+    p = params
+    u_n = positions_m.shape[0] if n_uavs is None else n_uavs
+    b = rho.shape[0]
+    steps = pred.target_m.shape[0] - 1
+    k_sub = int(substeps)
+    h = dt_s / k_sub
+    n_sub = steps * k_sub
+    pos = np.broadcast_to(positions_m[:u_n], (b, u_n, 3)).copy()
+    vel = np.broadcast_to(velocities_mps[:u_n], (b, u_n, 3)).copy()
+    path = np.empty((b, u_n, n_sub + 1, 3))
+    path[:, :, 0] = pos
+    speeds_out = np.empty((b, u_n, n_sub))
+    w_real = real.size
+    gam_out = np.zeros((b, u_n, n_sub, w_real))
+    gains = np.asarray(p.phase_gains[: max(u_n - 1, 0)], dtype=np.float64)
+    n_team = positions_m.shape[0]
+    tmpl = [real.concat(virtual_spheres(np.zeros((i, 3)), np.zeros((i, 3)), p.d_safe_m,
+                                        [f"uav{j}" for j in range(i)])) for i in range(u_n)]
+    d_rho = np.full((b, u_n - 1), p.rho) if u_n > 1 else None
+    d_sig = np.full((b, u_n - 1), p.sigma) if u_n > 1 else None
+    d_th = np.full((b, u_n - 1), p.theta_rad) if u_n > 1 else None
+    for s in range(n_sub):
+        j, frac = divmod(s, k_sub)
+        a = frac / k_sub
+        tgt = (1 - a) * pred.target_m[j] + a * pred.target_m[j + 1]
+        tvel = pred.target_vel_mps[j]
+        ocen = (1 - a) * pred.obstacle_m[j] + a * pred.obstacle_m[j + 1]     # (W, 3)
+        ovel = pred.obstacle_vel_mps[j]
+        rel = pos - tgt
+        spd = _phase_speeds(p, phase_angles(rel), gains, n_team)
+        if p.guidance == "goal":
+            spd = np.full((b, u_n), p.v0_mps)
+            ub = goal_velocity(rel, spd)
+        else:
+            # as Planner._guidance: no positive root of eq. (10) at or below the target's
+            # speed → command v_max
+            t_speed = math.hypot(tvel[0], tvel[1])
+            if t_speed > 0.0:
+                spd = np.where(spd <= t_speed, p.v_max_mps, spd)
+            heading = np.arctan2(vel[..., 1], vel[..., 0])
+            ub = lgvf_velocity(rel, spd, p.standoff_radius_m, p.height_m, p.height_gain,
+                               heading)
+            if t_speed > 0.0:
+                ub = moving_target_velocity(ub, tvel, spd)
+        ubar = np.zeros((b, u_n, 3))
+        center_real = real.center_m + (ocen - pred.obstacle_m[0])            # (W, 3)
+        for i in range(u_n):
+            u_i = cluster_velocity(i, pos, ubar, ub[:, i], p.d_inf_m, p.delta_d_m,
+                                   p.v0_mps, p.v_max_mps)
+            cen = np.concatenate([np.broadcast_to(center_real, (b, w_real, 3)),
+                                  pos[:, :i]], axis=1)
+            vv = np.concatenate([np.broadcast_to(ovel, (b, w_real, 3)), ubar[:, :i]], axis=1)
+            fld = _batched_field(tmpl[i], cen, vv)
+            if i:
+                r_i = np.concatenate([rho[:, i], d_rho[:, :i]], axis=1)      # type: ignore[index]
+                s_i = np.concatenate([sigma[:, i], d_sig[:, :i]], axis=1)    # type: ignore[index]
+                t_i = np.concatenate([theta[:, i], d_th[:, :i]], axis=1)     # type: ignore[index]
+            else:
+                r_i, s_i, t_i = rho[:, 0], sigma[:, 0], theta[:, 0]
+            ubar[:, i] = saturate(modulate(pos[:, i], u_i, fld, r_i, s_i, t_i,  # type: ignore[arg-type]
+                                           p.method, p.moving_decay), p.v_max_mps)
+        if w_real:
+            d = pos[:, :, None, :] - center_real                             # (B, U, W, 3)
+            lr = np.log(np.maximum(np.abs(d) / real.axes_m, 1e-300))
+            terms = np.exp(np.minimum(real._two_p * lr, 600.0))
+            terms[..., 2] *= ~(real.half_space & (d[..., 2] < 0.0))
+            gam_out[:, :, s] = terms.sum(axis=-1)
+        vel = limit_velocity(vel, ubar, h, p.limits, pos[..., 2])
+        pos = pos + vel * h
+        path[:, :, s + 1] = pos
+        speeds_out[:, :, s] = spd
+    return Rollout(path, speeds_out, gam_out)
+
+
+def rollout_cost(params: PlannerParams, cfg: RollingConfig, ro: Rollout, pred: Prediction,
+                 velocities_mps: FloatArray, dt_s: float, only: int | None = None) -> FloatArray:
+    """J per candidate (B,): Σ over UAVs (or UAV `only`) of J_i, plus penalties."""
+    p = params
+    k = cfg.substeps
+    samp = ro.positions_m[:, :, ::k]                                         # (B, U, N+1, 3)
+    b, u_n = samp.shape[:2]
+    v0 = np.asarray(velocities_mps[:u_n], dtype=np.float64)
+    prev = samp[:, :, :1] - v0[None, :, None, :] * dt_s
+    pts = np.concatenate([prev, samp], axis=2)                               # (B, U, N+2, 3)
+    seg = np.diff(pts, axis=2)                                               # (B, U, N+1, 3)
+    dxy = np.hypot(seg[..., 0], seg[..., 1])
+    psi = np.arctan2(seg[..., 1], seg[..., 0])
+    gam = np.arctan2(seg[..., 2], dxy)
+    dpsi = wrap_angle(np.diff(psi, axis=2))                                  # (B, U, N)
+    dgam = np.diff(gam, axis=2)
+    speed = dxy[..., 1:] / dt_s
+    v_cmd = np.maximum(ro.speeds_cmd_mps[:, :, ::k], 1e-3)
+    rel = samp[:, :, 1:] - pred.target_m[None, None, 1:]
+    r2 = rel[..., 0] ** 2 + rel[..., 1] ** 2
+    big_r2 = p.standoff_radius_m ** 2
+    vd = 0.5 * (r2 - big_r2) ** 2 + 0.5 * (rel[..., 2] ** 2 - p.height_m ** 2) ** 2
+    om = p.omega_max_rad_s * dt_s
+    g_max = max(abs(p.limits.gamma_min_rad), abs(p.limits.gamma_max_rad))
+    j_i = (cfg.w_lyapunov * np.log1p(vd / big_r2 ** 2)
+           + cfg.w_turn * (dpsi / om) ** 2 + cfg.w_gamma * (dgam / g_max) ** 2
+           + cfg.w_speed * ((speed - v_cmd) / v_cmd) ** 2).sum(axis=-1)      # (B, U)
+    lim = p.limits
+    viol = (np.maximum(np.abs(dpsi) - om, 0.0) / om
+            + np.maximum(np.maximum(gam[..., 1:] - lim.gamma_max_rad,
+                                    lim.gamma_min_rad - gam[..., 1:]), 0.0) / g_max
+            + np.maximum(np.maximum(speed - lim.v_max_mps, lim.v_min_mps - speed), 0.0)
+            / lim.v_max_mps).sum(axis=-1)
+    if ro.gamma_real.shape[-1]:
+        # Γ < 1 inside the planner's buffered model: sqrt(Γ) ~ distance ratio
+        inside = np.maximum(1.0 - np.sqrt(np.minimum(ro.gamma_real, 1.0)), 0.0)
+        viol = viol + 10.0 * inside.sum(axis=(-1, -2)) + (inside > 0).sum(axis=(-1, -2))
+    if u_n > 1:
+        dij = np.linalg.norm(samp[:, :, None, 1:] - samp[:, None, :, 1:], axis=-1)
+        iu, ju = np.triu_indices(u_n, 1)
+        dd = dij[:, iu, ju]                                                  # (B, P, N)
+        pair = (np.maximum(p.d_safe_m - dd, 0.0) / p.d_safe_m
+                + np.maximum(dd - p.d_inf_m, 0.0) / p.d_inf_m).sum(axis=-1)
+        per_uav = np.zeros((b, u_n))
+        np.add.at(per_uav, (slice(None), ju), pair)                          # blame the follower
+        viol = viol + per_uav
+    total = j_i + cfg.penalty * viol
+    return total[:, only] if only is not None else total.sum(axis=1)
+
+
+def _in_range(params: PlannerParams, pos: FloatArray, field: ObstacleField,
+              pred: Prediction, horizon_m: float) -> NDArray[np.bool_]:
+    """(U, W): obstacle w can matter to UAV i within the horizon."""
+    if field.size == 0:
+        return np.zeros((pos.shape[0], 0), dtype=bool)
+    moved = np.max(np.linalg.norm(pred.obstacle_m - pred.obstacle_m[:1], axis=-1), axis=0)
+    d = np.linalg.norm(pos[:, None, :] - field.center_m[None], axis=-1)
+    reach = horizon_m + np.max(field.axes_m, axis=-1) + moved + params.buffer_m
+    return d <= reach
+
+
+class RollingOptimizer:
+    """The receding-horizon search; call `settings(snap, pred, dt_s)` once per ΔT."""
+
+    def __init__(self, params: PlannerParams, config: RollingConfig | None = None) -> None:
+        self.params = params
+        self.config = config or RollingConfig()
+        self._rng = np.random.default_rng(self.config.seed)
+        self._warm: dict[tuple[int, str], tuple[FloatArray, FloatArray]] = {}
+        self.last_info: dict[str, Any] = {}
+        lo_r, hi_r = params.rho_range
+        lo_s, hi_s = params.sigma_range
+        self._lo = np.array([math.log(lo_r), math.log(lo_s), params.theta_range_rad[0]])
+        self._hi = np.array([math.log(hi_r), math.log(hi_s), params.theta_range_rad[1]])
+        self._default_z = self._to_z(np.array([params.rho, params.sigma, params.theta_rad]))
+
+    def _to_z(self, x: FloatArray) -> FloatArray:
+        y = np.array([math.log(x[0]), math.log(x[1]), x[2]])
+        return np.clip((y - self._lo) / (self._hi - self._lo), 0.0, 1.0)
+
+    def _from_z(self, z: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        y = self._lo + np.clip(z, 0.0, 1.0) * (self._hi - self._lo)
+        return np.exp(y[..., 0]), np.exp(y[..., 1]), y[..., 2]
+
+    def _search(self, z0: FloatArray, std0: FloatArray, mask: NDArray[np.bool_],
+                evaluate: Callable[[FloatArray], FloatArray]
+                ) -> tuple[FloatArray, FloatArray, float, int]:
+        """Cross-entropy search over the entries of z (U, W, 3) where mask (U, W).
+
+        Candidate 0 is z0 (the warm start), candidate 1 the scenario defaults, the rest
+        Gaussian around the running mean; returns (best z, next std, best J, #evals).
+        """
+        cfg = self.config
+        idx = np.nonzero(mask)
+        mean = z0[idx]                                                       # (D, 3)
+        std = std0[idx]
+        best_z, best_j, n_eval = mean.copy(), math.inf, 0
+        for it in range(cfg.iterations):
+            cand = mean[None] + std[None] * self._rng.standard_normal(
+                (cfg.population,) + mean.shape)
+            cand[0] = best_z
+            if it == 0:
+                cand[1] = self._default_z
+            cand = np.clip(cand, 0.0, 1.0)
+            zb = np.broadcast_to(z0, (cfg.population,) + z0.shape).copy()
+            zb[(slice(None),) + idx] = cand
+            cost = evaluate(zb)
+            n_eval += cfg.population
+            order = np.argsort(cost, kind="stable")
+            if cost[order[0]] < best_j:
+                best_j, best_z = float(cost[order[0]]), cand[order[0]].copy()
+            elite = cand[order[: cfg.elite]]
+            mean = elite.mean(axis=0)
+            std = np.clip(elite.std(axis=0), cfg.min_std, cfg.init_std)
+        out_z, out_s = z0.copy(), std0.copy()
+        out_z[idx], out_s[idx] = best_z, std
+        return out_z, out_s, best_j, n_eval
+
+    def settings(self, snap: Any, pred: Prediction, dt_s: float) -> tuple[FloatArray, ...]:
+        """(rho, sigma, theta) each (U, W) for the snapshot's real obstacles."""
+        p, cfg = self.params, self.config
+        pos = np.asarray(snap.positions_m, dtype=np.float64)
+        vel = np.asarray(snap.velocities_mps, dtype=np.float64)
+        obs: Sequence[ObstacleState] = tuple(snap.obstacles)
+        u_n, w = pos.shape[0], len(obs)
+        field = build_field(obs, p.expansion, p.buffer_m)
+        mask = _in_range(p, pos, field, pred, p.v_max_mps * dt_s * (pred.target_m.shape[0] - 1))
+        z0 = np.broadcast_to(self._default_z, (u_n, w, 3)).copy()
+        std0 = np.full((u_n, w, 3), cfg.init_std)
+        for i in range(u_n):
+            for k, o in enumerate(obs):
+                if mask[i, k] and (i, o.id) in self._warm:
+                    z0[i, k], std0[i, k] = self._warm[(i, o.id)]
+        self.last_info = {"searched": bool(mask.any()), "in_range": int(mask.sum()),
+                          "evaluations": 0, "best_cost": math.nan}
+        if not mask.any():
+            self._warm.clear()
+            return self._from_z(z0)
+
+        def evaluate(zb: FloatArray, n_uavs: int | None = None,
+                     only: int | None = None) -> FloatArray:
+            r, s, t = self._from_z(zb[:, :n_uavs] if n_uavs else zb)
+            ro = rollout(p, pos, vel, pred, field, r, s, t, dt_s, cfg.substeps, n_uavs)
+            return rollout_cost(p, cfg, ro, pred, vel, dt_s, only)
+
+        z, std = z0, std0
+        evals = 0
+        if cfg.mode == "joint":
+            z, std, best, evals = self._search(z, std, mask, evaluate)
+        else:
+            best = 0.0
+            for i in range(u_n):
+                if not mask[i].any():
+                    continue
+                m_i = np.zeros_like(mask)
+                m_i[i] = mask[i]
+                z, std, b_i, n = self._search(
+                    z, std, m_i, lambda zb, i=i: evaluate(zb, i + 1, i))
+                best += b_i
+                evals += n
+        self.last_info.update(evaluations=evals, best_cost=best)
+        self._warm = {(i, o.id): (z[i, k].copy(), std[i, k].copy()) for i in range(u_n)
+                      for k, o in enumerate(obs) if mask[i, k]}
+        return self._from_z(z)
+
+
+def predict_world(snap: Any, steps: int, dt_s: float,
+                  known_motions: dict[str, Any] | None = None,
+                  target_path: FloatArray | None = None) -> Prediction:
+    """Prediction over `steps` ΔT: constant velocity from the snapshot, except obstacles
+    whose motion is known (`known_motions[id]` a scenario Motion: the reference point
+    follows it) and the target when `target_path` (steps, 6) is given (e.g. the EKF's
+    `predict_path`)."""
+    pred = constant_velocity_prediction(snap, steps, dt_s)
+    t = float(snap.t_s) + dt_s * np.arange(steps + 1, dtype=np.float64)
+    if known_motions:
+        for k, o in enumerate(tuple(snap.obstacles)):
+            motion = known_motions.get(o.id)
+            if motion is None or motion.is_static:
+                continue
+            pos = np.asarray(motion.position_m(t), dtype=np.float64).reshape(-1, 3)
+            pred.obstacle_m[:, k] = o.reference_m + (pos - pos[0])
+            pred.obstacle_vel_mps[:, k] = np.asarray(motion.velocity_mps(t)).reshape(-1, 3)
+    if target_path is not None and steps:
+        pred.target_m[1:] = target_path[:steps, :3]
+        pred.target_vel_mps[1:] = target_path[:steps, 3:]
+    return pred
+
+
+def make_settings_fn(sc: Any, *, horizon: int | None = None,
+                     config: RollingConfig | None = None,
+                     params: PlannerParams | None = None,
+                     target_predictor: Callable[[float, int, float], FloatArray] | None = None,
+                     ) -> Callable[[Any], Any]:
+    """`settings_fn(snapshot) -> AvoidanceSettings` for `companion.sim.simulate`.
+
+    Obstacles with `known_motion = true` are predicted on their scenario motion, the
+    others (and the target, unless `target_predictor(t_s, steps, dt_s) -> (steps, 6)`
+    is given) at constant velocity from the snapshot. The optimiser is reachable as
+    `settings_fn.optimizer` (its `last_info` says whether it searched).
+    """
+    from companion.planner.planner import AvoidanceSettings
+
+    prm = params or PlannerParams.from_scenario(sc)
+    n = int(horizon if horizon is not None else sc.rolling.horizon)
+    cfg = config or RollingConfig(horizon=n)
+    if cfg.horizon != n:
+        cfg = replace(cfg, horizon=n)
+    opt = RollingOptimizer(prm, cfg)
+    known = {o.id: o.motion for o in sc.obstacles if getattr(o, "known_motion", True)}
+    dt = float(sc.dt_s)
+
+    def settings_fn(snap: Any) -> Any:
+        tp = target_predictor(float(snap.t_s), n, dt) if target_predictor else None
+        pred = predict_world(snap, n, dt, known, tp)
+        rho, sigma, theta = opt.settings(snap, pred, dt)
+        return AvoidanceSettings(rho, sigma, theta)
+
+    settings_fn.optimizer = opt  # type: ignore[attr-defined]
+    return settings_fn

@@ -1,0 +1,143 @@
+"""Rolling optimisation: the batched rollout is the planner's dynamics; the search is
+never worse than its warm start or the defaults; skipped without obstacles; seeded."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from companion.planner.obstacles import ObstacleState, build_field
+from companion.planner.params import PlannerParams
+from companion.planner.planner import AvoidanceSettings, Planner, TeamSnapshot
+from companion.planner.rolling import (
+    RollingConfig,
+    RollingOptimizer,
+    constant_velocity_prediction,
+    rollout,
+    rollout_cost,
+)
+
+PARAMS = PlannerParams(buffer_m=60.0)
+START = np.array([[0.0, 0.0, 1200.0], [0.0, 250.0, 1000.0], [0.0, 500.0, 800.0]])
+
+
+def obstacles(t_s: float = 0.0) -> tuple[ObstacleState, ...]:
+    threat = np.array([1500.0, 900.0, 0.0]) + np.array([15.0, -15.0, 0.0]) * t_s
+    return (
+        ObstacleState("threat", "cylinder", threat, np.array([15.0, -15.0, 0.0]),
+                      radius_m=500.0, height_m=3000.0),
+        ObstacleState("sphere", "sphere", np.array([900.0, -300.0, 1000.0]), np.zeros(3),
+                      radius_m=300.0),
+    )
+
+
+def snapshot(t_s: float, pos, vel, target_vel=(0.0, 20.0, 0.0)) -> TeamSnapshot:
+    tv = np.asarray(target_vel)
+    return TeamSnapshot(t_s=t_s, positions_m=pos, velocities_mps=vel,
+                        target_position_m=np.array([3000.0, 0.0, 0.0]) + tv * t_s,
+                        target_velocity_mps=tv, obstacles=obstacles(t_s))
+
+
+def test_batched_rollout_reproduces_the_planner_step_by_step():
+    """Target and threat at constant velocity: the prediction is exact, so a rollout with
+    the simulation's sub-steps must follow Planner.step to rounding error."""
+    planner = Planner(PARAMS)
+    k_sub, steps, dt = 7, 4, 1.0
+    h = dt / k_sub
+    vel0 = np.array([[50.0, 0.0, 0.0]] * 3)
+    snap0 = snapshot(0.0, START, vel0)
+    rng = np.random.default_rng(0)
+    rho = rng.uniform(0.2, 4.0, (3, 2))
+    sigma = rng.uniform(0.2, 4.0, (3, 2))
+    theta = rng.uniform(-3.0, 3.0, (3, 2))
+    settings = AvoidanceSettings(rho, sigma, theta)
+    pos, vel = START.copy(), vel0.copy()
+    expect = [pos.copy()]
+    for s in range(steps * k_sub):
+        step = planner.step(snapshot(s * h, pos, vel), h, settings)
+        vel = step.velocity_mps
+        pos = pos + vel * h
+        expect.append(pos.copy())
+    pred = constant_velocity_prediction(snap0, steps, dt)
+    field = build_field(snap0.obstacles, PARAMS.expansion, PARAMS.buffer_m)
+    ro = rollout(PARAMS, START, vel0, pred, field, rho[None], sigma[None], theta[None],
+                 dt, k_sub)
+    got = np.moveaxis(ro.positions_m[0], 1, 0)          # (S+1, U, 3)
+    np.testing.assert_allclose(got, np.array(expect), rtol=0, atol=1e-6)
+
+
+def test_batch_rows_are_independent_candidates():
+    vel0 = np.array([[50.0, 0.0, 0.0]] * 3)
+    snap0 = snapshot(0.0, START, vel0)
+    pred = constant_velocity_prediction(snap0, 3, 1.0)
+    field = build_field(snap0.obstacles, PARAMS.expansion, PARAMS.buffer_m)
+    rng = np.random.default_rng(1)
+    rho, sigma = rng.uniform(0.1, 5.0, (2, 5, 3, 2))
+    theta = rng.uniform(-3.0, 3.0, (5, 3, 2))
+    batch = rollout(PARAMS, START, vel0, pred, field, rho, sigma, theta, 1.0, 2)
+    for b in (0, 3):
+        one = rollout(PARAMS, START, vel0, pred, field, rho[b:b + 1], sigma[b:b + 1],
+                      theta[b:b + 1], 1.0, 2)
+        np.testing.assert_allclose(batch.positions_m[b], one.positions_m[0], atol=1e-9)
+    assert not np.allclose(batch.positions_m[0], batch.positions_m[3])
+
+
+def close_snapshot() -> TeamSnapshot:
+    """UAVs flying straight at the threat 600 m ahead: the search has work to do."""
+    pos = np.array([[900.0, 900.0, 1200.0], [900.0, 1150.0, 1000.0], [900.0, 1400.0, 800.0]])
+    return snapshot(0.0, pos, np.array([[50.0, 0.0, 0.0]] * 3))
+
+
+@pytest.mark.parametrize("mode", ["joint", "leader_first"])
+def test_search_is_never_worse_than_warm_start_or_defaults(mode):
+    cfg = RollingConfig(horizon=5, mode=mode, population=16)
+    opt = RollingOptimizer(PARAMS, cfg)
+    snap = close_snapshot()
+    pred = constant_velocity_prediction(snap, 5, 1.0)
+    field = build_field(snap.obstacles, PARAMS.expansion, PARAMS.buffer_m)
+
+    def cost(rho, sigma, theta):
+        ro = rollout(PARAMS, snap.positions_m, snap.velocities_mps, pred, field,
+                     rho[None], sigma[None], theta[None], 1.0, cfg.substeps)
+        return float(rollout_cost(PARAMS, cfg, ro, pred, snap.velocities_mps, 1.0)[0])
+
+    default = cost(np.full((3, 2), PARAMS.rho), np.full((3, 2), PARAMS.sigma),
+                   np.full((3, 2), PARAMS.theta_rad))
+    prev = None
+    for _ in range(3):
+        r, s, t = opt.settings(snap, pred, 1.0)
+        assert opt.last_info["searched"]
+        assert r.shape == s.shape == t.shape == (3, 2)
+        lo, hi = PARAMS.rho_range
+        assert np.all((r >= lo - 1e-12) & (r <= hi + 1e-12))
+        got = cost(r, s, t)
+        assert got <= default + 1e-9
+        if prev is not None:
+            assert got <= prev + 1e-9   # the warm start is candidate 0
+        prev = got
+
+
+def test_no_obstacle_in_range_skips_the_search():
+    far = (ObstacleState("far", "sphere", np.array([40e3, 40e3, 1000.0]), np.zeros(3),
+                         radius_m=300.0),)
+    snap = TeamSnapshot(t_s=0.0, positions_m=START, velocities_mps=np.array([[50.0, 0, 0]] * 3),
+                        target_position_m=np.array([3000.0, 0, 0]),
+                        target_velocity_mps=np.zeros(3), obstacles=far)
+    opt = RollingOptimizer(PARAMS, RollingConfig(horizon=5))
+    r, s, t = opt.settings(snap, constant_velocity_prediction(snap, 5, 1.0), 1.0)
+    assert not opt.last_info["searched"] and opt.last_info["evaluations"] == 0
+    np.testing.assert_array_equal(r, np.full((3, 1), PARAMS.rho))
+    np.testing.assert_array_equal(s, np.full((3, 1), PARAMS.sigma))
+    np.testing.assert_allclose(t, np.full((3, 1), PARAMS.theta_rad))
+
+
+def test_same_seed_same_settings():
+    snap = close_snapshot()
+    pred = constant_velocity_prediction(snap, 3, 1.0)
+    runs = []
+    for _ in range(2):
+        opt = RollingOptimizer(PARAMS, RollingConfig(horizon=3, seed=5))
+        runs.append([opt.settings(snap, pred, 1.0) for _ in range(2)])
+    for a, b in zip(runs[0], runs[1], strict=True):
+        for x, y in zip(a, b, strict=True):
+            np.testing.assert_array_equal(x, y)
