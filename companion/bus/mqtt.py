@@ -220,7 +220,7 @@ class MqttBus(BusCore):
             will=aiomqtt.Will(will_topic, will_payload, qos=alive_qos, retain=True),
             keepalive=s.keepalive_s, timeout=s.op_timeout_s, clean_session=True,
             socket_options=self._socket_options(),
-            max_queued_incoming_messages=4 * self.max_queue,
+            queue_type=self._direct_queue(),
         )
         async with client:
             self._client = client
@@ -236,10 +236,32 @@ class MqttBus(BusCore):
             self._connected = True
             self._up.set()
             log.info("bus %s: connected to %s", self.node_id, s.url)
-            async for m in client.messages:
-                payload_in = m.payload
-                if isinstance(payload_in, str):
-                    payload_in = payload_in.encode()
-                elif not isinstance(payload_in, bytes | bytearray):
-                    payload_in = b""
-                self._on_payload(m.topic.value, bytes(payload_in))
+            # Messages are handled in paho's on_message callback (see _direct_queue), so
+            # this iterator never yields: it ends, raising MqttError, on disconnection.
+            async for _ in client.messages:
+                pass
+
+    def _direct_queue(self) -> type[asyncio.Queue[aiomqtt.Message]]:
+        """A `queue_type` for aiomqtt whose `put_nowait` handles the message at once.
+
+        aiomqtt's own iterator costs a task and an `asyncio.wait` per message; handling
+        each message in the callback that received it keeps the fan-out latency down.
+        """
+        bus = self
+
+        class _Deliver(asyncio.Queue):  # type: ignore[type-arg]
+            def put_nowait(self, item: aiomqtt.Message) -> None:
+                bus._on_message(item)
+
+        return _Deliver
+
+    def _on_message(self, m: aiomqtt.Message) -> None:
+        payload = m.payload
+        if isinstance(payload, str):
+            payload = payload.encode()
+        elif not isinstance(payload, bytes | bytearray):
+            payload = b""
+        try:
+            self._on_payload(m.topic.value, bytes(payload))
+        except Exception as err:  # noqa: BLE001 - a bug here must not drop the link
+            self.stats.count_drop("internal_error", f"message on {m.topic.value!r}: {err!r}")
