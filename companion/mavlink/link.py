@@ -1,10 +1,10 @@
 """`VehicleLink`: the async MAVLink link to one vehicle, and its typed telemetry.
 
-Owns: the receive task (bytes -> Codec -> filtered messages -> `VehicleTelemetry` in
-the mission ENU frame), the 1 Hz companion heartbeat, liveness by age (a pure
-function), commands with COMMAND_ACK and bounded retries, dropping and counting
-frames from unexpected sysids (spoofing), addressed to others, or malformed, and the
-optional `flight.tlog` recording of every frame in both directions.
+Owns: receiving (bytes -> Codec -> filtered messages -> `VehicleTelemetry` in the
+mission ENU frame, in the transport's data callback), the 1 Hz companion heartbeat,
+liveness by age (a pure function), commands with COMMAND_ACK and bounded retries,
+dropping and counting frames from unexpected sysids (spoofing), addressed to others,
+or malformed, and the optional `flight.tlog` recording of both directions.
 """
 
 from __future__ import annotations
@@ -102,7 +102,6 @@ class VehicleLink:
         self.counters = LinkCounters()
         self.telemetry = VehicleTelemetry(sysid=vehicle_sysid)
         self.transport: Transport = create_transport(url, self._on_data)
-        self._queue: asyncio.Queue[tuple[bytes, bool, float]] = asyncio.Queue()
         self._waiters: list[tuple[Callable[[Any], bool], asyncio.Future]] = []
         self._listeners: list[Callable[[str, Any], None]] = []
         self._confirmation = 0
@@ -126,20 +125,19 @@ class VehicleLink:
         await self.close()
 
     async def run(self) -> None:
-        """Receive, heartbeat and liveness as named tasks until cancelled."""
+        """Heartbeat and liveness as named tasks until cancelled.
+
+        Receiving needs no task of its own: the transport's data callback parses and
+        dispatches at once (no queue hop: the telemetry-to-setpoint latency), and
+        `process` never raises into the loop.
+        """
         async with asyncio.TaskGroup() as tg:
-            tg.create_task(self.receive_loop(), name=f"rx sys{self.sysid}")
             tg.create_task(self.heartbeat_loop(), name=f"hb sys{self.sysid}")
             tg.create_task(self.liveness_loop(), name=f"alive sys{self.sysid}")
 
     # ---- inbound -------------------------------------------------------------------
     def _on_data(self, data: bytes, datagram: bool) -> None:
-        self._queue.put_nowait((data, datagram, time.perf_counter()))
-
-    async def receive_loop(self) -> None:
-        while True:
-            data, datagram, rx_perf = await self._queue.get()
-            self.process(data, datagram, rx_perf)
+        self.process(data, datagram, time.perf_counter())
 
     def process(self, data: bytes, datagram: bool = True, rx_perf: float | None = None) -> None:
         """Parse bytes, filter, update telemetry, wake waiters. Never raises."""
@@ -261,7 +259,8 @@ class VehicleLink:
     async def liveness_loop(self, period_s: float = 0.5) -> None:
         while True:
             await self.clock.sleep(period_s)
-            if not self.alive and not self._lost_reported and self.telemetry.last_heard_s:
+            heard = "HEARTBEAT" in self.telemetry.last_heard_s
+            if heard and not self.alive and not self._lost_reported:
                 self._lost_reported = True
                 log.warning("link sys%d: vehicle silent for more than %.1f s", self.sysid,
                             self.timeout_s)

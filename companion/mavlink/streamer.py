@@ -140,7 +140,9 @@ class SetpointStreamer:
     def submit(self, velocity_enu_mps: VecEnu, valid_for_s: float, tag: Any = None) -> bool:
         now = self.link.clock.now()
         ok = self.core.submit(Plan(velocity_enu_mps, now, now + valid_for_s, tag), now)
-        if ok:
+        if ok:  # a fresh plan leaves now, not at the next loop iteration (latency)
+            for action in self.core.on_tick(now):
+                self._execute(action)
             self._wake.set()
         return ok
 
