@@ -12,7 +12,9 @@ with Γ clamped ≥ 1 (the UAV is never treated as inside) and powers as exp(−
 Decisions (docs/iifds.md): weights normalised to sum 1; the moving-obstacle velocity is
 v = Σ ω̃_w exp(−(Γ_w − 1)/λ_m) v_w — the paper's exp(−Γ_w/λ_m) shifted by one so that the
 factor is exactly 1 on the surface, which makes n·(ū − v_w) = 0 there (no penetration of
-a moving obstacle), which the paper's form cannot guarantee for any finite λ_m.
+a moving obstacle), which the paper's form cannot guarantee for any finite λ_m; and the
+lee-side rule: where Γ_w < 1 (only reached by a discrete step) an outward n̂·(u − v) is
+left untouched by M_w, so an overshooting point leaves instead of sticking.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from companion.planner.obstacles import ObstacleField, gamma_normal
 __all__ = ["METHODS", "modulate", "streamline", "tangent_basis", "weights"]
 
 METHODS = ("iifds", "ifds")
-_DEGENERATE = 1e-12  # (n̂x² + n̂y²) below this: normal vertical, eq. 16 undefined
+_DEGENERATE = 1e-200  # n̂x² + n̂y² below this: the normal is vertical, eq. 16 undefined
 
 
 def weights(gammas: ArrayLike) -> NDArray[np.float64]:
@@ -54,15 +56,15 @@ def weights(gammas: ArrayLike) -> NDArray[np.float64]:
 def _horizontal_unit(
     n_hat: NDArray[np.float64], u: NDArray[np.float64]
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """(cx, cy), each (..., W): t̂1 = (cx, cy, 0) ∝ [n̂y, −n̂x, 0], or ∝ [u_y, −u_x, 0] (east
-    if u is vertical too) where the normal is vertical. u (..., 3) is broadcast over W."""
+    """(cx, cy), each like n̂[..., 0]: t̂1 = (cx, cy, 0) ∝ [n̂y, −n̂x, 0], or ∝ [u_y, −u_x, 0]
+    (east if u is vertical too) where the normal is vertical; u broadcasts against n̂."""
     nx, ny = n_hat[..., 0], n_hat[..., 1]
     h2 = nx * nx + ny * ny
     deg = h2 < _DEGENERATE
     h = np.sqrt(np.where(deg, 1.0, h2))
     cx, cy = ny / h, -nx / h
     if deg.any():
-        ux, uy = u[..., 0:1], u[..., 1:2]
+        ux, uy = u[..., 0], u[..., 1]
         uh = np.sqrt(ux * ux + uy * uy)
         ok = uh > 0.0
         uh = np.where(ok, uh, 1.0)
@@ -76,8 +78,8 @@ def _horizontal_unit(
 def tangent_basis(
     n_hat: ArrayLike, u: ArrayLike
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Orthonormal tangents (t̂1, t̂2), each (..., W, 3), for unit normals n̂ (..., W, 3)
-    (from `gamma_normal`) and the flow u (..., 3).
+    """Orthonormal tangents (t̂1, t̂2), each (..., 3), for unit normals n̂ (..., 3) (e.g.
+    (..., W, 3) from `gamma_normal`) and the flow u broadcastable to n̂ (e.g. (..., 1, 3)).
 
     t̂1 ∝ [Γy, −Γx, 0] (eq. 16), t̂2 = n̂ × t̂1 (= eq. 17 normalised). When the normal is
     vertical (straight above/below an obstacle) t̂1 is the horizontal unit vector ∝
@@ -87,6 +89,7 @@ def tangent_basis(
     uu = np.asarray(u, dtype=np.float64)
     cx, cy = _horizontal_unit(n, uu)
     nx, ny, nz = n[..., 0], n[..., 1], n[..., 2]
+    cx, cy = np.broadcast_arrays(cx, cy)
     t1 = np.stack([cx, cy, np.zeros_like(cx)], axis=-1)
     t2 = np.stack([-nz * cy, nz * cx, nx * cy - ny * cx], axis=-1)
     return t1, t2
@@ -143,6 +146,10 @@ def modulate(
     else:
         v, rel = 0.0, u
     n_rel = (n_hat * rel[..., None, :]).sum(axis=-1)  # (..., W)  n̂·(u − v)
+    # inside a model (Γ < 1, a discrete step overshot) an outward flow is let out instead of
+    # being made tangent: otherwise a point that lands inside on the lee side is held at
+    # the rear stagnation point for ever (docs/iifds.md, "lee-side rule")
+    n_rel = np.where((gam < 1.0) & (n_rel > 0.0), 0.0, n_rel)
     # Σ ω M_w (u − v) = (u − v) − Σ ω (n̂·(u−v)) [Γ^{-1/ρ} n̂ − Γ^{-1/σ} t̂]
     w_n = omega * n_rel
     push = (w_n * np.exp(-log_g / rho_a))[..., None] * n_hat
