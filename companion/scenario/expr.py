@@ -43,11 +43,12 @@ _TOKEN = re.compile(
 class ExpressionError(ValueError):
     """An expression does not parse; `text` is the expression, `column` 1-based."""
 
-    def __init__(self, text: str, column: int, message: str) -> None:
+    def __init__(self, text: str, column: int, message: str, hint: str = "") -> None:
         self.text = text
         self.column = column
         self.message = message
-        super().__init__(f"expression {text!r}: {message} at column {column}")
+        extra = f" ({hint})" if hint else ""
+        super().__init__(f"expression {text!r}: {message} at column {column}{extra}")
 
 
 def tokenize(text: str) -> list[tuple[str, str, int]]:
@@ -89,8 +90,8 @@ class _Parser:
 
     def fail(self, tok: tuple[str, str, int], expected: str | None = None) -> ExpressionError:
         what = "end of expression" if tok[0] == "end" else repr(tok[1])
-        msg = f"unexpected {what}" + (f" (expected {expected})" if expected else "")
-        return ExpressionError(self.text, tok[2], msg)
+        hint = f"expected {expected}" if expected else ""
+        return ExpressionError(self.text, tok[2], f"unexpected {what}", hint)
 
     def expect(self, value: str) -> None:
         tok = self.take()
