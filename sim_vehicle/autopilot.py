@@ -88,6 +88,7 @@ class Autopilot:
             self.state = VehicleState(sx, sy, 0.0, 0.0, psi, on_ground=True)
             self.armed = False
         self.mode = Mode.HOLD
+        self.mode_changed_s = 0.0
         self.hold_enu_m = (sx, sy, self.state.z_m)
         self.takeoff_z_m = 0.0
         self.setpoint_ned_mps: tuple[float, float, float] | None = None
@@ -127,6 +128,7 @@ class Autopilot:
         if mode == self.mode:
             return
         self.mode = mode
+        self.mode_changed_s = self.now_s
         s = self.state
         if mode in (Mode.HOLD, Mode.POSCTL, Mode.MISSION):
             z = self._fence_clamp(s.z_m) if self.cfg.limits.fence else s.z_m
@@ -314,6 +316,7 @@ class Autopilot:
                 self.set_mode(Mode.HOLD)
             else:  # ArduCopter takes off in GUIDED and hovers there
                 self.mode = Mode.OFFBOARD
+                self.mode_changed_s = self.now_s
                 self.guided_stopped = True
                 self.hold_enu_m = (s.x_m, s.y_m, self.takeoff_z_m)
                 self.heartbeat_now()

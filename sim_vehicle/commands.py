@@ -150,6 +150,7 @@ def _takeoff(ap, p):
     s = ap.state
     ap.hold_enu_m = (s.x_m, s.y_m, ap.takeoff_z_m)
     ap.mode = Mode.TAKEOFF
+    ap.mode_changed_s = ap.now_s
     ap.heartbeat_now()
     ap.statustext(mavlink.MAV_SEVERITY_INFO, f"Takeoff to {max(rel, 1.0):.1f} m")
     return ACCEPTED, []
