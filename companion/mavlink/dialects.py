@@ -137,9 +137,9 @@ class Px4Dialect(Dialect):
     rtl_mode: str = "AUTO.RTL"
     land_mode: str = "AUTO.LAND"
     takeoff_mode: str | None = "AUTO.TAKEOFF"
-    # PX4 refuses OFFBOARD without a recent setpoint stream (> 2 Hz); MAVSDK sends one
-    # setpoint first, we send a short burst to be safe with real PX4.
-    prestream_s: float = 0.3
+    # PX4 refuses OFFBOARD without a setpoint stream (> 2 Hz) and, since v1.14, only
+    # accepts it after the stream has lasted more than a second ("proof of life").
+    prestream_s: float = 1.2
 
     def __post_init__(self) -> None:
         table = {name: n << 16 for name, n in PX4_MAIN.items() if name != "AUTO"}
@@ -216,23 +216,29 @@ class ArduPilotDialect(Dialect):
         else:
             object.__setattr__(self, "modes", dict(COPTER_MODES))
 
-    def guided_commands(self, v_enu, alt_amsl_m: float, lookahead_s: float = 5.0):
-        """ArduPlane GUIDED: a velocity becomes speed, heading and altitude targets.
+    def guided_commands(self, v_enu, alt_amsl_m: float, lookahead_s: float = 5.0,
+                        turn_accel_mps2: float = 10.0):
+        """ArduPlane GUIDED: a velocity becomes speed, course and altitude targets.
 
-        Returns [(command_id, (p1, p2, p3, p4, x, y, z))] for COMMAND_INT with frame
-        MAV_FRAME_GLOBAL (AMSL): 43000 ground speed, 43002 course over ground, 43001
-        the altitude reached after `lookahead_s` at the commanded climb rate.
+        Returns [(command_id, (p1, p2, p3, p4, x, y, z))] for COMMAND_INT (ArduPlane
+        handles these "slew" commands only as COMMAND_INT), frame MAV_FRAME_GLOBAL
+        (AMSL): 43000 airspeed (ArduPlane denies SPEED_TYPE groundspeed; with no wind
+        the planner's ground speed is the airspeed), 43002 course over ground in
+        [0, 360) with a centripetal-acceleration limit (ArduPlane floors 0 to 0.05 m/s²,
+        i.e. no turn, so one is always given), 43001 the altitude reached after
+        `lookahead_s` at the commanded climb rate (0 = the fastest rate).
         """
         if self.has_velocity_control:
             return super().guided_commands(v_enu, alt_amsl_m, lookahead_s)
         speed_mps = math.hypot(v_enu.east, v_enu.north)
         course_deg = math.degrees(math.atan2(v_enu.east, v_enu.north)) % 360.0
+        if course_deg >= 360.0:  # -0.0 % 360 style rounding
+            course_deg = 0.0
         target_alt_m = alt_amsl_m + v_enu.up * lookahead_s
-        climb_mps = abs(v_enu.up)
         return [
-            (43000, (1.0, speed_mps, 0.0, 0.0, 0, 0, 0.0)),  # SPEED_TYPE 1 = groundspeed
-            (43002, (0.0, course_deg, 0.0, 0.0, 0, 0, 0.0)),  # HEADING_TYPE 0 = course
-            (43001, (0.0, 0.0, climb_mps, 0.0, 0, 0, target_alt_m)),
+            (43000, (0.0, speed_mps, 0.0, 0.0, 0, 0, 0.0)),  # SPEED_TYPE 0 = airspeed
+            (43002, (0.0, course_deg, turn_accel_mps2, 0.0, 0, 0, 0.0)),  # 0 = course
+            (43001, (0.0, 0.0, abs(v_enu.up), 0.0, 0, 0, target_alt_m)),
         ]
 
 

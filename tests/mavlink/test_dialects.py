@@ -128,8 +128,9 @@ def test_plane_guided_commands_from_velocity():
     cmds = dict(PLANE.guided_commands(VecEnu(10.0, 10.0, 2.0), alt_amsl_m=600.0,
                                       lookahead_s=5.0))
     assert set(cmds) == {43000, 43001, 43002}
-    assert cmds[43000][1] == pytest.approx(math.hypot(10, 10))  # ground speed
+    assert cmds[43000][:2] == pytest.approx((0.0, math.hypot(10, 10)))  # airspeed type
     assert cmds[43002][1] == pytest.approx(45.0)  # course: north-east
+    assert cmds[43002][2] > 0.05  # a real turn-acceleration limit, not ArduPlane's floor
     assert cmds[43001][6] == pytest.approx(610.0)  # altitude after 5 s at +2 m/s
     west = dict(PLANE.guided_commands(VecEnu(-5.0, 0.0, 0.0), 600.0))
     assert west[43002][1] == pytest.approx(270.0)

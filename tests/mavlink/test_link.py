@@ -78,7 +78,10 @@ async def test_px4_bring_up_from_the_ground(fakes, origin):
         mode_cmd = next(m for m in fake.commands if m.command == 176)
         first_sp = fake.setpoints[0][1]
         assert first_sp.type_mask == 0x0DC7 and first_sp.coordinate_frame == 1
-        assert fake.received.index(first_sp) < fake.received.index(mode_cmd)  # pre-stream
+        before = fake.received[: fake.received.index(mode_cmd)]
+        streamed = [m for m in before if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+        assert first_sp in streamed  # a pre-stream of > 1 s at 10 Hz, as real PX4 wants
+        assert len(streamed) >= 10
 
 
 async def test_ardupilot_copter_takeover_in_the_air(fakes, origin):
