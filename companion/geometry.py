@@ -125,8 +125,8 @@ def _surface_samples_cached(half: tuple[float, ...], two_p: tuple[float, ...]) -
 
 def _surface_samples(half: np.ndarray, two_p: np.ndarray) -> np.ndarray:
     g = (np.arange(_GRID) + 0.5) / _GRID * 2.0 - 1.0
-    u, v = np.meshgrid(g, g, indexing="ij")
-    u, v = u.ravel(), v.ravel()
+    uu, vv = np.meshgrid(g, g, indexing="ij")
+    u, v = uu.ravel(), vv.ravel()
     one = np.ones_like(u)
     faces = []
     for axis in range(3):

@@ -220,12 +220,12 @@ def _eval(node: Node, t: np.ndarray) -> np.ndarray:
         return -_eval(node[1], t)
     if tag == "call":
         name, args = node[1], node[2]
-        vals = [_eval(a, t) for a in args]
+        values = [_eval(a, t) for a in args]
         if name == "min":
-            return np.minimum.reduce(np.broadcast_arrays(*vals))
+            return np.minimum.reduce(np.broadcast_arrays(*values))
         if name == "max":
-            return np.maximum.reduce(np.broadcast_arrays(*vals))
-        return _UFUNC[name](vals[0])
+            return np.maximum.reduce(np.broadcast_arrays(*values))
+        return _UFUNC[name](values[0])
     if tag == "dsel":  # derivative of min/max: derivative of the selected argument
         kind, args, dargs = node[1], node[2], node[3]
         both = np.broadcast_arrays(t, *[_eval(a, t) for a in args],

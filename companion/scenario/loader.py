@@ -198,7 +198,7 @@ class _Reader:
                         expr.parse(text)
                     except expr.ExpressionError as e:
                         raise self.error(f"{p}[{i}]", str(e)) from None
-                motion = Motion.expressions(tuple(texts))
+                motion = Motion.expressions((texts[0], texts[1], texts[2]))
         _check_finite(self, motion, _join(path, "waypoints" if has_wp else key),
                       duration_s, dt_s)
         return motion
