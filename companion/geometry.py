@@ -71,7 +71,7 @@ def _box(d: np.ndarray, half: np.ndarray) -> np.ndarray:
 
 def _cylinder(d: np.ndarray, radius: float, height: float) -> np.ndarray:
     r = np.hypot(d[..., 0], d[..., 1])
-    q = np.stack([r - radius, np.abs(d[..., 2] - height / 2) - height / 2], axis=-1)
+    q = np.stack([r - radius, np.maximum(-d[..., 2], d[..., 2] - height)], axis=-1)
     return np.linalg.norm(np.maximum(q, 0.0), axis=-1) + np.minimum(np.max(q, axis=-1), 0.0)
 
 

@@ -128,6 +128,8 @@ def test_one_lipschitz(spec: ObstacleSpec, p: np.ndarray, q: np.ndarray) -> None
 def test_ball_of_radius_d_is_clear(spec: ObstacleSpec, p: np.ndarray) -> None:
     # Points at distance < |d| from p lie on the same side: |d| is not an over-estimate.
     d = float(signed_distance_m(spec, ORIGIN, p))
+    if abs(d) < 1e-6:
+        return  # on the surface to rounding: no side to keep
     rng = np.random.default_rng(0)
     dirs = rng.normal(size=(64, 3))
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
