@@ -20,6 +20,8 @@ import argparse
 import asyncio
 import importlib.util
 import json
+import os
+import subprocess
 import sys
 import tempfile
 import time
@@ -48,60 +50,105 @@ def _pcts(samples_s: list[float]) -> dict[str, float]:
             "p99_ms": float(np.percentile(a, 99)), "max_ms": float(a.max())}
 
 
-async def _run(port: int, n: int, duration_s: float, rate_hz: float, nodelay: bool,
-               qos1_count: int) -> dict:
-    topics = Topics("bench")
-    settings = MqttSettings(port=port, tcp_nodelay=nodelay, keepalive_s=10)
+async def _node(bus: MqttBus, i: int, n: int, t_start: float, duration_s: float,
+                rate_hz: float, latencies: list[float]) -> None:
+    """Publish state at `rate_hz` from `t_start` (phase i/n) and time what arrives."""
     clock = time.perf_counter
-    buses = [MqttBus(f"uav{i + 1}", topics, settings, clock=clock, kinds=("state", "command"),
-                     rng=np.random.default_rng(i)) for i in range(n)]
-    latencies: list[float] = []
-    t_start = clock()
 
-    async def receive(bus: MqttBus) -> None:
+    async def receive() -> None:
         async for msg in bus.messages():
             now = clock()
             if msg.kind == "state" and msg.t_s - t_start > WARMUP_S:
                 latencies.append(now - msg.t_s)
 
-    async def publish(i: int, bus: MqttBus, t_end: float) -> None:
-        period = 1.0 / rate_hz
-        k = 0
-        next_t = t_start + period * i / n
-        while next_t < t_end:
-            await asyncio.sleep(max(0.0, next_t - clock()))
-            await bus.publish(StateMsg(bus.node_id, 0, clock(), (float(k), 0.0, 100.0),
-                                       (20.0, 0.0, 0.0), 0.0, 0.0, "offboard", True, True,
-                                       0.0))
-            k += 1
-            next_t += period
+    rx = asyncio.create_task(receive())
+    period = 1.0 / rate_hz
+    k = 0
+    next_t = t_start + period * i / n
+    while next_t < t_start + duration_s:
+        await asyncio.sleep(max(0.0, next_t - clock()))
+        await bus.publish(StateMsg(bus.node_id, 0, clock(), (float(k), 0.0, 100.0),
+                                   (20.0, 0.0, 0.0), 0.0, 0.0, "offboard", True, True, 0.0))
+        k += 1
+        next_t += period
+    await asyncio.sleep(0.3)  # let the last messages arrive (not a pass/fail wait)
+    rx.cancel()
 
+
+def _bus(port: int, i: int, nodelay: bool) -> MqttBus:
+    settings = MqttSettings(port=port, tcp_nodelay=nodelay, keepalive_s=10)
+    return MqttBus(f"uav{i + 1}", Topics("bench"), settings, clock=time.perf_counter,
+                   kinds=("state", "command"), rng=np.random.default_rng(i))
+
+
+async def _qos1_round_trips(bus: MqttBus, count: int) -> list[float]:
+    rtts = []
+    for j in range(count):
+        t0 = time.perf_counter()
+        await bus.publish(CommandMsg(bus.node_id, 0, t0, f"c{j}", "hold", t0 + 60.0))
+        rtts.append(time.perf_counter() - t0)
+        await asyncio.sleep(0.005)
+    return rtts
+
+
+async def _run(port: int, n: int, duration_s: float, rate_hz: float, nodelay: bool,
+               qos1_count: int) -> dict:
+    """All N nodes in this process, one event loop."""
+    buses = [_bus(port, i, nodelay) for i in range(n)]
+    latencies: list[float] = []
     for b in buses:
         await b.__aenter__()
     try:
-        t_start = clock()
-        t_end = t_start + duration_s
-        receivers = [asyncio.create_task(receive(b)) for b in buses]
-        await asyncio.gather(*(publish(i, b, t_end) for i, b in enumerate(buses)))
-        await asyncio.sleep(0.2)  # let the last messages arrive (not a pass/fail wait)
-        rtts: list[float] = []
-        for j in range(qos1_count):
-            t0 = clock()
-            await buses[0].publish(CommandMsg(buses[0].node_id, 0, t0, f"c{j}", "hold",
-                                              t0 + 60.0))
-            rtts.append(clock() - t0)
-            await asyncio.sleep(0.005)
+        t_start = time.perf_counter() + 0.1
+        await asyncio.gather(*(_node(b, i, n, t_start, duration_s, rate_hz, latencies)
+                               for i, b in enumerate(buses)))
+        rtts = await _qos1_round_trips(buses[0], qos1_count)
     finally:
         for b in buses:
             await b.__aexit__(None, None, None)
-    for r in receivers:
-        r.cancel()
-    expected = int((duration_s - WARMUP_S) * rate_hz) * n * (n - 1)
     dropped = sum(b.stats.dropped.total() + b.stats.publish_dropped.total() for b in buses)
-    return {"vehicles": n, "tcp_nodelay": nodelay, "rate_hz": rate_hz,
+    return _result(n, nodelay, rate_hz, duration_s, latencies, rtts, dropped, "one process")
+
+
+async def _child(port: int, n: int, i: int, t_start: float, duration_s: float,
+                 rate_hz: float, nodelay: bool, qos1_count: int) -> None:
+    latencies: list[float] = []
+    async with _bus(port, i, nodelay) as bus:
+        await _node(bus, i, n, t_start, duration_s, rate_hz, latencies)
+        rtts = await _qos1_round_trips(bus, qos1_count) if i == 0 else []
+        dropped = bus.stats.dropped.total() + bus.stats.publish_dropped.total()
+    print(json.dumps({"lat": latencies, "rtt": rtts, "dropped": dropped}), flush=True)
+
+
+def _run_processes(port: int, n: int, duration_s: float, rate_hz: float, nodelay: bool,
+                   qos1_count: int) -> dict:
+    """One process per vehicle (as in a distributed run); perf_counter is system-wide."""
+    t_start = time.perf_counter() + 2.0 + 0.3 * n  # time for every child to connect
+    procs = [subprocess.Popen(
+        [sys.executable, __file__, "--child", str(port), str(n), str(i), repr(t_start),
+         str(duration_s), str(rate_hz), str(int(nodelay)), str(qos1_count)],
+        stdout=subprocess.PIPE, text=True) for i in range(n)]
+    latencies: list[float] = []
+    rtts: list[float] = []
+    dropped = 0
+    for p in procs:
+        out, _ = p.communicate(timeout=duration_s + 60.0)
+        if p.returncode != 0:
+            raise RuntimeError(f"bench child failed with {p.returncode}")
+        r = json.loads(out.strip().splitlines()[-1])
+        latencies += r["lat"]
+        rtts += r["rtt"]
+        dropped += r["dropped"]
+    return _result(n, nodelay, rate_hz, duration_s, latencies, rtts, dropped,
+                   "one process per vehicle")
+
+
+def _result(n, nodelay, rate_hz, duration_s, latencies, rtts, dropped, mode) -> dict:
+    expected = int(round((duration_s - WARMUP_S) * rate_hz)) * n * (n - 1)
+    return {"vehicles": n, "tcp_nodelay": nodelay, "rate_hz": rate_hz, "mode": mode,
             "duration_s": duration_s, "fanout": _pcts(latencies),
-            "expected_deliveries": expected, "qos1_round_trip": _pcts(rtts),
-            "dropped": dropped}
+            "nominal_deliveries": expected, "qos1_round_trip": _pcts(rtts),
+            "dropped": dropped, "loadavg_1min": os.getloadavg()[0]}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -112,7 +159,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--qos1", type=int, default=100, help="QoS 1 round trips per run")
     ap.add_argument("--nodelay", choices=["both", "on", "off"], default="both")
     ap.add_argument("--json", type=Path, help="also write the results here")
+    ap.add_argument("--processes", action="store_true",
+                    help="one process per vehicle instead of all in one event loop")
+    ap.add_argument("--child", nargs=8, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.child:
+        port, n, i, t0, dur, rate, nodelay, q = args.child
+        asyncio.run(_child(int(port), int(n), int(i), float(t0), float(dur), float(rate),
+                           bool(int(nodelay)), int(q)))
+        return 0
     brokers = _load_brokers()
     settings = {"both": [True, False], "on": [True], "off": [False]}[args.nodelay]
     results = []
@@ -122,18 +177,24 @@ def main(argv: list[str] | None = None) -> int:
                 port, stop = brokers.start_mosquitto(Path(tmp) / f"{n}-{nodelay}",
                                                      tcp_nodelay=nodelay)
                 try:
-                    r = asyncio.run(_run(port, n, args.duration, args.rate, nodelay, args.qos1))
+                    if args.processes:
+                        r = _run_processes(port, n, args.duration, args.rate, nodelay,
+                                           args.qos1)
+                    else:
+                        r = asyncio.run(_run(port, n, args.duration, args.rate, nodelay,
+                                             args.qos1))
                 finally:
                     stop()
                 results.append(r)
                 f, q = r["fanout"], r["qos1_round_trip"]
-                print(f"N={n:2d} TCP_NODELAY={'on ' if nodelay else 'off'} fan-out "
+                print(f"[{r['mode']}] N={n:2d} TCP_NODELAY={'on ' if nodelay else 'off'} fan-out "
                       f"p50 {f.get('p50_ms', float('nan')):7.3f} ms  p99 "
                       f"{f.get('p99_ms', float('nan')):7.3f} ms  max "
                       f"{f.get('max_ms', float('nan')):7.2f} ms  ({f['n']}/"
-                      f"{r['expected_deliveries']} msgs) | QoS1 RTT p50 "
+                      f"~{r['nominal_deliveries']} msgs) | QoS1 RTT p50 "
                       f"{q.get('p50_ms', float('nan')):7.3f} ms p99 "
-                      f"{q.get('p99_ms', float('nan')):7.3f} ms | drops {r['dropped']}",
+                      f"{q.get('p99_ms', float('nan')):7.3f} ms | drops {r['dropped']} | "
+                      f"load {r['loadavg_1min']:.2f}",
                       flush=True)
     if args.json:
         args.json.write_text(json.dumps(results, indent=2))

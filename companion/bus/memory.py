@@ -100,6 +100,10 @@ class MemoryBus(BusCore):
         exc: BaseException | None,
         tb: TracebackType | None,
     ) -> None:
+        await self.close()
+
+    async def close(self) -> None:
+        """Publish a retained `offline`, leave the hub, end `messages()`."""
         if self._connected:
             self.hub.publish(*self._alive("offline", self._next_seq()), retain=True)
             self._disconnect()
