@@ -110,22 +110,20 @@ def _parse_sets(items: Sequence[str]) -> dict[str, str]:
 
 
 def _check_or_stop(sc) -> None:
-    """check_scenario: errors raise (stop the run), warnings go to stderr."""
+    """companion.scenario.checks: errors stop the run (exit 2), warnings go to stderr."""
+    from companion.scenario.checks import check_scenario
+
+    src = getattr(sc, "source", "<scenario>")
+    findings = check_scenario(sc)
+    errors = [f for f in findings if f.level == "error"]
     err = _console(stderr=True)
-    try:
-        from companion.scenario.checks import check_scenario
-    except ImportError:  # the pre-run checks module has not landed in this tree
-        err.print("[yellow]warning:[/yellow] companion.scenario.checks unavailable: "
-                  "pre-run scenario checks skipped")
-        return
-    issues = check_scenario(sc) or []
-    errors = [i for i in issues if getattr(i, "severity", "error") == "error"]
-    for w in issues:
-        if w not in errors:
-            err.print(f"[yellow]warning:[/yellow] {w}")
+    for f in findings:
+        if f.level != "error":
+            err.print(f"[yellow]warning:[/yellow] {src}: {f.path}: {f.message}",
+                      markup=True, highlight=False)
     if errors:
-        raise ScenarioError(getattr(sc, "source", "<scenario>"), "",
-                            "; ".join(str(e) for e in errors))
+        raise ScenarioError(src, errors[0].path, "; ".join(
+            [errors[0].message] + [f"{f.path}: {f.message}" for f in errors[1:]]))
 
 
 class _LazyProgress:

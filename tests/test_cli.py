@@ -159,3 +159,20 @@ def test_live_run_folder_at_telemetry_rate_is_checked(run_dir: Path, tmp_path):
     assert m["planning_ms"]["p50"] is None
     assert all(math.isfinite(v) for v in m["spacing_m"]["uav1-uav2"])
     assert _companion("check", str(live), cwd=tmp_path).returncode == 0
+
+
+def test_pre_run_check_error_stops_the_run(tmp_path):
+    """A UAV starting inside an obstacle is a check_scenario error: exit 2, no run."""
+    inside = SMALL + """
+[[obstacle]]
+id = "ball"
+shape = "sphere"
+center = [0, 0, 600]
+radius_m = 200
+"""
+    (tmp_path / "inside.toml").write_text(inside)
+    p = _companion("sim", "inside.toml", "--out", "run", cwd=tmp_path)
+    assert p.returncode == 2, p.stdout + p.stderr
+    assert "inside.toml" in p.stderr and "uav[0]" in p.stderr
+    assert "Traceback" not in p.stderr
+    assert not (tmp_path / "run").exists()

@@ -1,0 +1,154 @@
+"""The paper's section 6.1 and 6.3 results, reproduced through simulate() on the shipped
+scenario files (configs/scenarios/paper-6.1.toml, paper-6.3.toml)."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from functools import cache
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from companion import metrics as M
+from companion.scenario import load_scenario, scenario_from_dict, scenario_to_toml
+from companion.sim import simulate
+
+SCENARIOS = Path(__file__).resolve().parents[1] / "configs" / "scenarios"
+
+pytestmark = pytest.mark.slow
+
+
+def _edit(sc, **changes):
+    """The scenario as a dict (every default filled in), edited, loaded again."""
+    data = tomllib.loads(scenario_to_toml(sc))
+    for key, value in changes.items():
+        section, _, field = key.partition("__")
+        if field:
+            data[section][field] = value
+        else:
+            data[section] = value
+    return scenario_from_dict(data, source=f"{sc.name} (edited)")
+
+
+# Durations. The files run 300 s; the paper does not say how long its runs were. The
+# LGVF height loop near H has the time constant R²/(λ v0 H) = 1000 s with Table 2's
+# λ = 0.01 (u_z = −λ v0 (h² − H²)/(r² + R²)), and the phase loop's slowest one is
+# 1/k_1 = 200 s, so the tests fly long enough for these to finish (and say so).
+HEIGHT_RUN_S = 3600
+PHASE_RUN_S = 1200
+
+
+@cache
+def _run_61(name: str, duration_s: float):
+    sc = _edit(load_scenario(SCENARIOS / f"{name}.toml"), scenario__duration_s=duration_s)
+    return sc, simulate(sc)
+
+
+def _settled(sc, run, radius_only: bool = False):
+    """(series, index) from which every UAV stays within 10 % of R (and of H)."""
+    s = M.tracking_series(sc, run.uavs, run.target)
+    R, H = sc.tracking.standoff_radius_m, sc.tracking.height_m
+    if radius_only:  # the phase loop does not depend on height (|u_xy| = v_i)
+        ok = np.all(np.abs(s["radius_m"] - R) <= 0.1 * R, axis=1)
+        k = None if not ok[-1] else int(np.flatnonzero(~ok)[-1] + 1) if (~ok).any() else 0
+    else:
+        k = M.settle_index(s, R, H)
+    assert k is not None, "the team never settled within 10 % of R" + ("" if radius_only
+                                                                      else " and H")
+    assert s["t_s"][k] < 0.8 * s["t_s"][-1], f"settled only at {s['t_s'][k]} s"
+    return s, k
+
+
+def test_61_heights_and_radius_converge():
+    sc, run = _run_61("paper-6.1", HEIGHT_RUN_S)
+    s, k = _settled(sc, run)
+    R, H = sc.tracking.standoff_radius_m, sc.tracking.height_m
+    assert np.abs(s["radius_m"][k:] - R).max() <= 0.05 * R
+    assert np.abs(s["height_m"][-1] - H).max() <= 0.05 * H
+    # heights approach H from above without overshoot once settled
+    assert np.all(np.diff(s["height_m"][k:], axis=0) <= 1e-6)
+    assert np.all(s["height_m"][k:] >= H - 0.05 * H)
+    assert M.run_metrics(run)["feasible"]
+
+
+def test_61_static_target_phase_errors_vanish_and_speeds_return_to_v0():
+    sc, run = _run_61("paper-6.1-vt0", PHASE_RUN_S)
+    s, _ = _settled(sc, run, radius_only=True)
+    tail = slice(int(0.8 * len(s["t_s"])), None)
+    worst = np.abs(s["phase_error_rad"][tail]).max(axis=0)
+    assert np.all(worst < 0.03), f"phase errors over the last 20 %: {worst} rad"
+    for uid, tr in run.uavs.items():
+        speed = np.hypot(tr.velocity_mps[tail, 0], tr.velocity_mps[tail, 1])
+        assert np.abs(speed - sc.limits.v0_mps).max() <= 1.0, uid
+
+
+def _phase_amplitude(speed_mps: int) -> float:
+    """Half peak-to-peak of φ3 − φ2 − 2π/3 after settling, second half of the run
+    (the quantity of Fig. 12)."""
+    sc, run = _run_61(f"paper-6.1-vt{speed_mps}", PHASE_RUN_S)
+    s, k = _settled(sc, run, radius_only=True)
+    e = s["phase_error_rad"][max(k, len(s["t_s"]) // 2):, 1]
+    return 0.5 * float(e.max() - e.min())
+
+
+@pytest.mark.parametrize("slower, faster", [(0, 5), (5, 10), (10, 20)])
+def test_61_phase_oscillation_grows_with_target_speed(slower, faster):
+    a_slow, a_fast = _phase_amplitude(slower), _phase_amplitude(faster)
+    assert a_slow < a_fast, (slower, a_slow, faster, a_fast)
+
+
+def _assert_63_constraints(sc, run):
+    """Clearance ≥ buffer to every active threat at every sample, spacing in
+    [d_safe, d_inf], eq. (3) at every sample; failures say which, by how much, when."""
+    m = M.run_metrics(run)
+    problems = [(uid, v) for uid, u in m["uav"].items() for v in u["violations"]]
+    problems += [("team", v) for v in m["spacing_violations"]]
+    assert not problems, "\n".join(
+        f"{uid}: {v['what']} by {v['by']} (t {v['t_start_s']}–{v['t_end_s']} s)"
+        for uid, v in problems)
+    return m
+
+
+def _assert_back_on_the_circle(sc, run):
+    s = M.tracking_series(sc, run.uavs, run.target)
+    R = sc.tracking.standoff_radius_m
+    tail = slice(int(0.9 * len(s["t_s"])), None)
+    worst = float(np.abs(s["radius_m"][tail] - R).max())
+    assert worst <= 0.1 * R, f"radius error {worst:.0f} m over the last 10 % of the run"
+
+
+@cache
+def _run_63():
+    sc = load_scenario(SCENARIOS / "paper-6.3.toml")
+    return sc, simulate(sc)
+
+
+def test_63_keeps_buffer_spacing_and_eq3_everywhere():
+    sc, run = _run_63()
+    m = _assert_63_constraints(sc, run)
+    for u in m["uav"].values():
+        assert set(u["min_clearance_by_obstacle_m"]) == {o.id for o in sc.obstacles}
+
+
+def test_63_uavs_return_to_the_standoff_circle():
+    sc, run = _run_63()
+    _assert_back_on_the_circle(sc, run)
+
+
+EXTRA_STARTS = [[300, 700, 1200], [0, 900, 1700], [300, 1100, 2200]]
+
+
+@pytest.mark.parametrize("n_uavs", [2, 4, 6])
+def test_63_with_other_team_sizes(n_uavs):
+    base = load_scenario(SCENARIOS / "paper-6.3.toml")
+    uavs = tomllib.loads(scenario_to_toml(base))["uav"]
+    uavs = (uavs + [{"id": f"uav{len(uavs) + i + 1}", "start": s, "heading_deg": 0.0}
+                    for i, s in enumerate(EXTRA_STARTS)])[:n_uavs]
+    sc = _edit(base, uav=uavs)
+    assert len(sc.uavs) == n_uavs and len(sc.tracking.phase_gains) == n_uavs - 1
+    run = simulate(sc)
+    assert list(run.uavs) == [u["id"] for u in uavs]
+    assert all(math.isfinite(x) for tr in run.uavs.values() for x in tr.position_m.ravel())
+    _assert_63_constraints(sc, run)
