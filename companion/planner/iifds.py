@@ -29,6 +29,7 @@ from companion.planner.obstacles import ObstacleField, gamma_normal
 __all__ = ["METHODS", "modulate", "streamline", "tangent_basis", "weights"]
 
 METHODS = ("iifds", "ifds")
+_EPS_G = 1e-300  # added to Γ − 1 in the weights, see `weights`
 _DEGENERATE = 1e-200  # n̂x² + n̂y² below this: the normal is vertical, eq. 16 undefined
 
 
@@ -38,18 +39,15 @@ def weights(gammas: ArrayLike) -> NDArray[np.float64]:
     ω_w = Π_{i≠w} g_i / (g_i + g_w), g = max(Γ − 1, 0); a point on the surface of one
     obstacle (g_w = 0) gets ω̃_w = 1 (shared equally between surfaces it touches).
     """
-    g = np.maximum(np.asarray(gammas, dtype=np.float64) - 1.0, 0.0)
-    w = g.shape[-1]
-    if w <= 1:
+    # g + ε (ε = 1e-300): g is 0 (on/inside) or ≥ ~1e-16 (Γ − 1 in float64), so ε only
+    # resolves 0/0: two touched surfaces give each other 1/2, an obstacle not touched gets
+    # ε/g_w ≈ 0 from a touched one. The diagonal i = w (1/2 for every row) is not skipped:
+    # rows that differ from it are ~0 anyway, and a common factor cancels in ω/Σω.
+    g = np.maximum(np.asarray(gammas, dtype=np.float64) - 1.0, 0.0) + _EPS_G
+    if g.shape[-1] <= 1:
         return np.ones_like(g)
-    gi = g[..., None, :]  # i along the last axis
-    den = gi + g[..., :, None]  # w along the one before
-    zero = den == 0.0
-    # factor g_i/(g_i + g_w), and 1 for 0/0 (two surfaces touched at once). The diagonal
-    # i = w is not skipped: it is 1/2 for every w with g_w > 0 and 1 when g_w = 0, and
-    # when some g is 0 only the g_w = 0 rows are non-zero, so it is the same for every
-    # row that counts and cancels in the normalisation.
-    omega = ((gi + zero) / (den + zero)).prod(axis=-1)
+    gi = g[..., None, :]  # i along the last axis, w along the one before
+    omega = (gi / (gi + g[..., :, None])).prod(axis=-1)
     return omega / omega.sum(axis=-1, keepdims=True)
 
 

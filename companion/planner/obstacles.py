@@ -21,6 +21,7 @@ import copy
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -141,7 +142,7 @@ class ObstacleField:
 
     def __post_init__(self) -> None:
         w = len(self.ids)
-        arrays = {}
+        arrays: dict[str, NDArray[Any]] = {}
         for name in ("center_m", "axes_m", "exponents", "velocity_mps"):
             arr = np.array(getattr(self, name), dtype=np.float64).reshape(-1, 3) if w else (
                 np.zeros((0, 3))
