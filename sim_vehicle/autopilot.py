@@ -95,6 +95,7 @@ class Autopilot:
         self.setpoint_type_mask = 0
         self.setpoint_s = -math.inf
         self.guided_stopped = False
+        self.guided_stop_s: float | None = None
         self.plane_heading_rad: float | None = None
         self.fence_inside = cfg.start.airborne and self._inside_fence(self.state.z_m)
         self.armed_s = 0.0
@@ -213,6 +214,7 @@ class Autopilot:
             elif not self.is_fw and not self.guided_stopped and \
                     self.setpoint_age_s() > self.param("GUID_TIMEOUT"):
                 self.guided_stopped = True
+                self.guided_stop_s = self.now_s
                 s = self.state
                 self.hold_enu_m = (s.x_m, s.y_m, s.z_m)
                 self.statustext(mavlink.MAV_SEVERITY_WARNING, "Guided: velocity timeout, stopping")

@@ -1,0 +1,200 @@
+"""Integration over real loopback UDP: limits from telemetry, failsafes in mission time,
+several vehicles on one GCS port, addressing, and bad input."""
+
+import asyncio
+import math
+import struct
+import time
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from sim_vehicle.config import Limits, StartState, VehicleConfig, create_vehicle_configs
+from sim_vehicle.fleet import VehicleSet
+from sim_vehicle.personality import Mode
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
+PX4_OFFBOARD = 6 << 16
+PX4_HOLD = 4 << 16 | 3 << 24
+
+
+def airborne(autopilot="px4", airframe="multirotor", z=20.0, remotes=(), heading_deg=0.0):
+    return VehicleConfig(index=0, autopilot=autopilot, airframe=airframe, bind_port=0,
+                         remotes=remotes,
+                         start=StartState((0.0, 0.0, z), heading_deg, airborne=True))
+
+
+async def stream(client, port, ned, wall_s, every_s):
+    end = time.monotonic() + wall_s
+    while time.monotonic() < end:
+        client.setpoint(port, 1, *ned)
+        await asyncio.sleep(every_s)
+
+
+async def enter_offboard(client, port, autopilot="px4"):
+    client.setpoint(port, 1, 0.0, 0.0, 0.0)
+    mode = (1, 6, 0) if autopilot == "px4" else (1, 4)
+    assert await client.command(port, 1, 176, *mode) == mavlink.MAV_RESULT_ACCEPTED
+
+
+async def set_param(client, port, name: bytes, value: float):
+    start = len(client.messages)
+    client.send(client.mav.param_set_encode(1, 1, name, value, mavlink.MAV_PARAM_TYPE_REAL32), port)
+    await client.wait_for(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name.decode(),
+                          3, start)
+
+
+async def test_fixed_wing_limits_seen_in_its_own_telemetry(mav_client):
+    client = await mav_client()
+    cfg = airborne(airframe="fixed-wing", z=1000.0, remotes=(("127.0.0.1", client.port),))
+    async with VehicleSet([cfg], speed_factor=10) as fleet:
+        port = fleet.vehicles[0].port
+        await set_param(client, port, b"COM_OF_LOSS_T", 30.0)  # tolerate a loaded test machine
+        assert await client.command(port, 1, 511, mavlink.MAVLINK_MSG_ID_ATTITUDE, 20_000) == 0
+        await enter_offboard(client, port)
+        omega = math.radians(Limits().omega_max_dps)
+        await stream(client, port, (0.0, 50.0, 0.0), 1.0, 0.02)  # settle flying east
+        # 180 deg reversal: heading east -> west at 50 m/s
+        start = len(client.messages)
+        await stream(client, port, (0.0, -50.0, 0.0), 1.2, 0.02)
+        att = [(m.time_boot_ms / 1000.0, m.yaw) for m in client.messages[start:]
+               if m.get_type() == "ATTITUDE"]
+        t = np.array([a[0] for a in att])
+        yaw = np.unwrap([a[1] for a in att])
+        rates = np.abs(np.diff(yaw)) / np.maximum(np.diff(t), 1e-9)
+        assert rates.max() <= omega * 1.02  # time_boot_ms is quantised to 1 ms
+        moving = np.nonzero(np.abs(yaw - yaw[0]) > 1e-4)[0]
+        done = np.nonzero(np.abs(yaw - yaw[0]) > math.pi - 1e-3)[0]
+        assert moving.size and done.size, "the reversal did not complete"
+        # from the first sample that moved (at most one 20 ms sample after the start)
+        assert t[done[0]] - t[moving[0]] >= math.pi / omega - 0.02
+
+        start = len(client.messages)  # speed below v_min yields v_min
+        await stream(client, port, (0.0, -10.0, 0.0), 1.0, 0.02)
+        hud = [m.groundspeed for m in client.messages[start:] if m.get_type() == "VFR_HUD"]
+        assert min(hud) >= 30.0 - 1e-3 and hud[-1] == pytest.approx(30.0, abs=0.05)
+
+        start = len(client.messages)  # climb steeper than gamma_max yields gamma_max
+        await stream(client, port, (0.0, -30.0, -60.0), 0.6, 0.02)
+        pitch = [m.pitch for m in client.messages[start:] if m.get_type() == "ATTITUDE"]
+        gmax = math.radians(Limits().gamma_max_deg)
+        assert max(pitch) <= gmax + 1e-5 and pitch[-1] == pytest.approx(gmax, abs=1e-3)
+
+
+@pytest.mark.parametrize("speed_factor", [1.0, 10.0])
+async def test_px4_offboard_loss_holds_within_com_of_loss_t(mav_client, speed_factor):
+    client = await mav_client()
+    async with VehicleSet([airborne(remotes=(("127.0.0.1", client.port),))],
+                          speed_factor=speed_factor) as fleet:
+        port, ap = fleet.vehicles[0].port, fleet.vehicles[0].autopilot
+        await enter_offboard(client, port)
+        await stream(client, port, (1.0, 0.0, 0.0), 2.0 / speed_factor, 0.1 / speed_factor)
+        stopped_wall = time.monotonic()
+        start = len(client.messages)
+        hb = await client.wait_for(lambda m: m.get_type() == "HEARTBEAT"
+                                   and m.custom_mode == PX4_HOLD, 5, start)
+        assert hb.get_srcSystem() == 1
+        assert time.monotonic() - stopped_wall >= 0.9 / speed_factor  # mission, not wall, time
+        lost_after = ap.mode_changed_s - ap.setpoint_s
+        assert 1.0 < lost_after <= 1.0 + fleet.dt_s + 1e-9
+        assert ap.mode == Mode.HOLD and ap.failsafe == "offboard loss"
+
+
+@pytest.mark.parametrize("speed_factor", [1.0, 10.0])
+async def test_ardupilot_guided_stops_after_guid_timeout(mav_client, speed_factor):
+    client = await mav_client()
+    async with VehicleSet([airborne("ardupilot", remotes=(("127.0.0.1", client.port),))],
+                          speed_factor=speed_factor) as fleet:
+        port, ap = fleet.vehicles[0].port, fleet.vehicles[0].autopilot
+        await enter_offboard(client, port, "ardupilot")
+        await stream(client, port, (2.0, 0.0, 0.0), 2.0 / speed_factor, 0.1 / speed_factor)
+        start = len(client.messages)
+        await client.wait_for(lambda m: m.get_type() == "STATUSTEXT" and "timeout" in m.text,
+                              10, start)
+        stopped = await client.wait_for(
+            lambda m: m.get_type() == "LOCAL_POSITION_NED" and math.hypot(m.vx, m.vy) < 0.05,
+            10, start)
+        after = [m for m in client.messages[client.messages.index(stopped):]
+                 if m.get_type() == "HEARTBEAT"]
+        await client.wait_for(lambda m: m.get_type() == "HEARTBEAT", 5, len(client.messages))
+        assert all(m.custom_mode == 4 for m in after + client.messages[-1:]
+                   if m.get_type() == "HEARTBEAT")  # still GUIDED
+        assert 3.0 < ap.guided_stop_s - ap.setpoint_s <= 3.0 + fleet.dt_s + 1e-9
+
+
+async def test_gcs_sees_every_sysid_and_addressing_is_respected(mav_client):
+    gcs = await mav_client()
+    cfgs = create_vehicle_configs(3, base_port=0, api_port=None, gcs_port=gcs.port,
+                                  bind_host="127.0.0.1")
+    async with VehicleSet(cfgs, speed_factor=2) as fleet:
+        seen = set()
+        async with asyncio.timeout(5):
+            while seen != {1, 2, 3}:
+                hb = await gcs.wait_for(lambda m: m.get_type() == "HEARTBEAT"
+                                        and m.get_srcSystem() not in seen, 5)
+                seen.add(hb.get_srcSystem())
+        v1, v2, v3 = fleet.vehicles
+        # addressed to vehicle 2 but sent to vehicle 1's port: vehicle 1 ignores it
+        gcs.send(gcs.mav.command_long_encode(2, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0), v1.port)
+        assert await gcs.command(v2.port, 2, 400, 1) == mavlink.MAV_RESULT_ACCEPTED
+        assert await gcs.command(v2.port, 2, 22, 0, 0, 0, math.nan, math.nan, math.nan,
+                                 488.0 + 3.0) == 0
+        await gcs.wait_for(lambda m: m.get_type() == "GLOBAL_POSITION_INT"
+                           and m.get_srcSystem() == 2 and m.relative_alt > 2500, 10)
+        await enter_offboard_for(gcs, v2.port, 2)
+        for _ in range(10):
+            gcs.setpoint(v2.port, 2, 2.0, 0.0, 0.0)
+            await asyncio.sleep(0.05)
+        assert v1.counters.foreign >= 1
+        for v in (v1, v3):
+            assert not v.autopilot.armed and v.autopilot.state.on_ground
+            assert v.autopilot.state.z_m == 0.0 and v.autopilot.state.v_mps == 0.0
+        assert v2.autopilot.armed and v2.autopilot.state.z_m > 2.5
+
+
+async def enter_offboard_for(client, port, sysid):
+    client.setpoint(port, sysid, 0.0, 0.0, 0.0)
+    assert await client.command(port, sysid, 176, 1, 6, 0) == mavlink.MAV_RESULT_ACCEPTED
+
+
+def unknown_msgid_frame() -> bytes:
+    payload = b"\x01\x02\x03"
+    header = struct.pack("<BBBBBBBHB", 0xFD, len(payload), 0, 0, 0, 245, 191, 0xBCDE, 0x0A)
+    return header + payload + b"\x00\x00"
+
+
+async def test_bad_input_never_crashes_or_moves_and_is_counted(mav_client):
+    client = await mav_client()
+    async with VehicleSet([airborne(remotes=(("127.0.0.1", client.port),))],
+                          speed_factor=2) as fleet:
+        v = fleet.vehicles[0]
+        port, ap, c = v.port, v.autopilot, v.counters
+        await client.wait_for(lambda m: m.get_type() == "HEARTBEAT", 5)
+        x0, y0, z0 = ap.state.position_enu_m
+        rng = np.random.default_rng(42)
+        for _ in range(200):
+            client.send_raw(rng.integers(0, 256, int(rng.integers(1, 300)), dtype=np.uint8)
+                            .tobytes(), port)
+        arm = client.mav.command_long_encode(1, 1, 400, 0, 0, 21196, 0, 0, 0, 0, 0)
+        good = arm.pack(client.mav)  # a force-disarm: would drop the vehicle if accepted
+        client.send_raw(good[: len(good) // 2], port)  # truncated
+        client.send_raw(good[:-1] + bytes([good[-1] ^ 0xFF]), port)  # bad CRC
+        client.send_raw(unknown_msgid_frame(), port)
+        bad_sp = [((math.nan, 0, 0), 0x0DC7), ((0, math.inf, 0), 0x0DC7),
+                  ((0, 0, -math.inf), 0x0DC7), ((5, 0, 0), 0x0000), ((5, 0, 0), 0xFFFF)]
+        for (n, e, d), mask in bad_sp:
+            client.setpoint(port, 1, n, e, d, mask=mask)
+        # MAVLink 1 in: counted and answered
+        start = len(client.messages)
+        req = client.mav.command_long_encode(1, 1, 512, 0, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                                             0, 0, 0, 0, 0, 0)
+        client.send_raw(req.pack(client.mav, force_mavlink1=True), port)
+        await client.wait_for(lambda m: m.get_type() == "AUTOPILOT_VERSION", 5, start)
+        start = len(client.messages)
+        await client.wait_for(lambda m: m.get_type() == "HEARTBEAT", 5, start)  # still alive
+        await client.wait_for(lambda m: m.get_type() == "ATTITUDE", 5, start)
+        assert c.malformed >= 202 and c.unknown >= 1 and c.mavlink1_in == 1
+        assert c.setpoints_rejected == len(bad_sp) and c.setpoints == 0
+        assert v.handler_errors == 0 and ap.armed and not ap.state.crashed
+        assert math.dist(ap.state.position_enu_m, (x0, y0, z0)) < 0.05
