@@ -233,7 +233,10 @@ class VehicleLink:
         try:
             if not self.dialect.has_velocity_control:
                 C.check_velocity(v_ned, self.limits)
-                alt = self.telemetry.alt_amsl_m or self.origin.alt_m
+                alt = self.telemetry.relative_alt_m
+                if alt is None:
+                    raise C.SetpointError("guided commands refused: no relative altitude "
+                                          "heard yet (GLOBAL_POSITION_INT)")
                 ok = True
                 for spec in C.plane_guided(self.sysid, self.compid, self.dialect, v_enu, alt):
                     ok = self.send(spec) and ok

@@ -106,6 +106,8 @@ async def test_ardupilot_plane_gets_guided_commands_instead_of_velocity(fakes, o
         await until(lambda: {43000, 43001, 43002} <= {m.command for m in fake.commands})
         heading = next(m for m in fake.commands if m.command == 43002)
         assert heading.get_type() == "COMMAND_INT" and heading.param2 == pytest.approx(0.0)
+        alt = next(m for m in fake.commands if m.command == 43001)
+        assert alt.frame == 3 and alt.z == pytest.approx(fake.enu[2], abs=2.0)  # above home
         assert fake.setpoints == []
 
 
