@@ -28,6 +28,9 @@ FUNCTIONS: dict[str, tuple[int, int | None]] = {
     "sin": (1, 1), "cos": (1, 1), "tan": (1, 1), "sqrt": (1, 1), "exp": (1, 1),
     "abs": (1, 1), "min": (2, None), "max": (2, None),
 }
+# Bounds that keep parsing, evaluating and differentiating within Python's recursion limit.
+MAX_TOKENS = 400
+MAX_DEPTH = 50
 # log and sign also appear in trees, but only in derivatives (never accepted from text).
 
 # A node is ("num", value) | ("t",) | ("neg", a) | ("+"|"-"|"*"|"/"|"**", a, b)
@@ -79,6 +82,10 @@ class _Parser:
         self.text = text
         self.tokens = tokenize(text)
         self.i = 0
+        self.depth = 0
+        if len(self.tokens) > MAX_TOKENS:
+            raise ExpressionError(text, self.tokens[MAX_TOKENS][2],
+                                  f"expression too long (more than {MAX_TOKENS} tokens)")
 
     def peek(self) -> tuple[str, str, int]:
         return self.tokens[self.i]
@@ -122,12 +129,19 @@ class _Parser:
         return node
 
     def unary(self) -> Node:
+        # every nesting (parentheses, calls, unary signs, powers) passes through here
         tok = self.peek()
-        if tok[0] == "op" and tok[1] in "+-":
-            self.take()
-            inner = self.unary()
-            return ("neg", inner) if tok[1] == "-" else inner
-        return self.power()
+        self.depth += 1
+        if self.depth > MAX_DEPTH:
+            raise ExpressionError(self.text, tok[2], f"nested too deeply (limit {MAX_DEPTH})")
+        try:
+            if tok[0] == "op" and tok[1] in "+-":
+                self.take()
+                inner = self.unary()
+                return ("neg", inner) if tok[1] == "-" else inner
+            return self.power()
+        finally:
+            self.depth -= 1
 
     def power(self) -> Node:
         base = self.primary()

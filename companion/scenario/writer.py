@@ -28,7 +28,8 @@ def _value(v: Any) -> str:
             return "inf" if v > 0 else "-inf"
         return repr(v)
     if isinstance(v, str):
-        return json.dumps(v, ensure_ascii=False)
+        # JSON escapes are valid TOML basic-string escapes; TOML also forbids raw DEL
+        return json.dumps(v, ensure_ascii=False).replace("\x7f", "\\u007f")
     if isinstance(v, list | tuple):
         return "[" + ", ".join(_value(x) for x in v) + "]"
     if isinstance(v, dict):
@@ -42,7 +43,7 @@ def _table(header: str, items: dict[str, Any]) -> list[str]:
 
 def scenario_to_toml(sc: Scenario) -> str:
     """The scenario as run, as TOML text with every value explicit."""
-    lines = [f"# scenario {sc.name!r} as run (from {sc.source}); every default filled in", ""]
+    lines = [f"# scenario {sc.name!r} as run (from {sc.source!r}); every default filled in", ""]
     lines += _table("[scenario]", {"name": sc.name, "duration_s": sc.duration_s,
                                    "dt_s": sc.dt_s, "origin": dataclasses.asdict(sc.origin)})
     for name in ("limits", "tracking", "cooperation", "avoidance", "rolling", "sensing",

@@ -104,6 +104,17 @@ def test_start_inside_true_cone_not_its_bounding_box() -> None:
     _only(_findings(obstacle=[{**cone, "base": [100, 0, 0]}]), "error", "uav[0].start")
 
 
+def test_fast_obstacle_warns() -> None:
+    fast = {"id": "f", "shape": "sphere", "center": ["5000 + 40*t", "0", "500"],
+            "radius_m": 50}
+    f = _only(_findings(obstacle=[fast]), "warning", "obstacle[0]")
+    assert "section 4.1" in f.message and "40.0" in f.message
+    slow = {**fast, "center": ["5000 + 20*t", "0", "500"]}
+    assert _findings(obstacle=[slow]) == []
+    gone = {**fast, "end_s": 0.5, "center": ["5000 + 40*max(0, t - 1)", "0", "500"]}
+    assert _findings(obstacle=[gone]) == []
+
+
 def test_start_altitude_and_spacing_warn() -> None:
     fs = _findings(uav=[{"id": "a", "start": [0, 0, 100]}, {"id": "b", "start": [0, 50, 100]}])
     assert {f.path for f in fs if f.level == "warning"} >= {"uav[0].start", "uav[1].start"}

@@ -30,6 +30,9 @@ REFUSED = [
     ("t(2)", 2, "'('"),
     ("3 t", 3, "'t'"),
     ("t; 1", 2, "';'"),
+    ("(" * 60 + "t" + ")" * 60, 51, "nested too deeply"),
+    ("-" * 80 + "t", 51, "nested too deeply"),
+    ("+".join(["t"] * 300), 401, "too long"),
 ]
 
 
@@ -57,6 +60,15 @@ def test_refused_with_position(text: str, column: int, fragment: str) -> None:
 ])
 def test_values(text: str, t: float, expected: float) -> None:
     assert_allclose(expr.evaluate(expr.parse(text), t), expected)
+
+
+def test_long_but_allowed_expressions_evaluate() -> None:
+    text = "*".join(["(1 + 0.001*t)"] * 40)          # 39 products: derivative stays shallow
+    tree = expr.parse(text)
+    assert_allclose(expr.evaluate(tree, 2.0), 1.002 ** 40)
+    assert_allclose(expr.evaluate(expr.derivative(tree), 2.0), 40 * 0.001 * 1.002 ** 39)
+    nested = "(" * 45 + "t" + ")" * 45
+    assert_allclose(expr.evaluate(expr.parse(nested), 3.0), 3.0)
 
 
 def test_vectorised_over_t() -> None:

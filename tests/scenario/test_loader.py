@@ -113,6 +113,14 @@ def test_round_trip_waypoints_windows_and_shapes() -> None:
     assert sc.obstacles[1].known_motion is False
 
 
+def test_round_trip_awkward_strings() -> None:
+    d = _minimal()
+    d["scenario"]["name"] = 'quote " back\\ tab\t del\x7f é ✓'
+    d["uav"][0]["id"] = "a\nb"
+    sc = scenario_from_dict(d)
+    assert scenario_from_dict(tomllib.loads(scenario_to_toml(sc))) == sc
+
+
 def test_waypoint_motion() -> None:
     d = _minimal()
     d["target"] = {"waypoints": [[10, 0, 0, 0], [20, 100, 0, 0], [30, 100, 50, 10]]}
