@@ -16,6 +16,9 @@ Hooks:
   is extrapolated at its velocity. Default: `default_target_estimator(sc, rng)`.
 - `settings_fn(snapshot) -> AvoidanceSettings | None`: the rolling optimiser, called once
   per ΔT on the snapshot at the start of the ΔT; its settings hold for the K sub-steps.
+  Default: `companion.planner.rolling.make_settings_fn` when `rolling.enabled`, with the
+  target predicted on its true motion (known target) or by the EKF (`EkfTarget`); none
+  (the scenario's fixed ρ, σ, θ) when it is disabled.
 
 Obstacles are sensed perfectly (position at every sub-step); their velocity is the true
 one when `known_motion`, else the finite difference over the last ΔT (zero at first).
@@ -98,6 +101,23 @@ def default_target_estimator(sc: Any, rng: np.random.Generator) -> TargetEstimat
     return SensedTruth(sc.sensing.detect_radius_m)
 
 
+def default_settings_fn(sc: Any, estimator: Any) -> Callable[[Any], Any] | None:
+    """The rolling optimiser of section 5.2 when the scenario enables it, else None."""
+    if not sc.rolling.enabled:
+        return None
+    from companion.estimation import known_motion_path
+    from companion.planner.rolling import make_settings_fn
+
+    predictor = None
+    if isinstance(estimator, KnownTarget):
+        def predictor(t_s, steps, dt_s):
+            return known_motion_path(sc.target.motion, t_s, steps, dt_s)
+    elif isinstance(estimator, EkfTarget):
+        def predictor(t_s, steps, dt_s):  # the tracker has just been stepped to t_s
+            return estimator.tracker.predict_path(steps, dt_s)
+    return make_settings_fn(sc, target_predictor=predictor)
+
+
 def substeps(sc: Any) -> int:
     """K = ceil(v_max·ΔT / SUBSTEP_M), at least 1."""
     return max(1, math.ceil(sc.limits.v_max_mps * sc.dt_s / SUBSTEP_M - 1e-9))
@@ -136,7 +156,8 @@ def simulate(sc: Any, *, horizon: int | None = None,
              settings_fn: Callable[[Any], Any] | None = None) -> RunResult:
     """Fly the scenario for duration_s; returns the run (the scenario as run included).
 
-    horizon: overrides `rolling.horizon` (recorded in the returned scenario). progress:
+    horizon: overrides `rolling.horizon` (recorded in the returned scenario). settings_fn:
+    None follows the scenario (see the module docstring). progress:
     called as progress(done_samples, total_samples) after every ΔT. rng: the sensing
     noise generator (default: seeded from `sensing.seed`).
     """
@@ -147,6 +168,8 @@ def simulate(sc: Any, *, horizon: int | None = None,
         sc = replace(sc, rolling=replace(sc.rolling, horizon=int(horizon)))
     rng = rng if rng is not None else np.random.default_rng(sc.sensing.seed)
     estimator = target_estimator or default_target_estimator(sc, rng)
+    if settings_fn is None:
+        settings_fn = default_settings_fn(sc, estimator)
     planner = Planner(PlannerParams.from_scenario(sc))
 
     dt = float(sc.dt_s)

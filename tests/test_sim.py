@@ -26,6 +26,7 @@ def _scenario(duration_s=60, dt_s=1.0, target=(1000, 0, 0), known=None, obstacle
         data["target"]["known"] = known
     if obstacles:
         data["obstacle"] = obstacles
+    data["rolling"] = {"enabled": False}  # fixed ρ, σ, θ unless a test turns it on
     data.update(sections)
     return scenario_from_dict(data, source="unit-sim.toml")
 
@@ -129,3 +130,14 @@ def test_progress_reports_every_sample():
     seen = []
     sim.simulate(_scenario(duration_s=10), progress=lambda d, n: seen.append((d, n)))
     assert seen == [(k, 11) for k in range(1, 12)]
+
+
+def test_rolling_optimiser_is_used_when_the_scenario_enables_it():
+    ball = {"id": "ball", "shape": "sphere", "center": [1500, -600, 1000], "radius_m": 300}
+    off = _scenario(duration_s=30, obstacles=[ball])
+    on = _scenario(duration_s=30, obstacles=[ball], rolling={"enabled": True, "horizon": 3})
+    assert sim.default_settings_fn(off, sim.KnownTarget()) is None
+    fn = sim.default_settings_fn(on, sim.KnownTarget())
+    assert callable(fn)
+    a, b = sim.simulate(off), sim.simulate(on)
+    assert any(not np.allclose(a.uavs[u].position_m, b.uavs[u].position_m) for u in a.uavs)
