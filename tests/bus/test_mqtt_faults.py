@@ -91,7 +91,7 @@ async def test_reconnects_resubscribes_and_flows_after_broker_restart(mosquitto_
         assert a.stats.publish_dropped["disconnected"] == 1
 
         mosquitto_broker.restart()
-        await wait_for(lambda: a.connected and b.connected, 10.0, "reconnect")
+        assert await a.wait_connected(10.0) and await b.wait_connected(10.0)
         assert a.stats.reconnects >= 1 and b.stats.reconnects >= 1
         await wait_for(lambda: b.receiver.alive.get("uav1") == "online"
                        and a.receiver.alive.get("uav2") == "online", 5.0, "alive republished")
