@@ -15,7 +15,7 @@ run but a limit will be hit or a guarantee does not hold.
 - H outside the band [h_min − z_t, h_max − z_t] the altitude limits leave above the
   target (error); a start altitude outside [h_min, h_max] (warning);
 - UAVs starting closer than d_safe to each other (warning);
-- a moving obstacle not slower than v_min (warning: section 4.1 assumes threats slower
+- a moving obstacle not slower than v0 (warning: section 4.1 assumes threats slower
   than the UAV).
 With `guidance = "goal"` the target is a destination: the LGVF conditions do not apply.
 """
@@ -96,10 +96,10 @@ def check_scenario(sc: Scenario) -> list[Finding]:
         v_o = ob.motion.velocity_mps(t)
         s_o = np.where([ob.active(float(tk)) for tk in t], np.linalg.norm(v_o, axis=-1), 0.0)
         k = int(np.argmax(s_o))
-        if s_o[k] >= lim.v_min_mps:
+        if s_o[k] >= lim.v0_mps:
             out.append(Finding("warning", f"obstacle[{n}]",
                                f"obstacle {ob.id!r} moves at {s_o[k]:.1f} m/s at t = {t[k]:g} s, "
-                               f"not slower than v_min = {lim.v_min_mps:g}: section 4.1 "
+                               f"not slower than v0 = {lim.v0_mps:g}: section 4.1 "
                                "assumes threats slower than the UAV"))
     v_t = sc.target.motion.velocity_mps(t)
     speed = np.hypot(v_t[:, 0], v_t[:, 1])

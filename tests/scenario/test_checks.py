@@ -105,13 +105,13 @@ def test_start_inside_true_cone_not_its_bounding_box() -> None:
 
 
 def test_fast_obstacle_warns() -> None:
-    fast = {"id": "f", "shape": "sphere", "center": ["5000 + 40*t", "0", "500"],
+    fast = {"id": "f", "shape": "sphere", "center": ["5000 + 55*t", "0", "500"],
             "radius_m": 50}
     f = _only(_findings(obstacle=[fast]), "warning", "obstacle[0]")
-    assert "section 4.1" in f.message and "40.0" in f.message
-    slow = {**fast, "center": ["5000 + 20*t", "0", "500"]}
+    assert "section 4.1" in f.message and "55.0" in f.message
+    slow = {**fast, "center": ["5000 + 45*t", "0", "500"]}
     assert _findings(obstacle=[slow]) == []
-    gone = {**fast, "end_s": 0.5, "center": ["5000 + 40*max(0, t - 1)", "0", "500"]}
+    gone = {**fast, "end_s": 0.5, "center": ["5000 + 55*max(0, t - 1)", "0", "500"]}
     assert _findings(obstacle=[gone]) == []
 
 
