@@ -33,7 +33,7 @@ def cluster_weights(f: ArrayLike) -> FloatArray:
 
     w = 1 for K = 1; otherwise w_j = Π_{k≠j} g_k / (g_k + g_j) with g = 1 − f ≥ 0.
     """
-    g = np.clip(1.0 - np.asarray(f, dtype=np.float64), 0.0, 1.0)
+    g = np.minimum(np.maximum(1.0 - np.asarray(f, dtype=np.float64), 0.0), 1.0)
     k = g.shape[-1]
     if k <= 1:
         return np.ones_like(g)
@@ -41,9 +41,9 @@ def cluster_weights(f: ArrayLike) -> FloatArray:
     gj = g[..., :, None]                                   # (..., K, 1): index j
     den = gk + gj
     terms = np.where(den > 0, gk / np.where(den > 0, den, 1.0), 0.5)
-    eye = np.eye(k, dtype=bool)
-    terms = np.where(eye, 1.0, terms)
-    return np.prod(terms, axis=-1)
+    diag = np.arange(k)
+    terms[..., diag, diag] = 1.0
+    return terms.prod(axis=-1)
 
 
 def cluster_velocity(i: int, positions_m: ArrayLike, planned_mps: ArrayLike,
@@ -65,13 +65,14 @@ def cluster_velocity(i: int, positions_m: ArrayLike, planned_mps: ArrayLike,
     else:
         ubar = np.asarray(planned_mps, dtype=np.float64)[..., :i, :]
         diff = p[..., i:i + 1, :] - p[..., :i, :]          # (..., K, 3) P_i − P_j
-        d = np.linalg.norm(diff, axis=-1)                  # (..., K)
+        d = np.sqrt((diff * diff).sum(axis=-1))            # (..., K)
         f = switch(d, d_inf, delta_d)
         w = cluster_weights(f)
         wf = w * f
-        u_ij = -v0 * diff / np.maximum(d, 1e-9)[..., None]
-        u_a = np.sum(wf[..., None] * (u_ij + ubar), axis=-2)
-        out = u_a + (1.0 - np.clip(np.sum(wf, axis=-1), 0.0, 1.0))[..., None] * ub
+        u_ij = diff * (-v0 / np.maximum(d, 1e-9))[..., None]
+        u_a = (wf[..., None] * (u_ij + ubar)).sum(axis=-2)
+        rest = 1.0 - np.minimum(np.maximum(wf.sum(axis=-1), 0.0), 1.0)
+        out = u_a + rest[..., None] * ub
     if v_max_mps is not None:
         out = saturate(out, v_max_mps)
     return out
@@ -80,5 +81,5 @@ def cluster_velocity(i: int, positions_m: ArrayLike, planned_mps: ArrayLike,
 def saturate(v_mps: ArrayLike, v_max_mps: float) -> FloatArray:
     """Scale each (..., 3) vector down to ‖v‖ ≤ v_max_mps (direction kept)."""
     v = np.asarray(v_mps, dtype=np.float64)
-    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    n = np.sqrt((v * v).sum(axis=-1, keepdims=True))
     return v * np.minimum(1.0, v_max_mps / np.maximum(n, 1e-12))

@@ -91,10 +91,11 @@ def lgvf_velocity(rel_m: ArrayLike, v0_mps: ArrayLike, radius_m: float, height_m
     scale = v0 / (r2 + big_r2)
     radial = -(r2 - big_r2)
     tangential = 2.0 * r * radius_m
-    ux = scale * (radial * ex - tangential * ey)
-    uy = scale * (radial * ey + tangential * ex)
-    uz = -scale * height_gain * (h * h - height_m * height_m)
-    return np.stack([ux, uy, uz], axis=-1)
+    out = np.empty(np.broadcast_shapes(r.shape, scale.shape) + (3,))
+    out[..., 0] = scale * (radial * ex - tangential * ey)
+    out[..., 1] = scale * (radial * ey + tangential * ex)
+    out[..., 2] = -scale * height_gain * (h * h - height_m * height_m)
+    return out
 
 
 def moving_target_velocity(u_mps: ArrayLike, target_vel_mps: ArrayLike,
@@ -116,20 +117,24 @@ def moving_target_correction(u_mps: ArrayLike, target_vel_mps: ArrayLike,
     u = np.asarray(u_mps, dtype=np.float64)
     ut = np.asarray(target_vel_mps, dtype=np.float64)
     v = np.asarray(speed_mps, dtype=np.float64)
+    ux, uy = u[..., 0], u[..., 1]
     utx, uty = ut[..., 0], ut[..., 1]
-    a = u[..., 0] ** 2 + u[..., 1] ** 2
-    b = u[..., 0] * utx + u[..., 1] * uty          # half of the linear coefficient
-    c = utx**2 + uty**2 - v * v
+    a = ux * ux + uy * uy
+    b = ux * utx + uy * uty                      # half of the linear coefficient
+    vt2 = utx * utx + uty * uty
+    c = vt2 - v * v
     has_root = (c < 0) & (a > 0)
-    disc = np.maximum(b * b - a * c, 0.0)
-    alpha = np.where(has_root, (np.sqrt(disc) - b) / np.where(a > 0, a, 1.0), 0.0)
-    vt = np.sqrt(utx**2 + uty**2)
-    # No root: the target's horizontal direction at the commanded speed.
-    k = np.where(vt > 0, v / np.where(vt > 0, vt, 1.0), 0.0)
-    out_x = np.where(has_root, alpha * u[..., 0] + utx, k * utx)
-    out_y = np.where(has_root, alpha * u[..., 1] + uty, k * uty)
-    out_z = np.broadcast_to(u[..., 2], out_x.shape)
-    return np.stack([out_x, out_y, out_z], axis=-1), alpha, has_root
+    # c < 0 ⇒ b² − a c > b² ≥ 0 and the '+' root is the unique positive one
+    alpha = np.where(has_root, (np.sqrt(np.maximum(b * b - a * c, 0.0)) - b)
+                     / np.where(has_root, a, 1.0), 0.0)
+    # no root: the target's horizontal direction at the commanded speed
+    k = np.where(has_root, 1.0, v / np.sqrt(np.where(vt2 > 0, vt2, np.inf)))
+    shape = np.broadcast_shapes(ux.shape, utx.shape, v.shape)
+    out = np.empty(shape + (3,))
+    out[..., 0] = alpha * ux + k * utx
+    out[..., 1] = alpha * uy + k * uty
+    out[..., 2] = u[..., 2]
+    return out, alpha, has_root
 
 
 def goal_velocity(rel_m: ArrayLike, v0_mps: ArrayLike) -> FloatArray:

@@ -103,14 +103,20 @@ def limit_velocity(v_prev_mps: ArrayLike, v_des_mps: ArrayLike, dt_s: float,
     psi_des = np.where(speed_des > _HEADING_EPS_MPS,
                        np.arctan2(v_des[..., 1], v_des[..., 0]), psi_prev)
     max_turn = limits.omega_max_rad_s * dt_s
-    turn = np.clip(wrap_angle(psi_des - psi_prev), -max_turn, max_turn)
+    turn = np.minimum(np.maximum(wrap_angle(psi_des - psi_prev), -max_turn), max_turn)
     psi = np.where(speed_prev > _HEADING_EPS_MPS, psi_prev + turn, psi_des)
 
-    speed = np.clip(speed_des, limits.v_min_mps, limits.v_max_mps)
-    vz = np.clip(v_des[..., 2], (limits.h_min_m - z) / dt_s, (limits.h_max_m - z) / dt_s)
-    vz = np.clip(vz, speed * math.tan(limits.gamma_min_rad),
-                 speed * math.tan(limits.gamma_max_rad))
-    return np.stack([speed * np.cos(psi), speed * np.sin(psi), vz], axis=-1)
+    speed = np.minimum(np.maximum(speed_des, limits.v_min_mps), limits.v_max_mps)
+    # altitude band first, then γ (which wins when z is already outside the band)
+    vz = np.minimum(np.maximum(v_des[..., 2], (limits.h_min_m - z) / dt_s),
+                    (limits.h_max_m - z) / dt_s)
+    vz = np.minimum(np.maximum(vz, speed * math.tan(limits.gamma_min_rad)),
+                    speed * math.tan(limits.gamma_max_rad))
+    out = np.empty(np.broadcast_shapes(speed.shape, vz.shape) + (3,))
+    out[..., 0] = speed * np.cos(psi)
+    out[..., 1] = speed * np.sin(psi)
+    out[..., 2] = vz
+    return out
 
 
 @dataclass(frozen=True)

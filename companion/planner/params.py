@@ -23,9 +23,10 @@ _METHODS = ("iifds", "ifds")
 class PlannerParams:
     """Everything the planner needs, in SI units with units in the names.
 
-    `phase_gains` must hold n_uavs − 1 gains k_i (1/s) of eq. (14); a shorter tuple is
-    extended with its last value (the scenario loader does the same), a longer one is an
-    error. `delta_d_m` ≤ 0 means "0.1 · d_inf_m" (NOTES [decision]).
+    `phase_gains` holds the n_uavs − 1 gains k_i (1/s) of eq. (14): a shorter tuple is
+    extended with its last value (as the scenario loader does), a longer one is cut
+    (the Table 2 default is for three UAVs). `delta_d_m` ≤ 0 means "0.1 · d_inf_m"
+    (NOTES [decision]).
     """
 
     n_uavs: int = 3
@@ -59,6 +60,9 @@ class PlannerParams:
     theta_range_rad: tuple[float, float] = (-math.pi, math.pi)
     moving_decay: float = 10.0
     method: str = "iifds"
+    # project extension (not in the scenario file): an earlier UAV is a virtual obstacle
+    # only within virtual_range_factor · d_safe_m (math.inf: the paper's unlimited range)
+    virtual_range_factor: float = 5.0
     limits: FlightLimits = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -69,11 +73,9 @@ class PlannerParams:
             raise bad("n_uavs", "must be an integer ≥ 1")
         gains = tuple(float(k) for k in self.phase_gains)
         want = self.n_uavs - 1
-        if len(gains) > want:
-            raise bad("phase_gains", f"needs at most n_uavs − 1 = {want} entries")
         if want > 0 and not gains:
             raise bad("phase_gains", f"needs {want} entries for {self.n_uavs} UAVs")
-        gains = gains + (gains[-1],) * (want - len(gains)) if want else ()
+        gains = (gains + (gains[-1],) * want)[:want] if want else ()
         if any(not (k > 0 and math.isfinite(k)) for k in gains):
             raise bad("phase_gains", "every gain must be a finite number > 0")
         object.__setattr__(self, "phase_gains", gains)
@@ -82,10 +84,10 @@ class PlannerParams:
             object.__setattr__(self, "delta_d_m", 0.1 * float(self.d_inf_m))
         positive = ("v_min_mps", "omega_max_dps", "h_max_m", "standoff_radius_m",
                     "height_gain", "d_safe_m", "d_inf_m", "expansion", "rho", "sigma",
-                    "moving_decay")
+                    "moving_decay", "virtual_range_factor")
         for name in positive:
             value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
+            if not (value > 0 and (math.isfinite(value) or name == "virtual_range_factor")):
                 raise bad(name, "must be a finite number > 0")
         if not self.v_min_mps <= self.v0_mps <= self.v_max_mps:
             raise bad("v0_mps", f"must lie in [v_min_mps, v_max_mps] = "

@@ -51,6 +51,7 @@ def phase_speeds(phases_rad: ArrayLike, gains: ArrayLike, v0: float, radius: flo
     if not radius > 0:
         raise ValueError(f"phase_speeds: radius must be > 0, got {radius!r}")
     e = phase_errors(phi)
-    drop = np.cumsum(k * e, axis=-1)                       # Σ_{j<i} k_j e_j
-    rates = v0 / radius - np.concatenate([np.zeros(phi.shape[:-1] + (1,)), drop], axis=-1)
-    return np.clip(radius * rates, v_min, v_max)
+    speeds = np.empty(phi.shape)
+    speeds[..., 0] = v0
+    speeds[..., 1:] = v0 - radius * np.cumsum(k * e, axis=-1)   # R(v0/R − Σ_{j<i} k_j e_j)
+    return np.minimum(np.maximum(speeds, v_min), v_max)

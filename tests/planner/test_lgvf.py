@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from companion.planner.lgvf import (
@@ -37,6 +37,7 @@ def test_horizontal_speed_is_v0_and_counter_clockwise(x, y, h, v0):
 @settings(max_examples=100, deadline=None)
 @given(coord, coord, height, speed)
 def test_lyapunov_rate_closed_form_matches_gradient_and_numeric(x, y, h, v0):
+    assume(np.hypot(x, y) > 1e-3)  # the r → 0 guard is tested on its own below
     rel = np.array([x, y, h])
     u = lgvf_velocity(rel, v0, R, H, LAM)
     closed = lyapunov_rate(rel, v0, R, H, LAM)
@@ -46,9 +47,10 @@ def test_lyapunov_rate_closed_form_matches_gradient_and_numeric(x, y, h, v0):
     numeric = (lyapunov_distance(rel + eps * u, R, H)
                - lyapunov_distance(rel - eps * u, R, H)) / (2 * eps)
     scale = 1.0 + abs(closed)
+    roundoff = 1e-15 * lyapunov_distance(rel, R, H) / eps  # of the central difference
     assert closed <= 0.0
     assert grad == pytest.approx(closed, abs=1e-9 * scale)
-    assert numeric == pytest.approx(closed, abs=1e-6 * scale + 1e-3)
+    assert numeric == pytest.approx(closed, abs=1e-6 * scale + roundoff)
 
 
 def test_lyapunov_rate_vanishes_only_on_the_limit_cycle():

@@ -1,0 +1,319 @@
+"""The planner object: one step of LGVF + phase + cooperation + IIFDS for the whole team.
+
+Owns `TeamSnapshot` (what the planner sees at one instant), `AvoidanceSettings` (the
+per-UAV, per-obstacle IIFDS parameters the rolling optimiser tunes), `PlanStep` (one
+command per UAV plus why) and `Planner`. The same object runs in the headless simulation
+and in a live run.
+
+`desired_velocities` (section 5.1, Fig. 9), UAVs in leader → follower order:
+1. phase speeds v_i (eqs. 12–15) from the UAVs' phases about the target;
+2. u_b = LGVF (7) at speed v_i, corrected for the target's horizontal velocity (9)/(10);
+   a UAV whose v_i is not above the target's speed (no root) is commanded v_max instead,
+   and a target faster than v_max is chased along its velocity (docs/planner.md);
+   tracking.guidance = "goal" replaces both by the sink fluid of Table 1 at v0;
+3. follower i blends in the extra-attraction fluid of the earlier UAVs (21)–(25);
+4. IIFDS (16)–(20) over the real obstacles (expanded by λ_d and the buffer) plus the
+   earlier UAVs as spheres of radius d_safe moving with their ū_j (section 4.2.1) —
+   **[decision]** only those UAV i is closing on ((u_i − ū_j)·(P_i − P_j) < 0) and that
+   are nearer than virtual_range_factor · d_safe (default 5): IFDS damps the separating
+   relative motion as much as the approaching one and its influence decays only as
+   (d_safe/d)^{2/ρ}, which otherwise holds the phase spacing ~10° off 2π/3 and can lock
+   a follower just ahead of the leader (docs/planner.md);
+5. ‖ū_i‖ ≤ v_max; a non-finite result (never expected) falls back to the unmodulated
+   flow and is counted in info["nonfinite"].
+`step` then bends each ū_i into a flyable command with the eq. (3) filter against the
+UAV's current velocity.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from companion.planner.cooperation import cluster_velocity, saturate
+from companion.planner.iifds import modulate, weights
+from companion.planner.lgvf import goal_velocity, lgvf_velocity, moving_target_correction
+from companion.planner.limits import limit_velocity
+from companion.planner.obstacles import (
+    ObstacleField,
+    ObstacleState,
+    build_field,
+    gamma,
+    virtual_spheres,
+)
+from companion.planner.params import PlannerParams
+from companion.planner.phase import phase_errors, phase_speeds
+
+FloatArray = NDArray[np.float64]
+
+
+def _array(value: ArrayLike, shape: tuple[int, ...], what: str) -> FloatArray:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.shape != shape:
+        raise ValueError(f"{what}: expected shape {shape}, got {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{what}: contains NaN or inf")
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class TeamSnapshot:
+    """The team at time t_s (ENU): positions_m (N, 3), velocities_mps (N, 3) in leader →
+    follower order, the target estimate (3,) each, and the obstacles as seen now."""
+
+    t_s: float
+    positions_m: FloatArray
+    velocities_mps: FloatArray
+    target_position_m: FloatArray
+    target_velocity_mps: FloatArray
+    obstacles: tuple[ObstacleState, ...] = ()
+
+    def __post_init__(self) -> None:
+        pos = np.asarray(self.positions_m, dtype=np.float64)
+        n = pos.shape[0] if pos.ndim == 2 else -1
+        if n < 1:
+            raise ValueError(f"TeamSnapshot.positions_m: expected shape (N ≥ 1, 3), "
+                             f"got {pos.shape}")
+        object.__setattr__(self, "positions_m", _array(pos, (n, 3), "TeamSnapshot.positions_m"))
+        object.__setattr__(self, "velocities_mps", _array(
+            self.velocities_mps, (n, 3), "TeamSnapshot.velocities_mps"))
+        object.__setattr__(self, "target_position_m", _array(
+            self.target_position_m, (3,), "TeamSnapshot.target_position_m"))
+        object.__setattr__(self, "target_velocity_mps", _array(
+            self.target_velocity_mps, (3,), "TeamSnapshot.target_velocity_mps"))
+        object.__setattr__(self, "obstacles", tuple(self.obstacles))
+        if not math.isfinite(self.t_s):
+            raise ValueError(f"TeamSnapshot.t_s must be finite, got {self.t_s!r}")
+
+    @property
+    def n_uavs(self) -> int:
+        return int(self.positions_m.shape[0])
+
+
+@dataclass(frozen=True, eq=False)
+class AvoidanceSettings:
+    """IIFDS parameters per UAV and per real obstacle: rho, sigma > 0 and theta_rad, each
+    (N, W) with W = len(snapshot.obstacles) in the snapshot's order. The virtual spheres
+    of the earlier UAVs always use the scenario's rho/sigma/theta."""
+
+    rho: FloatArray
+    sigma: FloatArray
+    theta_rad: FloatArray
+
+    def __post_init__(self) -> None:
+        rho = np.asarray(self.rho, dtype=np.float64)
+        if rho.ndim != 2:
+            raise ValueError(f"AvoidanceSettings.rho: expected shape (N, W), got {rho.shape}")
+        object.__setattr__(self, "rho", _array(rho, rho.shape, "AvoidanceSettings.rho"))
+        object.__setattr__(self, "sigma", _array(self.sigma, rho.shape,
+                                                 "AvoidanceSettings.sigma"))
+        object.__setattr__(self, "theta_rad", _array(self.theta_rad, rho.shape,
+                                                     "AvoidanceSettings.theta_rad"))
+        if (self.rho <= 0).any() or (self.sigma <= 0).any():
+            raise ValueError("AvoidanceSettings: rho and sigma must be > 0")
+
+    @classmethod
+    def uniform(cls, n_uavs: int, n_obstacles: int, rho: float, sigma: float,
+                theta_rad: float) -> AvoidanceSettings:
+        shape = (n_uavs, n_obstacles)
+        return cls(np.full(shape, float(rho)), np.full(shape, float(sigma)),
+                   np.full(shape, float(theta_rad)))
+
+
+@dataclass(frozen=True, eq=False)
+class PlanStep:
+    """One planner step: velocity_mps (N, 3) flyable (eq. 3-limited) commands,
+    desired_mps (N, 3) the guidance field before the filter, info (see Planner.step)."""
+
+    velocity_mps: FloatArray
+    desired_mps: FloatArray
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+class Planner:
+    """The paper's planner for a team of `params.n_uavs` UAVs.
+
+    Stateless between steps except for a memo of the last obstacle field (keyed on the
+    identity of the frozen ObstacleStates), so one object may serve any caller.
+    """
+
+    def __init__(self, params: PlannerParams) -> None:
+        self.params = params
+        self._gains = np.asarray(params.phase_gains, dtype=np.float64)
+        self._virtual_ids = tuple(f"uav[{j}]" for j in range(params.n_uavs))
+        self._virtual_pad = np.ones(params.n_uavs)
+        self._virtual_range2 = (params.virtual_range_factor * params.d_safe_m) ** 2
+        self._field_cache: tuple[tuple[ObstacleState, ...], ObstacleField] | None = None
+
+    def desired_velocities(self, snap: TeamSnapshot,
+                           settings: AvoidanceSettings | None = None) -> FloatArray:
+        """The guidance field ū (N, 3) on this snapshot, NOT yet limited by eq. (3)."""
+        return self._plan(snap, settings, want_info=False)[0]
+
+    def step(self, snap: TeamSnapshot, dt_s: float,
+             settings: AvoidanceSettings | None = None) -> PlanStep:
+        """desired_velocities, then `limit_velocity` against each UAV's velocity now.
+
+        info: "phase_errors_rad" (N−1,), "speeds_mps" (N,) commanded horizontal speeds,
+        "alpha" (N,) eq. (10) (0 where no root), "target_no_root" (N,) bool,
+        "obstacle_ids" per UAV the ids of its field (real, then "uav[j]" virtual),
+        "gamma" / "weights" per UAV arrays over that field, "dominant" per UAV the id
+        of the heaviest-weighted obstacle (None without obstacles), "nonfinite" count.
+        """
+        desired, info = self._plan(snap, settings, want_info=True)
+        flyable = limit_velocity(snap.velocities_mps, desired, dt_s, self.params.limits,
+                                 snap.positions_m[:, 2])
+        return PlanStep(flyable, desired, info)
+
+    # -- internals ---------------------------------------------------------------
+
+    def _guidance(self, snap: TeamSnapshot) -> tuple[FloatArray, dict[str, Any]]:
+        """u_b of every UAV (N, 3): LGVF at the phase speeds, moving-target corrected."""
+        pp = self.params
+        rel = snap.positions_m - snap.target_position_m
+        n = rel.shape[0]
+        if pp.guidance == "goal":
+            speeds = np.full(n, pp.v0_mps)
+            return goal_velocity(rel, speeds), {
+                "phase_errors_rad": np.zeros(max(n - 1, 0)), "speeds_mps": speeds,
+                "alpha": np.zeros(n), "target_no_root": np.zeros(n, dtype=bool)}
+        phases = np.arctan2(rel[:, 1], rel[:, 0])
+        speeds = phase_speeds(phases, self._gains, pp.v0_mps, pp.standoff_radius_m,
+                              pp.v_min_mps, pp.v_max_mps)
+        vel = snap.velocities_mps
+        heading = np.arctan2(vel[:, 1], vel[:, 0])
+        ut = snap.target_velocity_mps
+        target_speed = math.hypot(ut[0], ut[1])
+        no_root = speeds <= target_speed
+        if target_speed > 0.0:
+            # eq. (10) has no positive root at or below the target's speed: fly v_max
+            speeds = np.where(no_root, pp.v_max_mps, speeds)
+        u = lgvf_velocity(rel, speeds, pp.standoff_radius_m, pp.height_m, pp.height_gain,
+                          heading)
+        alpha = np.ones(n)
+        if target_speed > 0.0:
+            u, alpha, has_root = moving_target_correction(u, ut, speeds)
+            no_root = ~has_root
+        return u, {"phase_errors_rad": phase_errors(phases), "speeds_mps": speeds,
+                   "alpha": alpha, "target_no_root": no_root}
+
+    def _settings_rows(self, settings: AvoidanceSettings | None, n: int, w: int
+                       ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        pp = self.params
+        if settings is None:
+            shape = (n, w)
+            return (np.full(shape, pp.rho), np.full(shape, pp.sigma),
+                    np.full(shape, pp.theta_rad))
+        if settings.rho.shape != (n, w):
+            raise ValueError(f"AvoidanceSettings: expected shape (N, W) = ({n}, {w}) for "
+                             f"{n} UAVs and {w} obstacles, got {settings.rho.shape}")
+        return settings.rho, settings.sigma, settings.theta_rad
+
+    def _plan(self, snap: TeamSnapshot, settings: AvoidanceSettings | None,
+              want_info: bool) -> tuple[FloatArray, dict[str, Any]]:
+        pp = self.params
+        n = snap.n_uavs
+        if n != pp.n_uavs:
+            raise ValueError(f"TeamSnapshot has {n} UAVs, the planner was built for "
+                             f"{pp.n_uavs}")
+        p = snap.positions_m
+        u_b, info = self._guidance(snap)
+        real = self._real_field(snap.obstacles)
+        w = real.size
+        rho, sigma, theta = self._settings_rows(settings, n, w)
+        ubar = np.zeros((n, 3))
+        fields: list[ObstacleField] = []
+        nonfinite = 0
+        for i in range(n):
+            if i == 0:
+                u = saturate(u_b[0], pp.v_max_mps)
+                fld, rho_i, sigma_i, theta_i = real, rho[0], sigma[0], theta[0]
+            else:
+                u = cluster_velocity(i, p, ubar, u_b[i], pp.d_inf_m, pp.delta_d_m,
+                                     pp.v0_mps, pp.v_max_mps)
+                # [decision] an earlier UAV is a virtual obstacle only while this one is
+                # closing on it and within virtual_range (docs/planner.md)
+                diff = p[i] - p[:i]
+                closing = (((u - ubar[:i]) * diff).sum(axis=-1) < 0.0) & (
+                    (diff * diff).sum(axis=-1) < self._virtual_range2)
+                k = int(closing.sum())
+                if k == 0:
+                    fld, rho_i, sigma_i, theta_i = real, rho[i], sigma[i], theta[i]
+                else:
+                    idx = np.flatnonzero(closing)
+                    fld = self._with_virtual(real, p[idx], ubar[idx], idx)
+                    pad = self._virtual_pad[:k]
+                    rho_i = np.concatenate([rho[i], pp.rho * pad])
+                    sigma_i = np.concatenate([sigma[i], pp.sigma * pad])
+                    theta_i = np.concatenate([theta[i], pp.theta_rad * pad])
+            out = u
+            if fld.size:
+                out = saturate(modulate(p[i], u, fld, rho_i, sigma_i, theta_i, pp.method,
+                                        pp.moving_decay), pp.v_max_mps)
+                if not np.isfinite(out).all():
+                    nonfinite += 1
+                    out = u
+            ubar[i] = out
+            fields.append(fld)
+        if want_info:
+            info["nonfinite"] = nonfinite
+            self._obstacle_info(info, fields, p)
+        return ubar, info
+
+    def _real_field(self, obstacles: tuple[ObstacleState, ...]) -> ObstacleField:
+        """build_field, memoised on the identity of the obstacle states (a static world
+        hands the same states every step)."""
+        cached = self._field_cache
+        if cached is not None and len(cached[0]) == len(obstacles) and all(
+                a is b for a, b in zip(cached[0], obstacles, strict=True)):
+            return cached[1]
+        pp = self.params
+        fld = build_field(obstacles, pp.expansion, pp.buffer_m)
+        self._field_cache = (obstacles, fld)
+        return fld
+
+    def _with_virtual(self, real: ObstacleField, centers_m: FloatArray,
+                      velocities_mps: FloatArray, which: NDArray[np.intp]) -> ObstacleField:
+        """real + the earlier UAVs `which` as spheres of radius d_safe (virtual_spheres +
+        concat, built in one construction: this is on the hot path)."""
+        k = centers_m.shape[0]
+        ids = tuple(self._virtual_ids[j] for j in which)
+        if real.size == 0:
+            return virtual_spheres(centers_m, velocities_mps, self.params.d_safe_m, ids)
+        ones = np.ones((k, 3))
+        return ObstacleField(
+            real.ids + ids,
+            np.concatenate([real.center_m, centers_m]),
+            np.concatenate([real.axes_m, self.params.d_safe_m * ones]),
+            np.concatenate([real.exponents, ones]),
+            np.concatenate([real.velocity_mps, velocities_mps]),
+            np.concatenate([real.half_space, np.zeros(k, dtype=bool)]))
+
+    @staticmethod
+    def _obstacle_info(info: dict[str, Any], fields: list[ObstacleField],
+                       p: FloatArray) -> None:
+        """Γ and ω̃ of each UAV over its own field; the UAVs that saw only the real
+        obstacles (the usual case) are evaluated in one batch."""
+        n = len(fields)
+        gammas: list[FloatArray] = [np.zeros(0)] * n
+        omegas: list[FloatArray] = [np.zeros(0)] * n
+        dominant: list[str | None] = [None] * n
+        real = fields[0]
+        same = [i for i, fld in enumerate(fields) if fld is real]
+        groups = [(real, same)] + [(fields[i], [i]) for i in range(n) if fields[i] is not real]
+        for fld, rows in groups:
+            if not fld.size or not rows:
+                continue
+            g = gamma(fld, p[rows])
+            om = weights(g)
+            top = np.argmax(om, axis=-1)
+            for r, i in enumerate(rows):
+                gammas[i], omegas[i], dominant[i] = g[r], om[r], fld.ids[int(top[r])]
+        info["obstacle_ids"] = [fld.ids for fld in fields]
+        info["gamma"] = gammas
+        info["weights"] = omegas
+        info["dominant"] = dominant

@@ -1,0 +1,230 @@
+"""The Planner object: wiring of LGVF, phase, cooperation, IIFDS and the eq. (3) filter."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from companion.planner.lgvf import lgvf_velocity
+from companion.planner.obstacles import ObstacleState
+from companion.planner.params import PlannerParams
+from companion.planner.planner import AvoidanceSettings, Planner, TeamSnapshot
+
+ROOT = Path(__file__).resolve().parents[2]
+STARTS_61 = np.array([[0.0, 0.0, 1000.0], [300.0, 200.0, 1500.0], [0.0, 500.0, 2000.0]])
+PP = PlannerParams()
+
+
+def _snap(pos, vel=None, target=(1000.0, 0.0, 0.0), target_vel=(0.0, 0.0, 0.0), obstacles=()):
+    pos = np.asarray(pos, dtype=float)
+    vel = np.tile([50.0, 0.0, 0.0], (len(pos), 1)) if vel is None else vel
+    return TeamSnapshot(0.0, pos, np.asarray(vel, dtype=float), np.asarray(target, float),
+                        np.asarray(target_vel, float), tuple(obstacles))
+
+
+def _sphere(center, radius=300.0, vel=(0.0, 0.0, 0.0), id_="s"):
+    return ObstacleState(id_, "sphere", np.asarray(center, float), np.asarray(vel, float),
+                         radius_m=radius)
+
+
+# -- params -----------------------------------------------------------------------
+
+def test_params_defaults_are_table_2_and_validated():
+    assert PP.v0_mps == 50 and PP.standoff_radius_m == 500 and PP.phase_gains == (0.005, 0.008)
+    assert PP.limits.omega_max_rad_s == pytest.approx(math.radians(30))
+    assert PlannerParams(n_uavs=4).phase_gains == (0.005, 0.008, 0.008)  # extended
+    assert PlannerParams(n_uavs=1).phase_gains == ()
+    assert PlannerParams(n_uavs=2).phase_gains == (0.005,)
+    assert PlannerParams(delta_d_m=0.0).delta_d_m == pytest.approx(200.0)
+    for bad, match in [({"v0_mps": 80.0}, "v0_mps"), ({"n_uavs": 0}, "n_uavs"),
+                       ({"phase_gains": (0.1, -0.1)}, "phase_gains"),
+                       ({"guidance": "pid"}, "guidance"), ({"method": "apf"}, "method"),
+                       ({"rho": -1.0}, "rho")]:
+        with pytest.raises(ValueError, match=match):
+            PlannerParams(**bad)
+
+
+def test_params_from_scenario():
+    from companion.scenario import load_scenario
+
+    sc = load_scenario(ROOT / "configs" / "scenarios" / "paper-6.3.toml",
+                       {"tracking.standoff_radius_m": "600", "avoidance.method": "ifds"})
+    pp = PlannerParams.from_scenario(sc)
+    assert pp.n_uavs == len(sc.uavs)
+    assert pp.standoff_radius_m == 600.0 and pp.method == "ifds"
+    assert pp.v_max_mps == sc.limits.v_max_mps and pp.d_safe_m == sc.cooperation.d_safe_m
+    assert pp.buffer_m == sc.avoidance.buffer_m and len(pp.phase_gains) == pp.n_uavs - 1
+    assert all(isinstance(v, float) for v in (pp.v0_mps, pp.rho, pp.theta_rad, pp.d_inf_m))
+
+
+# -- guidance wiring ------------------------------------------------------------------
+
+def test_free_space_leader_flies_the_lgvf_at_v0():
+    snap = _snap(STARTS_61)
+    d = Planner(PP).desired_velocities(snap)
+    u1 = lgvf_velocity(STARTS_61[0] - snap.target_position_m, 50.0, 500.0, 500.0, 0.01)
+    np.testing.assert_allclose(d[0], u1, atol=1e-9)
+    assert np.hypot(*d[1, :2]) != pytest.approx(50.0)  # followers at their phase speeds
+
+
+def test_leader_ignores_the_followers():
+    pl = Planner(PP)
+    a = pl.desired_velocities(_snap(STARTS_61))
+    moved = STARTS_61.copy()
+    moved[1:] = STARTS_61[0] + [[60.0, 0, 0], [0, 70.0, 0]]  # followers right next to it
+    b = pl.desired_velocities(_snap(moved))
+    np.testing.assert_allclose(a[0], b[0])
+
+
+def test_follower_does_not_close_on_the_leader_on_its_virtual_sphere():
+    """A follower on the leader's virtual sphere (radius d_safe), catching up from behind
+    (same phase: its phase speed is higher): relative to the leader it does not close."""
+    pp = PlannerParams(n_uavs=2, phase_gains=(0.005,))
+    leader = np.array([2000.0, 0.0, 500.0])
+    follower = leader + [-pp.d_safe_m * 1.0001, 0.0, 0.0]
+    # a far target to the east: both LGVF fields point +x
+    snap = _snap([leader, follower], target=(2000.0 + 1e6, 0.0, 500.0))
+    step = Planner(pp).step(snap, 1.0)
+    d, speeds = step.desired_mps, step.info["speeds_mps"]
+    assert speeds[1] > speeds[0] + 5.0
+    n_hat = (follower - leader) / np.linalg.norm(follower - leader)
+    free = lgvf_velocity(follower - snap.target_position_m, speeds[1], 500.0, 500.0, 0.01)
+    assert np.dot(free - d[0], n_hat) < -5.0     # unmodulated it would close at > 5 m/s
+    assert np.dot(d[1] - d[0], n_hat) > -0.01    # modulated: no closing on the surface
+    assert step.info["obstacle_ids"][1] == ("uav[0]",)
+    assert step.info["dominant"] == [None, "uav[0]"]
+
+
+def test_moving_target_speed_and_no_root():
+    pl = Planner(PP)
+    slow = pl.step(_snap(STARTS_61, target_vel=(10.0, 5.0, 0.0)), 1.0)
+    np.testing.assert_allclose(np.hypot(slow.desired_mps[:, 0], slow.desired_mps[:, 1]),
+                               slow.info["speeds_mps"], rtol=1e-9)
+    assert not slow.info["target_no_root"].any()
+    base = pl.step(_snap(STARTS_61), 1.0).info["speeds_mps"]
+    fast = pl.step(_snap(STARTS_61, target_vel=(0.0, 60.0, 0.0)), 1.0)
+    # at 60 m/s the target outruns the phase speeds ≤ 60: those are raised to v_max
+    assert (base <= 60.0).sum() == 2
+    np.testing.assert_allclose(fast.info["speeds_mps"],
+                               np.where(base <= 60.0, PP.v_max_mps, base))
+    assert not fast.info["target_no_root"].any()
+    faster = pl.step(_snap(STARTS_61, target_vel=(0.0, 90.0, 0.0)), 1.0)
+    assert faster.info["target_no_root"].all()
+    assert np.isfinite(faster.desired_mps).all()
+    assert (faster.desired_mps[:, 1] > 0.9 * PP.v_max_mps).all()  # chases north
+
+
+def test_goal_guidance_is_the_sink_fluid():
+    pp = PlannerParams(n_uavs=1, phase_gains=(), guidance="goal")
+    snap = _snap([[0.0, 0.0, 500.0]], target=(4000.0, 4000.0, 500.0))
+    d = Planner(pp).desired_velocities(snap)
+    np.testing.assert_allclose(d[0], [50 / math.sqrt(2), 50 / math.sqrt(2), 0.0])
+
+
+def test_info_names_the_dominant_obstacle_and_weights_sum_to_one():
+    obs = [_sphere([2500.0, 0.0, 1000.0], 300.0, id_="near"),
+           _sphere([-9000.0, 0.0, 1000.0], 300.0, id_="far")]
+    snap = _snap(STARTS_61 + [1900.0, 0, 0], obstacles=obs)
+    info = Planner(PP).step(snap, 1.0).info
+    assert info["dominant"][0] == "near"
+    for w, ids in zip(info["weights"], info["obstacle_ids"], strict=True):
+        assert len(w) == len(ids) and w.sum() == pytest.approx(1.0)
+    assert info["phase_errors_rad"].shape == (2,) and info["nonfinite"] == 0
+
+
+def test_settings_per_uav_change_the_modulation_and_bad_shapes_are_errors():
+    obs = [_sphere([1500.0, 0.0, 1000.0], 400.0)]
+    snap = _snap(STARTS_61 + [500.0, -100, 0], obstacles=obs)
+    pl = Planner(PP)
+    base = pl.desired_velocities(snap)
+    np.testing.assert_allclose(
+        pl.desired_velocities(snap, AvoidanceSettings.uniform(3, 1, PP.rho, PP.sigma,
+                                                              PP.theta_rad)), base)
+    s = AvoidanceSettings.uniform(3, 1, PP.rho, PP.sigma, PP.theta_rad)
+    tuned = AvoidanceSettings(s.rho * [[5.0], [1.0], [1.0]], s.sigma, s.theta_rad)
+    other = pl.desired_velocities(snap, tuned)
+    assert not np.allclose(other[0], base[0])
+    with pytest.raises(ValueError, match=r"\(N, W\)"):
+        pl.desired_velocities(snap, AvoidanceSettings.uniform(3, 2, 1.0, 1.0, 0.0))
+    with pytest.raises(ValueError, match="built for"):
+        pl.desired_velocities(_snap(STARTS_61[:2]))
+    with pytest.raises(ValueError, match="positions_m"):
+        _snap([[0.0, 0.0, np.nan]] * 3)
+
+
+# -- robustness -------------------------------------------------------------------------
+
+coord = st.floats(-3000, 3000)
+point = st.tuples(coord, coord, st.floats(0, 3500))
+velocity = st.tuples(st.floats(-80, 80), st.floats(-80, 80), st.floats(-30, 30))
+
+
+@st.composite
+def snapshots(draw):
+    target = np.array(draw(point)) * [1, 1, 0]
+    pos = np.array([draw(point) for _ in range(3)])
+    obstacles = []
+    for k in range(draw(st.integers(0, 3))):
+        shape = draw(st.sampled_from(["sphere", "cylinder", "cone"]))
+        ref = np.array(draw(point))
+        vel = np.array(draw(velocity)) * [1, 1, 0]
+        extra = {"radius_m": draw(st.floats(50, 1000))}
+        if shape != "sphere":
+            extra["height_m"] = draw(st.floats(100, 3000))
+        obstacles.append(ObstacleState(f"o{k}", shape, ref, vel, **extra))
+    special = draw(st.sampled_from(["none", "colocated", "over_target", "in_obstacle"]))
+    if special == "colocated":
+        pos[1] = pos[0]
+        pos[2] = pos[0] + draw(st.sampled_from([0.0, 1e-9, 1.0]))
+    elif special == "over_target":
+        pos[draw(st.integers(0, 2)), :2] = target[:2]
+    elif special == "in_obstacle" and obstacles:
+        pos[draw(st.integers(0, 2))] = obstacles[0].reference_m
+    vel = np.array([draw(st.one_of(st.just((0.0, 0.0, 0.0)), velocity)) for _ in range(3)])
+    tv = np.array(draw(st.one_of(st.just((0.0, 0.0, 0.0)), velocity)))
+    return TeamSnapshot(0.0, pos, vel, target, tv, tuple(obstacles))
+
+
+@settings(max_examples=100, deadline=None)
+@given(snapshots(), st.floats(0.05, 1.0))
+def test_never_nan_or_inf_and_commands_are_flyable(snap, dt):
+    step = Planner(PP).step(snap, dt)
+    assert np.isfinite(step.desired_mps).all() and np.isfinite(step.velocity_mps).all()
+    assert (np.linalg.norm(step.desired_mps, axis=1) <= PP.v_max_mps + 1e-9).all()
+    vh = np.hypot(step.velocity_mps[:, 0], step.velocity_mps[:, 1])
+    assert (vh >= PP.v_min_mps - 1e-9).all() and (vh <= PP.v_max_mps + 1e-9).all()
+    assert step.info["nonfinite"] == 0
+    for g in step.info["gamma"] + step.info["weights"]:
+        assert np.isfinite(g).all()
+
+
+# -- closed loop --------------------------------------------------------------------------
+
+def test_closed_loop_from_the_6_1_starts_reaches_the_standoff_circle_and_height():
+    """3 UAVs from the section 6.1 starts, static target; Euler steps of the flyable
+    commands (dt 0.5 s). Heights converge slowly (λ = 0.01: time constant ~1000 s)."""
+    pl = Planner(PP)
+    target = np.array([1000.0, 0.0, 0.0])
+    pos = STARTS_61.copy()
+    vel = np.tile([50.0, 0.0, 0.0], (3, 1))
+    dt = 0.5
+    min_sep = np.inf
+    for k in range(11000):
+        step = pl.step(TeamSnapshot(k * dt, pos, vel, target, np.zeros(3)), dt)
+        vel = step.velocity_mps
+        pos = pos + vel * dt
+        if k > 400:
+            d = np.linalg.norm(pos[:, None] - pos[None], axis=-1)[np.triu_indices(3, 1)]
+            min_sep = min(min_sep, d.min())
+    rel = pos - target
+    r = np.hypot(rel[:, 0], rel[:, 1])
+    np.testing.assert_allclose(r, PP.standoff_radius_m, rtol=0.05)
+    np.testing.assert_allclose(rel[:, 2], PP.height_m, rtol=0.05)
+    # phase spacing 2π/3 (static target, Fig. 12)
+    np.testing.assert_allclose(step.info["phase_errors_rad"], 0.0, atol=math.radians(3.0))
+    assert min_sep > PP.d_safe_m
