@@ -19,6 +19,7 @@ left untouched by M_w, so an overshooting point leaves instead of sticking.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import numpy as np
@@ -130,10 +131,9 @@ def modulate(
         raise ValueError(f"modulate: u_mps must have shape (..., 3), got {u.shape}")
     if field.size == 0:
         return np.array(np.broadcast_to(u, np.broadcast_shapes(p.shape, u.shape)))
-    rho_a = _check_positive("rho", rho)
+    neg_inv_rho = -1.0 / _check_positive("rho", rho)
     gam, n_hat = gamma_normal(field, p)  # (..., W), (..., W, 3)
-    g1 = np.maximum(gam, 1.0)  # Γ clamped ≥ 1
-    log_g = np.log(g1)
+    g1 = np.maximum(gam, 1.0)  # Γ clamped ≥ 1: Γ^{-1/ρ} ∈ (0, 1], never overflows
     omega = weights(gam)
     # v = Σ ω̃ exp(−(Γ−1)/λ_m) v_w  (the paper's exp(−Γ/λ_m) shifted, see module doc)
     if np.any(field.velocity_mps):
@@ -150,18 +150,20 @@ def modulate(
     n_rel = np.where((gam < 1.0) & (n_rel > 0.0), 0.0, n_rel)
     # Σ ω M_w (u − v) = (u − v) − Σ ω (n̂·(u−v)) [Γ^{-1/ρ} n̂ − Γ^{-1/σ} t̂]
     w_n = omega * n_rel
-    push = (w_n * np.exp(-log_g / rho_a))[..., None] * n_hat
+    push = (w_n * np.power(g1, neg_inv_rho))[..., None] * n_hat
     if method == "iifds":
-        sigma_a = _check_positive("sigma", sigma)
-        theta = np.asarray(theta_rad, dtype=np.float64)
+        neg_inv_sigma = -1.0 / _check_positive("sigma", sigma)
+        if isinstance(theta_rad, float | int):
+            c, s = math.cos(theta_rad), math.sin(theta_rad)
+        else:
+            theta = np.asarray(theta_rad, dtype=np.float64)
+            c, s = np.cos(theta), np.sin(theta)
         cx, cy = _horizontal_unit(n_hat, u[..., None, :])
         nx, ny, nz = n_hat[..., 0], n_hat[..., 1], n_hat[..., 2]
-        c, s = np.cos(theta), np.sin(theta)
         # t̂ = cos θ t̂1 + sin θ t̂2, t̂1 = (cx, cy, 0), t̂2 = n̂ × t̂1
-        t_hat = np.stack(
-            [c * cx - s * nz * cy, c * cy + s * nz * cx, s * (nx * cy - ny * cx)], axis=-1
-        )
-        push = push - (w_n * np.exp(-log_g / sigma_a))[..., None] * t_hat
+        snz = s * nz
+        t_hat = np.stack([c * cx - snz * cy, c * cy + snz * cx, s * (nx * cy - ny * cx)], -1)
+        push -= (w_n * np.power(g1, neg_inv_sigma))[..., None] * t_hat
     return rel - push.sum(axis=-2) + v
 
 

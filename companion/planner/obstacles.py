@@ -361,6 +361,6 @@ def gamma_normal(
         log_g[..., 2] = np.where(keep_z, log_g[..., 2], -np.inf)
     # each term ≤ GAMMA_MAX/3, so the sum needs no clamp
     comp = np.exp(log_g - log_g.max(axis=-1, keepdims=True)) * np.sign(d)
-    norm = np.sqrt((comp * comp).sum(axis=-1, keepdims=True))
-    n_hat = comp / np.where(norm > 0.0, norm, 1.0)
+    # ‖comp‖ > 0 unless every component is 0 (the centre): the floor only avoids 0/0
+    n_hat = comp / np.maximum(np.sqrt((comp * comp).sum(axis=-1, keepdims=True)), 1e-300)
     return terms.sum(axis=-1), n_hat
