@@ -32,6 +32,7 @@ class MavClient(asyncio.DatagramProtocol):
     def datagram_received(self, data, addr) -> None:
         for m in self.parser.parse_buffer(data) or []:
             if not isinstance(m, mavlink.MAVLink_bad_data):
+                m.src_port = addr[1]  # vehicles send from the port they are bound to
                 self.messages.append(m)
         self._new.set()
 
