@@ -29,7 +29,6 @@ Decisions (docs/rolling.md):
 
 from __future__ import annotations
 
-import copy
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
@@ -42,12 +41,19 @@ from companion.planner.cooperation import cluster_velocity, saturate
 from companion.planner.iifds import modulate
 from companion.planner.lgvf import goal_velocity, lgvf_velocity, moving_target_velocity
 from companion.planner.limits import limit_velocity, wrap_angle
-from companion.planner.obstacles import ObstacleField, ObstacleState, build_field, virtual_spheres
+from companion.planner.obstacles import (
+    ObstacleField,
+    ObstacleState,
+    build_field,
+    gamma,
+    virtual_spheres,
+)
 from companion.planner.params import PlannerParams
 from companion.planner.phase import phase_angles, phase_speeds
 
 FloatArray = NDArray[np.float64]
 MODES = ("leader_first", "joint")
+_FAR_M = np.array([1e100, 0.0, 0.0])
 
 
 @dataclass(frozen=True)
@@ -63,8 +69,11 @@ class RollingConfig:
     w_lyapunov: float = 1.0
     w_turn: float = 1.0
     w_gamma: float = 1.0
+    w_gamma_abs: float = 1.0
     w_speed: float = 0.2
     penalty: float = 1e3
+    gamma_margin: float = 1.05
+    max_obstacles_per_uav: int = 2
     init_std: float = 0.25
     min_std: float = 0.03
     seed: int = 0
@@ -106,20 +115,6 @@ def constant_velocity_prediction(snap: Any, steps: int, dt_s: float) -> Predicti
     return Prediction(tp + k * tv, np.broadcast_to(tv, (steps + 1, 3)).copy(),
                       ref[None] + k[:, :, None] * vel[None],
                       np.broadcast_to(vel, (steps + 1,) + vel.shape).copy())
-
-
-def _batched_field(template: ObstacleField, center_m: FloatArray,
-                   velocity_mps: FloatArray) -> ObstacleField:
-    """A copy of `template` whose centres/velocities carry a leading batch axis (B, W, 3).
-
-    `gamma`/`modulate` only broadcast `points[..., None, :] − center_m` and
-    `weights · velocity_mps`, so (B, W, 3) arrays against (B, 3) points give one field
-    per batch row; every derived (private) constant is copied from the template.
-    """
-    f = copy.copy(template)
-    object.__setattr__(f, "center_m", center_m)
-    object.__setattr__(f, "velocity_mps", velocity_mps)
-    return f
 
 
 @dataclass
@@ -175,6 +170,7 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
     gam_out = np.zeros((b, u_n, n_sub, w_real))
     gains = np.asarray(p.phase_gains[: max(u_n - 1, 0)], dtype=np.float64)
     n_team = positions_m.shape[0]
+    vr2 = (getattr(p, "virtual_range_factor", math.inf) * p.d_safe_m) ** 2
     tmpl = [real.concat(virtual_spheres(np.zeros((i, 3)), np.zeros((i, 3)), p.d_safe_m,
                                         [f"uav{j}" for j in range(i)])) for i in range(u_n)]
     d_rho = np.full((b, u_n - 1), p.rho) if u_n > 1 else None
@@ -208,10 +204,18 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
         for i in range(u_n):
             u_i = cluster_velocity(i, pos, ubar, ub[:, i], p.d_inf_m, p.delta_d_m,
                                    p.v0_mps, p.v_max_mps)
-            cen = np.concatenate([np.broadcast_to(center_real, (b, w_real, 3)),
-                                  pos[:, :i]], axis=1)
+            virt = pos[:, :i]
+            if i:
+                # as Planner._plan: an earlier UAV is a virtual obstacle only while this
+                # one closes on it within virtual_range; rows where it is not get the
+                # sphere parked _FAR_M away (weight and modulation vanish to ~1e-39)
+                diff = pos[:, i:i + 1] - virt
+                closing = (((u_i[:, None] - ubar[:, :i]) * diff).sum(axis=-1) < 0.0) & (
+                    (diff * diff).sum(axis=-1) < vr2)
+                virt = np.where(closing[..., None], virt, virt + _FAR_M)
+            cen = np.concatenate([np.broadcast_to(center_real, (b, w_real, 3)), virt], axis=1)
             vv = np.concatenate([np.broadcast_to(ovel, (b, w_real, 3)), ubar[:, :i]], axis=1)
-            fld = _batched_field(tmpl[i], cen, vv)
+            fld = tmpl[i].moved(cen, vv)             # (B, W+i, 3) batched
             if i:
                 r_i = np.concatenate([rho[:, i], d_rho[:, :i]], axis=1)      # type: ignore[index]
                 s_i = np.concatenate([sigma[:, i], d_sig[:, :i]], axis=1)    # type: ignore[index]
@@ -220,16 +224,16 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
                 r_i, s_i, t_i = rho[:, 0], sigma[:, 0], theta[:, 0]
             ubar[:, i] = saturate(modulate(pos[:, i], u_i, fld, r_i, s_i, t_i,  # type: ignore[arg-type]
                                            p.method, p.moving_decay), p.v_max_mps)
-        if w_real:
-            d = pos[:, :, None, :] - center_real                             # (B, U, W, 3)
-            lr = np.log(np.maximum(np.abs(d) / real.axes_m, 1e-300))
-            terms = np.exp(np.minimum(real._two_p * lr, 600.0))
-            terms[..., 2] *= ~(real.half_space & (d[..., 2] < 0.0))
-            gam_out[:, :, s] = terms.sum(axis=-1)
         vel = limit_velocity(vel, ubar, h, p.limits, pos[..., 2])
         pos = pos + vel * h
         path[:, :, s + 1] = pos
         speeds_out[:, :, s] = spd
+        if w_real:  # clearance check at the end of the sub-step, obstacles moved on
+            j2, f2 = divmod(s + 1, k_sub)
+            c2 = pred.obstacle_m[j2] if f2 == 0 else (
+                (1 - f2 / k_sub) * pred.obstacle_m[j2] + f2 / k_sub * pred.obstacle_m[j2 + 1])
+            gam_out[:, :, s] = gamma(real.moved(real.center_m + (c2 - pred.obstacle_m[0]),
+                                                real.velocity_mps), pos)
     return Rollout(path, speeds_out, gam_out)
 
 
@@ -258,7 +262,8 @@ def rollout_cost(params: PlannerParams, cfg: RollingConfig, ro: Rollout, pred: P
     om = p.omega_max_rad_s * dt_s
     g_max = max(abs(p.limits.gamma_min_rad), abs(p.limits.gamma_max_rad))
     j_i = (cfg.w_lyapunov * np.log1p(vd / big_r2 ** 2)
-           + cfg.w_turn * (dpsi / om) ** 2 + cfg.w_gamma * (dgam / g_max) ** 2
+           + cfg.w_turn * (dpsi / om) ** 2
+           + cfg.w_gamma * ((dgam / g_max) ** 2 + cfg.w_gamma_abs * (gam[..., 1:] / g_max) ** 2)
            + cfg.w_speed * ((speed - v_cmd) / v_cmd) ** 2).sum(axis=-1)      # (B, U)
     lim = p.limits
     viol = (np.maximum(np.abs(dpsi) - om, 0.0) / om
@@ -268,7 +273,8 @@ def rollout_cost(params: PlannerParams, cfg: RollingConfig, ro: Rollout, pred: P
             / lim.v_max_mps).sum(axis=-1)
     if ro.gamma_real.shape[-1]:
         # Γ < 1 inside the planner's buffered model: sqrt(Γ) ~ distance ratio
-        inside = np.maximum(1.0 - np.sqrt(np.minimum(ro.gamma_real, 1.0)), 0.0)
+        # the rollout is coarser than the flown path: keep a margin (√Γ ~ distance ratio)
+        inside = np.maximum(cfg.gamma_margin - np.sqrt(np.minimum(ro.gamma_real, 4.0)), 0.0)
         viol = viol + 10.0 * inside.sum(axis=(-1, -2)) + (inside > 0).sum(axis=(-1, -2))
     if u_n > 1:
         dij = np.linalg.norm(samp[:, :, None, 1:] - samp[:, None, :, 1:], axis=-1)
@@ -283,15 +289,23 @@ def rollout_cost(params: PlannerParams, cfg: RollingConfig, ro: Rollout, pred: P
     return total[:, only] if only is not None else total.sum(axis=1)
 
 
-def _in_range(params: PlannerParams, pos: FloatArray, field: ObstacleField,
-              pred: Prediction, horizon_m: float) -> NDArray[np.bool_]:
-    """(U, W): obstacle w can matter to UAV i within the horizon."""
-    if field.size == 0:
-        return np.zeros((pos.shape[0], 0), dtype=bool)
-    moved = np.max(np.linalg.norm(pred.obstacle_m - pred.obstacle_m[:1], axis=-1), axis=0)
-    d = np.linalg.norm(pos[:, None, :] - field.center_m[None], axis=-1)
-    reach = horizon_m + np.max(field.axes_m, axis=-1) + moved + params.buffer_m
-    return d <= reach
+def _relevance(pos: FloatArray, field: ObstacleField, pred: Prediction, reach_m: float,
+               top_k: int) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """(near, tune), each (U, W): obstacle w is within `reach_m` of UAV i (approximate
+    distance to its model surface, (√Γ − 1)·min axis, at any predicted time), and it is
+    one of the `top_k` nearest such obstacles of UAV i (the ones whose ρ, σ, θ are
+    searched)."""
+    u_n, w = pos.shape[0], field.size
+    if w == 0:
+        empty = np.zeros((u_n, 0), dtype=bool)
+        return empty, empty
+    centers = field.center_m + (pred.obstacle_m - pred.obstacle_m[:1])      # (N+1, W, 3)
+    g = gamma(field.moved(centers, np.broadcast_to(field.velocity_mps, centers.shape)),
+              pos[:, None, :])                                               # (U, N+1, W)
+    dist = np.min((np.sqrt(g) - 1.0), axis=1) * np.min(field.axes_m, axis=-1)
+    near = dist <= reach_m
+    rank = np.argsort(np.argsort(dist, axis=1, kind="stable"), axis=1, kind="stable")
+    return near, near & (rank < top_k)
 
 
 class RollingOptimizer:
@@ -358,25 +372,33 @@ class RollingOptimizer:
         vel = np.asarray(snap.velocities_mps, dtype=np.float64)
         obs: Sequence[ObstacleState] = tuple(snap.obstacles)
         u_n, w = pos.shape[0], len(obs)
-        field = build_field(obs, p.expansion, p.buffer_m)
-        mask = _in_range(p, pos, field, pred, p.v_max_mps * dt_s * (pred.target_m.shape[0] - 1))
-        z0 = np.broadcast_to(self._default_z, (u_n, w, 3)).copy()
-        std0 = np.full((u_n, w, 3), cfg.init_std)
+        full = build_field(obs, p.expansion, p.buffer_m)
+        steps = pred.target_m.shape[0] - 1
+        near, tune = _relevance(pos, full, pred, p.v_max_mps * dt_s * steps + p.buffer_m,
+                                cfg.max_obstacles_per_uav)
+        z_full = np.broadcast_to(self._default_z, (u_n, w, 3)).copy()
+        std_full = np.full((u_n, w, 3), cfg.init_std)
         for i in range(u_n):
             for k, o in enumerate(obs):
-                if mask[i, k] and (i, o.id) in self._warm:
-                    z0[i, k], std0[i, k] = self._warm[(i, o.id)]
-        self.last_info = {"searched": bool(mask.any()), "in_range": int(mask.sum()),
-                          "evaluations": 0, "best_cost": math.nan}
-        if not mask.any():
+                if near[i, k] and (i, o.id) in self._warm:
+                    z_full[i, k], std_full[i, k] = self._warm[(i, o.id)]
+        self.last_info = {"searched": bool(tune.any()), "in_range": int(near.sum()),
+                          "tuned": int(tune.sum()), "evaluations": 0, "best_cost": math.nan}
+        if not tune.any():
             self._warm.clear()
-            return self._from_z(z0)
+            return self._from_z(z_full)
+        # the rollout sees the obstacles near some UAV (the others' influence is nil)
+        cols = np.nonzero(near.any(axis=0))[0]
+        field = build_field([obs[c] for c in cols], p.expansion, p.buffer_m)
+        sub = Prediction(pred.target_m, pred.target_vel_mps, pred.obstacle_m[:, cols],
+                         pred.obstacle_vel_mps[:, cols])
+        z0, std0, mask = z_full[:, cols], std_full[:, cols], tune[:, cols]
 
         def evaluate(zb: FloatArray, n_uavs: int | None = None,
                      only: int | None = None) -> FloatArray:
             r, s, t = self._from_z(zb[:, :n_uavs] if n_uavs else zb)
-            ro = rollout(p, pos, vel, pred, field, r, s, t, dt_s, cfg.substeps, n_uavs)
-            return rollout_cost(p, cfg, ro, pred, vel, dt_s, only)
+            ro = rollout(p, pos, vel, sub, field, r, s, t, dt_s, cfg.substeps, n_uavs)
+            return rollout_cost(p, cfg, ro, sub, vel, dt_s, only)
 
         z, std = z0, std0
         evals = 0
@@ -393,11 +415,11 @@ class RollingOptimizer:
                     z, std, m_i, lambda zb, i=i: evaluate(zb, i + 1, i))
                 best += b_i
                 evals += n
+        z_full[:, cols], std_full[:, cols] = z, std
         self.last_info.update(evaluations=evals, best_cost=best)
-        self._warm = {(i, o.id): (z[i, k].copy(), std[i, k].copy()) for i in range(u_n)
-                      for k, o in enumerate(obs) if mask[i, k]}
-        return self._from_z(z)
-
+        self._warm = {(i, o.id): (z_full[i, k].copy(), std_full[i, k].copy())
+                      for i in range(u_n) for k, o in enumerate(obs) if near[i, k]}
+        return self._from_z(z_full)
 
 def predict_world(snap: Any, steps: int, dt_s: float,
                   known_motions: dict[str, Any] | None = None,

@@ -44,24 +44,29 @@ def test_batched_rollout_reproduces_the_planner_step_by_step():
     planner = Planner(PARAMS)
     k_sub, steps, dt = 7, 4, 1.0
     h = dt / k_sub
-    vel0 = np.array([[50.0, 0.0, 0.0]] * 3)
-    snap0 = snapshot(0.0, START, vel0)
+    vel0 = np.array([[50.0, 0.0, 0.0], [30.0, -40.0, 0.0], [50.0, 0.0, 0.0]])  # 2 closes on 1
+    start = START + np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 900.0, 0.0]])  # 3 apart
+    snap0 = snapshot(0.0, start, vel0)
     rng = np.random.default_rng(0)
     rho = rng.uniform(0.2, 4.0, (3, 2))
     sigma = rng.uniform(0.2, 4.0, (3, 2))
     theta = rng.uniform(-3.0, 3.0, (3, 2))
     settings = AvoidanceSettings(rho, sigma, theta)
-    pos, vel = START.copy(), vel0.copy()
+    pos, vel = start.copy(), vel0.copy()
     expect = [pos.copy()]
+    virtual_seen = 0
     for s in range(steps * k_sub):
         step = planner.step(snapshot(s * h, pos, vel), h, settings)
+        virtual_seen += sum(any(i.startswith("uav[") for i in ids)
+                            for ids in step.info["obstacle_ids"])
         vel = step.velocity_mps
         pos = pos + vel * h
         expect.append(pos.copy())
     pred = constant_velocity_prediction(snap0, steps, dt)
     field = build_field(snap0.obstacles, PARAMS.expansion, PARAMS.buffer_m)
-    ro = rollout(PARAMS, START, vel0, pred, field, rho[None], sigma[None], theta[None],
+    ro = rollout(PARAMS, start, vel0, pred, field, rho[None], sigma[None], theta[None],
                  dt, k_sub)
+    assert 0 < virtual_seen < 2 * steps * k_sub   # both branches of the virtual rule ran
     got = np.moveaxis(ro.positions_m[0], 1, 0)          # (S+1, U, 3)
     np.testing.assert_allclose(got, np.array(expect), rtol=0, atol=1e-6)
 
