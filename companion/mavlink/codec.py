@@ -158,10 +158,10 @@ def request_message(target_sys: int, target_comp: int, message_id: int) -> Spec:
 
 
 def plane_guided(target_sys: int, target_comp: int, dialect: Dialect, v_enu,
-                 alt_rel_home_m: float, lookahead_s: float = 5.0) -> list[Spec]:
+                 alt_amsl_m: float, lookahead_s: float = 5.0) -> list[Spec]:
     """ArduPlane's stand-in for a velocity setpoint: speed/heading/altitude COMMAND_INTs."""
-    return [command_int(target_sys, target_comp, cmd, MAV_FRAME_GLOBAL_RELATIVE_ALT, params)
-            for cmd, params in dialect.guided_commands(v_enu, alt_rel_home_m, lookahead_s)]
+    return [command_int(target_sys, target_comp, cmd, MAV_FRAME_GLOBAL, params)
+            for cmd, params in dialect.guided_commands(v_enu, alt_amsl_m, lookahead_s)]
 
 
 # ---- the codec -------------------------------------------------------------------

@@ -114,7 +114,7 @@ class Dialect:
         return int(param_value)
 
     # ---- vehicles without local velocity control ------------------------------
-    def guided_commands(self, v_enu, alt_rel_home_m: float, lookahead_s: float = 5.0):
+    def guided_commands(self, v_enu, alt_amsl_m: float, lookahead_s: float = 5.0):
         """(command, params) tuples standing in for a velocity setpoint (ArduPlane)."""
         raise DialectError(f"{self.name} takes velocity setpoints; no guided commands needed")
 
@@ -216,26 +216,26 @@ class ArduPilotDialect(Dialect):
         else:
             object.__setattr__(self, "modes", dict(COPTER_MODES))
 
-    def guided_commands(self, v_enu, alt_rel_home_m: float, lookahead_s: float = 5.0,
+    def guided_commands(self, v_enu, alt_amsl_m: float, lookahead_s: float = 5.0,
                         turn_accel_mps2: float = 10.0):
         """ArduPlane GUIDED: a velocity becomes speed, course and altitude targets.
 
         Returns [(command_id, (p1, p2, p3, p4, x, y, z))] for COMMAND_INT (ArduPlane
-        handles these "slew" commands only as COMMAND_INT), frame
-        MAV_FRAME_GLOBAL_RELATIVE_ALT (altitude above home): 43000 airspeed (ArduPlane
+        handles these "slew" commands only as COMMAND_INT), frame MAV_FRAME_GLOBAL
+        (altitude AMSL, as GLOBAL_POSITION_INT reports it): 43000 airspeed (ArduPlane
         denies SPEED_TYPE groundspeed; with no wind the planner's ground speed is the
-        airspeed), 43002 course over ground in
-        [0, 360) with a centripetal-acceleration limit (ArduPlane floors 0 to 0.05 m/s²,
-        i.e. no turn, so one is always given), 43001 the altitude reached after
-        `lookahead_s` at the commanded climb rate (0 = the fastest rate).
+        airspeed), 43002 course over ground in [0, 360) with a centripetal-acceleration
+        limit (ArduPlane floors 0 to 0.05 m/s², i.e. no turn, so one is always given),
+        43001 the altitude reached after `lookahead_s` at the commanded climb rate
+        (0 = the fastest rate).
         """
         if self.has_velocity_control:
-            return super().guided_commands(v_enu, alt_rel_home_m, lookahead_s)
+            return super().guided_commands(v_enu, alt_amsl_m, lookahead_s)
         speed_mps = math.hypot(v_enu.east, v_enu.north)
         course_deg = math.degrees(math.atan2(v_enu.east, v_enu.north)) % 360.0
         if course_deg >= 360.0:  # -0.0 % 360 style rounding
             course_deg = 0.0
-        target_alt_m = alt_rel_home_m + v_enu.up * lookahead_s
+        target_alt_m = alt_amsl_m + v_enu.up * lookahead_s
         return [
             (43000, (0.0, speed_mps, 0.0, 0.0, 0, 0, 0.0)),  # SPEED_TYPE 0 = airspeed
             (43002, (0.0, course_deg, turn_accel_mps2, 0.0, 0, 0, 0.0)),  # 0 = course

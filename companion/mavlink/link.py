@@ -106,6 +106,7 @@ class VehicleLink:
         self._listeners: list[Callable[[str, Any], None]] = []
         self._confirmation = 0
         self._lost_reported = False
+        self._plane_last: dict[int, tuple[float, tuple[float, float]]] = {}
 
     # ---- lifecycle -----------------------------------------------------------------
     async def open(self) -> None:
@@ -233,14 +234,7 @@ class VehicleLink:
         try:
             if not self.dialect.has_velocity_control:
                 C.check_velocity(v_ned, self.limits)
-                alt = self.telemetry.relative_alt_m
-                if alt is None:
-                    raise C.SetpointError("guided commands refused: no relative altitude "
-                                          "heard yet (GLOBAL_POSITION_INT)")
-                ok = True
-                for spec in C.plane_guided(self.sysid, self.compid, self.dialect, v_enu, alt):
-                    ok = self.send(spec) and ok
-                return ok
+                return self._send_plane_guided(v_enu)
             spec = C.velocity_setpoint(self.sysid, self.compid, v_ned, tb, self.dialect,
                                        self.limits)
         except C.SetpointError as exc:
@@ -248,6 +242,28 @@ class VehicleLink:
             log.warning("link sys%d: %s", self.sysid, exc)
             return False
         return self.send(spec)
+
+    def _send_plane_guided(self, v_enu: VecEnu) -> bool:
+        """ArduPlane: speed/course/altitude commands, re-sent only on a change or 1 Hz.
+
+        Each is a COMMAND_INT with an ACK, so streaming all three at the setpoint rate
+        would load the link for nothing; ArduPlane keeps the last target until told.
+        """
+        alt = self.telemetry.alt_amsl_m
+        if alt is None:
+            raise C.SetpointError("guided commands refused: no altitude heard yet "
+                                  "(GLOBAL_POSITION_INT)")
+        now = self.clock.now()
+        ok = True
+        for spec in C.plane_guided(self.sysid, self.compid, self.dialect, v_enu, alt):
+            f = spec[1]
+            value = (f["param2"], f["z"])
+            last = self._plane_last.get(f["command"])
+            if last is not None and now - last[0] < 1.0 and _close(last[1], value):
+                continue
+            self._plane_last[f["command"]] = (now, value)
+            ok = self.send(spec) and ok
+        return ok
 
     async def heartbeat_loop(self) -> None:
         spec = C.heartbeat(self.mav_type)
@@ -299,6 +315,11 @@ class VehicleLink:
                 raise VehicleError(f"vehicle {self.sysid}: {step}: command {cmd} {result}")
         raise VehicleError(f"vehicle {self.sysid}: {step}: command {cmd} not accepted after "
                            f"{retries} tries ({timeout_s:.1f} s each)")
+
+
+def _close(a: tuple[float, float], b: tuple[float, float]) -> bool:
+    """Speed (m/s) or course (deg) within 0.5, altitude within 1 m."""
+    return abs(a[0] - b[0]) < 0.5 and abs(a[1] - b[1]) < 1.0
 
 
 @contextlib.asynccontextmanager

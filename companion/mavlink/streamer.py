@@ -31,6 +31,7 @@ from companion.mavlink.frames import VecEnu
 
 log = logging.getLogger(__name__)
 MIN_RATE_HZ = 10.0
+DEFAULT_RATE_HZ = 12.0  # margin over the 10 Hz floor for timer jitter at high speed factors
 ZERO_ENU = VecEnu(0.0, 0.0, 0.0)
 
 
@@ -62,7 +63,7 @@ Action = Send | EnterHold
 class StreamerCore:
     """State machine idle -> streaming -> holding (-> streaming on a fresh plan)."""
 
-    def __init__(self, rate_hz: float = MIN_RATE_HZ, hold_policy: str = "mode") -> None:
+    def __init__(self, rate_hz: float = DEFAULT_RATE_HZ, hold_policy: str = "mode") -> None:
         if not rate_hz >= MIN_RATE_HZ:
             raise ValueError(f"streamer: rate {rate_hz} Hz below the {MIN_RATE_HZ} Hz minimum")
         if hold_policy not in ("mode", "zero_velocity"):
@@ -99,6 +100,13 @@ class StreamerCore:
     def _fresh(self, now: float) -> bool:
         return self.plan is not None and now < self.plan.deadline_s
 
+    def _schedule_next(self, now: float) -> None:
+        # fixed-rate: a late tick does not push every later send back (the mean rate
+        # stays at rate_hz); after a gap of more than a period, restart from now
+        late_s = now - self._next_send_s
+        base = self._next_send_s if 0.0 <= late_s < self.period_s else now
+        self._next_send_s = base + self.period_s
+
     def on_tick(self, now: float) -> list[Action]:
         if self.plan is None:
             return []
@@ -107,7 +115,7 @@ class StreamerCore:
                 return []
             resume = self.state == "holding" and self.hold_policy == "mode"
             self.state = "streaming"
-            self._next_send_s = now + self.period_s
+            self._schedule_next(now)
             return [Send(self.plan.velocity_enu_mps, self.plan, resume)]
         actions: list[Action] = []
         if self.state != "holding":
@@ -118,7 +126,7 @@ class StreamerCore:
             actions.append(EnterHold(f"plan from t={self.plan.issued_s:.2f} s is {age:.2f} s "
                                      f"old, past its deadline {self.plan.deadline_s:.2f} s"))
         if self.hold_policy == "zero_velocity" and now >= self._next_send_s:
-            self._next_send_s = now + self.period_s
+            self._schedule_next(now)
             actions.append(Send(ZERO_ENU, None))
         elif self.hold_policy == "mode":
             self._next_send_s = math.inf

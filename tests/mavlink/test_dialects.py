@@ -125,7 +125,7 @@ def test_px4_int32_round_trip(value):
 
 
 def test_plane_guided_commands_from_velocity():
-    cmds = dict(PLANE.guided_commands(VecEnu(10.0, 10.0, 2.0), alt_rel_home_m=600.0,
+    cmds = dict(PLANE.guided_commands(VecEnu(10.0, 10.0, 2.0), alt_amsl_m=600.0,
                                       lookahead_s=5.0))
     assert set(cmds) == {43000, 43001, 43002}
     assert cmds[43000][:2] == pytest.approx((0.0, math.hypot(10, 10)))  # airspeed type

@@ -107,7 +107,7 @@ async def test_ardupilot_plane_gets_guided_commands_instead_of_velocity(fakes, o
         heading = next(m for m in fake.commands if m.command == 43002)
         assert heading.get_type() == "COMMAND_INT" and heading.param2 == pytest.approx(0.0)
         alt = next(m for m in fake.commands if m.command == 43001)
-        assert alt.frame == 3 and alt.z == pytest.approx(fake.enu[2], abs=2.0)  # above home
+        assert alt.frame == 0 and alt.z == pytest.approx(fake.geodetic()[2], abs=2.0)  # AMSL
         assert fake.setpoints == []
 
 

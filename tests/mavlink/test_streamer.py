@@ -2,6 +2,7 @@
 
 import math
 
+import numpy as np
 import pytest
 
 from companion.mavlink.frames import VecEnu
@@ -108,3 +109,21 @@ def test_bad_settings_are_refused():
         StreamerCore(rate_hz=5.0)
     with pytest.raises(ValueError, match="hold_policy"):
         StreamerCore(hold_policy="pray")
+
+
+def test_late_ticks_do_not_lower_the_mean_rate():
+    """The adapter wakes late (timer jitter, a busy loop): sends keep a fixed rate."""
+    core = StreamerCore(rate_hz=10.0)
+    core.submit(Plan(V, 0.0, 100.0), 0.0)
+    rng = np.random.default_rng(1)
+    now, sent = 0.0, 0
+    for _ in range(100_000):
+        now = core.next_deadline() + rng.uniform(0.0, 0.05)  # up to half a period late
+        if now >= 10.0:
+            break
+        sent += sum(isinstance(a, Send) for a in core.on_tick(now))
+    assert sent >= 99  # 10 Hz over 10 s, not 10 / 1.25 Hz
+
+
+def test_default_rate_has_margin_over_10_hz():
+    assert StreamerCore().period_s < 0.1
