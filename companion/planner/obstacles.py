@@ -108,10 +108,15 @@ class ObstacleState:
             value = getattr(self, key)
             if value is None:
                 raise ValueError(f"{where}: a {self.shape} needs {key}")
-            vals = np.atleast_1d(np.asarray(value, dtype=np.float64))
             n = 3 if key in ("size_m", "exponents") else 1
+            try:
+                vals = np.atleast_1d(np.asarray(value, dtype=np.float64))
+            except (TypeError, ValueError):
+                vals = np.full(0, np.nan)
             if vals.shape != (n,) or not np.all(np.isfinite(vals)) or np.any(vals <= 0):
                 raise ValueError(f"{where}: {key} must be {n} finite number(s) > 0, got {value!r}")
+            plain = tuple(float(x) for x in vals) if n == 3 else float(vals[0])
+            object.__setattr__(self, key, plain)
         if self.shape == "superquadric" and min(self.exponents) < 0.5:  # type: ignore[arg-type]
             raise ValueError(
                 f"{where}: exponents must be ≥ 0.5 (a convex superquadric), got "

@@ -266,12 +266,22 @@ def test_moved_field_broadcasts_over_a_batch():
         ({"shape": "box", "size_m": (1.0, 2.0)}, "size_m must be 3"),
         ({"shape": "superquadric", "size_m": (1, 1, 1), "exponents": (0.3, 1, 1)}, "≥ 0.5"),
         ({"shape": "sphere", "radius_m": 1.0, "reference_m": (0, np.nan, 0)}, "finite"),
+        ({"shape": "cylinder", "radius_m": "wide", "height_m": 3.0}, "radius_m must be"),
     ],
 )
 def test_bad_obstacle_states_are_rejected_with_a_reason(kwargs, match):
     base = {"id": "bad", "reference_m": (0, 0, 0), "velocity_mps": (0, 0, 0)}
     with pytest.raises(ValueError, match=match):
         ObstacleState(**(base | kwargs))
+
+
+def test_state_dims_become_plain_values():
+    s = ObstacleState("q", "superquadric", [1, 2, 3], np.zeros(3), size_m=np.array([1, 2, 3]),
+                      exponents=[1, 2, 3])
+    assert s.size_m == (1.0, 2.0, 3.0) and s.exponents == (1.0, 2.0, 3.0)
+    assert s.reference_m.dtype == np.float64 and not s.reference_m.flags.writeable
+    c = ObstacleState("c", "cylinder", (0, 0, 0), ZERO, radius_m=np.float32(5), height_m=7)
+    assert type(c.radius_m) is float and type(c.height_m) is float
 
 
 def test_bad_build_arguments():
