@@ -288,6 +288,14 @@ def _setpoint(ap, msg) -> list:
     return []
 
 
+def _unsupported_setpoint(ap, msg) -> list:
+    """Position / attitude targets this emulator does not fly: refused and counted."""
+    ap.counters.setpoints_rejected += 1
+    ap.counters.rejected += 1
+    _log(ap, "setpoint", message=msg.get_type(), rejected="not supported")
+    return []
+
+
 def _param_value(ap, name: str) -> tuple:
     t, value = ap.params[name]
     return ("param_value", {"param_id": name.encode(), "param_type": t,
@@ -362,6 +370,8 @@ _HANDLERS = {
     "COMMAND_INT": _command_int,
     "SET_MODE": _set_mode,
     "SET_POSITION_TARGET_LOCAL_NED": _setpoint,
+    "SET_POSITION_TARGET_GLOBAL_INT": _unsupported_setpoint,
+    "SET_ATTITUDE_TARGET": _unsupported_setpoint,
     "PARAM_REQUEST_LIST": _param_request_list,
     "PARAM_REQUEST_READ": _param_request_read,
     "PARAM_SET": _param_set,

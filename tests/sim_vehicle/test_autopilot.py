@@ -270,3 +270,69 @@ def test_fixed_wing_scenario_start_loiters_at_v0():
     s = sim.ap.state
     assert not s.crashed and abs(s.z_m - 1000) < 5 and s.v_mps == pytest.approx(50.0, abs=0.5)
     assert math.hypot(s.x_m, s.y_m) < 300  # circling, not flying away
+
+
+def test_set_mode_message_and_command_int_are_handled():
+    sim = Sim()
+    sim.takeoff()
+    out = sim.send(CLIENT.set_mode_encode(1, 1, 4 << 16 | 5 << 24))
+    assert out[0][1]["result"] == 0 and sim.ap.mode == Mode.RTL
+    out = sim.send(CLIENT.command_int_encode(1, 1, 6, 192, 0, 0, -1, 0, 0, math.nan,
+                                             int(47.3978 * 1e7), int(8.5456 * 1e7), 510.0))
+    assert out[0][1]["result"] == 0 and sim.ap.mode == Mode.HOLD
+    hx, hy, hz = sim.ap.hold_enu_m
+    assert hz == pytest.approx(22.0) and hy == pytest.approx(6.5, abs=0.5)
+
+
+def test_infinite_command_parameters_are_denied():
+    sim = Sim()
+    assert sim.command(400, math.inf)[0] == mavlink.MAV_RESULT_DENIED and not sim.ap.armed
+
+
+def test_offboard_loss_action_rtl_when_configured():
+    sim = Sim()
+    sim.takeoff()
+    packed = struct.unpack("<f", struct.pack("<i", 3))[0]
+    sim.send(CLIENT.param_set_encode(1, 1, b"COM_OBL_RC_ACT", packed, mavlink.MAV_PARAM_TYPE_INT32))
+    sim.offboard()
+    sim.run(1.0, setpoint_ned=(1.0, 0.0, 0.0))
+    sim.run(1.5)
+    assert sim.ap.mode == Mode.RTL
+
+
+def test_unsupported_setpoint_messages_are_counted():
+    sim = Sim()
+    sim.send(CLIENT.set_position_target_global_int_encode(0, 1, 1, 6, 0, 1, 1, 10, 0, 0, 0,
+                                                           0, 0, 0, 0, 0))
+    assert sim.ap.counters.setpoints_rejected == 1 and sim.ap.counters.setpoints == 0
+
+
+def test_ardupilot_request_data_stream_sets_rates():
+    sim = Sim("ardupilot")
+    sim.send(CLIENT.request_data_stream_encode(1, 1, 6, 25, 1))  # POSITION at 25 Hz
+    assert sim.ap.streams.interval_s["GLOBAL_POSITION_INT"] == pytest.approx(0.04)
+    sim.send(CLIENT.request_data_stream_encode(1, 1, 10, 0, 0))  # EXTRA1 off
+    assert "ATTITUDE" not in sim.ap.streams.interval_s
+
+
+def test_arduplane_guided_takes_speed_altitude_heading_not_velocity():
+    sim = Sim("ardupilot", "fixed-wing", start=StartState((0.0, 0.0, 500.0), 0.0, airborne=True))
+    assert sim.command(176, 1, 15)[0] == 0 and sim.ap.custom_mode == 15
+    sim.setpoint(0.0, 50.0, 0.0)
+    assert sim.ap.counters.setpoints_rejected == 1
+    assert sim.command(43000, 0, 40.0)[0] == 0
+    assert sim.command(43001, 0, 0, 0, 0, 0, 0, 600.0)[0] == 0
+    assert sim.command(43002, 0, 180.0)[0] == 0  # compass 180: fly south
+    sim.run(40.0)
+    e, n, u = sim.ap.state.velocity_enu_mps
+    assert n == pytest.approx(-40.0, abs=0.5) and abs(e) < 0.5
+    assert sim.ap.state.z_m == pytest.approx(600.0, abs=2.0)
+    assert Sim("px4").command(43000, 0, 40.0)[0] == mavlink.MAV_RESULT_UNSUPPORTED
+
+
+def test_land_touches_down_gently_then_disarms():
+    sim = Sim()
+    sim.takeoff(5.0)
+    assert sim.command(21)[0] == 0
+    sim.run(15.0)
+    assert sim.ap.state.on_ground and not sim.ap.state.crashed and not sim.ap.armed

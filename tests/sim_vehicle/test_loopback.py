@@ -198,3 +198,28 @@ async def test_bad_input_never_crashes_or_moves_and_is_counted(mav_client):
         assert c.setpoints_rejected == len(bad_sp) and c.setpoints == 0
         assert v.handler_errors == 0 and ap.armed and not ap.state.crashed
         assert math.dist(ap.state.position_enu_m, (x0, y0, z0)) < 0.05
+
+
+def sign(client, key: bytes) -> None:
+    s = client.mav.signing
+    s.secret_key, s.sign_outgoing, s.link_id = key, True, 1
+    s.timestamp = int((time.time() - 1420070400) * 100_000)
+
+
+async def test_signing_required_drops_unsigned_and_wrongly_signed_commands(mav_client):
+    key = bytes(range(32))
+    plain, wrong, good = await mav_client(), await mav_client(), await mav_client()
+    sign(wrong, bytes(32))
+    sign(good, key)
+    cfg = VehicleConfig(index=0, bind_port=0, bind_host="127.0.0.1",
+                        remotes=tuple(("127.0.0.1", c.port) for c in (plain, wrong, good)))
+    async with VehicleSet([cfg], signing_key=key) as fleet:
+        v = fleet.vehicles[0]
+        hb = await plain.wait_for(lambda m: m.get_type() == "HEARTBEAT", 5)
+        assert hb.get_msgbuf()[2] & mavlink.MAVLINK_IFLAG_SIGNED  # the vehicle signs its frames
+        for client in (plain, wrong):
+            client.send(client.mav.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0), v.port)
+        await plain.wait_for(lambda m: m.get_type() == "STATUSTEXT" and "signed" in m.text, 5)
+        assert v.counters.unsigned_dropped == 2 and not v.autopilot.armed
+        assert await good.command(v.port, 1, 400, 1) == mavlink.MAV_RESULT_ACCEPTED
+        assert v.autopilot.armed
