@@ -327,3 +327,30 @@ def test_streamline_validates_its_step():
     path = streamline(START, sink_flow, ObstacleField.empty(), dt_s=1.0, steps=3)
     assert path.shape == (4, 3)
     assert np.allclose(np.linalg.norm(np.diff(path, axis=0), axis=-1), 50.0)
+
+
+@pytest.mark.parametrize(
+    "state",
+    [
+        ObstacleState("cyl", "cylinder", (2000, 1900, 0), ZERO, radius_m=500, height_m=3000),
+        ObstacleState("cone", "cone", (2000, 2100, 0), ZERO, radius_m=600, height_m=2500),
+        ObstacleState("box", "box", (2000, 1900, 500), ZERO, size_m=(400, 300, 600)),
+        ObstacleState("sq", "superquadric", (2000, 1900, 450), ZERO, size_m=(500, 300, 400),
+                      exponents=(2.0, 0.8, 3.0)),
+    ],
+    ids=lambda s: s.id,
+)
+def test_streamlines_keep_the_buffer_from_the_true_shape(state):
+    """What a run is judged by: RK4 (1 s) streamlines of both methods over a sweep of
+    parameters never come closer than buffer_m to the true shape (companion.geometry)."""
+    from companion.geometry import signed_distance_m
+
+    fld = build_field([state], 1.12, BUFFER_M)
+    rho = np.array([0.2, 1.0, 5.0, 1.0, 1.0, 0.5])[:, None]
+    sigma = np.array([1.0, 1.0, 1.0, 0.2, 5.0, 2.0])[:, None]
+    theta = np.array([0.0, np.pi / 2, -np.pi / 2, np.pi / 4, -3.0, 2.0])[:, None]
+    p0 = np.broadcast_to(START, (6, 3))
+    for method in ("ifds", "iifds"):
+        paths = streamline(p0, sink_flow, fld, rho, sigma, theta, method, dt_s=1.0, steps=300)
+        clearance = signed_distance_m(state, state.reference_m, paths.reshape(-1, 3))
+        assert clearance.min() >= BUFFER_M, (method, clearance.min())

@@ -292,3 +292,34 @@ def test_bad_build_arguments():
         build_field([s], 1.1, -1.0)
     with pytest.raises(ValueError, match=r"\(\.\.\., 3\)"):
         gamma(build_field([s], 1.1, 1.0), np.zeros((4, 2)))
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    st.sampled_from(["sphere", "cylinder", "cone", "box", "superquadric"]),
+    st.tuples(*[st.floats(50.0, 2000.0)] * 3),
+    st.tuples(*[st.floats(0.5, 6.0)] * 3),
+    st.floats(10.0, 300.0),
+    st.integers(0, 2**32 - 1),
+)
+def test_every_point_within_the_buffer_of_the_true_shape_is_inside_the_model(
+    shape, dims, ex, buffer_m, seed
+):
+    """Cross-check with companion.geometry's signed distance (the metric runs are judged
+    by): random points closer than buffer_m to the true shape all have Γ' ≤ 1."""
+    from companion.geometry import signed_distance_m
+
+    kw = {
+        "sphere": {"radius_m": dims[0]},
+        "cylinder": {"radius_m": dims[0], "height_m": dims[1]},
+        "cone": {"radius_m": dims[0], "height_m": dims[1]},
+        "box": {"size_m": dims},
+        "superquadric": {"size_m": dims, "exponents": ex},
+    }[shape]
+    s = ObstacleState("o", shape, (100.0, -200.0, 50.0), ZERO, **kw)
+    rng = np.random.default_rng(seed)
+    span = max(dims) + buffer_m
+    pts = interior_point(s) + rng.uniform(-2 * span, 2 * span, size=(1500, 3))
+    near = signed_distance_m(s, s.reference_m, pts) <= buffer_m
+    g = gamma(build_field([s], 1.0, buffer_m), pts[near])[:, 0]
+    assert np.all(g <= 1.0), (shape, g.max())
