@@ -110,6 +110,52 @@ async def _run(port: int, n: int, duration_s: float, rate_hz: float, nodelay: bo
     return _result(n, nodelay, rate_hz, duration_s, latencies, rtts, dropped, "one process")
 
 
+async def _run_raw(port: int, n: int, duration_s: float, rate_hz: float, nodelay: bool,
+                   qos1_count: int) -> dict:
+    """The floor: bare aiomqtt clients, same pattern, an 8-byte timestamp, no codec."""
+    import socket
+    import struct
+
+    import aiomqtt
+
+    opts = [(socket.IPPROTO_TCP, socket.TCP_NODELAY, int(nodelay))]
+    clients = [aiomqtt.Client("127.0.0.1", port, socket_options=opts) for _ in range(n)]
+    latencies: list[float] = []
+    clock = time.perf_counter
+    t_start = clock()
+
+    async def receive(i: int, c: aiomqtt.Client) -> None:
+        async for m in c.messages:
+            now = clock()
+            sent = struct.unpack("d", m.payload)[0]
+            if m.topic.value != f"raw/{i}" and sent - t_start > WARMUP_S:
+                latencies.append(now - sent)
+
+    async def publish(i: int, c: aiomqtt.Client) -> None:
+        period, k = 1.0 / rate_hz, 0
+        next_t = t_start + period * i / n
+        while next_t < t_start + duration_s:
+            await asyncio.sleep(max(0.0, next_t - clock()))
+            await c.publish(f"raw/{i}", struct.pack("d", clock()))
+            k += 1
+            next_t += period
+
+    for c in clients:
+        await c.__aenter__()
+        await c.subscribe("raw/+")
+    try:
+        t_start = clock() + 0.1
+        rx = [asyncio.create_task(receive(i, c)) for i, c in enumerate(clients)]
+        await asyncio.gather(*(publish(i, c) for i, c in enumerate(clients)))
+        await asyncio.sleep(0.3)  # let the last messages arrive (not a pass/fail wait)
+        for t in rx:
+            t.cancel()
+    finally:
+        for c in clients:
+            await c.__aexit__(None, None, None)
+    return _result(n, nodelay, rate_hz, duration_s, latencies, [], 0, "bare aiomqtt floor")
+
+
 async def _child(port: int, n: int, i: int, t_start: float, duration_s: float,
                  rate_hz: float, nodelay: bool, qos1_count: int) -> None:
     latencies: list[float] = []
@@ -161,6 +207,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", type=Path, help="also write the results here")
     ap.add_argument("--processes", action="store_true",
                     help="one process per vehicle instead of all in one event loop")
+    ap.add_argument("--floor", action="store_true",
+                    help="bare aiomqtt clients (no codec, no bus): the machine's floor")
     ap.add_argument("--child", nargs=8, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:
@@ -177,7 +225,10 @@ def main(argv: list[str] | None = None) -> int:
                 port, stop = brokers.start_mosquitto(Path(tmp) / f"{n}-{nodelay}",
                                                      tcp_nodelay=nodelay)
                 try:
-                    if args.processes:
+                    if args.floor:
+                        r = asyncio.run(_run_raw(port, n, args.duration, args.rate, nodelay,
+                                                 args.qos1))
+                    elif args.processes:
                         r = _run_processes(port, n, args.duration, args.rate, nodelay,
                                            args.qos1)
                     else:
