@@ -11,7 +11,8 @@ Both satisfy `Bus`:
             ...
     bus.stats, bus.connected, bus.receiver (the team state: latest value wins)
 
-The planner never sees which one it is on. Messages and the codec live in
+`create_bus("memory://" | "mqtt://host:port", node_id, topics, ...)` makes the one a run
+config names. The planner never sees which one it is on. Messages and the codec live in
 `companion.bus.messages`, topic configuration in `companion.bus.topics`.
 """
 
@@ -21,6 +22,7 @@ from collections.abc import AsyncIterator
 from types import TracebackType
 from typing import Protocol, runtime_checkable
 
+from companion.bus.factory import create_bus, parse_bus_url
 from companion.bus.memory import MemoryBus, MemoryHub
 from companion.bus.messages import (
     SCHEMA_VERSION,
@@ -72,5 +74,5 @@ __all__ = [
     "KINDS", "SCHEMA_VERSION", "AliveMsg", "Bus", "BusMessageError", "BusStats",
     "CommandMsg", "MemoryBus", "MemoryHub", "Message", "MqttBus", "MqttSettings",
     "PlanMsg", "Receiver", "StateMsg", "TargetMsg", "TopicSpec", "Topics", "backoff",
-    "decode", "encode", "topic_of",
+    "create_bus", "decode", "encode", "parse_bus_url", "topic_of",
 ]
