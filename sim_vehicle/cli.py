@@ -73,6 +73,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--wind", default=None, help="mean wind east,north in m/s")
     p.add_argument("--gust-std", type=float, default=0.0, help="gust std. dev. m/s (seeded)")
     p.add_argument("--physics-hz", type=_positive, default=50.0)
+    p.add_argument("--serial", action="append", default=[], metavar="DEV:BAUD",
+                   help="serial port instead of UDP for vehicle 0, 1, ... (repeatable)")
     p.add_argument("--signing-key", type=Path, help="32-byte key file: require signed commands")
     p.add_argument("--log-jsonl", type=Path, help="log every command and setpoint received")
     p.add_argument("--duration", type=_positive, default=None, help="mission seconds to run")
@@ -101,6 +103,16 @@ def configs_from_args(args: argparse.Namespace) -> list:
         api_port=args.api_port or None, gcs_port=args.gcs_port or None,
         remote_host=args.remote_host, bind_host=args.bind_host, home=args.home,
         scenario=args.scenario, limits=limits)
+    from dataclasses import replace
+
+    if len(args.serial) > len(cfgs):
+        raise SimConfigError("<args>", "--serial", f"{len(args.serial)} ports for "
+                             f"{len(cfgs)} vehicles")
+    for i, url in enumerate(args.serial):
+        device, _, baud = url.rpartition(":")
+        if not device or not baud.isdigit():
+            raise SimConfigError("<args>", "--serial", f"expected DEV:BAUD, got {url!r}")
+        cfgs[i] = replace(cfgs[i], serial=url)
     if args.wind or args.gust_std:
         try:
             wind = tuple(float(x) for x in args.wind.split(",")) if args.wind else (0.0, 0.0)
@@ -108,8 +120,6 @@ def configs_from_args(args: argparse.Namespace) -> list:
                 raise ValueError
         except ValueError as err:
             raise SimConfigError("<args>", "--wind", "expected east,north in m/s") from err
-        from dataclasses import replace
-
         cfgs = [replace(c, wind_mean_enu_mps=wind, wind_gust_std_mps=args.gust_std)
                 for c in cfgs]
     return cfgs

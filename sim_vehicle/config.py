@@ -87,6 +87,7 @@ class VehicleConfig:
     wind_mean_enu_mps: tuple[float, float] = (0.0, 0.0)
     wind_gust_std_mps: float = 0.0
     seed: int = 0
+    serial: str | None = None  # "/dev/ttyX:baud": use this serial port instead of UDP
 
     @property
     def sysid(self) -> int:

@@ -25,7 +25,7 @@ from typing import IO
 from sim_vehicle.autopilot import Autopilot
 from sim_vehicle.clock import MissionClock
 from sim_vehicle.config import VehicleConfig
-from sim_vehicle.link import Codec, UdpEndpoint
+from sim_vehicle.link import Codec, SerialEndpoint, UdpEndpoint
 from sim_vehicle.personality import mode_name
 from sim_vehicle.telemetry import build_by_name, heartbeat
 
@@ -33,7 +33,7 @@ log = logging.getLogger(__name__)
 
 
 class SimVehicle:
-    """One vehicle: autopilot + codec + UDP endpoint."""
+    """One vehicle: autopilot + codec + UDP (or serial) endpoint."""
 
     def __init__(self, cfg: VehicleConfig, *, log_fn=None, signing_key: bytes | None = None,
                  peer_timeout_s: float = 10.0) -> None:
@@ -41,7 +41,11 @@ class SimVehicle:
         self.autopilot = Autopilot(cfg, log=log_fn)
         self.counters = self.autopilot.counters
         self.codec = Codec(cfg.sysid, signing_key=signing_key)
-        self.endpoint = UdpEndpoint(cfg.remotes, self._on_datagram, peer_timeout_s)
+        self.endpoint: UdpEndpoint | SerialEndpoint
+        if cfg.serial:
+            self.endpoint = SerialEndpoint(cfg.serial, self._on_datagram)
+        else:
+            self.endpoint = UdpEndpoint(cfg.remotes, self._on_datagram, peer_timeout_s)
         self.now_s = 0.0
         self.handler_errors = 0
         self._last_expire_s = 0.0
@@ -52,6 +56,7 @@ class SimVehicle:
 
     @property
     def port(self) -> int:
+        """The bound UDP port (0 for a serial vehicle)."""
         assert self.endpoint.local is not None, "vehicle not started"
         return self.endpoint.local[1]
 
@@ -91,7 +96,7 @@ class SimVehicle:
 
     def _on_datagram(self, data: bytes, addr) -> None:
         c = self.counters
-        dec = self.codec.decode(data)
+        dec = self.codec.decode(data, stream=self.endpoint.stream)
         c.malformed += dec.malformed
         c.unknown += dec.unknown
         c.mavlink1_in += dec.mavlink1

@@ -5,7 +5,8 @@ number and, when configured, MAVLink 2 signing): it encodes message specs as MAV
 frames and decodes one datagram at a time, counting malformed frames (bad CRC, truncated,
 bad prefix) and unknown message ids instead of raising. `UdpEndpoint` is an asyncio
 DatagramProtocol bound to a fixed port that sends to fixed remotes and to learned peers
-(peers expire after `peer_timeout_s` of silence). No blocking `mavutil` connection.
+(peers expire after `peer_timeout_s` of silence); `SerialEndpoint` is the same over a
+serial port (pyserial-asyncio-fast). No blocking `mavutil` connection.
 """
 
 from __future__ import annotations
@@ -68,12 +69,17 @@ class Codec:
         self.mav.seq = (self.mav.seq + 1) % 256
         return bytes(buf)
 
-    def decode(self, data: bytes) -> Decoded:
-        """All frames of one datagram; leftovers of a truncated frame are counted, dropped."""
+    def decode(self, data: bytes, stream: bool = False) -> Decoded:
+        """All frames of one datagram; leftovers of a truncated frame are counted, dropped.
+
+        With `stream` (a serial byte stream) a partial frame at the end is kept for the
+        next chunk instead.
+        """
         mav = self.mav
-        mav.buf = bytearray()  # each datagram stands alone: no partial frame carries over
-        mav.buf_index = 0
-        mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+        if not stream:
+            mav.buf = bytearray()  # each datagram stands alone: no partial frame carries over
+            mav.buf_index = 0
+            mav.expected_length = mavlink.HEADER_LEN_V1 + 2
         out = Decoded([])
         try:
             msgs = mav.parse_buffer(data) or []
@@ -94,6 +100,8 @@ class Codec:
                 if buf and buf[0] == mavlink.PROTOCOL_MARKER_V1:
                     out.mavlink1 += 1
                 out.messages.append(m)
+        if stream:
+            return out
         if mav.buf_len() > 0:
             out.malformed += 1  # a truncated frame at the end of the datagram
         mav.buf = bytearray()
@@ -114,6 +122,8 @@ class _Protocol(asyncio.DatagramProtocol):
 
 class UdpEndpoint:
     """One vehicle's UDP socket: fixed remotes plus learned peers."""
+
+    stream = False
 
     def __init__(self, remotes: tuple[Address, ...], on_datagram: Callable[[bytes, Address], None],
                  peer_timeout_s: float = 10.0) -> None:
@@ -160,6 +170,57 @@ class UdpEndpoint:
             except OSError:
                 self.send_errors += 1
         return n
+
+    def close(self) -> None:
+        if self.transport is not None:
+            self.transport.close()
+
+
+class _SerialProtocol(asyncio.Protocol):
+    def __init__(self, owner: SerialEndpoint) -> None:
+        self.owner = owner
+
+    def data_received(self, data: bytes) -> None:
+        self.owner.on_bytes(data, (self.owner.device, 0))
+
+
+class SerialEndpoint:
+    """A serial port (`/dev/ttyX:baud`) via pyserial-asyncio-fast; same surface as UDP."""
+
+    stream = True
+
+    def __init__(self, url: str, on_bytes: Callable[[bytes, Address], None]) -> None:
+        device, _, baud = url.rpartition(":")
+        if not device or not baud.isdigit():
+            raise ValueError(f"serial endpoint wants /dev/ttyX:baud, got {url!r}")
+        self.device, self.baud = device, int(baud)
+        self.on_bytes = on_bytes
+        self.remotes: tuple[Address, ...] = ()
+        self.peers: dict[Address, float] = {}
+        self.transport: asyncio.Transport | None = None
+        self.send_errors = 0
+        self.local: Address | None = None
+
+    async def open(self, host: str = "", port: int = 0) -> Address:
+        import serial_asyncio_fast
+
+        loop = asyncio.get_running_loop()
+        self.transport, _ = await serial_asyncio_fast.create_serial_connection(
+            loop, lambda: _SerialProtocol(self), self.device, baudrate=self.baud)
+        self.local = (self.device, 0)
+        return self.local
+
+    def learn(self, addr: Address, now_s: float) -> None:
+        pass
+
+    def expire(self, now_s: float) -> None:
+        pass
+
+    def send(self, buf: bytes) -> int:
+        if self.transport is None or self.transport.is_closing():
+            return 0
+        self.transport.write(buf)
+        return 1
 
     def close(self) -> None:
         if self.transport is not None:

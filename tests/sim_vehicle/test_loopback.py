@@ -223,3 +223,46 @@ async def test_signing_required_drops_unsigned_and_wrongly_signed_commands(mav_c
         assert v.counters.unsigned_dropped == 2 and not v.autopilot.armed
         assert await good.command(v.port, 1, 400, 1) == mavlink.MAV_RESULT_ACCEPTED
         assert v.autopilot.armed
+
+
+async def test_serial_link_over_a_pty():
+    import os
+    import tty
+
+    master, slave = os.openpty()
+    tty.setraw(master)
+    tty.setraw(slave)
+    cfg = VehicleConfig(index=0, serial=f"{os.ttyname(slave)}:57600")
+    client = mavlink.MAVLink(None, 245, 191)
+    parser = mavlink.MAVLink(None, 0, 0)
+    got: list = []
+    loop = asyncio.get_running_loop()
+    arrived = asyncio.Event()
+
+    def readable():
+        for m in parser.parse_buffer(os.read(master, 4096)) or []:
+            got.append(m)
+        arrived.set()
+
+    loop.add_reader(master, readable)
+    try:
+        async with VehicleSet([cfg], speed_factor=2) as fleet:
+            async with asyncio.timeout(5):
+                while not any(m.get_type() == "HEARTBEAT" for m in got):
+                    arrived.clear()
+                    await arrived.wait()
+            frame = client.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(client)
+            os.write(master, frame[:7])  # a frame split across reads is reassembled
+            await asyncio.sleep(0.01)
+            os.write(master, frame[7:])
+            async with asyncio.timeout(5):
+                while not any(m.get_type() == "COMMAND_ACK" for m in got):
+                    arrived.clear()
+                    await arrived.wait()
+            ack = next(m for m in got if m.get_type() == "COMMAND_ACK")
+            assert ack.result == mavlink.MAV_RESULT_ACCEPTED and fleet.vehicles[0].autopilot.armed
+            assert fleet.vehicles[0].counters.malformed == 0
+    finally:
+        loop.remove_reader(master)
+        os.close(master)
+        os.close(slave)
