@@ -118,3 +118,14 @@ async def test_no_broker_is_a_clear_error_within_the_bound(tmp_path):
         async with MqttBus("uav1", TOPICS, settings):
             pass
     assert time.monotonic() - t0 < 3.0
+
+
+@pytest.mark.parametrize("nodelay", [True, False])
+async def test_client_socket_has_tcp_nodelay_as_configured(mosquitto_broker, nodelay):
+    import socket
+
+    settings = MqttSettings(port=mosquitto_broker.port, tcp_nodelay=nodelay)
+    async with MqttBus("uav1", TOPICS, settings) as bus:
+        sock = bus._client._client.socket()  # aiomqtt's paho client: no public accessor
+        flag = sock.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY)
+        assert bool(flag) is nodelay
