@@ -125,9 +125,17 @@ async def bring_up(link: VehicleLink, cfg: BringUpConfig | None = None,
             await cmd(C.takeoff(sys_, comp, d, cfg.takeoff_alt_m,
                                 None if home is None else home.alt_m), "takeoff")
         target = 0.9 * cfg.takeoff_alt_m
-        await _until(link, lambda: (tel().relative_alt_m or 0.0) >= target,
-                     cfg.takeoff_timeout_s, "wait altitude",
-                     f"relative altitude did not reach {target:.1f} m")
+
+        def took_off() -> bool:
+            # altitude reached and, where reported, the takeoff finished (landed_state
+            # TAKEOFF -> IN_AIR): a setpoint during the climb would be refused or cut it
+            t = tel()
+            done = t.landed_state in (None, 0, MAV_LANDED_STATE_IN_AIR)
+            return (t.relative_alt_m or 0.0) >= target and done
+
+        await _until(link, took_off, cfg.takeoff_timeout_s, "wait altitude",
+                     f"relative altitude did not reach {target:.1f} m with the takeoff "
+                     "finished")
 
     v0 = initial_velocity_enu
     if v0 is None:

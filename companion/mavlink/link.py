@@ -74,6 +74,7 @@ class LinkCounters:
     not_for_us: int = 0  # addressed to another system
     other_component: int = 0  # same sysid, not the autopilot (kept out of telemetry)
     refused_setpoints: int = 0
+    setpoints_sent: int = 0  # SET_POSITION_TARGET_LOCAL_NED frames handed to the transport
 
 
 class VehicleLink:
@@ -241,7 +242,9 @@ class VehicleLink:
             self.counters.refused_setpoints += 1
             log.warning("link sys%d: %s", self.sysid, exc)
             return False
-        return self.send(spec)
+        ok = self.send(spec)
+        self.counters.setpoints_sent += ok
+        return ok
 
     def _send_plane_guided(self, v_enu: VecEnu) -> bool:
         """ArduPlane: speed/course/altitude commands, re-sent only on a change or 1 Hz.

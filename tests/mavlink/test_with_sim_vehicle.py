@@ -1,0 +1,135 @@
+"""The link against the project's emulated autopilot (sim_vehicle, in-process, real
+loopback UDP): bring-up, >= 10 Hz streaming, stale plan -> hold, for the PX4 and the
+ArduPilot personalities, multirotor from the ground and fixed-wing taken over in the
+air; tlog read-back of every setpoint. Mission time runs at K x wall time."""
+
+import asyncio
+import contextlib
+import math
+
+import pytest
+from pymavlink import mavutil
+
+from companion.mavlink import (
+    BringUpConfig,
+    Geodetic,
+    MissionClock,
+    SetpointStreamer,
+    TlogWriter,
+    VecEnu,
+    VehicleLink,
+    bring_up,
+    dialect_for,
+    running,
+)
+
+sim_fleet = pytest.importorskip("sim_vehicle.fleet")
+sim_config = pytest.importorskip("sim_vehicle.config")
+pytestmark = pytest.mark.integration
+K = 5.0  # speed factor, shared by the emulator and the link's mission clock
+SCENARIO = "configs/scenarios/paper-6.3.toml"
+
+
+@contextlib.asynccontextmanager
+async def fleet_and_links(n, autopilot, airframe, scenario=None, tlog=None):
+    cfgs = sim_config.create_vehicle_configs(
+        n, autopilot=autopilot, airframe=airframe, base_port=0, api_port=None,
+        gcs_port=None, bind_host="127.0.0.1", scenario=scenario)
+    clock = MissionClock(K)
+    kind = "plane" if airframe == "fixed-wing" else "copter"
+    async with sim_fleet.VehicleSet(cfgs, speed_factor=K) as fleet:
+        async with contextlib.AsyncExitStack() as stack:
+            links = []
+            for v, c in zip(fleet.vehicles, cfgs, strict=True):
+                links.append(await stack.enter_async_context(running(VehicleLink(
+                    f"udpout://127.0.0.1:{v.port}", vehicle_sysid=c.sysid,
+                    dialect=dialect_for(autopilot, kind), origin=Geodetic(*c.origin),
+                    clock=clock, tlog=tlog))))
+            yield fleet, links, clock
+
+
+async def fly(links, clock, velocity, seconds, planner_hz=2.0, valid_for_s=1.0):
+    """A slow planner: a new plan every 1/planner_hz mission s; returns the streamers."""
+    streamers = [SetpointStreamer(link) for link in links]
+    tasks = [asyncio.create_task(s.run()) for s in streamers]
+    for _ in range(int(seconds * planner_hz)):
+        for s in streamers:
+            assert s.submit(velocity, valid_for_s)
+        await clock.sleep(1.0 / planner_hz)
+    return streamers, tasks
+
+
+async def wait_mode(vehicle, name, clock, timeout_s=5.0):
+    async with asyncio.timeout(clock.wall_s(timeout_s)):
+        while vehicle.status()["mode"] != name:
+            await asyncio.sleep(0.01)
+
+
+@pytest.mark.parametrize(("autopilot", "mode", "hold"), [
+    ("px4", "OFFBOARD", "AUTO.LOITER"), ("ardupilot", "GUIDED", "LOITER")])
+async def test_multirotor_from_the_ground(autopilot, mode, hold):
+    async with fleet_and_links(1, autopilot, "multirotor") as (fleet, (link,), clock):
+        result = await bring_up(link, BringUpConfig(takeoff_alt_m=30.0))
+        assert (result.path, result.mode) == ("takeoff", mode)
+        v = fleet.vehicles[0]
+        assert v.status()["mode"] == mode and v.status()["armed"]
+        streamers, tasks = await fly([link], clock, VecEnu(3.0, -2.0, 0.0), seconds=4.0)
+        try:
+            assert v.counters.setpoint_rate_hz >= 10.0  # measured by the emulator
+            assert v.counters.setpoints_rejected == 0
+            assert link.telemetry.velocity_enu_mps == pytest.approx((3.0, -2.0, 0.0), abs=0.3)
+            await wait_mode(v, hold, clock)  # the planner stopped: stale plan -> hold
+            n = v.counters.setpoints
+            await clock.sleep(1.0)
+            assert v.counters.setpoints == n  # and the stale plan is never re-sent
+        finally:
+            for t in tasks:
+                t.cancel()
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+async def test_fixed_wing_team_taken_over_in_the_air(autopilot):
+    async with fleet_and_links(3, autopilot, "fixed-wing", SCENARIO) as (fleet, links, clock):
+        results = await asyncio.gather(*(bring_up(link) for link in links))
+        assert {r.path for r in results} == {"takeover"}
+        for link, v in zip(links, fleet.vehicles, strict=True):
+            # the link's mission-ENU position is the emulator's own, within a telemetry
+            # period of flight at ~50 m/s
+            assert math.dist(link.telemetry.position_enu_m, v.status()["position_enu_m"]) < 10
+        streamers, tasks = await fly(links, clock, VecEnu(0.0, 50.0, 0.0), seconds=8.0)
+        try:
+            for link, v in zip(links, fleet.vehicles, strict=True):
+                assert link.telemetry.velocity_enu_mps == pytest.approx((0.0, 50.0, 0.0),
+                                                                        abs=2.0)
+                assert v.counters.rejected == 0
+                if autopilot == "px4":
+                    assert v.counters.setpoint_rate_hz >= 10.0
+                else:  # ArduPlane: guided speed/course/altitude commands, no setpoints
+                    assert v.counters.setpoints == 0 and v.counters.commands > 3
+        finally:
+            for t in tasks:
+                t.cancel()
+
+
+async def test_tlog_holds_every_setpoint_sent_to_the_emulator(tmp_path):
+    path = tmp_path / "flight.tlog"
+    sent = []
+    with TlogWriter(path) as tlog:
+        async with fleet_and_links(1, "px4", "fixed-wing", SCENARIO, tlog) as (
+                fleet, (link,), clock):
+            await bring_up(link)
+            streamers, tasks = await fly([link], clock, VecEnu(10.0, 45.0, 0.0), seconds=2.0)
+            for t in tasks:
+                t.cancel()
+            sent_count = link.counters.setpoints_sent
+    conn = mavutil.mavlink_connection(str(path))
+    for _ in range(1_000_000):
+        m = conn.recv_match()
+        if m is None:
+            break
+        if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
+            sent.append(m)
+    assert streamers[0].sent >= 20  # 2 s at >= 10 Hz
+    assert sent_count >= streamers[0].sent + 10  # plus the > 1 s PX4 pre-stream
+    assert len(sent) == sent_count  # every setpoint that left is in the log
+    assert all(m.get_srcSystem() == 245 and m.type_mask == 0x0DC7 for m in sent)
