@@ -354,3 +354,33 @@ def test_streamlines_keep_the_buffer_from_the_true_shape(state):
         paths = streamline(p0, sink_flow, fld, rho, sigma, theta, method, dt_s=1.0, steps=300)
         clearance = signed_distance_m(state, state.reference_m, paths.reshape(-1, 3))
         assert clearance.min() >= BUFFER_M, (method, clearance.min())
+
+
+@pytest.mark.parametrize("method", ["ifds", "iifds"])
+def test_a_threat_crossing_the_path_is_avoided_with_the_buffer(method):
+    """Section 6.3-like: a 500 m cylinder threat crosses ahead at 15 m/s (toward the UAV
+    track) while the UAV flies east at 50 m/s; Euler sub-steps of 0.1 s with the field
+    moved to the threat's position each step. The true clearance stays ≥ buffer_m."""
+    from companion.geometry import signed_distance_m
+
+    threat = ObstacleState("cyl", "cylinder", (3300, 900, 0), (-5.0, -15.0, 0.0),
+                           radius_m=500, height_m=3000)
+    fld0 = build_field([threat], 1.12, BUFFER_M)
+    goal = np.array([8000.0, 0.0, 1000.0])
+    thetas = np.array([0.0, np.pi / 2, -np.pi / 2, 2.5])[:, None]
+    pos = np.broadcast_to(np.array([0.0, 0.0, 1000.0]), (5, 3)).copy()  # row 4: no field
+    dt = 0.1
+    worst = np.full(5, np.inf)
+    for k in range(3000):  # 300 s
+        t = k * dt
+        ref = threat.reference_m + t * threat.velocity_mps
+        fld = fld0.moved(fld0.center_m + t * threat.velocity_mps, fld0.velocity_mps)
+        d = goal - pos
+        u = 50.0 * d / np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 50.0)
+        step = u.copy()
+        step[:4] = modulate(pos[:4], u[:4], fld, 1.0, 1.0, thetas, method, moving_decay=10.0)
+        pos = pos + dt * step
+        worst = np.minimum(worst, signed_distance_m(threat, ref, pos))
+    assert worst[4] < 0.0  # unmodulated, the UAV would fly into the threat
+    assert worst[:4].min() >= BUFFER_M, worst
+    assert np.all(np.linalg.norm(pos - goal, axis=-1) < 100.0)  # and it got there
