@@ -8,7 +8,8 @@ Five kinds, each a frozen dataclass: `StateMsg`, `PlanMsg`, `TargetMsg`, `AliveM
 `encode(msg) -> bytes` validates before it writes, so whatever it produces decodes.
 `decode(topic, payload, topics) -> msg` raises `BusMessageError(topic, reason, detail)`
 for invalid JSON, a non-object, a wrong or missing version, missing / unknown fields,
-wrong types, NaN or infinite numbers, bad values, an unknown topic and a topic whose
+wrong types, NaN or infinite numbers, bad values, an unknown topic, a payload over
+`MAX_PAYLOAD_BYTES` and a topic whose
 vehicle is not the sender. `reason` is a short code (the drop counters use it), the
 message says what, where and why.
 """
@@ -25,6 +26,8 @@ from companion.bus.topics import PER_VEHICLE_KINDS, Topics, check_name
 from companion.errors import BusError
 
 SCHEMA_VERSION = 1
+MAX_PAYLOAD_BYTES = 65536
+"""Larger payloads are refused unread (the biggest real one, an estimate, is ~1 kB)."""
 
 Vec3 = tuple[float, float, float]
 
@@ -298,6 +301,9 @@ def decode(topic: str, payload: bytes | bytearray | str, topics: Topics) -> Mess
     if where is None:
         raise BusMessageError(topic, "unknown_topic", f"not a topic of mission {topics.mission}")
     kind, topic_vehicle = where
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        raise BusMessageError(topic, "too_large",
+                              f"{len(payload)} bytes > {MAX_PAYLOAD_BYTES}")
     try:
         obj = json.loads(payload, parse_constant=_reject_constant)
     except _Invalid as err:

@@ -88,6 +88,8 @@ REJECTIONS = [
     ("invalid_json", STATE_TOPIC, b"\xff\xfe\x00"),
     ("invalid_json", STATE_TOPIC, b""),
     ("not_object", STATE_TOPIC, b"[1, 2, 3]"),
+    ("too_large", STATE_TOPIC, b" " * 70_000 + _state_obj()),
+    ("invalid_json", STATE_TOPIC, b"[" * 50_000),
     ("version", STATE_TOPIC, _state_obj(v=2)),
     ("version", STATE_TOPIC, _state_obj(v=_DEL)),
     ("version", STATE_TOPIC, _state_obj(v=True)),
