@@ -384,3 +384,49 @@ def test_a_threat_crossing_the_path_is_avoided_with_the_buffer(method):
     assert worst[4] < 0.0  # unmodulated, the UAV would fly into the threat
     assert worst[:4].min() >= BUFFER_M, worst
     assert np.all(np.linalg.norm(pos - goal, axis=-1) < 100.0)  # and it got there
+
+
+def _reference_modulate(p, u, fld, rho, sigma, theta, method, decay):
+    """Eq. (20) and Table 1 written out with 3×3 matrices, one point at a time (slow)."""
+    gam, grad = (np.asarray(x) for x in gamma_normal(fld, p))
+    g = np.maximum(gam - 1.0, 0.0)
+    w_n = fld.size
+    om = np.array([np.prod([g[i] / (g[i] + g[w]) if g[i] + g[w] > 0 else 1.0
+                            for i in range(w_n) if i != w]) for w in range(w_n)])
+    om /= om.sum()
+    v = sum(om[w] * np.exp(-(max(gam[w], 1.0) - 1.0) / decay) * fld.velocity_mps[w]
+            for w in range(w_n))
+    m_bar = np.zeros((3, 3))
+    for w in range(w_n):
+        n = grad[w]
+        if np.hypot(n[0], n[1]) > 0:
+            t1 = np.array([n[1], -n[0], 0.0])
+        else:
+            t1 = np.array([u[1], -u[0], 0.0]) if np.hypot(u[0], u[1]) > 0 else np.array([1, 0, 0.])
+        t1 /= np.linalg.norm(t1)
+        t2 = np.cross(n, t1)
+        t = np.cos(theta[w]) * t1 + np.sin(theta[w]) * t2
+        gm = max(gam[w], 1.0)
+        m = np.eye(3) - np.outer(n, n) / gm ** (1.0 / rho[w])
+        if method == "iifds":
+            m += np.outer(t, n) / gm ** (1.0 / sigma[w])
+        if gam[w] < 1.0 and n @ (u - v) > 0:  # the lee-side rule
+            m = np.eye(3)
+        m_bar += om[w] * m
+    return m_bar @ (u - v) + v
+
+
+@SETTINGS
+@given(st.lists(obstacle_states(moving=True), min_size=1, max_size=4), RNG_SEEDS,
+       st.sampled_from(["iifds", "ifds"]))
+def test_modulate_equals_the_matrix_form_of_eq_20(states, seed, method):
+    rng = np.random.default_rng(seed)
+    fld = build_field(states, 1.12, 100.0)
+    pts = fld.center_m[0] + rng.uniform(-2, 2, (20, 3)) * fld.axes_m[0]
+    pts[:2] = fld.center_m[0] + [0.0, 0.0, 1.5 * fld.axes_m[0, 2]]  # straight above
+    u = rng.normal(scale=50, size=(20, 3))
+    rho, sigma, theta = params(rng, (20, fld.size))
+    got = modulate(pts, u, fld, rho, sigma, theta, method, moving_decay=7.0)
+    want = np.stack([_reference_modulate(pts[i], u[i], fld, rho[i], sigma[i], theta[i], method,
+                                         7.0) for i in range(20)])
+    assert np.allclose(got, want, rtol=1e-9, atol=1e-9 * np.abs(u).max())
