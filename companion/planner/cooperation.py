@@ -6,6 +6,16 @@ follower i, built on the already planned velocities ū_j of the UAVs j < i. Coll
 avoidance between UAVs (section 4.2.1) is not here: the planner hands the earlier UAVs
 to IIFDS as virtual spheres.
 
+`virtual_centers` places the earlier UAVs' virtual spheres (section 4.2.1) for IIFDS:
+**[decision]** UAV j < i is a virtual obstacle of follower i only while i is closing on
+it, (u_i − ū_j)·(P_i − P_j) < 0, and nearer than a range (the planner's
+virtual_range_factor · d_safe). IFDS damps separating relative motion as much as
+approaching motion, and a sphere's influence decays only as (d_safe/d)^{2/ρ}: without
+this rule a follower can lock just ahead of the leader and the phase spacing settles
+~10° off 2π/n (docs/planner.md). An inactive sphere is parked VIRTUAL_PARK_M away,
+where Γ ≈ 1e196 makes its weight and modulation vanish to rounding, so the field keeps
+one shape across a batch (the rolling optimiser's rollout uses the same function).
+
 Decisions: Δd defaults to 0.1 d_inf (NOTES); in (22) 1 − f is clamped ≥ 0 and a 0/0
 term (two UAVs both beyond d_inf) counts ½; the weights are the paper's, not
 normalised, and Σ w f is clipped to [0, 1]; ‖u_ij + ū_j‖ can reach 2 v0, so the result is
@@ -18,6 +28,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 FloatArray = NDArray[np.float64]
+
+#: Offset (m, straight up) at which an inactive virtual sphere is parked.
+VIRTUAL_PARK_M = 1e100
 
 
 def switch(d_m: ArrayLike, d_inf_m: float, delta_d_m: float) -> FloatArray:
@@ -83,3 +96,21 @@ def saturate(v_mps: ArrayLike, v_max_mps: float) -> FloatArray:
     v = np.asarray(v_mps, dtype=np.float64)
     n = np.sqrt((v * v).sum(axis=-1, keepdims=True))
     return v * np.minimum(1.0, v_max_mps / np.maximum(n, 1e-12))
+
+
+def virtual_centers(p_i: ArrayLike, u_i: ArrayLike, p_prev: ArrayLike, ubar_prev: ArrayLike,
+                    range_m: float) -> tuple[FloatArray, NDArray[np.bool_]]:
+    """Centres of follower i's virtual spheres and which of them are active.
+
+    p_i, u_i (..., 3): UAV i's position and initial flow (eq. 25); p_prev, ubar_prev
+    (..., K, 3): the K = i earlier UAVs and their planned ū_j. Returns centres (..., K, 3)
+    (P_j when active, else parked VIRTUAL_PARK_M above P_i) and active (..., K).
+    """
+    pi = np.asarray(p_i, dtype=np.float64)[..., None, :]
+    pj = np.asarray(p_prev, dtype=np.float64)
+    diff = pi - pj
+    rel_v = np.asarray(u_i, dtype=np.float64)[..., None, :] - np.asarray(ubar_prev,
+                                                                         dtype=np.float64)
+    active = ((rel_v * diff).sum(axis=-1) < 0.0) & ((diff * diff).sum(axis=-1) < range_m**2)
+    parked = pi + np.array([0.0, 0.0, VIRTUAL_PARK_M])
+    return np.where(active[..., None], pj, parked), active

@@ -34,7 +34,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from companion.planner.cooperation import cluster_velocity, saturate
+from companion.planner.cooperation import (
+    VIRTUAL_PARK_M,
+    cluster_velocity,
+    saturate,
+    virtual_centers,
+)
 from companion.planner.iifds import modulate, weights
 from companion.planner.lgvf import goal_velocity, lgvf_velocity, moving_target_correction
 from companion.planner.limits import limit_velocity
@@ -146,8 +151,9 @@ class Planner:
         self._gains = np.asarray(params.phase_gains, dtype=np.float64)
         self._virtual_ids = tuple(f"uav[{j}]" for j in range(params.n_uavs))
         self._virtual_pad = np.ones(params.n_uavs)
-        self._virtual_range2 = (params.virtual_range_factor * params.d_safe_m) ** 2
+        self._virtual_range_m = params.virtual_range_factor * params.d_safe_m
         self._field_cache: tuple[tuple[ObstacleState, ...], ObstacleField] | None = None
+        self._tmpl_cache: tuple[ObstacleField, list[ObstacleField]] | None = None
 
     def desired_velocities(self, snap: TeamSnapshot,
                            settings: AvoidanceSettings | None = None) -> FloatArray:
@@ -159,10 +165,12 @@ class Planner:
         """desired_velocities, then `limit_velocity` against each UAV's velocity now.
 
         info: "phase_errors_rad" (N−1,), "speeds_mps" (N,) commanded horizontal speeds,
-        "alpha" (N,) eq. (10) (0 where no root), "target_no_root" (N,) bool,
-        "obstacle_ids" per UAV the ids of its field (real, then "uav[j]" virtual),
-        "gamma" / "weights" per UAV arrays over that field, "dominant" per UAV the id
-        of the heaviest-weighted obstacle (None without obstacles), "nonfinite" count.
+        "alpha" (N,) eq. (10) (1 for a static target, 0 where no root),
+        "target_no_root" (N,) bool, "obstacle_ids" (W + N − 1,) the real obstacles' ids
+        then "uav[0]" … "uav[N−2]", "avoided" (N, W + N − 1) bool what each UAV avoided,
+        "gamma" / "weights" (N, W + N − 1) Γ and ω̃ at each UAV (weight 0 where not
+        avoided), "dominant" per UAV the id of the heaviest weight (None if nothing was
+        avoided), "virtual_active" (N, N − 1), "nonfinite" count of fallbacks.
         """
         desired, info = self._plan(snap, settings, want_info=True)
         flyable = limit_velocity(snap.velocities_mps, desired, dt_s, self.params.limits,
@@ -225,8 +233,10 @@ class Planner:
         real = self._real_field(snap.obstacles)
         w = real.size
         rho, sigma, theta = self._settings_rows(settings, n, w)
+        tmpl = self._templates(real)
         ubar = np.zeros((n, 3))
-        fields: list[ObstacleField] = []
+        active = np.zeros((n, max(n - 1, 0)), dtype=bool)
+        centers = np.empty((n, max(n - 1, 0), 3))
         nonfinite = 0
         for i in range(n):
             if i == 0:
@@ -235,21 +245,18 @@ class Planner:
             else:
                 u = cluster_velocity(i, p, ubar, u_b[i], pp.d_inf_m, pp.delta_d_m,
                                      pp.v0_mps, pp.v_max_mps)
-                # [decision] an earlier UAV is a virtual obstacle only while this one is
-                # closing on it and within virtual_range (docs/planner.md)
-                diff = p[i] - p[:i]
-                closing = (((u - ubar[:i]) * diff).sum(axis=-1) < 0.0) & (
-                    (diff * diff).sum(axis=-1) < self._virtual_range2)
-                k = int(closing.sum())
-                if k == 0:
-                    fld, rho_i, sigma_i, theta_i = real, rho[i], sigma[i], theta[i]
-                else:
-                    idx = np.flatnonzero(closing)
-                    fld = self._with_virtual(real, p[idx], ubar[idx], idx)
-                    pad = self._virtual_pad[:k]
+                c_i, active[i, :i] = virtual_centers(p[i], u, p[:i], ubar[:i],
+                                                     self._virtual_range_m)
+                centers[i, :i] = c_i
+                if active[i].any():
+                    fld = tmpl[i].moved(np.concatenate([real.center_m, c_i]),
+                                        np.concatenate([real.velocity_mps, ubar[:i]]))
+                    pad = self._virtual_pad[:i]
                     rho_i = np.concatenate([rho[i], pp.rho * pad])
                     sigma_i = np.concatenate([sigma[i], pp.sigma * pad])
                     theta_i = np.concatenate([theta[i], pp.theta_rad * pad])
+                else:  # all parked: the same result as the real field alone, to rounding
+                    fld, rho_i, sigma_i, theta_i = real, rho[i], sigma[i], theta[i]
             out = u
             if fld.size:
                 out = saturate(modulate(p[i], u, fld, rho_i, sigma_i, theta_i, pp.method,
@@ -258,10 +265,9 @@ class Planner:
                     nonfinite += 1
                     out = u
             ubar[i] = out
-            fields.append(fld)
         if want_info:
             info["nonfinite"] = nonfinite
-            self._obstacle_info(info, fields, p)
+            self._obstacle_info(info, real, tmpl[-1], p, centers, active)
         return ubar, info
 
     def _real_field(self, obstacles: tuple[ObstacleState, ...]) -> ObstacleField:
@@ -276,44 +282,45 @@ class Planner:
         self._field_cache = (obstacles, fld)
         return fld
 
-    def _with_virtual(self, real: ObstacleField, centers_m: FloatArray,
-                      velocities_mps: FloatArray, which: NDArray[np.intp]) -> ObstacleField:
-        """real + the earlier UAVs `which` as spheres of radius d_safe (virtual_spheres +
-        concat, built in one construction: this is on the hot path)."""
-        k = centers_m.shape[0]
-        ids = tuple(self._virtual_ids[j] for j in which)
-        if real.size == 0:
-            return virtual_spheres(centers_m, velocities_mps, self.params.d_safe_m, ids)
-        ones = np.ones((k, 3))
-        return ObstacleField(
-            real.ids + ids,
-            np.concatenate([real.center_m, centers_m]),
-            np.concatenate([real.axes_m, self.params.d_safe_m * ones]),
-            np.concatenate([real.exponents, ones]),
-            np.concatenate([real.velocity_mps, velocities_mps]),
-            np.concatenate([real.half_space, np.zeros(k, dtype=bool)]))
+    def _templates(self, real: ObstacleField) -> list[ObstacleField]:
+        """[real, real + 1 virtual sphere, …, real + (N−1)]: shapes only, moved per step."""
+        cached = self._tmpl_cache
+        if cached is not None and cached[0] is real:
+            return cached[1]
+        n = self.params.n_uavs
+        tmpl = [real] + [real.concat(virtual_spheres(
+            np.zeros((i, 3)), np.zeros((i, 3)), self.params.d_safe_m,
+            self._virtual_ids[:i])) for i in range(1, n)]
+        self._tmpl_cache = (real, tmpl)
+        return tmpl
 
-    @staticmethod
-    def _obstacle_info(info: dict[str, Any], fields: list[ObstacleField],
-                       p: FloatArray) -> None:
-        """Γ and ω̃ of each UAV over its own field; the UAVs that saw only the real
-        obstacles (the usual case) are evaluated in one batch."""
-        n = len(fields)
-        gammas: list[FloatArray] = [np.zeros(0)] * n
-        omegas: list[FloatArray] = [np.zeros(0)] * n
-        dominant: list[str | None] = [None] * n
-        real = fields[0]
-        same = [i for i, fld in enumerate(fields) if fld is real]
-        groups = [(real, same)] + [(fields[i], [i]) for i in range(n) if fields[i] is not real]
-        for fld, rows in groups:
-            if not fld.size or not rows:
-                continue
-            g = gamma(fld, p[rows])
-            om = weights(g)
-            top = np.argmax(om, axis=-1)
-            for r, i in enumerate(rows):
-                gammas[i], omegas[i], dominant[i] = g[r], om[r], fld.ids[int(top[r])]
-        info["obstacle_ids"] = [fld.ids for fld in fields]
-        info["gamma"] = gammas
-        info["weights"] = omegas
-        info["dominant"] = dominant
+    def _obstacle_info(self, info: dict[str, Any], real: ObstacleField,
+                       last: ObstacleField, p: FloatArray, centers: FloatArray,
+                       active: NDArray[np.bool_]) -> None:
+        """Γ and ω̃ (N, W + N − 1) of each UAV over the last follower's field (real, then
+        "uav[j]" virtual), in one batch; `avoided` marks what UAV i avoided (the real
+        obstacles and its active virtual spheres); other weights are 0, their Γ is of
+        a parked sphere (huge, finite)."""
+        n, w = p.shape[0], real.size
+        if last.size == 0:
+            empty = np.zeros((n, 0))
+            info.update(obstacle_ids=(), avoided=empty.astype(bool), gamma=empty,
+                        weights=empty, dominant=[None] * n, virtual_active=active)
+            return
+        # UAV i: its own virtual centres for j < i, parked for j ≥ i
+        park = p[:, None, :] + np.array([0.0, 0.0, VIRTUAL_PARK_M])
+        cen_v = np.broadcast_to(park, (n, n - 1, 3)).copy()
+        cen_v[active] = centers[active]
+        cen = np.concatenate([np.broadcast_to(real.center_m, (n, w, 3)), cen_v], axis=1)
+        fld = last.moved(cen, np.broadcast_to(last.velocity_mps, cen.shape))
+        g = gamma(fld, p)                                          # (N, W + N − 1)
+        keep = np.concatenate([np.ones((n, w), dtype=bool), active], axis=1)
+        om = np.where(keep, weights(g), 0.0)
+        top = np.argmax(om, axis=1)
+        ids = last.ids
+        info["obstacle_ids"] = ids
+        info["avoided"] = keep
+        info["gamma"] = g
+        info["weights"] = om
+        info["dominant"] = [ids[int(top[i])] if keep[i].any() else None for i in range(n)]
+        info["virtual_active"] = active

@@ -84,3 +84,23 @@ def test_co_located_uavs_are_finite():
 def test_bad_index_is_an_error():
     with pytest.raises(ValueError, match="out of range"):
         cluster_velocity(3, np.zeros((3, 3)), np.zeros((3, 3)), np.zeros(3), D_INF, DD, V0)
+
+
+def test_virtual_centers_active_only_when_closing_and_near():
+    from companion.planner.cooperation import VIRTUAL_PARK_M, virtual_centers
+
+    p_i = np.array([0.0, 0.0, 1000.0])
+    p_prev = np.array([[100.0, 0, 1000], [-100.0, 0, 1000], [900.0, 0, 1000]])
+    ubar = np.zeros((3, 3))
+    u_i = np.array([50.0, 0.0, 0.0])  # flying +x: toward 0 and 2, away from 1
+    c, active = virtual_centers(p_i, u_i, p_prev, ubar, 500.0)
+    np.testing.assert_array_equal(active, [True, False, False])  # 2 is out of range
+    np.testing.assert_array_equal(c[0], p_prev[0])
+    np.testing.assert_allclose(c[1:], np.tile(p_i + [0, 0, VIRTUAL_PARK_M], (2, 1)))
+    # what counts is the relative velocity: a leader running away faster is no threat
+    c, active = virtual_centers(p_i, u_i, p_prev[:1], np.array([[60.0, 0, 0]]), 500.0)
+    assert not active.any()
+    # batch axis
+    cb, ab = virtual_centers(np.tile(p_i, (4, 1)), np.tile(u_i, (4, 1)),
+                             np.tile(p_prev, (4, 1, 1)), np.zeros((4, 3, 3)), 500.0)
+    assert cb.shape == (4, 3, 3) and ab.shape == (4, 3) and (ab == [True, False, False]).all()

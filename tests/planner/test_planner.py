@@ -96,7 +96,8 @@ def test_follower_does_not_close_on_the_leader_on_its_virtual_sphere():
     free = lgvf_velocity(follower - snap.target_position_m, speeds[1], 500.0, 500.0, 0.01)
     assert np.dot(free - d[0], n_hat) < -5.0     # unmodulated it would close at > 5 m/s
     assert np.dot(d[1] - d[0], n_hat) > -0.01    # modulated: no closing on the surface
-    assert step.info["obstacle_ids"][1] == ("uav[0]",)
+    assert step.info["obstacle_ids"] == ("uav[0]",)
+    assert step.info["avoided"].tolist() == [[False], [True]]
     assert step.info["dominant"] == [None, "uav[0]"]
 
 
@@ -132,8 +133,10 @@ def test_info_names_the_dominant_obstacle_and_weights_sum_to_one():
     snap = _snap(STARTS_61 + [1900.0, 0, 0], obstacles=obs)
     info = Planner(PP).step(snap, 1.0).info
     assert info["dominant"][0] == "near"
-    for w, ids in zip(info["weights"], info["obstacle_ids"], strict=True):
-        assert len(w) == len(ids) and w.sum() == pytest.approx(1.0)
+    assert info["obstacle_ids"] == ("near", "far", "uav[0]", "uav[1]")
+    assert info["weights"].shape == info["gamma"].shape == info["avoided"].shape == (3, 4)
+    np.testing.assert_allclose(info["weights"].sum(axis=1), 1.0)
+    assert (info["weights"][~info["avoided"]] == 0).all()
     assert info["phase_errors_rad"].shape == (2,) and info["nonfinite"] == 0
 
 
@@ -199,8 +202,7 @@ def test_never_nan_or_inf_and_commands_are_flyable(snap, dt):
     vh = np.hypot(step.velocity_mps[:, 0], step.velocity_mps[:, 1])
     assert (vh >= PP.v_min_mps - 1e-9).all() and (vh <= PP.v_max_mps + 1e-9).all()
     assert step.info["nonfinite"] == 0
-    for g in step.info["gamma"] + step.info["weights"]:
-        assert np.isfinite(g).all()
+    assert np.isfinite(step.info["gamma"]).all() and np.isfinite(step.info["weights"]).all()
 
 
 # -- closed loop --------------------------------------------------------------------------
@@ -228,3 +230,18 @@ def test_closed_loop_from_the_6_1_starts_reaches_the_standoff_circle_and_height(
     # phase spacing 2π/3 (static target, Fig. 12)
     np.testing.assert_allclose(step.info["phase_errors_rad"], 0.0, atol=math.radians(3.0))
     assert min_sep > PP.d_safe_m
+
+
+def test_a_receding_leader_is_not_an_obstacle():
+    """Follower just ahead of the leader and pulling away: no modulation by the leader's
+    virtual sphere (the lock the closing-only rule prevents), and it is reported so."""
+    pp = PlannerParams(n_uavs=2, phase_gains=(0.005,))
+    leader = np.array([2000.0, 0.0, 500.0])
+    follower = leader + [pp.d_safe_m * 1.2, 0.0, 0.0]
+    snap = _snap([leader, follower], target=(2000.0 + 1e6, 0.0, 500.0))
+    step = Planner(pp).step(snap, 1.0)
+    free = lgvf_velocity(follower - snap.target_position_m, step.info["speeds_mps"][1],
+                         500.0, 500.0, 0.01)
+    np.testing.assert_allclose(step.desired_mps[1], free, atol=1e-9)
+    assert not step.info["virtual_active"][1].any()
+    assert not step.info["avoided"][1].any() and step.info["dominant"][1] is None
