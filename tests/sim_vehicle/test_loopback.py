@@ -89,7 +89,7 @@ async def test_px4_offboard_loss_holds_within_com_of_loss_t(mav_client, speed_fa
                           speed_factor=speed_factor) as fleet:
         port, ap = fleet.vehicles[0].port, fleet.vehicles[0].autopilot
         await enter_offboard(client, port)
-        await stream(client, port, (1.0, 0.0, 0.0), 2.0 / speed_factor, 0.1 / speed_factor)
+        await stream(client, port, (1.0, 0.0, 0.0), 1.0 / speed_factor, 0.1 / speed_factor)
         stopped_wall = time.monotonic()
         start = len(client.messages)
         hb = await client.wait_for(lambda m: m.get_type() == "HEARTBEAT"
@@ -108,7 +108,7 @@ async def test_ardupilot_guided_stops_after_guid_timeout(mav_client, speed_facto
                           speed_factor=speed_factor) as fleet:
         port, ap = fleet.vehicles[0].port, fleet.vehicles[0].autopilot
         await enter_offboard(client, port, "ardupilot")
-        await stream(client, port, (2.0, 0.0, 0.0), 2.0 / speed_factor, 0.1 / speed_factor)
+        await stream(client, port, (2.0, 0.0, 0.0), 1.0 / speed_factor, 0.1 / speed_factor)
         start = len(client.messages)
         await client.wait_for(lambda m: m.get_type() == "STATUSTEXT" and "timeout" in m.text,
                               10, start)
@@ -200,17 +200,17 @@ async def test_bad_input_never_crashes_or_moves_and_is_counted(mav_client):
         assert math.dist(ap.state.position_enu_m, (x0, y0, z0)) < 0.05
 
 
-def sign(client, key: bytes) -> None:
+def sign(client, key: bytes, link_id: int) -> None:
     s = client.mav.signing
-    s.secret_key, s.sign_outgoing, s.link_id = key, True, 1
+    s.secret_key, s.sign_outgoing, s.link_id = key, True, link_id
     s.timestamp = int((time.time() - 1420070400) * 100_000)
 
 
 async def test_signing_required_drops_unsigned_and_wrongly_signed_commands(mav_client):
     key = bytes(range(32))
     plain, wrong, good = await mav_client(), await mav_client(), await mav_client()
-    sign(wrong, bytes(32))
-    sign(good, key)
+    sign(wrong, bytes(32), 1)
+    sign(good, key, 2)  # its own stream: pymavlink keys replay protection on the link id
     cfg = VehicleConfig(index=0, bind_port=0, bind_host="127.0.0.1",
                         remotes=tuple(("127.0.0.1", c.port) for c in (plain, wrong, good)))
     async with VehicleSet([cfg], signing_key=key) as fleet:
