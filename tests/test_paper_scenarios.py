@@ -119,9 +119,15 @@ def _assert_back_on_the_circle(sc, run):
     assert worst <= 0.1 * R, f"radius error {worst:.0f} m over the last 10 % of the run"
 
 
+# paper-6.3.toml runs 300 s, which ends just after the cone threat sweeps past the
+# target (the team is still going round it at t ≈ 280 s): the run is extended to 400 s so
+# the return to the standoff circle can be seen; the constraints hold over all of it.
+RUN_63_S = 400
+
+
 @cache
 def _run_63():
-    sc = load_scenario(SCENARIOS / "paper-6.3.toml")
+    sc = _edit(load_scenario(SCENARIOS / "paper-6.3.toml"), scenario__duration_s=RUN_63_S)
     return sc, simulate(sc)
 
 
