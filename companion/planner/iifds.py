@@ -1,14 +1,15 @@
 """IIFDS (section 4.1, eqs. 16–20, Table 1): the modulation of an initial flow by obstacles.
 
 Owns `modulate` (ū = M̄(u − v) + v), `weights` (normalised ω̃), `tangent_basis`
-(n̂, t̂1, t̂2 of eqs. 16–17) and `streamline` (RK4 integration of the modulated field,
-for tests and the section 6.2 comparison). Pure numpy, broadcast over any leading batch
-shape; no Python loop over points or obstacles.
+(t̂1, t̂2 of eqs. 16–17 for the unit normals of `gamma_normal`) and `streamline` (RK4
+integration of the modulated field, for tests and the section 6.2 comparison). Pure
+numpy, broadcast over any leading batch shape; no Python loop over points or obstacles.
 
 Per obstacle w (n = ∇Γ_w, unit vectors throughout):
     t = cos θ t̂1 + sin θ t̂2,  t1 = [Γy, −Γx, 0],  t2 = n × t1 = [Γx Γz, Γy Γz, −(Γx²+Γy²)]
     M_w = I − n̂ n̂ᵀ / Γ^{1/ρ} + t̂ n̂ᵀ / Γ^{1/σ}          (eq. 20; "ifds": no t term)
-with Γ clamped ≥ 1 (the UAV is never treated as inside) and powers as exp(−log Γ/ρ).
+with Γ clamped ≥ 1 (the UAV is never treated as inside), so Γ^{-1/ρ} ∈ (0, 1] never
+overflows; only unit vectors are used, so huge ∇Γ never overflows either.
 Decisions (docs/iifds.md): weights normalised to sum 1; the moving-obstacle velocity is
 v = Σ ω̃_w exp(−(Γ_w − 1)/λ_m) v_w — the paper's exp(−Γ_w/λ_m) shifted by one so that the
 factor is exactly 1 on the surface, which makes n·(ū − v_w) = 0 there (no penetration of
@@ -42,8 +43,8 @@ def weights(gammas: ArrayLike) -> NDArray[np.float64]:
     """
     # g + ε (ε = 1e-300): g is 0 (on/inside) or ≥ ~1e-16 (Γ − 1 in float64), so ε only
     # resolves 0/0: two touched surfaces give each other 1/2, an obstacle not touched gets
-    # ε/g_w ≈ 0 from a touched one. The diagonal i = w (1/2 for every row) is not skipped:
-    # rows that differ from it are ~0 anyway, and a common factor cancels in ω/Σω.
+    # ε/g_w ≈ 0 from a touched one. The diagonal i = w is not skipped: it is 1/2 in every
+    # row, a common factor that cancels in ω/Σω.
     g = np.maximum(np.asarray(gammas, dtype=np.float64) - 1.0, 0.0) + _EPS_G
     if g.shape[-1] <= 1:
         return np.ones_like(g)
