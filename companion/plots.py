@@ -83,6 +83,7 @@ def plot_paths_3d(run: M.RunData, ax) -> None:
         ax.plot_wireframe(X, Y, Z, color="grey", alpha=0.35, linewidth=0.5)
         if not spec.is_static:
             ax.plot(ref[act, 0], ref[act, 1], ref[act, 2], ":", color="grey")
+    ax.set_aspect("equal")  # true proportions: a sphere looks round
     ax.set_xlabel("x east (m)")
     ax.set_ylabel("y north (m)")
     ax.set_zlabel("z up (m)")
@@ -146,7 +147,8 @@ def plot_phase(run: M.RunData, ax) -> None:
     s = M.tracking_series(run.scenario, run.uavs, run.target)
     n = len(s["ids"])
     for i in range(n - 1):
-        sep = np.mod(s["phase_rad"][:, i + 1] - s["phase_rad"][:, i], 2 * np.pi)
+        # 2π/N + the wrapped error, unwrapped in time: continuous, centred on 2π/N
+        sep = 2 * np.pi / n + np.unwrap(s["phase_error_rad"][:, i])
         ax.plot(s["t_s"], np.degrees(sep), label=f"φ({s['ids'][i + 1]}) − φ({s['ids'][i]})")
     if n > 1:
         ax.axhline(360.0 / n, color="k", linestyle="--", label="2π/N")
@@ -158,14 +160,18 @@ def plot_phase(run: M.RunData, ax) -> None:
 
 def plot_clearance(run: M.RunData, ax) -> None:
     drawn = False
+    lowest = 0.0
     for uid, tr in run.uavs.items():
         for spec in run.scenario.obstacles:
             c = M.clearance_m(spec, tr, run.obstacles.get(spec.id))
             if np.isfinite(c).any():
                 ax.plot(tr.t_s, c, label=f"{uid} – {spec.id}", linewidth=0.9)
                 drawn = True
+                lowest = min(lowest, float(np.nanmin(c)))
     ax.axhline(run.scenario.avoidance.buffer_m, color="r", linestyle="--", label="buffer_m")
     ax.set_yscale("symlog", linthresh=max(run.scenario.avoidance.buffer_m, 1.0))
+    if drawn:
+        ax.set_ylim(bottom=1.1 * lowest)  # 0 unless some UAV went inside
     ax.set_xlabel("t (s)")
     ax.set_ylabel("clearance to true surface (m)")
     ax.set_title("clearance per obstacle" + ("" if drawn else " (no obstacles)"))
