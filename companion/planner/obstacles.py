@@ -203,15 +203,35 @@ class ObstacleField:
         return out
 
     def concat(self, other: ObstacleField) -> ObstacleField:
-        """This field's obstacles followed by `other`'s (e.g. real + virtual)."""
-        return ObstacleField(
+        """This field's obstacles followed by `other`'s (e.g. real + virtual).
+
+        Either may be `moved` (batched centres/velocities): the batch shapes broadcast.
+        """
+        c1, c2 = self.center_m, other.center_m
+        v1, v2 = self.velocity_mps, other.velocity_mps
+        batched = max(c1.ndim, c2.ndim, v1.ndim, v2.ndim) > 2
+        base = ObstacleField(
             self.ids + other.ids,
-            np.concatenate([self.center_m, other.center_m]),
+            np.concatenate([_first(c1), _first(c2)]),
             np.concatenate([self.axes_m, other.axes_m]),
             np.concatenate([self.exponents, other.exponents]),
-            np.concatenate([self.velocity_mps, other.velocity_mps]),
+            np.concatenate([_first(v1), _first(v2)]),
             np.concatenate([self.half_space, other.half_space]),
         )
+        if not batched:
+            return base
+        lead = np.broadcast_shapes(c1.shape[:-2], c2.shape[:-2], v1.shape[:-2], v2.shape[:-2])
+
+        def cat(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+            return np.concatenate([np.broadcast_to(a, lead + a.shape[-2:]),
+                                   np.broadcast_to(b, lead + b.shape[-2:])], axis=-2)
+
+        return base.moved(cat(c1, c2), cat(v1, v2))
+
+
+def _first(arr: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The (W, 3) first row of a possibly batched (..., W, 3) array."""
+    return arr.reshape((-1,) + arr.shape[-2:])[0] if arr.ndim > 2 else arr
 
 
 def _expanded_model(

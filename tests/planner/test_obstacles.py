@@ -254,6 +254,16 @@ def test_moved_field_broadcasts_over_a_batch():
     assert np.allclose(gamma(batch, pts), expect)
     with pytest.raises(ValueError, match="end in"):
         fld.moved(np.zeros((3, 3)), np.zeros((3, 3)))
+    # a batched field concatenated with virtual spheres at batched positions
+    vc = np.array([[[0, 0, 500.0]], [[0, 0, 600]], [[0, 0, 700]]])
+    virt = virtual_spheres(vc[0], np.zeros((1, 3)), 100.0, ("u1",)).moved(vc, np.ones((3, 1, 3)))
+    both = batch.concat(virt)
+    assert both.ids == ("s", "b", "u1") and both.center_m.shape == (3, 3, 3)
+    expect_v = np.stack([gamma(virtual_spheres(vc[k], np.zeros((1, 3)), 100.0, ("u1",)),
+                               pts[k]) for k in range(3)])
+    assert np.allclose(gamma(both, pts), np.concatenate([expect, expect_v], axis=-1))
+    assert np.allclose(both.velocity_mps[:, 2], 1.0)
+    assert batch.concat(ObstacleField.empty()).center_m.shape == (3, 2, 3)
 
 
 @pytest.mark.parametrize(
