@@ -26,6 +26,8 @@ MAV_LANDED_STATE_ON_GROUND = 1
 MAV_LANDED_STATE_IN_AIR = 2
 # message ids asked for at bring-up, with their rate in Hz
 STREAMS_HZ = {33: 20.0, 1: 2.0, 245: 2.0, 242: 0.5, 30: 10.0}  # GPI, SYS_STATUS, EXT, HOME, ATT
+# ArduPilot REQUEST_DATA_STREAM groups: EXTENDED_STATUS, POSITION, EXTRA1 (attitude)
+DATA_STREAMS_HZ = {2: 2, 6: 10, 10: 10}
 
 
 @dataclass(frozen=True)
@@ -89,6 +91,9 @@ async def bring_up(link: VehicleLink, cfg: BringUpConfig | None = None,
         raise VehicleError(f"vehicle {sys_}: wait heartbeat: autopilot "
                            f"{link.telemetry.autopilot} does not match dialect {d.name}")
     if cfg.request_streams:
+        if d.autopilot == 3:  # older ArduPilot: the legacy stream groups first
+            for stream_id, hz in DATA_STREAMS_HZ.items():
+                link.send(C.request_data_stream(sys_, comp, hz, stream_id))
         for msg_id, hz in STREAMS_HZ.items():  # best effort: not every vehicle answers
             link.send(C.set_message_interval(sys_, comp, msg_id, 1e6 / hz))
         link.send(C.request_message(sys_, comp, 242))

@@ -11,6 +11,7 @@ truncated frames and garbage are counted and dropped.
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
@@ -164,6 +165,63 @@ def plane_guided(target_sys: int, target_comp: int, dialect: Dialect, v_enu,
             for cmd, params in dialect.guided_commands(v_enu, alt_amsl_m, lookahead_s)]
 
 
+def request_data_stream(target_sys: int, target_comp: int, rate_hz: int,
+                        stream_id: int = 0) -> Spec:
+    """ArduPilot's legacy stream request (MAV_DATA_STREAM_ALL = 0 by default)."""
+    return ("REQUEST_DATA_STREAM", {"target_system": target_sys,
+                                    "target_component": target_comp,
+                                    "req_stream_id": stream_id, "req_message_rate": rate_hz,
+                                    "start_stop": 1})
+
+
+def param_request_read(target_sys: int, target_comp: int, name: str) -> Spec:
+    return ("PARAM_REQUEST_READ", {"target_system": target_sys,
+                                   "target_component": target_comp,
+                                   "param_id": _param_id(name), "param_index": -1})
+
+
+def param_set(target_sys: int, target_comp: int, dialect: Dialect, name: str, value: float,
+              param_type: int) -> Spec:
+    """PARAM_SET with the value in the autopilot's own float encoding."""
+    return ("PARAM_SET", {"target_system": target_sys, "target_component": target_comp,
+                          "param_id": _param_id(name),
+                          "param_value": dialect.encode_param(value, param_type),
+                          "param_type": param_type})
+
+
+def _param_id(name: str) -> bytes:
+    raw = name.encode("ascii")
+    if not 1 <= len(raw) <= 16:
+        raise ValueError(f"parameter name {name!r}: 1 to 16 ASCII characters")
+    return raw
+
+
+# ---- signing ---------------------------------------------------------------------
+SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01T00:00:00Z
+
+
+def signing_time_10us(unix_s: float) -> int:
+    """MAVLink 2 signing timestamp: 10 µs units since 2015-01-01."""
+    return int(max(0.0, unix_s - SIGNING_EPOCH_UNIX_S) * 100_000)
+
+
+def load_signing_key(path) -> bytes:
+    """A key file: 32 raw bytes, or 64 hex characters (whitespace ignored)."""
+    from pathlib import Path
+
+    data = Path(path).read_bytes()
+    text = data.strip()
+    if len(text) == 64:
+        try:
+            return bytes.fromhex(text.decode("ascii"))
+        except (UnicodeDecodeError, ValueError):
+            pass
+    if len(data) == 32:
+        return data
+    raise ValueError(f"signing key file {path}: expected 32 bytes or 64 hex characters, "
+                     f"got {len(data)} bytes")
+
+
 # ---- the codec -------------------------------------------------------------------
 class _NullFile:
     def write(self, _data: bytes) -> None:  # pymavlink wants a file; we take the bytes
@@ -183,7 +241,7 @@ class Codec:
     """pymavlink's MAVLink class used as a codec (sequence numbers, MAVLink 2, signing)."""
 
     def __init__(self, src_system: int = COMPANION_SYSID, src_component: int = COMPANION_COMPID,
-                 *, signing_key: bytes | None = None, signing_timestamp: int = 0,
+                 *, signing_key: bytes | None = None, signing_timestamp: int | None = None,
                  allow_unsigned: Callable[[Any, int], bool] | None = None,
                  link_id: int = 0) -> None:
         if not (1 <= src_system <= 255 and 0 <= src_component <= 255):
@@ -200,6 +258,9 @@ class Codec:
             s.sign_outgoing = True
             s.allow_unsigned_callback = allow_unsigned
             s.link_id = link_id
+            # a peer accepts a new stream only if its timestamp is recent: start from now
+            if signing_timestamp is None:
+                signing_timestamp = signing_time_10us(time.time())
             s.timestamp = int(signing_timestamp)
 
     def message(self, spec: Spec) -> Any:

@@ -287,6 +287,40 @@ class VehicleLink:
                 log.warning("link sys%d: vehicle silent for more than %.1f s", self.sysid,
                             self.timeout_s)
 
+    async def read_param(self, name: str, *, timeout_s: float = 1.0,
+                         retries: int = 3) -> float | int:
+        """A parameter's value, decoded with the dialect's encoding (VehicleError if none)."""
+        for _ in range(retries):
+            self.send(C.param_request_read(self.sysid, self.compid, name))
+            try:
+                m = await self.wait_for(lambda m: m.get_type() == "PARAM_VALUE"
+                                        and m.param_id == name, timeout_s)
+            except TimeoutError:
+                continue
+            return self.dialect.decode_param(m.param_value, m.param_type)
+        raise VehicleError(f"vehicle {self.sysid}: read parameter {name}: no PARAM_VALUE "
+                           f"after {retries} tries")
+
+    async def set_param(self, name: str, value: float, param_type: int, *,
+                        timeout_s: float = 1.0, retries: int = 3) -> float | int:
+        """PARAM_SET until the echoed PARAM_VALUE carries `value`; returns it."""
+        spec = C.param_set(self.sysid, self.compid, self.dialect, name, value, param_type)
+        for _ in range(retries):
+            self.send(spec)
+            try:
+                m = await self.wait_for(lambda m: m.get_type() == "PARAM_VALUE"
+                                        and m.param_id == name, timeout_s)
+            except TimeoutError:
+                continue
+            got = self.dialect.decode_param(m.param_value, m.param_type)
+            if got == value or (isinstance(got, float) and math.isclose(got, value,
+                                                                          rel_tol=1e-6)):
+                return got
+            raise VehicleError(f"vehicle {self.sysid}: set parameter {name}={value}: "
+                               f"vehicle kept {got}")
+        raise VehicleError(f"vehicle {self.sysid}: set parameter {name}: no PARAM_VALUE "
+                           f"after {retries} tries")
+
     async def command(self, spec: C.Spec, *, step: str, timeout_s: float = 1.0,
                       retries: int = 3) -> int:
         """Send a COMMAND_LONG/INT until ACCEPTED; VehicleError(step, reason) otherwise."""

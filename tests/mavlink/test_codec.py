@@ -139,3 +139,43 @@ def test_signing_accepts_the_right_key_and_drops_unsigned_or_wrong():
     assert verifier.stats.bad_frames == 2
     with pytest.raises(ValueError, match="32 bytes"):
         C.Codec(signing_key=b"short")
+
+
+def test_mavlink1_frames_are_accepted_in():
+    v1 = mav1_heartbeat()
+    assert v1[0] == 0xFE
+    (m,) = C.Codec(1, 1).parse(v1, datagram=True)
+    assert m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 9
+
+
+def mav1_heartbeat() -> bytes:
+    from pymavlink.dialects.v20 import ardupilotmega as mav2
+
+    mav = mav2.MAVLink(None, srcSystem=9, srcComponent=1)
+    return bytes(mav.heartbeat_encode(2, 12, 0, 0, 4).pack(mav, force_mavlink1=True))
+
+
+def test_param_specs_use_the_dialect_encoding():
+    f = C.param_set(1, 1, PX4, "COM_OBL_RC_ACT", 1, 6)[1]
+    assert f["param_id"] == b"COM_OBL_RC_ACT" and f["param_type"] == 6
+    assert f["param_value"] == PX4.encode_param(1, 6) != 1.0
+    assert C.param_set(1, 1, APM, "GUID_TIMEOUT", 3.0, 9)[1]["param_value"] == 3.0
+    assert C.param_request_read(1, 1, "SYSID_THISMAV")[1]["param_index"] == -1
+    with pytest.raises(ValueError, match="1 to 16 ASCII"):
+        C.param_request_read(1, 1, "A_NAME_LONGER_THAN_16")
+
+
+def test_signing_key_files_raw_or_hex(tmp_path):
+    key = bytes(range(32))
+    (tmp_path / "raw").write_bytes(key)
+    (tmp_path / "hex").write_text(key.hex() + "\n")
+    (tmp_path / "bad").write_text("too short")
+    assert C.load_signing_key(tmp_path / "raw") == key
+    assert C.load_signing_key(tmp_path / "hex") == key
+    with pytest.raises(ValueError, match="expected 32 bytes or 64 hex"):
+        C.load_signing_key(tmp_path / "bad")
+
+
+def test_signing_time_counts_10us_since_2015():
+    assert C.signing_time_10us(1420070400 + 1.5) == 150_000
+    assert C.signing_time_10us(0.0) == 0

@@ -10,8 +10,10 @@ import math
 import pytest
 from pymavlink import mavutil
 
+from companion.errors import VehicleError
 from companion.mavlink import (
     BringUpConfig,
+    Codec,
     Geodetic,
     MissionClock,
     SetpointStreamer,
@@ -26,25 +28,28 @@ from companion.mavlink import (
 sim_fleet = pytest.importorskip("sim_vehicle.fleet")
 sim_config = pytest.importorskip("sim_vehicle.config")
 pytestmark = pytest.mark.integration
-K = 5.0  # speed factor, shared by the emulator and the link's mission clock
+K = 2.5  # speed factor, shared by the emulator and the link's mission clock; low enough that
+# a stalled loop on a loaded 2-core machine does not trip the 1 s offboard-loss failsafe
 SCENARIO = "configs/scenarios/paper-6.3.toml"
 
 
 @contextlib.asynccontextmanager
-async def fleet_and_links(n, autopilot, airframe, scenario=None, tlog=None):
+async def fleet_and_links(n, autopilot, airframe, scenario=None, tlog=None, vehicle_key=None,
+                          link_key=None):
     cfgs = sim_config.create_vehicle_configs(
         n, autopilot=autopilot, airframe=airframe, base_port=0, api_port=None,
         gcs_port=None, bind_host="127.0.0.1", scenario=scenario)
     clock = MissionClock(K)
     kind = "plane" if airframe == "fixed-wing" else "copter"
-    async with sim_fleet.VehicleSet(cfgs, speed_factor=K) as fleet:
+    async with sim_fleet.VehicleSet(cfgs, speed_factor=K, signing_key=vehicle_key) as fleet:
         async with contextlib.AsyncExitStack() as stack:
             links = []
             for v, c in zip(fleet.vehicles, cfgs, strict=True):
                 links.append(await stack.enter_async_context(running(VehicleLink(
                     f"udpout://127.0.0.1:{v.port}", vehicle_sysid=c.sysid,
                     dialect=dialect_for(autopilot, kind), origin=Geodetic(*c.origin),
-                    clock=clock, tlog=tlog))))
+                    clock=clock, tlog=tlog,
+                    codec=Codec(signing_key=link_key) if link_key else None))))
             yield fleet, links, clock
 
 
@@ -133,3 +138,27 @@ async def test_tlog_holds_every_setpoint_sent_to_the_emulator(tmp_path):
     assert sent_count >= streamers[0].sent + 10  # plus the > 1 s PX4 pre-stream
     assert len(sent) == sent_count  # every setpoint that left is in the log
     assert all(m.get_srcSystem() == 245 and m.type_mask == 0x0DC7 for m in sent)
+
+
+@pytest.mark.parametrize(("autopilot", "name", "ptype", "value"), [
+    ("px4", "COM_OBL_RC_ACT", 6, 2), ("px4", "COM_OF_LOSS_T", 9, 1.5),
+    ("ardupilot", "SYSID_THISMAV", 6, 1), ("ardupilot", "GUID_TIMEOUT", 9, 2.0)])
+async def test_parameters_in_each_autopilots_encoding(autopilot, name, ptype, value):
+    async with fleet_and_links(1, autopilot, "multirotor") as (fleet, (link,), clock):
+        await link.wait_message("HEARTBEAT", timeout_s=3.0)
+        assert await link.set_param(name, value, ptype) == value
+        assert await link.read_param(name) == value
+
+
+async def test_signed_link_flies_and_an_unsigned_one_is_refused(tmp_path):
+    key = bytes(range(1, 33))
+    async with fleet_and_links(1, "px4", "fixed-wing", SCENARIO, vehicle_key=key,
+                               link_key=key) as (fleet, (link,), clock):
+        result = await bring_up(link)
+        assert result.mode == "OFFBOARD"
+        assert fleet.vehicles[0].counters.unsigned_dropped == 0
+    async with fleet_and_links(1, "px4", "fixed-wing", SCENARIO, vehicle_key=key) as (
+            fleet, (link,), clock):
+        with pytest.raises(VehicleError, match="switch to OFFBOARD"):
+            await bring_up(link, BringUpConfig(command_timeout_s=0.5, retries=2))
+        assert fleet.vehicles[0].counters.unsigned_dropped > 0
