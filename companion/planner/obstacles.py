@@ -3,7 +3,8 @@
 Owns `ObstacleState` (what the planner knows about one obstacle at one instant),
 `ObstacleField` (W obstacles as eq. (5) parameter arrays), `build_field` (true shape +
 buffer → an expanded model that provably CONTAINS the true shape grown by the buffer),
-`virtual_spheres` (the cooperation's virtual obstacles) and `gamma` / `gamma_gradient`.
+`virtual_spheres` (the cooperation's virtual obstacles), `ObstacleField.moved` (the same
+models at batched positions, for rollouts) and `gamma` / `gamma_gradient` / `gamma_normal`.
 
 Eq. (5), in the mission ENU frame (x east, y north, z up, metres):
     Γ = |(x−x0)/a|^{2p} + |(y−y0)/b|^{2q} + |(z−z0)/c|^{2r},  Γ = 1 on the surface.
