@@ -162,3 +162,58 @@ async def test_signed_link_flies_and_an_unsigned_one_is_refused(tmp_path):
         with pytest.raises(VehicleError, match="switch to OFFBOARD"):
             await bring_up(link, BringUpConfig(command_timeout_s=0.5, retries=2))
         assert fleet.vehicles[0].counters.unsigned_dropped > 0
+
+
+@contextlib.contextmanager
+def pty_bridge():
+    """Two pseudo-terminals whose masters are relayed to each other: a null-modem cable
+    between two serial device paths (one for the emulator, one for the link)."""
+    import os
+    import tty
+
+    loop = asyncio.get_running_loop()
+    ends = []
+    for _ in range(2):
+        master, slave = os.openpty()
+        tty.setraw(slave)
+        os.set_blocking(master, False)
+        ends.append((master, slave))
+    (ma, sa), (mb, sb) = ends
+
+    def relay(src, dst):
+        with contextlib.suppress(BlockingIOError, OSError):
+            os.write(dst, os.read(src, 65536))
+
+    loop.add_reader(ma, relay, ma, mb)
+    loop.add_reader(mb, relay, mb, ma)
+    try:
+        yield os.ttyname(sa), os.ttyname(sb)
+    finally:
+        loop.remove_reader(ma)
+        loop.remove_reader(mb)
+        for fd in (ma, sa, mb, sb):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
+
+async def test_bring_up_and_stream_over_serial_to_the_emulator():
+    from dataclasses import replace
+
+    with pty_bridge() as (vehicle_dev, link_dev):
+        (cfg,) = sim_config.create_vehicle_configs(
+            1, autopilot="px4", airframe="fixed-wing", base_port=0, api_port=None,
+            gcs_port=None, bind_host="127.0.0.1", scenario=SCENARIO)
+        cfg = replace(cfg, serial=f"{vehicle_dev}:921600")
+        clock = MissionClock(K)
+        async with sim_fleet.VehicleSet([cfg], speed_factor=K) as fleet:
+            link = VehicleLink(f"serial://{link_dev}:921600", vehicle_sysid=1,
+                               dialect=dialect_for("px4"), origin=Geodetic(*cfg.origin),
+                               clock=clock)
+            async with running(link):
+                assert (await bring_up(link)).mode == "OFFBOARD"
+                streamers, tasks = await fly([link], clock, VecEnu(0.0, 50.0, 0.0), 3.0)
+                for t in tasks:
+                    t.cancel()
+                v = fleet.vehicles[0]
+                assert v.counters.setpoint_rate_hz >= 10.0 and v.counters.malformed == 0
+                assert link.codec.stats.bad_frames == 0
