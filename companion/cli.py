@@ -158,7 +158,7 @@ class _LazyProgress:
 # --------------------------------------------------------------------------- commands
 def cmd_sim(args: argparse.Namespace) -> int:
     from companion.plots import write_plots
-    from companion.runfiles import write_run
+    from companion.runfiles import prepare_run_dir, write_run
     from companion.scenario import load_scenario
     from companion.sim import simulate
 
@@ -169,6 +169,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
         overrides["rolling.horizon"] = str(int(args.horizon))
     sc = load_scenario(args.scenario, overrides=overrides or None)
     _check_or_stop(sc)
+    prepare_run_dir(args.out)  # fail before flying, not after
     progress = _LazyProgress(not args.quiet, f"simulating {sc.name}")
     try:
         result = simulate(sc, progress=progress)

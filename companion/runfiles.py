@@ -86,23 +86,32 @@ def write_metrics(path: Path, metrics: dict) -> None:
     path.write_text(json.dumps(metrics, indent=2, allow_nan=False) + "\n")
 
 
-def write_run(run: RunData, out_dir: str | Path, metrics: dict | None = None) -> dict:
-    """Write every file of the run folder (plots excepted) and return the metrics."""
-    from companion.metrics import run_metrics
-    from companion.scenario import scenario_to_toml
-
+def prepare_run_dir(out_dir: str | Path) -> Path:
+    """Create the run folder (and parents); a RunFolderError says why it cannot be."""
     out = Path(out_dir)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise RunFolderError(f"{out}: cannot create the run folder: {e.strerror}") from e
+    return out
+
+
+def write_run(run: RunData, out_dir: str | Path, metrics: dict | None = None) -> dict:
+    """Write every file of the run folder (plots excepted) and return the metrics."""
+    from companion.metrics import run_metrics
+    from companion.scenario import scenario_to_toml
+
+    out = prepare_run_dir(out_dir)
     if metrics is None:
         metrics = run_metrics(run)
-    (out / SCENARIO_FILE).write_text(scenario_to_toml(run.scenario))
-    write_trajectory(out / TRAJECTORY_FILE, dict(run.uavs))
-    write_target(out / TARGET_FILE, run.target)
-    write_obstacles(out / OBSTACLES_FILE, dict(run.obstacles))
-    write_metrics(out / METRICS_FILE, metrics)
+    try:
+        (out / SCENARIO_FILE).write_text(scenario_to_toml(run.scenario))
+        write_trajectory(out / TRAJECTORY_FILE, dict(run.uavs))
+        write_target(out / TARGET_FILE, run.target)
+        write_obstacles(out / OBSTACLES_FILE, dict(run.obstacles))
+        write_metrics(out / METRICS_FILE, metrics)
+    except OSError as e:
+        raise RunFolderError(f"{e.filename or out}: cannot write: {e.strerror}") from e
     return metrics
 
 
