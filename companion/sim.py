@@ -15,10 +15,11 @@ Hooks:
   `(position_m (3,), velocity_mps (3,))`, called once per ΔT; within a ΔT the estimate
   is extrapolated at its velocity. Default: `default_target_estimator(sc, rng)`.
 - `settings_fn(snapshot) -> AvoidanceSettings | None`: the rolling optimiser, called once
-  per ΔT on the snapshot at the start of the ΔT; its settings hold for the K sub-steps.
-  Default: `companion.planner.rolling.make_settings_fn` when `rolling.enabled`, with the
-  target predicted on its true motion (known target) or by the EKF (`EkfTarget`); none
-  (the scenario's fixed ρ, σ, θ) when it is disabled.
+  per ΔT on the snapshot at the start of the ΔT; its settings hold for the K sub-steps
+  (it is called again within the ΔT only if an obstacle appears or leaves).
+  Default: `companion.planner.rolling.make_settings_fn` when `rolling.enabled`, with
+  the target predicted on its true motion (known target) or by the EKF (`EkfTarget`);
+  none (the scenario's fixed ρ, σ, θ) when it is disabled.
 
 Obstacles are sensed perfectly (position at every sub-step); their velocity is the true
 one when `known_motion`, else the finite difference over the last ΔT (zero at first).
@@ -213,6 +214,7 @@ def simulate(sc: Any, *, horizon: int | None = None,
         prev_ref, prev_t = refs_k, t_k
         spent = 0.0
         settings = None
+        settings_ids: tuple[str, ...] = ()
         for j in range(k_sub):
             t_j = t_k + j * h
             obstacles, _ = _obstacle_states(sc, t_j, step_prev, step_prev_t)
@@ -220,8 +222,11 @@ def simulate(sc: Any, *, horizon: int | None = None,
                                 target_position_m=est_p + est_v * (t_j - t_k),
                                 target_velocity_mps=est_v.copy(), obstacles=obstacles)
             t0 = time.perf_counter()
-            if j == 0 and settings_fn is not None:
-                settings = settings_fn(snap)
+            ids_j = tuple(o.id for o in obstacles)
+            if settings_fn is not None and (j == 0 or ids_j != settings_ids):
+                # once per ΔT, and again if an obstacle appears / leaves inside the ΔT
+                # (the settings are per obstacle of the snapshot)
+                settings, settings_ids = settings_fn(snap), ids_j
             step = planner.step(snap, h, settings)
             spent += time.perf_counter() - t0
             vel = np.asarray(step.velocity_mps, dtype=float).reshape(n, 3)

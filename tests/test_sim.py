@@ -141,3 +141,20 @@ def test_rolling_optimiser_is_used_when_the_scenario_enables_it():
     assert callable(fn)
     a, b = sim.simulate(off), sim.simulate(on)
     assert any(not np.allclose(a.uavs[u].position_m, b.uavs[u].position_m) for u in a.uavs)
+
+
+def test_obstacle_appearing_inside_a_dt_gets_settings_of_the_right_shape():
+    pop = {"id": "pop", "shape": "sphere", "center": [1500, -600, 1000], "radius_m": 300,
+           "start_s": 10.5, "end_s": 20.25}
+    sc = _scenario(duration_s=25, dt_s=1.0, obstacles=[pop])
+    shapes = []
+
+    def settings(snap):
+        shapes.append((snap.t_s, len(snap.obstacles)))
+        return AvoidanceSettings.uniform(snap.n_uavs, len(snap.obstacles), 1.0, 1.0, 0.0)
+
+    run = sim.simulate(sc, settings_fn=settings)
+    assert len(run.uavs["uav1"].t_s) == 26
+    ts = [t for t, _ in shapes]
+    assert any(10.5 <= t < 11 for t in ts) and any(20.25 <= t < 21 for t in ts)
+    assert all(w == (1 if 10.5 <= t < 20.25 else 0) for t, w in shapes)
