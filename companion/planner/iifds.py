@@ -101,8 +101,8 @@ def _check_positive(name: str, value: ArrayLike) -> NDArray[np.float64] | float:
             raise ValueError(f"modulate: {name} must be > 0, got {value!r}")
         return float(value)
     arr = np.asarray(value, dtype=np.float64)
-    if not np.all(arr > 0.0):
-        raise ValueError(f"modulate: {name} must be > 0 (finite), got {value!r}")
+    if not (arr > 0.0).all():
+        raise ValueError(f"modulate: {name} must be > 0 everywhere, got {value!r}")
     return arr
 
 
@@ -137,7 +137,7 @@ def modulate(
     g1 = np.maximum(gam, 1.0)  # Γ clamped ≥ 1: Γ^{-1/ρ} ∈ (0, 1], never overflows
     omega = weights(gam)
     # v = Σ ω̃ exp(−(Γ−1)/λ_m) v_w  (the paper's exp(−Γ/λ_m) shifted, see module doc)
-    if np.any(field.velocity_mps):
+    if field.velocity_mps.any():
         v = ((omega * np.exp((1.0 - g1) / moving_decay))[..., None] * field.velocity_mps).sum(
             axis=-2
         )
@@ -163,8 +163,12 @@ def modulate(
         nx, ny, nz = n_hat[..., 0], n_hat[..., 1], n_hat[..., 2]
         # t̂ = cos θ t̂1 + sin θ t̂2, t̂1 = (cx, cy, 0), t̂2 = n̂ × t̂1
         snz = s * nz
-        t_hat = np.stack([c * cx - snz * cy, c * cy + snz * cx, s * (nx * cy - ny * cx)], -1)
-        push -= (w_n * np.power(g1, neg_inv_sigma))[..., None] * t_hat
+        tx = c * cx - snz * cy
+        t_hat = np.empty(tx.shape + (3,))  # cheaper than np.stack for small arrays
+        t_hat[..., 0] = tx
+        t_hat[..., 1] = c * cy + snz * cx
+        t_hat[..., 2] = s * (nx * cy - ny * cx)
+        push = push - (w_n * np.power(g1, neg_inv_sigma))[..., None] * t_hat
     return rel - push.sum(axis=-2) + v
 
 

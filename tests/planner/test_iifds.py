@@ -264,6 +264,11 @@ def test_batch_with_per_row_parameters_equals_single_calls():
     batch = modulate(pts, u, fld, rho, sigma, theta)
     single = np.stack([modulate(pts[i], u[i], fld, rho[i], sigma[i], theta[i]) for i in range(b)])
     assert np.allclose(batch, single, rtol=1e-12, atol=1e-12)
+    # one point, a batch of parameter rows (B, W): one ū per row
+    fan = modulate(pts[0], u[0], fld, rho, sigma, theta)
+    assert fan.shape == (b, 3)
+    assert np.allclose(fan, [modulate(pts[0], u[0], fld, rho[i], sigma[i], theta[i])
+                             for i in range(b)], rtol=1e-12, atol=1e-12)
     # a batched (moved) field, one row per candidate, matches per-row fields
     shift = rng.normal(scale=100, size=(b, 1, 3))
     moved = fld.moved(fld.center_m + shift, np.broadcast_to(fld.velocity_mps, (b, 3, 3)))
