@@ -150,7 +150,7 @@ class Planner:
         self.params = params
         self._gains = np.asarray(params.phase_gains, dtype=np.float64)
         self._virtual_ids = tuple(f"uav[{j}]" for j in range(params.n_uavs))
-        self._virtual_pad = np.ones(params.n_uavs)
+        self._rows_cache: dict[int, FloatArray] = {}
         self._virtual_range_m = params.virtual_range_factor * params.d_safe_m
         self._field_cache: tuple[tuple[ObstacleState, ...], ObstacleField] | None = None
         self._tmpl_cache: tuple[ObstacleField, list[ObstacleField]] | None = None
@@ -210,16 +210,27 @@ class Planner:
                    "alpha": alpha, "target_no_root": no_root}
 
     def _settings_rows(self, settings: AvoidanceSettings | None, n: int, w: int
-                       ) -> tuple[FloatArray, FloatArray, FloatArray]:
+                       ) -> FloatArray:
+        """(ρ, σ, θ) as one (3, N, W + N − 1) array: the settings for the W real
+        obstacles, then the scenario's values for the virtual spheres."""
         pp = self.params
+        cols = w + max(n - 1, 0)
+        default = np.array([pp.rho, pp.sigma, pp.theta_rad])[:, None, None]
         if settings is None:
-            shape = (n, w)
-            return (np.full(shape, pp.rho), np.full(shape, pp.sigma),
-                    np.full(shape, pp.theta_rad))
+            cached = self._rows_cache.get(w)
+            if cached is None:
+                cached = np.broadcast_to(default, (3, n, cols)).copy()
+                cached.flags.writeable = False
+                self._rows_cache[w] = cached
+            return cached
         if settings.rho.shape != (n, w):
             raise ValueError(f"AvoidanceSettings: expected shape (N, W) = ({n}, {w}) for "
                              f"{n} UAVs and {w} obstacles, got {settings.rho.shape}")
-        return settings.rho, settings.sigma, settings.theta_rad
+        rows = np.broadcast_to(default, (3, n, cols)).copy()
+        rows[0, :, :w] = settings.rho
+        rows[1, :, :w] = settings.sigma
+        rows[2, :, :w] = settings.theta_rad
+        return rows
 
     def _plan(self, snap: TeamSnapshot, settings: AvoidanceSettings | None,
               want_info: bool) -> tuple[FloatArray, dict[str, Any]]:
@@ -232,7 +243,7 @@ class Planner:
         u_b, info = self._guidance(snap)
         real = self._real_field(snap.obstacles)
         w = real.size
-        rho, sigma, theta = self._settings_rows(settings, n, w)
+        rst = self._settings_rows(settings, n, w)        # (3, N, W + N − 1)
         tmpl = self._templates(real)
         ubar = np.zeros((n, 3))
         active = np.zeros((n, max(n - 1, 0)), dtype=bool)
@@ -241,7 +252,7 @@ class Planner:
         for i in range(n):
             if i == 0:
                 u = saturate(u_b[0], pp.v_max_mps)
-                fld, rho_i, sigma_i, theta_i = real, rho[0], sigma[0], theta[0]
+                fld, k = real, w
             else:
                 u = cluster_velocity(i, p, ubar, u_b[i], pp.d_inf_m, pp.delta_d_m,
                                      pp.v0_mps, pp.v_max_mps)
@@ -249,18 +260,15 @@ class Planner:
                                                      self._virtual_range_m)
                 centers[i, :i] = c_i
                 if active[i].any():
-                    fld = tmpl[i].moved(np.concatenate([real.center_m, c_i]),
-                                        np.concatenate([real.velocity_mps, ubar[:i]]))
-                    pad = self._virtual_pad[:i]
-                    rho_i = np.concatenate([rho[i], pp.rho * pad])
-                    sigma_i = np.concatenate([sigma[i], pp.sigma * pad])
-                    theta_i = np.concatenate([theta[i], pp.theta_rad * pad])
+                    fld, k = tmpl[i].moved(np.concatenate([real.center_m, c_i]),
+                                           np.concatenate([real.velocity_mps, ubar[:i]])), w + i
                 else:  # all parked: the same result as the real field alone, to rounding
-                    fld, rho_i, sigma_i, theta_i = real, rho[i], sigma[i], theta[i]
+                    fld, k = real, w
             out = u
-            if fld.size:
-                out = saturate(modulate(p[i], u, fld, rho_i, sigma_i, theta_i, pp.method,
-                                        pp.moving_decay), pp.v_max_mps)
+            if k:
+                out = saturate(modulate(p[i], u, fld, rst[0, i, :k], rst[1, i, :k],
+                                        rst[2, i, :k], pp.method, pp.moving_decay),
+                               pp.v_max_mps)
                 if not np.isfinite(out).all():
                     nonfinite += 1
                     out = u
