@@ -22,6 +22,12 @@ from companion import metrics as M  # noqa: E402
 PLOT_NAMES = ("paths_3d", "top_view", "height", "distance", "phase", "clearance", "spacing")
 
 
+def _legend(ax, **kw) -> None:
+    """A legend only when something is labelled (a one-UAV run has no pairs)."""
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(**kw)
+
+
 def _obstacle_mesh(spec, ref_m: np.ndarray, n: int = 24):
     """(X, Y, Z) surface grid of an obstacle's true shape at reference ref_m."""
     u = np.linspace(0, 2 * np.pi, n)
@@ -37,12 +43,21 @@ def _obstacle_mesh(spec, ref_m: np.ndarray, n: int = 24):
                               else 1 - h / spec.height_m)
         return (ref_m[0] + np.outer(np.cos(u), rr), ref_m[1] + np.outer(np.sin(u), rr),
                 ref_m[2] + np.outer(np.ones_like(u), h))
-    # box / superquadric: the bounding ellipsoid-ish shell of half-sizes a, b, c
-    a, b, c = spec.size_m
     v = np.linspace(0, np.pi, n // 2)
-    return (ref_m[0] + a * np.outer(np.cos(u), np.sin(v)),
-            ref_m[1] + b * np.outer(np.sin(u), np.sin(v)),
-            ref_m[2] + c * np.outer(np.ones_like(u), np.cos(v)))
+    d = np.stack([np.outer(np.cos(u), np.sin(v)), np.outer(np.sin(u), np.sin(v)),
+                  np.outer(np.ones_like(u), np.cos(v))], axis=-1)   # unit directions
+    half = np.asarray(spec.size_m, dtype=float)
+    two_p = (np.full(3, 40.0) if spec.shape == "box"                # a box ≈ Γ with p = 20
+             else 2.0 * np.asarray(spec.exponents, dtype=float))
+    # radial projection onto Γ = Σ |s d_i / a_i|^{2 p_i} = 1 by bisection on s
+    lo, hi = np.zeros(d.shape[:2]), np.full(d.shape[:2], float(np.linalg.norm(half)) * 2)
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        g = np.sum(np.abs(mid[..., None] * d / half) ** two_p, axis=-1)
+        inside = g < 1.0
+        lo, hi = np.where(inside, mid, lo), np.where(inside, hi, mid)
+    pts = ref_m + lo[..., None] * d
+    return pts[..., 0], pts[..., 1], pts[..., 2]
 
 
 def _footprint(spec):
@@ -72,7 +87,8 @@ def plot_paths_3d(run: M.RunData, ax) -> None:
         ax.scatter(*p[0], marker="o", s=12)
     tgt = M.target_reference_m(run.target, t)
     ok = np.all(np.isfinite(tgt), axis=1)
-    ax.plot(tgt[ok, 0], tgt[ok, 1], tgt[ok, 2], "k--", label="target")
+    ax.plot(tgt[ok, 0], tgt[ok, 1], tgt[ok, 2], "k--", marker="x", markevery=[0],
+            label="target (x: start)")
     for spec in run.scenario.obstacles:
         act = _active(spec, t)
         if not act.any():
@@ -88,7 +104,7 @@ def plot_paths_3d(run: M.RunData, ax) -> None:
     ax.set_ylabel("y north (m)")
     ax.set_zlabel("z up (m)")
     ax.set_title(f"{run.scenario.name}: paths (obstacles at their last active time)")
-    ax.legend(loc="upper left", fontsize=8)
+    _legend(ax, loc="upper left", fontsize=8)
 
 
 def plot_top_view(run: M.RunData, ax) -> None:
@@ -97,7 +113,8 @@ def plot_top_view(run: M.RunData, ax) -> None:
         ax.plot(tr.position_m[:, 0], tr.position_m[:, 1], label=uid)
     tgt = M.target_reference_m(run.target, t)
     ok = np.all(np.isfinite(tgt), axis=1)
-    ax.plot(tgt[ok, 0], tgt[ok, 1], "k--", label="target")
+    ax.plot(tgt[ok, 0], tgt[ok, 1], "k--", marker="x", markevery=[0],
+            label="target (x: start)")
     for spec in run.scenario.obstacles:
         act = _active(spec, t)
         if not act.any():
@@ -117,7 +134,7 @@ def plot_top_view(run: M.RunData, ax) -> None:
     ax.set_xlabel("x east (m)")
     ax.set_ylabel("y north (m)")
     ax.set_title("top view (moving obstacles at first and last active time)")
-    ax.legend(fontsize=8)
+    _legend(ax, fontsize=8)
 
 
 def plot_height(run: M.RunData, ax) -> None:
@@ -129,7 +146,7 @@ def plot_height(run: M.RunData, ax) -> None:
     ax.set_xlabel("t (s)")
     ax.set_ylabel("z (m)")
     ax.set_title("height")
-    ax.legend(fontsize=8)
+    _legend(ax, fontsize=8)
 
 
 def plot_distance(run: M.RunData, ax) -> None:
@@ -140,7 +157,7 @@ def plot_distance(run: M.RunData, ax) -> None:
     ax.set_xlabel("t (s)")
     ax.set_ylabel("horizontal distance to target (m)")
     ax.set_title("standoff distance")
-    ax.legend(fontsize=8)
+    _legend(ax, fontsize=8)
 
 
 def plot_phase(run: M.RunData, ax) -> None:
@@ -155,7 +172,7 @@ def plot_phase(run: M.RunData, ax) -> None:
     ax.set_xlabel("t (s)")
     ax.set_ylabel("phase separation (deg)")
     ax.set_title("phase separations")
-    ax.legend(fontsize=8)
+    _legend(ax, fontsize=8)
 
 
 def plot_clearance(run: M.RunData, ax) -> None:
@@ -175,7 +192,7 @@ def plot_clearance(run: M.RunData, ax) -> None:
     ax.set_xlabel("t (s)")
     ax.set_ylabel("clearance to true surface (m)")
     ax.set_title("clearance per obstacle" + ("" if drawn else " (no obstacles)"))
-    ax.legend(fontsize=6, ncol=2)
+    _legend(ax, fontsize=6, ncol=2)
 
 
 def plot_spacing(run: M.RunData, ax) -> None:
@@ -188,7 +205,7 @@ def plot_spacing(run: M.RunData, ax) -> None:
     ax.set_xlabel("t (s)")
     ax.set_ylabel("distance (m)")
     ax.set_title("UAV spacing")
-    ax.legend(fontsize=8)
+    _legend(ax, fontsize=8)
 
 
 _DRAW = {
