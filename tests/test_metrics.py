@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from companion import metrics as M
 from companion.scenario import scenario_from_dict
@@ -214,3 +216,24 @@ def test_inactive_obstacle_does_not_count_and_moving_reference_is_followed():
     by = m["uav"]["uav1"]["min_clearance_by_obstacle_m"]
     assert by["ghost"] is None
     assert by["ride"] == pytest.approx(200.0, abs=1e-6)
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.floats(-5, 5, allow_nan=False), min_size=1, max_size=60))
+def test_violation_spans_cover_exactly_the_bad_samples(excess):
+    e = np.asarray(excess)
+    t = np.arange(len(e)) * 0.5
+    spans = M.violation_spans(t, e, 1e-6, "x")
+    covered = np.zeros(len(e), dtype=bool)
+    for sp in spans:
+        k0, k1 = int(sp["t_start_s"] / 0.5), int(sp["t_end_s"] / 0.5)
+        assert sp["samples"] == k1 - k0 + 1
+        assert not covered[k0:k1 + 1].any()
+        covered[k0:k1 + 1] = True
+        assert sp["by"] == pytest.approx(e[k0:k1 + 1].max(), abs=1e-6)
+    assert np.array_equal(covered, e > 1e-6)
+    # spans are maximal: neighbours of a span are within the limit
+    for sp in spans:
+        k0, k1 = int(sp["t_start_s"] / 0.5), int(sp["t_end_s"] / 0.5)
+        assert k0 == 0 or e[k0 - 1] <= 1e-6
+        assert k1 == len(e) - 1 or e[k1 + 1] <= 1e-6
