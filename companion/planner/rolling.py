@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.planner.cooperation import cluster_velocity, saturate
+from companion.planner.cooperation import cluster_velocity, saturate, virtual_centers
 from companion.planner.iifds import modulate
 from companion.planner.lgvf import goal_velocity, lgvf_velocity, moving_target_velocity
 from companion.planner.limits import limit_velocity, wrap_angle
@@ -53,7 +53,6 @@ from companion.planner.phase import phase_angles, phase_speeds
 
 FloatArray = NDArray[np.float64]
 MODES = ("leader_first", "joint")
-_FAR_M = np.array([1e100, 0.0, 0.0])
 
 
 @dataclass(frozen=True)
@@ -74,6 +73,9 @@ class RollingConfig:
     penalty: float = 1e3
     gamma_margin: float = 1.05
     max_obstacles_per_uav: int = 2
+    lookahead: int = 0
+    anchors: bool = False
+    lookahead_weight: float = 1.0
     init_std: float = 0.25
     min_std: float = 0.03
     seed: int = 0
@@ -170,7 +172,7 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
     gam_out = np.zeros((b, u_n, n_sub, w_real))
     gains = np.asarray(p.phase_gains[: max(u_n - 1, 0)], dtype=np.float64)
     n_team = positions_m.shape[0]
-    vr2 = (getattr(p, "virtual_range_factor", math.inf) * p.d_safe_m) ** 2
+    v_range = p.virtual_range_factor * p.d_safe_m
     tmpl = [real.concat(virtual_spheres(np.zeros((i, 3)), np.zeros((i, 3)), p.d_safe_m,
                                         [f"uav{j}" for j in range(i)])) for i in range(u_n)]
     d_rho = np.full((b, u_n - 1), p.rho) if u_n > 1 else None
@@ -205,14 +207,8 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
             u_i = cluster_velocity(i, pos, ubar, ub[:, i], p.d_inf_m, p.delta_d_m,
                                    p.v0_mps, p.v_max_mps)
             virt = pos[:, :i]
-            if i:
-                # as Planner._plan: an earlier UAV is a virtual obstacle only while this
-                # one closes on it within virtual_range; rows where it is not get the
-                # sphere parked _FAR_M away (weight and modulation vanish to ~1e-39)
-                diff = pos[:, i:i + 1] - virt
-                closing = (((u_i[:, None] - ubar[:, :i]) * diff).sum(axis=-1) < 0.0) & (
-                    (diff * diff).sum(axis=-1) < vr2)
-                virt = np.where(closing[..., None], virt, virt + _FAR_M)
+            if i:   # the planner's rule: inactive spheres are parked out of reach
+                virt, _ = virtual_centers(pos[:, i], u_i, pos[:, :i], ubar[:, :i], v_range)
             cen = np.concatenate([np.broadcast_to(center_real, (b, w_real, 3)), virt], axis=1)
             vv = np.concatenate([np.broadcast_to(ovel, (b, w_real, 3)), ubar[:, :i]], axis=1)
             fld = tmpl[i].moved(cen, vv)             # (B, W+i, 3) batched
@@ -238,11 +234,19 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
 
 
 def rollout_cost(params: PlannerParams, cfg: RollingConfig, ro: Rollout, pred: Prediction,
-                 velocities_mps: FloatArray, dt_s: float, only: int | None = None) -> FloatArray:
-    """J per candidate (B,): Σ over UAVs (or UAV `only`) of J_i, plus penalties."""
+                 velocities_mps: FloatArray, dt_s: float, only: int | None = None,
+                 n_cost: int | None = None) -> FloatArray:
+    """J per candidate (B,): Σ over UAVs (or UAV `only`) of J_i, plus penalties.
+
+    With `n_cost` < the rollout's steps, the steps beyond n_cost are a look-ahead: they
+    only add their clearance violations (× lookahead_weight) and a terminal V_d term.
+    """
     p = params
     k = cfg.substeps
-    samp = ro.positions_m[:, :, ::k]                                         # (B, U, N+1, 3)
+    full = ro.positions_m[:, :, ::k]
+    n_all = full.shape[2] - 1
+    n_c = n_all if n_cost is None else int(n_cost)
+    samp = full[:, :, : n_c + 1]                                             # (B, U, N+1, 3)
     b, u_n = samp.shape[:2]
     v0 = np.asarray(velocities_mps[:u_n], dtype=np.float64)
     prev = samp[:, :, :1] - v0[None, :, None, :] * dt_s
@@ -254,17 +258,21 @@ def rollout_cost(params: PlannerParams, cfg: RollingConfig, ro: Rollout, pred: P
     dpsi = wrap_angle(np.diff(psi, axis=2))                                  # (B, U, N)
     dgam = np.diff(gam, axis=2)
     speed = dxy[..., 1:] / dt_s
-    v_cmd = np.maximum(ro.speeds_cmd_mps[:, :, ::k], 1e-3)
-    rel = samp[:, :, 1:] - pred.target_m[None, None, 1:]
+    v_cmd = np.maximum(ro.speeds_cmd_mps[:, :, ::k][:, :, :n_c], 1e-3)
+    rel = samp[:, :, 1:] - pred.target_m[None, None, 1:n_c + 1]
+    if n_all > n_c:   # terminal point of the look-ahead, as one more V_d term
+        rel = np.concatenate([rel, full[:, :, -1:] - pred.target_m[None, None, -1:]], axis=2)
     r2 = rel[..., 0] ** 2 + rel[..., 1] ** 2
     big_r2 = p.standoff_radius_m ** 2
     vd = 0.5 * (r2 - big_r2) ** 2 + 0.5 * (rel[..., 2] ** 2 - p.height_m ** 2) ** 2
     om = p.omega_max_rad_s * dt_s
     g_max = max(abs(p.limits.gamma_min_rad), abs(p.limits.gamma_max_rad))
-    j_i = (cfg.w_lyapunov * np.log1p(vd / big_r2 ** 2)
-           + cfg.w_turn * (dpsi / om) ** 2
+    if p.guidance == "goal":   # sink flow to a point: the distance to it replaces V_d
+        vd = (r2 + rel[..., 2] ** 2) ** 2
+    j_i = (cfg.w_lyapunov * np.log1p(vd / big_r2 ** 2).sum(axis=-1)
+           + (cfg.w_turn * (dpsi / om) ** 2
            + cfg.w_gamma * ((dgam / g_max) ** 2 + cfg.w_gamma_abs * (gam[..., 1:] / g_max) ** 2)
-           + cfg.w_speed * ((speed - v_cmd) / v_cmd) ** 2).sum(axis=-1)      # (B, U)
+           + cfg.w_speed * ((speed - v_cmd) / v_cmd) ** 2).sum(axis=-1))     # (B, U)
     lim = p.limits
     viol = (np.maximum(np.abs(dpsi) - om, 0.0) / om
             + np.maximum(np.maximum(gam[..., 1:] - lim.gamma_max_rad,
@@ -275,6 +283,7 @@ def rollout_cost(params: PlannerParams, cfg: RollingConfig, ro: Rollout, pred: P
         # Γ < 1 inside the planner's buffered model: sqrt(Γ) ~ distance ratio
         # the rollout is coarser than the flown path: keep a margin (√Γ ~ distance ratio)
         inside = np.maximum(cfg.gamma_margin - np.sqrt(np.minimum(ro.gamma_real, 4.0)), 0.0)
+        inside[:, :, n_c * k:] *= cfg.lookahead_weight
         viol = viol + 10.0 * inside.sum(axis=(-1, -2)) + (inside > 0).sum(axis=(-1, -2))
     if u_n > 1:
         dij = np.linalg.norm(samp[:, :, None, 1:] - samp[:, None, :, 1:], axis=-1)
@@ -287,6 +296,20 @@ def rollout_cost(params: PlannerParams, cfg: RollingConfig, ro: Rollout, pred: P
         viol = viol + per_uav
     total = j_i + cfg.penalty * viol
     return total[:, only] if only is not None else total.sum(axis=1)
+
+
+def _extend(pred: Prediction, extra: int, dt_s: float) -> Prediction:
+    """`pred` continued `extra` more ΔT at its last velocities (the look-ahead)."""
+    if extra <= 0:
+        return pred
+    k = dt_s * np.arange(1, extra + 1, dtype=np.float64)[:, None]
+    tv = np.broadcast_to(pred.target_vel_mps[-1], (extra, 3))
+    ov = np.broadcast_to(pred.obstacle_vel_mps[-1], (extra,) + pred.obstacle_vel_mps.shape[1:])
+    return Prediction(
+        np.concatenate([pred.target_m, pred.target_m[-1] + k * tv]),
+        np.concatenate([pred.target_vel_mps, tv]),
+        np.concatenate([pred.obstacle_m, pred.obstacle_m[-1] + k[:, :, None] * ov]),
+        np.concatenate([pred.obstacle_vel_mps, ov]))
 
 
 def _relevance(pos: FloatArray, field: ObstacleField, pred: Prediction, reach_m: float,
@@ -322,6 +345,11 @@ class RollingOptimizer:
         self._lo = np.array([math.log(lo_r), math.log(lo_s), params.theta_range_rad[0]])
         self._hi = np.array([math.log(hi_r), math.log(hi_s), params.theta_range_rad[1]])
         self._default_z = self._to_z(np.array([params.rho, params.sigma, params.theta_rad]))
+        # structured candidates: defaults, then θ = π/2 (over), −π/2 (under), ±π (the
+        # other horizontal side) at the default ρ, σ — the escapes of a concave trap
+        thetas = [params.theta_rad, math.pi / 2, -math.pi / 2, params.theta_rad + math.pi]
+        self._anchors = np.array([self._to_z(np.array(
+            [params.rho, params.sigma, float(wrap_angle(th))])) for th in thetas])
 
     def _to_z(self, x: FloatArray) -> FloatArray:
         y = np.array([math.log(x[0]), math.log(x[1]), x[2]])
@@ -348,8 +376,9 @@ class RollingOptimizer:
             cand = mean[None] + std[None] * self._rng.standard_normal(
                 (cfg.population,) + mean.shape)
             cand[0] = best_z
-            if it == 0:
-                cand[1] = self._default_z
+            if it == 0:   # the defaults (and the four pure tangent directions)
+                anchors = self._anchors if cfg.anchors else self._anchors[:1]
+                cand[1:1 + len(anchors)] = anchors[:, None, :]
             cand = np.clip(cand, 0.0, 1.0)
             zb = np.broadcast_to(z0, (cfg.population,) + z0.shape).copy()
             zb[(slice(None),) + idx] = cand
@@ -374,14 +403,22 @@ class RollingOptimizer:
         u_n, w = pos.shape[0], len(obs)
         full = build_field(obs, p.expansion, p.buffer_m)
         steps = pred.target_m.shape[0] - 1
-        near, tune = _relevance(pos, full, pred, p.v_max_mps * dt_s * steps + p.buffer_m,
+        reach = p.v_max_mps * dt_s * (steps + cfg.lookahead) + p.buffer_m
+        near, tune = _relevance(pos, full, pred, reach,
                                 cfg.max_obstacles_per_uav)
         z_full = np.broadcast_to(self._default_z, (u_n, w, 3)).copy()
         std_full = np.full((u_n, w, 3), cfg.init_std)
         for i in range(u_n):
+            mine = [v[0] for (j, _), v in self._warm.items() if j == i]
             for k, o in enumerate(obs):
-                if near[i, k] and (i, o.id) in self._warm:
+                if not near[i, k]:
+                    continue
+                if not tune[i, k]:
+                    continue   # near but not searched: the scenario's defaults
+                if (i, o.id) in self._warm:
                     z_full[i, k], std_full[i, k] = self._warm[(i, o.id)]
+                elif mine:   # a newcomer starts from what works on its neighbours
+                    z_full[i, k] = np.mean(mine, axis=0)
         self.last_info = {"searched": bool(tune.any()), "in_range": int(near.sum()),
                           "tuned": int(tune.sum()), "evaluations": 0, "best_cost": math.nan}
         if not tune.any():
@@ -390,15 +427,15 @@ class RollingOptimizer:
         # the rollout sees the obstacles near some UAV (the others' influence is nil)
         cols = np.nonzero(near.any(axis=0))[0]
         field = build_field([obs[c] for c in cols], p.expansion, p.buffer_m)
-        sub = Prediction(pred.target_m, pred.target_vel_mps, pred.obstacle_m[:, cols],
-                         pred.obstacle_vel_mps[:, cols])
+        sub = _extend(Prediction(pred.target_m, pred.target_vel_mps, pred.obstacle_m[:, cols],
+                                 pred.obstacle_vel_mps[:, cols]), cfg.lookahead, dt_s)
         z0, std0, mask = z_full[:, cols], std_full[:, cols], tune[:, cols]
 
         def evaluate(zb: FloatArray, n_uavs: int | None = None,
                      only: int | None = None) -> FloatArray:
             r, s, t = self._from_z(zb[:, :n_uavs] if n_uavs else zb)
             ro = rollout(p, pos, vel, sub, field, r, s, t, dt_s, cfg.substeps, n_uavs)
-            return rollout_cost(p, cfg, ro, sub, vel, dt_s, only)
+            return rollout_cost(p, cfg, ro, sub, vel, dt_s, only, steps)
 
         z, std = z0, std0
         evals = 0
@@ -418,7 +455,7 @@ class RollingOptimizer:
         z_full[:, cols], std_full[:, cols] = z, std
         self.last_info.update(evaluations=evals, best_cost=best)
         self._warm = {(i, o.id): (z_full[i, k].copy(), std_full[i, k].copy())
-                      for i in range(u_n) for k, o in enumerate(obs) if near[i, k]}
+                      for i in range(u_n) for k, o in enumerate(obs) if tune[i, k]}
         return self._from_z(z_full)
 
 def predict_world(snap: Any, steps: int, dt_s: float,

@@ -57,8 +57,7 @@ def test_batched_rollout_reproduces_the_planner_step_by_step():
     virtual_seen = 0
     for s in range(steps * k_sub):
         step = planner.step(snapshot(s * h, pos, vel), h, settings)
-        virtual_seen += sum(any(i.startswith("uav[") for i in ids)
-                            for ids in step.info["obstacle_ids"])
+        virtual_seen += int(np.count_nonzero(step.info["virtual_active"]))
         vel = step.velocity_mps
         pos = pos + vel * h
         expect.append(pos.copy())

@@ -1,0 +1,176 @@
+"""`companion table3`: the paper's Table 3 (section 6.4) reproduced at N = 1, 3, 5, 7.
+
+Owns the subcommand (`register(subparsers)`), the runs behind it and the table: for each
+horizon N the scenario is simulated with the rolling optimisation
+(`companion.planner.rolling.make_settings_fn`), its run folder written to OUT/N{N}/, and
+the UAV's (default uav2) row values collected — T_p (the optimisation time per ΔT,
+measured here with `time.perf_counter` around the settings hook; the core never reads a
+clock), min distance to the threat's true surface, GS, LS and the γ, ψ̇, v ranges — next
+to the paper's figures. The table is printed and written as OUT/table3.md and
+OUT/table3.csv (and to `--doc PATH`, e.g. docs/results/table3.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+#: Table 3 of the paper (UAV2 in 6.4; MATLAB R2011a, 2.5 GHz Core i5), by N.
+PAPER: dict[int, dict[str, Any]] = {
+    1: {"tp_s": (0.01, 0.12), "min_d_m": 65, "gs": 106.7, "ls": 5.87,
+        "gamma": (-55.8, 52.6), "psi_dot": (-79.3, 80.2), "v": (15.2, 310.0)},
+    3: {"tp_s": (0.20, 0.48), "min_d_m": 72, "gs": 28.6, "ls": 5.44,
+        "gamma": (-21.0, 19.1), "psi_dot": (-26.3, 24.8), "v": (31.1, 65.9)},
+    5: {"tp_s": (0.67, 0.89), "min_d_m": 70, "gs": 24.8, "ls": 4.88,
+        "gamma": (-18.8, 17.2), "psi_dot": (-20.6, 19.3), "v": (33.2, 69.5)},
+    7: {"tp_s": (0.97, 1.34), "min_d_m": 67, "gs": 24.5, "ls": 4.76,
+        "gamma": (-15.8, 16.5), "psi_dot": (-16.6, 17.5), "v": (30.2, 68.9)},
+}
+ROWS = ("T_p (ms) p50 / p99 / max", "T_p range when searching (ms)", "min d_UAV-threat (m)",
+        "min clearance, any obstacle (m)", "GS (°)", "LS (°)", "γ (°)", "ψ̇ (°/s)",
+        "v (m/s)", "feasible (whole team)")
+
+
+def run_horizon(sc: Any, n: int, out_dir: Path | None, mode: str | None = None) -> dict:
+    """Simulate `sc` at horizon n with rolling optimisation; the row values (all UAVs)."""
+    from companion.metrics import run_metrics
+    from companion.planner.rolling import RollingConfig, make_settings_fn
+    from companion.runfiles import write_run
+    from companion.sim import simulate
+
+    cfg = RollingConfig(horizon=n) if mode is None else RollingConfig(horizon=n, mode=mode)
+    fn = make_settings_fn(sc, horizon=n, config=cfg)
+    times: list[float] = []
+    searched: list[bool] = []
+
+    def timed(snap: Any) -> Any:
+        t0 = time.perf_counter()
+        out = fn(snap)
+        times.append(time.perf_counter() - t0)
+        searched.append(bool(fn.optimizer.last_info.get("searched")))  # type: ignore[attr-defined]
+        return out
+
+    run = simulate(sc, horizon=n, settings_fn=timed)
+    metrics = write_run(run, out_dir) if out_dir is not None else run_metrics(run)
+    tp = np.array(times) * 1e3
+    hit = tp[np.array(searched, dtype=bool)] if tp.size else tp
+    return {"metrics": metrics, "tp_ms": tp, "tp_search_ms": hit}
+
+
+def row_values(res: dict, uav: str, threat: str) -> dict[str, Any]:
+    m = res["metrics"]
+    u = m["uav"][uav]
+    by = u["min_clearance_by_obstacle_m"]
+    tp, hit = res["tp_ms"], res["tp_search_ms"]
+    return {
+        "tp": tuple(np.percentile(tp, [50, 99, 100])) if tp.size else None,
+        "tp_range": (float(hit.min()), float(hit.max())) if hit.size else None,
+        "min_d_m": by.get(threat) if threat in by else u["min_clearance_m"],
+        "min_any_m": u["min_clearance_m"],
+        "gs": u["global_smoothness_deg"], "ls": u["local_smoothness_deg"],
+        "gamma": u["gamma_deg"], "psi_dot": u["turn_rate_dps"], "v": u["speed_h_mps"],
+        "feasible": bool(m["feasible"]),
+    }
+
+
+def _r(x: Any, nd: int = 1) -> str:
+    return "–" if not x else f"[{x[0]:.{nd}f}, {x[1]:.{nd}f}]"
+
+
+def _n(x: Any, nd: int = 1) -> str:
+    return "–" if x is None else f"{x:.{nd}f}"
+
+
+def cells(v: dict[str, Any], paper: dict[str, Any] | None) -> list[tuple[str, str]]:
+    """(ours, paper) text per row of ROWS."""
+    p = paper or {}
+    tp_p = p.get("tp_s")
+    return [
+        ("–" if v["tp"] is None else "{:.1f} / {:.1f} / {:.1f}".format(*v["tp"]),
+         "–" if not tp_p else f"[{tp_p[0] * 1e3:.0f}, {tp_p[1] * 1e3:.0f}]"),
+        (_r(v["tp_range"]), "–"),
+        (_n(v["min_d_m"]), _n(p.get("min_d_m"), 0)),
+        (_n(v["min_any_m"]), "–"),
+        (_n(v["gs"]), _n(p.get("gs"))), (_n(v["ls"], 2), _n(p.get("ls"), 2)),
+        (_r(v["gamma"]), _r(p.get("gamma"))), (_r(v["psi_dot"]), _r(p.get("psi_dot"))),
+        (_r(v["v"]), _r(p.get("v"))),
+        ("yes" if v["feasible"] else "no", "only N ≥ 3"),
+    ]
+
+
+def render_markdown(sc_name: str, uav: str, results: dict[int, dict[str, Any]]) -> str:
+    ns = sorted(results)
+    head = "| Performance (" + uav + ") | " + " | ".join(
+        f"N={n} ours | N={n} paper" for n in ns) + " |"
+    sep = "|---" * (1 + 2 * len(ns)) + "|"
+    table = {n: cells(results[n], PAPER.get(n)) for n in ns}
+    lines = [f"# Table 3 — {sc_name}", "",
+             "Ours: this project (`companion table3`, one core shared with other work); "
+             "paper: Yao, Wang, Su 2016, Table 3 (MATLAB R2011a, 2.5 GHz Core i5). T_p is "
+             "the rolling optimisation per ΔT (ms); the paper's range is in ms too.", "",
+             head, sep]
+    for k, name in enumerate(ROWS):
+        lines.append(f"| {name} | " + " | ".join(f"{table[n][k][0]} | {table[n][k][1]}"
+                                                for n in ns) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_csv(path: Path, uav: str, results: dict[int, dict[str, Any]]) -> None:
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["performance", "uav"] + [f"N={n} {who}" for n in sorted(results)
+                                             for who in ("ours", "paper")])
+        table = {n: cells(results[n], PAPER.get(n)) for n in sorted(results)}
+        for k, name in enumerate(ROWS):
+            w.writerow([name, uav] + [c for n in sorted(results) for c in table[n][k]])
+
+
+def cmd_table3(args: argparse.Namespace) -> int:
+    from companion.errors import CompanionError
+    from companion.scenario import load_scenario
+
+    sc = load_scenario(args.scenario)
+    uav_ids = [u.id for u in sc.uavs]
+    if args.uav not in uav_ids:
+        raise CompanionError(f"table3: --uav {args.uav!r} is not in the scenario ({uav_ids})")
+    ns = sorted({int(x) for x in args.horizons.split(",")})
+    if any(n < 1 for n in ns):
+        raise CompanionError(f"table3: horizons must be ≥ 1, got {args.horizons!r}")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    results = {}
+    for n in ns:
+        if not args.quiet:
+            print(f"table3: N = {n} …", flush=True)
+        res = run_horizon(sc, n, out / f"N{n}", args.mode)
+        results[n] = row_values(res, args.uav, args.threat)
+    text = render_markdown(sc.name, args.uav, results)
+    (out / "table3.md").write_text(text)
+    write_csv(out / "table3.csv", args.uav, results)
+    if args.doc:
+        Path(args.doc).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.doc).write_text(text)
+    if not args.quiet:
+        print(text)
+    return 0
+
+
+def register(sub: Any) -> None:
+    """Add `companion table3 SCENARIO --out DIR` to the CLI's subparsers."""
+    p = sub.add_parser("table3", help="run N = 1, 3, 5, 7 and print the paper's Table 3")
+    p.add_argument("scenario", help="scenario TOML file (the paper's: paper-6.4.toml)")
+    p.add_argument("--out", required=True, help="folder for table3.md/.csv and N*/ runs")
+    p.add_argument("--horizons", default="1,3,5,7", help="comma-separated N (default 1,3,5,7)")
+    p.add_argument("--uav", default="uav2", help="the UAV whose path is tabulated (uav2)")
+    p.add_argument("--threat", default="threat", help="obstacle id of the moving threat")
+    p.add_argument("--mode", choices=("joint", "leader_first"), default=None,
+                   help="rolling search mode (default: RollingConfig's)")
+    p.add_argument("--doc", help="also write the Markdown table here "
+                                 "(e.g. docs/results/table3.md)")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_table3)
