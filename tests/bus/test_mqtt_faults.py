@@ -75,6 +75,34 @@ async def test_last_will_seen_when_a_client_process_is_killed(mosquitto_broker):
             proc.wait(5)
 
 
+async def test_frozen_process_shows_in_state_age_before_its_will(mosquitto_broker):
+    """SIGSTOP: the socket stays open, so only the state stream's age tells at once; the
+    broker publishes the will after 1.5 x keepalive."""
+    keepalive_s = 2
+    proc = subprocess.Popen(
+        [sys.executable, str(PEER), str(mosquitto_broker.port), "m1", "uav8", str(keepalive_s)],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        settings = MqttSettings(port=mosquitto_broker.port, keepalive_s=5)
+        async with MqttBus("uav1", TOPICS, settings) as peer, asyncio.TaskGroup() as tg:
+            task = tg.create_task(drain(peer))
+            await wait_for(lambda: "uav8" in peer.receiver.states, 20.0, "uav8 state")
+            os.kill(proc.pid, signal.SIGSTOP)
+            t_stop = time.monotonic()
+            # the peer's states carry time.monotonic(): their age grows past 0.5 s...
+            await wait_for(lambda: time.monotonic() - peer.receiver.states["uav8"].t_s > 0.5,
+                           2.0, "state age growing")
+            assert peer.receiver.alive["uav8"] == "online"  # ...while the will has not come
+            await wait_for(lambda: peer.receiver.alive.get("uav8") == "offline",
+                           1.5 * keepalive_s + 3.0, "uav8's will after keepalive")
+            assert time.monotonic() - t_stop >= 1.0 * keepalive_s
+            task.cancel()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5)
+
+
 async def test_reconnects_resubscribes_and_flows_after_broker_restart(mosquitto_broker):
     settings = MqttSettings(port=mosquitto_broker.port, keepalive_s=5, op_timeout_s=1.0,
                             backoff_base_s=0.05, backoff_cap_s=0.5)
