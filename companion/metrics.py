@@ -180,6 +180,16 @@ def smoothness_deg(position_m: np.ndarray) -> tuple[float, float]:
     return float(delta.max()), float(delta.mean())
 
 
+def _on_dt_grid(t_s: np.ndarray, position_m: np.ndarray, dt_s: float) -> np.ndarray:
+    """Positions resampled every dt_s when recorded faster (a live run's telemetry), so
+    GS/LS measure the change of direction per ΔT as in Table 3; else as recorded."""
+    t = np.asarray(t_s, dtype=float)
+    if len(t) < 3 or np.median(np.diff(t)) >= 0.9 * dt_s:
+        return np.asarray(position_m, dtype=float)
+    grid = np.arange(t[0], t[-1] + 1e-9, dt_s)
+    return _interp(grid, t, position_m)
+
+
 def _interp(t_to: np.ndarray, t_from: np.ndarray, values: np.ndarray) -> np.ndarray:
     """Linear interpolation of (S, 3) values onto t_to (exact when the grids agree)."""
     t_from = np.asarray(t_from, dtype=float)
@@ -329,7 +339,7 @@ def uav_metrics(sc: Any, track: UavTrack, obstacles: Mapping[str, ObstacleTrack]
         excess = np.nan_to_num(buffer_m - c, nan=-np.inf)
         violations += violation_spans(t, excess, _tol(buffer_m), f"clearance({spec.id}) < buffer")
     finite = [v for v in by_obstacle.values() if v is not None]
-    gs, ls = smoothness_deg(track.position_m)
+    gs, ls = smoothness_deg(_on_dt_grid(t, track.position_m, float(sc.dt_s)))
     violations.sort(key=lambda v: (v["t_start_s"], v["what"]))
     return {
         "min_clearance_m": min(finite) if finite else None,

@@ -237,3 +237,14 @@ def test_violation_spans_cover_exactly_the_bad_samples(excess):
         k0, k1 = int(sp["t_start_s"] / 0.5), int(sp["t_end_s"] / 0.5)
         assert k0 == 0 or e[k0 - 1] <= 1e-6
         assert k1 == len(e) - 1 or e[k1 + 1] <= 1e-6
+
+
+def test_smoothness_of_a_telemetry_rate_track_is_taken_per_dt():
+    """A circle sampled at 10 Hz gives the same GS/LS as at ΔT = 1 s (5.73° per ΔT)."""
+    sc = _scenario(n_uavs=1)
+    t = np.arange(0.0, 100.0001, 0.1)
+    p, v = _circle(t, 0.0)
+    u = M.compute_metrics(sc, {"uav1": M.UavTrack(t, p, v, np.full(len(t), np.nan))},
+                          _target(t), {})["uav"]["uav1"]
+    assert u["local_smoothness_deg"] == pytest.approx(math.degrees(V0 / R), rel=1e-3)
+    assert u["turn_rate_dps"] == pytest.approx([math.degrees(V0 / R)] * 2, rel=1e-6)
