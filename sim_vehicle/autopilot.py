@@ -151,8 +151,6 @@ class Autopilot:
         self.armed_s = self.now_s
         if armed:
             self.landed_s = None
-            if self.is_px4 and self.mode not in (Mode.OFFBOARD, Mode.TAKEOFF):
-                self.set_mode(Mode.HOLD)
         self.statustext(mavlink.MAV_SEVERITY_INFO, reason or ("Armed" if armed else "Disarmed"))
         self.heartbeat_now()
 
@@ -218,18 +216,23 @@ class Autopilot:
                 s = self.state
                 self.hold_enu_m = (s.x_m, s.y_m, s.z_m)
                 self.statustext(mavlink.MAV_SEVERITY_WARNING, "Guided: velocity timeout, stopping")
-        z = self.state.z_m
         if self.cfg.limits.fence and self.airborne:
-            inside = self._inside_fence(z)
-            if inside:
-                self.fence_inside = True
-            elif self.fence_inside and self.mode not in (Mode.LAND,) and \
-                    (self.mode != Mode.HOLD or abs(self.hold_enu_m[2] - self._fence_clamp(z)) > 1):
-                self.failsafe = "geofence"
-                s = self.state
-                self.mode = Mode.POSCTL  # force set_mode to re-latch the hold point
-                self.set_mode(Mode.HOLD, f"Geofence breached: altitude {z:.0f} m")
-                self.hold_enu_m = (s.x_m, s.y_m, self._fence_clamp(z))
+            self._check_fence()
+
+    def _check_fence(self) -> None:
+        """Altitude fence [h_min, h_max], armed once the vehicle has been inside it."""
+        s = self.state
+        if self._inside_fence(s.z_m):
+            self.fence_inside = True
+            return
+        if not self.fence_inside or self.mode == Mode.LAND:
+            return
+        target_z = self._fence_clamp(s.z_m)
+        if self.mode == Mode.HOLD and abs(self.hold_enu_m[2] - target_z) <= 1.0:
+            return  # already holding at the fence: flying back inside
+        self.failsafe = "geofence"
+        self.set_mode(Mode.HOLD, f"Geofence breached: altitude {s.z_m:.0f} m")
+        self.hold_enu_m = (s.x_m, s.y_m, target_z)
 
     def _command(self) -> tuple[float, float, float]:
         """The ENU velocity the inner loops ask for in the current mode."""

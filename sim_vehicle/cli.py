@@ -73,6 +73,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--wind", default=None, help="mean wind east,north in m/s")
     p.add_argument("--gust-std", type=float, default=0.0, help="gust std. dev. m/s (seeded)")
     p.add_argument("--physics-hz", type=_positive, default=50.0)
+    p.add_argument("--max-lag", type=_positive, default=None, metavar="S",
+                   help="drop (not catch up) stalls longer than S mission seconds")
     p.add_argument("--serial", action="append", default=[], metavar="DEV:BAUD",
                    help="serial port instead of UDP for vehicle 0, 1, ... (repeatable)")
     p.add_argument("--signing-key", type=Path, help="32-byte key file: require signed commands")
@@ -150,7 +152,7 @@ async def _main(args: argparse.Namespace) -> dict:
         if len(key) != 32:
             raise SimConfigError(str(args.signing_key), "<file>", "key must be 32 bytes")
     fleet = VehicleSet(cfgs, speed_factor=args.speed_factor, physics_hz=args.physics_hz,
-                       log_jsonl=args.log_jsonl, signing_key=key)
+                       log_jsonl=args.log_jsonl, signing_key=key, max_lag_s=args.max_lag)
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):

@@ -9,7 +9,6 @@ frame LOCAL_NED (1) or BODY_NED (8); anything else is refused and counted, never
 from __future__ import annotations
 
 import math
-import time
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -362,7 +361,7 @@ def _request_data_stream(ap, msg) -> list:
 def _timesync(ap, msg) -> list:
     if msg.tc1 != 0:
         return []
-    return [("timesync", {"tc1": time.monotonic_ns(), "ts1": msg.ts1})]
+    return [("timesync", {"tc1": int(ap.now_s * 1e9), "ts1": msg.ts1})]  # mission time
 
 
 _HANDLERS = {

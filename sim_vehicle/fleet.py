@@ -8,7 +8,8 @@ summary = fleet.summary()                  # counters per vehicle, mission-time 
 ```
 One physics task steps every vehicle at `physics_hz` in mission time (lockstep: mission
 time = ticks x dt, never skipped), streams the due telemetry and carries out the
-autopilot's events. Received datagrams are handled on arrival at the current mission
+autopilot's events. If the event loop stalls, the physics catches up; with `max_lag_s`
+a stall longer than that is dropped instead (mission time pauses; `dropped_mission_s`). Received datagrams are handled on arrival at the current mission
 time. `run_vehicles(configs, duration_s=...)` is the same as a coroutine that returns the
 summary.
 """
@@ -144,7 +145,7 @@ class VehicleSet:
     def __init__(self, configs: list[VehicleConfig], *, speed_factor: float = 1.0,
                  physics_hz: float = 50.0, clock=None, log_jsonl: str | Path | None = None,
                  signing_key: bytes | None = None, peer_timeout_s: float = 10.0,
-                 max_catchup_steps: int = 50) -> None:
+                 max_catchup_steps: int = 50, max_lag_s: float | None = None) -> None:
         if not physics_hz > 0:
             raise ValueError(f"physics_hz must be > 0, got {physics_hz}")
         self.clock = clock or MissionClock(speed_factor)
@@ -152,6 +153,8 @@ class VehicleSet:
         self.ticks = 0
         self.lag_events = 0
         self.max_catchup_steps = max_catchup_steps
+        self.max_lag_s = max_lag_s
+        self.dropped_s = 0.0
         self._log_file: IO[str] | None = open(log_jsonl, "a", encoding="utf-8") if log_jsonl \
             else None
         self.vehicles = [SimVehicle(c, log_fn=self._log if self._log_file else None,
@@ -188,6 +191,12 @@ class VehicleSet:
         dt = self.dt_s
         while True:
             target = self.mission_clock_s()
+            if self.max_lag_s is not None and target - self.now_s > self.max_lag_s + dt:
+                # the loop stalled: drop the excess instead of jumping the physics
+                excess = target - self.now_s - dt
+                self._t0_mission_s += excess
+                self.dropped_s += excess
+                target -= excess
             n = 0
             while (self.ticks + 1) * dt <= target and n < self.max_catchup_steps:
                 self.ticks += 1
@@ -239,6 +248,7 @@ class VehicleSet:
             "clock_mission_s": round(clock_s, 3),
             "drift_fraction": round((clock_s - self.now_s) / clock_s, 5) if clock_s > 0 else 0.0,
             "lag_events": self.lag_events,
+            "dropped_mission_s": round(self.dropped_s, 3),
             "vehicles": [{**v.status(), "port": v.endpoint.local[1] if v.endpoint.local else None,
                           "counters": v.counters.as_dict(), "handler_errors": v.handler_errors,
                           "send_errors": v.endpoint.send_errors}

@@ -336,3 +336,24 @@ def test_land_touches_down_gently_then_disarms():
     assert sim.command(21)[0] == 0
     sim.run(15.0)
     assert sim.ap.state.on_ground and not sim.ap.state.crashed and not sim.ap.armed
+
+
+def test_fixed_wing_takeoff_climbs_out_within_gamma_max_then_loiters():
+    sim = Sim("px4", "fixed-wing")
+    assert sim.command(400, 1)[0] == 0
+    assert sim.command(22, 0, 0, 0, math.nan, math.nan, math.nan, 488.0 + 100.0)[0] == 0
+    gammas = []
+    for _ in range(60 * 50):
+        sim.run(DT)
+        gammas.append(sim.ap.state.gamma_rad)
+    assert max(gammas) <= sim.ap.dyn.gamma_max_rad + 1e-12
+    assert sim.ap.mode == Mode.HOLD and not sim.ap.state.crashed
+    assert sim.ap.state.z_m == pytest.approx(100.0, abs=5.0)
+    assert sim.ap.state.v_mps >= sim.ap.dyn.v_min_mps
+
+
+def test_timesync_answers_in_mission_time():
+    sim = Sim()
+    sim.run(2.0)
+    out = sim.send(CLIENT.timesync_encode(0, 123))
+    assert out == [("timesync", {"tc1": int(sim.t * 1e9), "ts1": 123})]

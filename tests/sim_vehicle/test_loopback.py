@@ -25,11 +25,13 @@ def airborne(autopilot="px4", airframe="multirotor", z=20.0, remotes=(), heading
                          start=StartState((0.0, 0.0, z), heading_deg, airborne=True))
 
 
-async def stream(client, port, ned, wall_s, every_s):
-    end = time.monotonic() + wall_s
-    while time.monotonic() < end:
-        client.setpoint(port, 1, *ned)
-        await asyncio.sleep(every_s)
+async def stream(client, fleet, ned, mission_s, every_s, timeout_s=20.0):
+    """Stream a setpoint every `every_s` wall s for `mission_s` of the vehicle's mission time."""
+    port, end = fleet.vehicles[0].port, fleet.now_s + mission_s
+    async with asyncio.timeout(timeout_s):
+        while fleet.now_s < end:
+            client.setpoint(port, 1, *ned)
+            await asyncio.sleep(every_s)
 
 
 async def enter_offboard(client, port, autopilot="px4"):
@@ -54,10 +56,10 @@ async def test_fixed_wing_limits_seen_in_its_own_telemetry(mav_client):
         assert await client.command(port, 1, 511, mavlink.MAVLINK_MSG_ID_ATTITUDE, 20_000) == 0
         await enter_offboard(client, port)
         omega = math.radians(Limits().omega_max_dps)
-        await stream(client, port, (0.0, 50.0, 0.0), 1.0, 0.02)  # settle flying east
+        await stream(client, fleet, (0.0, 50.0, 0.0), 10.0, 0.02)  # settle flying east
         # 180 deg reversal: heading east -> west at 50 m/s
         start = len(client.messages)
-        await stream(client, port, (0.0, -50.0, 0.0), 1.2, 0.02)
+        await stream(client, fleet, (0.0, -50.0, 0.0), 12.0, 0.02)
         att = [(m.time_boot_ms / 1000.0, m.yaw) for m in client.messages[start:]
                if m.get_type() == "ATTITUDE"]
         t = np.array([a[0] for a in att])
@@ -71,12 +73,12 @@ async def test_fixed_wing_limits_seen_in_its_own_telemetry(mav_client):
         assert t[done[0]] - t[moving[0]] >= math.pi / omega - 0.02
 
         start = len(client.messages)  # speed below v_min yields v_min
-        await stream(client, port, (0.0, -10.0, 0.0), 1.0, 0.02)
+        await stream(client, fleet, (0.0, -10.0, 0.0), 10.0, 0.02)
         hud = [m.groundspeed for m in client.messages[start:] if m.get_type() == "VFR_HUD"]
         assert min(hud) >= 30.0 - 1e-3 and hud[-1] == pytest.approx(30.0, abs=0.05)
 
         start = len(client.messages)  # climb steeper than gamma_max yields gamma_max
-        await stream(client, port, (0.0, -30.0, -60.0), 0.6, 0.02)
+        await stream(client, fleet, (0.0, -30.0, -60.0), 6.0, 0.02)
         pitch = [m.pitch for m in client.messages[start:] if m.get_type() == "ATTITUDE"]
         gmax = math.radians(Limits().gamma_max_deg)
         assert max(pitch) <= gmax + 1e-5 and pitch[-1] == pytest.approx(gmax, abs=1e-3)
@@ -86,10 +88,10 @@ async def test_fixed_wing_limits_seen_in_its_own_telemetry(mav_client):
 async def test_px4_offboard_loss_holds_within_com_of_loss_t(mav_client, speed_factor):
     client = await mav_client()
     async with VehicleSet([airborne(remotes=(("127.0.0.1", client.port),))],
-                          speed_factor=speed_factor) as fleet:
+                          speed_factor=speed_factor, max_lag_s=0.2) as fleet:
         port, ap = fleet.vehicles[0].port, fleet.vehicles[0].autopilot
         await enter_offboard(client, port)
-        await stream(client, port, (1.0, 0.0, 0.0), 1.0 / speed_factor, 0.1 / speed_factor)
+        await stream(client, fleet, (1.0, 0.0, 0.0), 1.0, 0.1 / speed_factor)
         stopped_wall = time.monotonic()
         start = len(client.messages)
         hb = await client.wait_for(lambda m: m.get_type() == "HEARTBEAT"
@@ -105,10 +107,10 @@ async def test_px4_offboard_loss_holds_within_com_of_loss_t(mav_client, speed_fa
 async def test_ardupilot_guided_stops_after_guid_timeout(mav_client, speed_factor):
     client = await mav_client()
     async with VehicleSet([airborne("ardupilot", remotes=(("127.0.0.1", client.port),))],
-                          speed_factor=speed_factor) as fleet:
+                          speed_factor=speed_factor, max_lag_s=0.2) as fleet:
         port, ap = fleet.vehicles[0].port, fleet.vehicles[0].autopilot
         await enter_offboard(client, port, "ardupilot")
-        await stream(client, port, (2.0, 0.0, 0.0), 1.0 / speed_factor, 0.1 / speed_factor)
+        await stream(client, fleet, (2.0, 0.0, 0.0), 1.0, 0.1 / speed_factor)
         start = len(client.messages)
         await client.wait_for(lambda m: m.get_type() == "STATUSTEXT" and "timeout" in m.text,
                               10, start)
@@ -266,3 +268,37 @@ async def test_serial_link_over_a_pty():
         loop.remove_reader(master)
         os.close(master)
         os.close(slave)
+
+
+async def test_answers_a_peer_that_talks_to_it_and_forgets_it_when_silent(mav_client):
+    peer = await mav_client()
+    async with VehicleSet([VehicleConfig(index=0, bind_host="127.0.0.1")],
+                          speed_factor=10, peer_timeout_s=10.0) as fleet:
+        v = fleet.vehicles[0]
+        peer.send(peer.mav.heartbeat_encode(6, 8, 0, 0, 0, 3), v.port)
+        await peer.wait_for(lambda m: m.get_type() == "ATTITUDE", 5)
+        assert list(v.endpoint.peers) == [("127.0.0.1", peer.port)]
+        await fleet.wait_mission_time(fleet.now_s + 12.0, timeout_s=10)
+        assert v.endpoint.peers == {}
+        await fleet.wait_mission_time(fleet.now_s + 1.0, timeout_s=10)  # drain datagrams in flight
+        n = len(peer.messages)
+        await fleet.wait_mission_time(fleet.now_s + 2.0, timeout_s=10)
+        assert len(peer.messages) == n  # nothing more is sent to a forgotten peer
+
+
+async def test_a_stalled_loop_is_caught_up_or_dropped_when_asked():
+    for max_lag, caught_up in ((None, True), (0.1, False)):
+        async with VehicleSet([VehicleConfig(index=0, bind_host="127.0.0.1")],
+                              speed_factor=10, max_lag_s=max_lag) as fleet:
+            await fleet.wait_mission_time(0.5, timeout_s=5)
+            time.sleep(0.2)  # a deliberate 2 s (mission) stall of the event loop
+            t = fleet.now_s
+            await fleet.wait_mission_time(t + 0.02, timeout_s=5)
+            summary = fleet.summary()
+            if caught_up:  # every tick is stepped: the 2 s are flown, in catch-up batches
+                assert summary["dropped_mission_s"] == 0.0
+                await fleet.wait_mission_time(t + 2.0, timeout_s=5)
+            else:
+                assert summary["dropped_mission_s"] >= 1.5
+                assert fleet.now_s - t < 0.5  # no physics jump after the stall
+                assert fleet.mission_clock_s() - fleet.now_s < 0.5
