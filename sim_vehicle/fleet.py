@@ -9,9 +9,9 @@ summary = fleet.summary()                  # counters per vehicle, mission-time 
 One physics task steps every vehicle at `physics_hz` in mission time (lockstep: mission
 time = ticks x dt, never skipped), streams the due telemetry and carries out the
 autopilot's events. If the event loop stalls, the physics catches up; with `max_lag_s`
-a stall longer than that is dropped instead (mission time pauses; `dropped_mission_s`). Received datagrams are handled on arrival at the current mission
-time. `run_vehicles(configs, duration_s=...)` is the same as a coroutine that returns the
-summary.
+a stall longer than that is dropped instead (mission time pauses; `dropped_mission_s`).
+Received datagrams are handled on arrival at the current mission time.
+`run_vehicles(configs, duration_s=...)` is the same as one coroutine returning the summary.
 """
 
 from __future__ import annotations
