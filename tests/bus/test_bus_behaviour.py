@@ -60,7 +60,7 @@ class Harness:
                 await raw.publish(topic, payload, qos=1)
 
 
-@pytest.fixture(params=["memory", "mqtt"])
+@pytest.fixture(params=["memory", pytest.param("mqtt", marks=pytest.mark.integration)])
 def harness(request, clock):
     if request.param == "memory":
         return Harness("memory", clock)
