@@ -13,6 +13,7 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 from companion.errors import CompanionError, ScenarioError
 
@@ -133,8 +134,8 @@ class _LazyProgress:
         self.enabled = enabled
         self.label = label
         self.start = time.perf_counter()
-        self.bar = None
-        self.task = None
+        self.bar: Any = None
+        self.task: Any = None
 
     def __call__(self, done: int, total: int) -> None:
         if not self.enabled or total <= 0:

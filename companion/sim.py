@@ -240,6 +240,6 @@ def simulate(sc: Any, *, horizon: int | None = None,
                           velocity_mps=V[:, i].copy(), planning_ms=plan_ms.copy())
             for i, uid in enumerate(ids)}
     target = TargetTrack(t_s=t_grid.copy(), true_m=tgt_true, estimate_m=tgt_est)
-    obstacles = {oid: ObstacleTrack(t_s=t_grid.copy(), position_m=obs_pos[oid])
-                 for oid in obs_ids}
-    return RunData(scenario=sc, uavs=uavs, target=target, obstacles=obstacles)
+    obstacle_tracks = {oid: ObstacleTrack(t_s=t_grid.copy(), position_m=obs_pos[oid])
+                       for oid in obs_ids}
+    return RunData(scenario=sc, uavs=uavs, target=target, obstacles=obstacle_tracks)
