@@ -157,3 +157,22 @@ async def test_client_socket_has_tcp_nodelay_as_configured(mosquitto_broker, nod
         sock = bus._client._client.socket()  # aiomqtt's paho client: no public accessor
         flag = sock.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY)
         assert bool(flag) is nodelay
+
+
+async def test_started_without_broker_connects_when_it_appears(tmp_path):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from brokers import free_port, start_mosquitto
+
+    port = free_port()
+    settings = MqttSettings(port=port, first_connect_timeout_s=None, backoff_base_s=0.05,
+                            backoff_cap_s=0.3)
+    async with MqttBus("uav1", TOPICS, settings, rng=np.random.default_rng(3)) as bus:
+        assert not bus.connected
+        assert await bus.publish(state("uav1", 1.0)) is False
+        _, stop = start_mosquitto(tmp_path, port=port)
+        try:
+            assert await bus.wait_connected(10.0)
+            assert await bus.publish(state("uav1", 2.0)) is True
+        finally:
+            stop()
+    assert bus.stats.connects == 1 and bus.stats.publish_dropped["disconnected"] == 1
