@@ -248,3 +248,29 @@ def test_smoothness_of_a_telemetry_rate_track_is_taken_per_dt():
                           _target(t), {})["uav"]["uav1"]
     assert u["local_smoothness_deg"] == pytest.approx(math.degrees(V0 / R), rel=1e-3)
     assert u["turn_rate_dps"] == pytest.approx([math.degrees(V0 / R)] * 2, rel=1e-6)
+
+
+def test_eq3_agrees_with_the_planners_check_sample():
+    """Same definitions as companion.planner.limits: checking the recorded velocities is
+    check_sample on the path those velocities fly (d_k = v_k ΔT)."""
+    from companion.planner.limits import FlightLimits, check_sample
+
+    sc = _scenario(n_uavs=1)
+    rng = np.random.default_rng(3)
+    t = np.arange(0.0, 200.0)
+    psi = np.cumsum(rng.normal(0, math.radians(20), size=len(t)))
+    speed = rng.uniform(25, 75, size=len(t))
+    vz = speed * np.tan(np.radians(rng.uniform(-35, 35, size=len(t))))
+    v = np.stack([speed * np.cos(psi), speed * np.sin(psi), vz], axis=1)
+    p = np.cumsum(v, axis=0) + [0, 0, 1000]
+    ex = M.eq3_excess(M.UavTrack(t, p, v, np.full(len(t), np.nan)), sc.limits)
+    ck = check_sample(np.vstack([[0, 0, 0], np.cumsum(v, axis=0)]), 1.0,
+                      FlightLimits.from_scenario_limits(sc.limits))
+    tol = 1e-6
+    speed_bad = (ex["speed_h < v_min"] > tol) | (ex["speed_h > v_max"] > tol)
+    gamma_bad = (ex["gamma < gamma_min"] > tol) | (ex["gamma > gamma_max"] > tol)
+    turn_bad = ex["|turn_rate| > omega_max"][1:] > tol
+    assert speed_bad.any() and gamma_bad.any() and turn_bad.any()
+    assert np.array_equal(speed_bad, ck.speed_excess_mps > tol)
+    assert np.array_equal(gamma_bad, ck.gamma_excess_rad > tol)
+    assert np.array_equal(turn_bad, ck.turn_excess_rad > math.radians(tol))
