@@ -234,8 +234,16 @@ def register_plot(sub) -> None:
     p.set_defaults(func=cmd_plot)
 
 
+def register_live(sub) -> None:
+    """`demo` and `run` (companion.runtime.launch), imported only when used."""
+    from companion.runtime.launch import register_demo, register_run
+
+    register_demo(sub)
+    register_run(sub)
+
+
 # Subcommands; other modules' register functions are appended here.
-REGISTRARS: list[Callable] = [register_sim, register_check, register_plot]
+REGISTRARS: list[Callable] = [register_sim, register_check, register_plot, register_live]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -84,6 +84,7 @@ class RunConfig:
     companion_sysid: int = 245
     companion_compid: int = 191
     setpoint_rate_hz: float = 20.0
+    plan_rate_hz: float = 10.0
     speed_factor: float = 1.0
     duration_s: float | None = None
     out: str | None = None
@@ -186,6 +187,10 @@ def run_config_from_dict(data: Mapping[str, Any], *, source: str = "<string>",
     if rate < 10:
         raise comp.error("setpoint_rate_hz", f"must be ≥ 10 Hz (PX4 offboard needs a "
                          f"steady stream), got {rate}")
+    plan_rate = comp.positive("plan_rate_hz", 10.0)
+    if plan_rate > rate:
+        raise comp.error("plan_rate_hz", f"must not exceed setpoint_rate_hz ({rate:g} Hz): "
+                         f"got {plan_rate:g}")
     comp.finish()
 
     bus_r = _Reader(source, top.get("bus", dict, {}), "bus")
@@ -249,4 +254,5 @@ def run_config_from_dict(data: Mapping[str, Any], *, source: str = "<string>",
     return RunConfig(source=source, scenario_path=scenario_path, mission=mission_name,
                      vehicles=tuple(vehicles), bus=bus, failsafe=failsafe,
                      companion_sysid=sysid, companion_compid=compid, setpoint_rate_hz=rate,
+                     plan_rate_hz=plan_rate,
                      speed_factor=speed_factor, duration_s=duration, out=out)

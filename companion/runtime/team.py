@@ -1,0 +1,507 @@
+"""The async supervisor of a live run: vehicles over MAVLink, the planner, the bus.
+
+Owns one process's run, centralised (all vehicles in this process: `own` = the whole
+team) or distributed (`own` = one vehicle; the peers' states arrive on the bus). One
+`asyncio.TaskGroup` holds named tasks: per vehicle the link (heartbeat, liveness) and
+the setpoint streamer; the planner tick; the bus drain; the status board. Every wait is
+bounded. Data flow per tick (the setpoint rate, mission time):
+
+    telemetry (ENU) / peers' bus states → failsafe split (fresh team, lost → obstacles)
+    → team snapshot (+ target estimate, obstacles) → Planner.step (the object
+    `companion sim` uses; rolling settings once per ΔT) → streamer (≥ 10 Hz, stale → hold)
+
+Distributed followers recompute the leaders' ū from the shared states with the same
+deterministic planner (docs/runtime.md), so a leader's plan message is informative, not
+required. At the end every own vehicle is commanded to hold and the run folder is
+written (`flight.tlog` live, the rest from the recorder).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import dataclasses
+import logging
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from companion.bus import MemoryBus, MemoryHub, MqttBus, MqttSettings, PlanMsg, StateMsg, Topics
+from companion.errors import ConfigError, VehicleError
+from companion.mavlink import (
+    BringUpConfig,
+    Codec,
+    Geodetic,
+    MissionClock,
+    SetpointLimits,
+    SetpointStreamer,
+    StreamerCore,
+    TlogWriter,
+    VecEnu,
+    VehicleLink,
+    bring_up,
+    dialect_for,
+)
+from companion.mavlink import codec as C
+from companion.planner.params import PlannerParams
+from companion.planner.planner import Planner, TeamSnapshot
+from companion.runtime.config import RunConfig
+from companion.runtime.failsafe import FailsafeParams, bus_lost, lost_peer_obstacle
+from companion.runtime.recorder import Recorder
+from companion.runtime.status import VehicleStatus
+from companion.runtime.world import World
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Track:
+    """A vehicle's latest state in mission time (what failsafe.Track describes)."""
+
+    t_s: float
+    position_enu_m: np.ndarray
+    velocity_enu_mps: np.ndarray
+
+
+@dataclass
+class RunOutcome:
+    run: Any  # metrics.RunData
+    out_dir: Path | None
+    counters: dict[str, Any] = field(default_factory=dict)
+
+
+def failsafe_params(cfg: RunConfig, sc: Any) -> FailsafeParams:
+    fs = cfg.failsafe
+    return FailsafeParams(d_safe_m=sc.cooperation.d_safe_m, peer_timeout_s=fs.peer_state_timeout_s,
+                          bus_timeout_s=fs.bus_lost_hold_s,
+                          target_predict_s=fs.target_lost_predict_s)
+
+
+_ROLLING_FN: Any = None
+
+
+def _rolling_init(sc: Any) -> None:
+    """In the rolling worker process: build the settings function once (warm starts)."""
+    global _ROLLING_FN
+    from companion.planner.rolling import make_settings_fn
+    _ROLLING_FN = make_settings_fn(sc)
+
+
+def _rolling_call(snap: TeamSnapshot) -> Any:
+    return _ROLLING_FN(snap)
+
+
+class TeamRuntime:
+    """One process's live run. `await TeamRuntime(cfg, sc, own=[...]).run()`."""
+
+    def __init__(self, cfg: RunConfig, sc: Any, *, own: Sequence[str] | None = None,
+                 out_dir: str | Path | None = None, hub: MemoryHub | None = None,
+                 start_at_unix_s: float | None = None, duration_s: float | None = None,
+                 status: Callable[[list[VehicleStatus], float], None] | None = None,
+                 bringup: BringUpConfig | None = None) -> None:
+        self.cfg, self.sc = cfg, sc
+        self.order = [u.id for u in sc.uavs]
+        configured = {v.id for v in cfg.vehicles}
+        for vid in configured - set(self.order):
+            raise ConfigError(cfg.source, "vehicle", f"vehicle {vid!r} is not a [[uav]] of "
+                              f"the scenario {sc.source} (its UAVs: {', '.join(self.order)})")
+        self.own = list(own) if own is not None else [v for v in self.order if v in configured]
+        for vid in self.own:
+            cfg.vehicle(vid)  # raises a ConfigError naming the unknown id
+        self.distributed = set(self.own) != set(self.order)
+        if self.distributed and cfg.bus.kind == "memory" and hub is None:
+            raise ConfigError(cfg.source, "bus.url", "a distributed run (--vehicle) needs a "
+                              "bus shared between processes: mqtt://host:port, not memory://")
+        self.out_dir = Path(out_dir) if out_dir is not None else None
+        self.hub = hub or MemoryHub()
+        self.start_at_unix_s = start_at_unix_s
+        self.duration_s = float(duration_s if duration_s is not None else
+                                cfg.duration_s if cfg.duration_s is not None else sc.duration_s)
+        self.status_cb = status
+        self.bringup_cfg = bringup or BringUpConfig(setpoint_rate_hz=max(10.0,
+                                                                         cfg.setpoint_rate_hz))
+        self.clock = MissionClock(cfg.speed_factor)
+        self.fs = failsafe_params(cfg, sc)
+        self.world = World(sc, self.fs, np.random.default_rng(sc.sensing.seed))
+        self.recorder = Recorder(sc, self.order)
+        self.base_params = PlannerParams.from_scenario(sc)
+        self._planners: dict[int, Planner] = {}
+        self.rolling_fn = self._make_rolling()
+        self.links: dict[str, VehicleLink] = {}
+        self.streamers: dict[str, SetpointStreamer] = {}
+        self.buses: dict[str, Any] = {}
+        self.t0: float | None = None  # clock.now() at mission t = 0
+        self.tlog: TlogWriter | None = None
+        self.planning_ms: list[float] = []
+        self.last_plan_ms: float | None = None
+        self.holding = False
+        self.tick_count = 0
+        self._sent_prev: dict[str, tuple[float, int]] = {}
+        self._rolling_job: Any = None  # concurrent.futures.Future
+        self._rolling_step = -1
+        self._settings: Any = None
+        self.lost_at: dict[str, float] = {}
+        self.events: list[tuple[float, str, str]] = []
+        self.leader: str | None = None
+
+    # ---- set-up ----------------------------------------------------------------------
+    def _make_rolling(self) -> Any:
+        """A one-worker process pool for the rolling optimisation (section 5.2): the
+        search is CPU-bound Python + numpy, and in a thread it would hold the GIL in
+        slices long enough to starve the setpoint loop (measured: holds at 10×)."""
+        if not (self.sc.rolling.enabled and self.sc.rolling.horizon > 1 and self.sc.obstacles):
+            return None
+        import concurrent.futures
+        import multiprocessing
+
+        return concurrent.futures.ProcessPoolExecutor(
+            max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+            initializer=_rolling_init, initargs=(self.sc,))
+
+    def planner(self, n: int) -> Planner:
+        """The planner for a team of n (a lost vehicle leaves the team: fewer gains)."""
+        if n not in self._planners:
+            p = self.base_params
+            if n != p.n_uavs:
+                p = dataclasses.replace(p, n_uavs=n, phase_gains=p.phase_gains[: n - 1])
+            self._planners[n] = Planner(p)
+        return self._planners[n]
+
+    def mission_t(self) -> float:
+        assert self.t0 is not None
+        return self.clock.now() - self.t0
+
+    def _create_links(self) -> None:
+        o = self.sc.origin
+        origin = Geodetic(o.lat_deg, o.lon_deg, o.alt_m)
+        lim = self.sc.limits
+        limits = SetpointLimits(v_max_mps=lim.v_max_mps / math.cos(math.radians(
+            max(abs(lim.gamma_min_deg), abs(lim.gamma_max_deg)))) + 1.0,
+            vz_max_mps=lim.v_max_mps * math.tan(math.radians(max(
+                abs(lim.gamma_min_deg), abs(lim.gamma_max_deg)))) + 1.0)
+        for vid in self.own:
+            v = self.cfg.vehicle(vid)
+            dialect = dialect_for(v.autopilot, "plane" if v.airframe == "fixed-wing"
+                                  else "copter")
+            link = VehicleLink(v.url, vehicle_sysid=v.sysid, vehicle_compid=v.compid,
+                               dialect=dialect, origin=origin,
+                               codec=Codec(self.cfg.companion_sysid, self.cfg.companion_compid),
+                               clock=self.clock, tlog=self.tlog,
+                               timeout_s=self.cfg.failsafe.link_timeout_s, limits=limits)
+            link.add_listener(self._telemetry_listener(vid, link))
+            self.links[vid] = link
+            hold_policy = "zero_velocity" if v.airframe == "multirotor" else "mode"
+            self.streamers[vid] = SetpointStreamer(
+                link, StreamerCore(max(10.0, self.cfg.setpoint_rate_hz), hold_policy))
+
+    def _create_buses(self) -> None:
+        topics = Topics(self.cfg.mission or self.sc.name)
+        vehicles = self.order
+        for vid in self.own:
+            if self.cfg.bus.kind == "memory":
+                bus = MemoryBus(self.hub, vid, topics, clock=self._bus_clock,
+                                vehicles=vehicles)
+            else:
+                host, port = self.cfg.bus.host_port
+                settings = MqttSettings(host=host, port=port, username=self.cfg.bus.username,
+                                        password=self.cfg.bus.resolve_password(),
+                                        keepalive_s=max(1, int(self.cfg.bus.keepalive_s)),
+                                        tcp_nodelay=self.cfg.bus.tcp_nodelay)
+                bus = MqttBus(vid, topics, settings, clock=self._bus_clock, vehicles=vehicles)
+            self.buses[vid] = bus
+
+    def _bus_clock(self) -> float:
+        return self.mission_t() if self.t0 is not None else 0.0
+
+    def _telemetry_listener(self, vid: str, link: VehicleLink) -> Callable[[str, Any], None]:
+        """Record each GLOBAL_POSITION_INT at the vehicle's own time (time_boot_ms mapped
+        to mission time): arrival times jitter with the event loop and the network, and
+        eq. (3) rates computed over jittered intervals would be wrong."""
+        def on_message(name: str, msg: Any) -> None:
+            if name != "GLOBAL_POSITION_INT" or self.t0 is None:
+                return
+            tel = link.telemetry
+            if tel.position_enu_m is None or tel.velocity_enu_mps is None:
+                return
+            self.recorder.uav(vid, msg.time_boot_ms / 1000.0, tuple(tel.position_enu_m),
+                              tuple(tel.velocity_enu_mps), self.last_plan_ms,
+                              arrival_t_s=self.mission_t())
+        return on_message
+
+    # ---- the run ---------------------------------------------------------------------
+    async def run(self) -> RunOutcome:
+        if self.out_dir is not None:
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+            self.tlog = TlogWriter(self.out_dir / "flight.tlog")
+        self._create_links()
+        try:
+            async with contextlib.AsyncExitStack() as stack:
+                for link in self.links.values():
+                    await stack.enter_async_context(link)
+                link_tasks = [asyncio.create_task(link.run(), name=f"link {vid}")
+                              for vid, link in self.links.items()]
+                try:
+                    await self._bring_up_all()
+                    self._start_mission_clock()
+                    self._create_buses()
+                    for bus in self.buses.values():
+                        await stack.enter_async_context(bus)
+                    await self._fly()
+                finally:
+                    await self._hold_all()
+                    for task in link_tasks:
+                        task.cancel()
+                    for task in link_tasks:
+                        with contextlib.suppress(asyncio.CancelledError, Exception):
+                            await task
+        finally:
+            if self.tlog is not None:
+                self.tlog.close()
+            if self.rolling_fn is not None:
+                self.rolling_fn.shutdown(wait=False, cancel_futures=True)
+        return self._outcome()
+
+    async def _bring_up_all(self) -> None:
+        async def one(vid: str) -> None:
+            try:
+                result = await bring_up(self.links[vid], self.bringup_cfg)
+            except VehicleError as err:
+                raise VehicleError(f"{vid}: {err}") from err
+            log.info("%s: up by %s, mode %s", vid, result.path, result.mode)
+
+        async with asyncio.TaskGroup() as tg:
+            for vid in self.own:
+                tg.create_task(one(vid), name=f"bring-up {vid}")
+
+    def _start_mission_clock(self) -> None:
+        now = self.clock.now()
+        if self.start_at_unix_s is None:
+            self.t0 = now
+        else:  # a shared wall-clock start, so every process agrees on mission t
+            self.t0 = now - (time.time() - self.start_at_unix_s) * self.clock.speed_factor
+
+    async def _fly(self) -> None:
+        async with asyncio.TaskGroup() as tg:
+            loops = [tg.create_task(streamer.run(), name=f"streamer {vid}")
+                     for vid, streamer in self.streamers.items()]
+            loops += [tg.create_task(self._drain(vid, bus), name=f"bus in {vid}")
+                      for vid, bus in self.buses.items()]
+            if self.status_cb is not None:
+                loops.append(tg.create_task(self._status_loop(), name="status"))
+            await tg.create_task(self._planner_loop(), name="planner")
+            for task in loops:  # the mission is over: stop the long-lived loops
+                task.cancel()
+
+    async def _drain(self, vid: str, bus: Any) -> None:
+        """Consume the bus (the receiver keeps the team state); record the peers."""
+        async for msg in bus.messages():
+            if isinstance(msg, StateMsg) and msg.sender not in self.own and vid == self.own[0]:
+                self.recorder.uav(msg.sender, msg.t_s, msg.position_enu_m,
+                                  msg.velocity_enu_mps)
+
+    async def _planner_loop(self) -> None:
+        period = 1.0 / self.cfg.plan_rate_hz
+        next_t = self.mission_t()
+        while True:
+            t = self.mission_t()
+            if t > self.duration_s:
+                return
+            if t < next_t:
+                await self.clock.sleep(next_t - t)
+                continue
+            next_t = max(next_t + period, t)  # never a burst of catch-up ticks
+            try:
+                await self._tick(self.mission_t(), period)
+            except (VehicleError, ConfigError):
+                raise
+            except Exception:  # one bad tick must not end the flight: the streamer holds
+                log.exception("planner tick at t = %.2f s failed", t)
+
+    def _tracks(self, t: float) -> tuple[dict[str, Track], dict[str, Track]]:
+        """(fresh, lost) tracks of every vehicle this process knows, in mission time."""
+        fresh: dict[str, Track] = {}
+        lost: dict[str, Track] = {}
+        for vid, link in self.links.items():
+            tel = link.telemetry
+            if tel.position_enu_m is None or tel.velocity_enu_mps is None:
+                continue
+            heard = tel.last_heard_s.get("GLOBAL_POSITION_INT", -math.inf)
+            track = Track(heard - (self.t0 or 0.0), np.array(tuple(tel.position_enu_m)),
+                          np.array(tuple(tel.velocity_enu_mps)))
+            ok = link.alive and t - track.t_s <= self.cfg.failsafe.link_timeout_s
+            (fresh if ok else lost)[vid] = track
+        if self.distributed:
+            receiver = self.buses[self.own[0]].receiver
+            for vid, msg in receiver.states.items():
+                if vid in fresh or vid in lost:
+                    continue
+                track = Track(msg.t_s, np.asarray(msg.position_enu_m, dtype=float),
+                              np.asarray(msg.velocity_enu_mps, dtype=float))
+                stale = t - msg.t_s > self.fs.peer_timeout_s or not msg.link_ok
+                (lost if stale else fresh)[vid] = track
+        return fresh, lost
+
+    async def _tick(self, t: float, period: float) -> None:
+        self.tick_count += 1
+        fresh, lost = self._tracks(t)
+        if self.distributed:
+            bus = self.buses[self.own[0]]
+            decision = bus_lost(bus.connected, bus.receiver.ages_s(t), self.fs)
+            if decision.action == "hold":
+                if not self.holding:
+                    log.warning("bus lost: %s: holding", decision.reason)
+                self.holding = True
+                return
+        self._note_losses(t, fresh, lost)
+        team = [vid for vid in self.order if vid in fresh]
+        mine = [vid for vid in team if vid in self.own]
+        if not mine:
+            return
+        # fresh peers are extrapolated to now (bus states arrive with an age)
+        pos = np.array([fresh[v].position_enu_m + fresh[v].velocity_enu_mps *
+                        max(0.0, t - fresh[v].t_s) for v in team])
+        vel = np.array([fresh[v].velocity_enu_mps for v in team])
+        target = self.world.target(t, pos, self._bus_target())
+        obstacles = self.world.obstacles(t)
+        lost_obstacles = tuple(lost_peer_obstacle(v, lost[v], t, self.fs) for v in lost)
+        snap = TeamSnapshot(t_s=t, positions_m=pos, velocities_mps=vel,
+                            target_position_m=target.position_m,
+                            target_velocity_mps=target.velocity_mps,
+                            obstacles=obstacles + lost_obstacles)
+        t_start = time.perf_counter()
+        settings = None
+        if self.rolling_fn is not None and len(team) == len(self.order) and not lost_obstacles:
+            settings = self._rolling_settings(snap)
+        # eq. (3) over the planning step ΔT, not over one tick: the vehicle follows the
+        # command with its own lag, so a command limited to what is flyable in 50 ms
+        # (1.5° of heading) would make it turn at a fraction of ω_max (docs/runtime.md)
+        step = self.planner(len(team)).step(snap, float(self.sc.dt_s), settings)
+        self.last_plan_ms = (time.perf_counter() - t_start) * 1e3
+        self.planning_ms.append(self.last_plan_ms)
+        deadline = self.cfg.failsafe.plan_deadline_s
+        for i, vid in enumerate(team):
+            if vid not in self.own:
+                continue
+            v = step.velocity_mps[i]
+            self.streamers[vid].submit(VecEnu(float(v[0]), float(v[1]), float(v[2])),
+                                       valid_for_s=deadline, tag=t)
+            await self._publish(vid, t, fresh[vid], step.desired_mps[i], period)
+        self.holding = False
+        self.recorder.world(t, target.true_position_m, target.position_m, obstacles)
+
+    def _note_losses(self, t: float, fresh: dict[str, Track], lost: dict[str, Track]) -> None:
+        """Log and count each vehicle's loss and recovery, and leadership changes."""
+        for vid in lost:
+            if vid not in self.lost_at:
+                self.lost_at[vid] = t
+                self.events.append((t, "lost", vid))
+                log.warning("t=%.1f s: %s lost (last state %.1f s old): avoided as an "
+                            "obstacle at its last track", t, vid, t - lost[vid].t_s)
+        for vid in list(self.lost_at):
+            if vid in fresh:
+                del self.lost_at[vid]
+                self.events.append((t, "recovered", vid))
+                log.warning("t=%.1f s: %s back in the team", t, vid)
+        leader = next((v for v in self.order if v in fresh), None)
+        if leader != self.leader:
+            if self.leader is not None:
+                self.events.append((t, "leader", leader or "-"))
+                log.warning("t=%.1f s: %s leads now", t, leader)
+            self.leader = leader
+
+    def _rolling_settings(self, snap: TeamSnapshot) -> Any:
+        """The rolling optimisation re-tunes ρ, σ, θ once per ΔT of the scenario, in its
+        worker process: the guidance goes on at the plan rate with the settings it has,
+        and picks up the new ones when the search is done (one search in flight)."""
+        k = math.floor(snap.t_s / float(self.sc.dt_s) + 1e-9)
+        job = self._rolling_job
+        if job is not None and job.done():
+            self._rolling_job = None
+            if job.exception() is None:
+                self._settings = job.result()
+            else:
+                log.warning("rolling optimisation failed: %s", job.exception())
+        if k != self._rolling_step and self._rolling_job is None and self.rolling_fn:
+            self._rolling_step = k
+            self._rolling_job = self.rolling_fn.submit(_rolling_call, snap)
+        s = self._settings
+        if s is None or s.rho.shape != (snap.n_uavs, len(snap.obstacles)):
+            return None  # the world changed since the search: the scenario's parameters
+        return s
+
+    def _bus_target(self) -> Any:
+        if not self.buses:
+            return None
+        return self.buses[self.own[0]].receiver.target
+
+    async def _publish(self, vid: str, t: float, track: Track, ubar: np.ndarray,
+                       period: float) -> None:
+        bus = self.buses.get(vid)
+        if bus is None:
+            return
+        link = self.links[vid]
+        tel = link.telemetry
+        v = track.velocity_enu_mps
+        vh = math.hypot(v[0], v[1])
+        state = StateMsg(vid, 0, t, tuple(map(float, track.position_enu_m)),
+                         tuple(map(float, v)), math.degrees(math.atan2(v[1], v[0])),
+                         math.degrees(math.atan2(v[2], vh)) if vh > 0 or v[2] else 0.0,
+                         tel.mode, tel.armed, link.alive,
+                         max(0.0, t - track.t_s))
+        plan = PlanMsg(vid, 0, t, tuple(map(float, track.position_enu_m)),
+                       tuple(map(float, ubar)), float(self.sc.dt_s))
+        await bus.publish(state)
+        await bus.publish(plan)
+
+    async def _hold_all(self) -> None:
+        """Every own vehicle to its hold mode, bounded; a refusal is logged, not raised."""
+        async def one(vid: str, link: VehicleLink) -> None:
+            if "HEARTBEAT" not in link.telemetry.last_heard_s:
+                return
+            try:
+                await link.command(C.hold(link.sysid, link.compid, link.dialect),
+                                   step="hold at the end", timeout_s=1.0, retries=3)
+            except (VehicleError, OSError) as err:
+                log.warning("%s: %s", vid, err)
+
+        for streamer in self.streamers.values():
+            streamer.core.plan = None
+        with contextlib.suppress(Exception):
+            async with asyncio.timeout(self.clock.wall_s(10.0) + 2.0):
+                await asyncio.gather(*(one(v, link) for v, link in self.links.items()))
+
+    # ---- status and the result -------------------------------------------------------
+    async def _status_loop(self) -> None:
+        while True:
+            await asyncio.sleep(0.5)
+            assert self.status_cb is not None
+            self.status_cb(self.status(), self.mission_t())
+
+    def status(self) -> list[VehicleStatus]:
+        from companion.runtime.status import vehicle_rows
+        return vehicle_rows(self)
+
+    def _outcome(self) -> RunOutcome:
+        counters: dict[str, Any] = {"ticks": self.tick_count,
+                                    "events": [list(e) for e in self.events]}
+        for vid, link in self.links.items():
+            counters[vid] = {
+                "setpoints_sent": self.streamers[vid].sent,
+                "spoofed": link.counters.spoofed, "not_for_us": link.counters.not_for_us,
+                "refused_setpoints": link.counters.refused_setpoints,
+                "bad_frames": link.codec.stats.bad_frames,
+                "samples": self.recorder.samples(vid)}
+        for vid, bus in self.buses.items():
+            counters[f"bus {vid}"] = dataclasses.asdict(bus.stats) if dataclasses.is_dataclass(
+                bus.stats) else {}
+        if self.planning_ms:
+            a = np.asarray(self.planning_ms)
+            counters["planning_ms"] = {"p50": float(np.percentile(a, 50)),
+                                       "p99": float(np.percentile(a, 99)),
+                                       "max": float(a.max())}
+        return RunOutcome(self.recorder.to_run(), self.out_dir, counters)

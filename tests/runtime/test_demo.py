@@ -1,0 +1,103 @@
+"""`companion demo` end to end: sim-vehicle as its own process, real UDP MAVLink, the
+planner of `companion sim`, the run folder with flight.tlog; PX4 and ArduPilot."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from livetools import companion, free_udp_block, tail, wait
+
+from companion.runfiles import read_run
+from companion.scenario import load_scenario
+from companion.sim import simulate
+
+pytestmark = pytest.mark.integration
+
+DURATION_S = 120.0
+SPEED = 10.0
+
+
+def _fly(tmp_path: Path, autopilot: str) -> tuple[Path, dict]:
+    out = tmp_path / f"demo-{autopilot}"
+    base, api = free_udp_block(3), free_udp_block(3)
+    proc = companion("demo", "--duration", str(DURATION_S), "--speed-factor", str(SPEED),
+                     "--autopilot", autopilot, "--out", str(out), "--quiet", "--no-plots",
+                     "--base-port", str(base), "--api-port", str(api), "--gcs-port", "0",
+                     log=tmp_path / "demo.log")
+    rc = wait(proc, DURATION_S / SPEED + 120)
+    assert rc == 0, tail(tmp_path / "demo.log") + "\n" + tail(out / "sim-vehicle.log")
+    return out, json.loads((out / "metrics.json").read_text())
+
+
+def _rms_vs_sim(out: Path) -> dict[str, float]:
+    """RMS position difference between the live run and `companion sim` of the same
+    scenario started from the live run's first state (the vehicles loiter until taken
+    over, so the scenario's own starts are not where the live mission began)."""
+    live = read_run(out)
+    sc = live.scenario
+    uavs = []
+    for u in sc.uavs:
+        tr = live.uavs[u.id]
+        v = tr.velocity_mps[0]
+        uavs.append(dataclasses.replace(u, start_m=tuple(map(float, tr.position_m[0])),
+                                        heading_deg=float(np.degrees(np.arctan2(v[1], v[0])))))
+    sim = simulate(dataclasses.replace(sc, uavs=tuple(uavs)))
+    rms = {}
+    for u in sc.uavs:
+        s, tr = sim.uavs[u.id], live.uavs[u.id]
+        t = s.t_s[(s.t_s >= tr.t_s[0]) & (s.t_s <= tr.t_s[-1])]
+        live_p = np.stack([np.interp(t, tr.t_s, tr.position_m[:, k]) for k in range(3)], 1)
+        sim_p = np.stack([np.interp(t, s.t_s, s.position_m[:, k]) for k in range(3)], 1)
+        rms[u.id] = float(np.sqrt(np.mean(np.sum((live_p - sim_p) ** 2, axis=1))))
+    return rms
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_demo_keeps_every_constraint(tmp_path: Path, autopilot: str) -> None:
+    out, metrics = _fly(tmp_path, autopilot)
+    sc = load_scenario(out / "scenario.toml")
+    for name in ("scenario.toml", "trajectory.csv", "target.csv", "obstacles.csv",
+                 "metrics.json", "flight.tlog"):
+        assert (out / name).is_file(), name
+    for uid, m in metrics["uav"].items():
+        assert m["min_clearance_m"] >= sc.avoidance.buffer_m, (uid, m["violations"][:5])
+        assert m["feasible"], (uid, m["violations"][:5])
+    for pair, (lo, hi) in metrics["spacing_m"].items():
+        assert sc.cooperation.d_safe_m <= lo and hi <= sc.cooperation.d_inf_m, pair
+    live = metrics["live"]
+    for u in sc.uavs:  # telemetry at its stream rate for the whole mission
+        assert live[u.id]["samples"] >= 0.8 * 10 * DURATION_S, live[u.id]
+        assert live[u.id]["bad_frames"] == 0 and live[u.id]["spoofed"] == 0
+    # the same scenario flown by `companion sim` from the same start (reported)
+    rms = _rms_vs_sim(out)
+    print(f"{autopilot}: RMS live vs sim over {DURATION_S:g} s: "
+          + ", ".join(f"{k} {v:.0f} m" for k, v in rms.items()))
+    assert max(rms.values()) < sc.tracking.standoff_radius_m, rms
+
+
+def test_flight_tlog_holds_every_setpoint_sent(tmp_path: Path) -> None:
+    from pymavlink import mavutil
+
+    out, metrics = _fly(tmp_path, "px4")
+    conn = mavutil.mavlink_connection(str(out / "flight.tlog"))
+    sent = {1: 0, 2: 0, 3: 0}
+    heard = 0
+    for _ in range(2_000_000):  # bounded read of the whole file
+        msg = conn.recv_match(blocking=False)
+        if msg is None:
+            break
+        if msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED" and msg.get_srcSystem() == 245:
+            sent[msg.target_system] += 1
+            assert msg.coordinate_frame == 1 and msg.type_mask == 0x0DC7
+        elif msg.get_type() == "GLOBAL_POSITION_INT":
+            heard += 1
+    live = metrics["live"]
+    for i, uid in enumerate(("uav1", "uav2", "uav3"), start=1):
+        # bring-up's pre-stream adds a few setpoints the streamer did not count
+        assert sent[i] >= live[uid]["setpoints_sent"] > 0, (uid, sent, live[uid])
+        assert sent[i] - live[uid]["setpoints_sent"] < 100
+    assert heard >= sum(live[u]["samples"] for u in ("uav1", "uav2", "uav3"))
