@@ -181,11 +181,16 @@ class SetpointStreamer:
                 self.on_sent(action, time.perf_counter())
         if action.resume:
             spec = C.set_mode(link.sysid, link.compid, link.dialect, link.dialect.offboard_mode)
-            self._background(spec, "resume offboard")
+            # PX4 wants the setpoint stream to have lasted prestream_s before OFFBOARD
+            self._background(spec, "resume offboard", delay_s=link.dialect.prestream_s)
 
-    def _background(self, spec: C.Spec, step: str) -> None:
+    def _background(self, spec: C.Spec, step: str, delay_s: float = 0.0) -> None:
         async def go() -> None:
             try:
+                if delay_s > 0:
+                    await self.link.clock.sleep(delay_s)
+                    if self.core.state != "streaming":
+                        return  # the plan went stale again meanwhile: stay in hold
                 await self.link.command(spec, step=step)
             except VehicleError as exc:
                 log.error("%s", exc)

@@ -170,6 +170,15 @@ async def test_streamer_holds_10_hz_for_a_slow_planner_then_holds_when_stale(fak
             n = len(fake.setpoints)
             await asyncio.sleep(0.3)
             assert len(fake.setpoints) == n  # a stale plan is never re-sent
+            # a fresh plan resumes: streamed for PX4's pre-stream, then OFFBOARD again
+            for _ in range(30):
+                streamer.submit(VecEnu(0.0, 4.0, 0.0), valid_for_s=0.6)
+                if fake.custom_mode == 6 << 16:
+                    break
+                await asyncio.sleep(0.1)
+            assert fake.custom_mode == 6 << 16
+            resumed = [t for t, _ in fake.setpoints[n:]]
+            assert resumed[-1] - resumed[0] >= 1.0  # > 1 s of setpoints before the switch
         finally:
             task.cancel()
 
@@ -221,3 +230,22 @@ async def test_bring_up_over_a_serial_pseudo_terminal(fakes, origin):
             result = await bring_up(link, FAST)
             assert (result.path, result.mode) == ("takeoff", "OFFBOARD")
             assert link.codec.stats.bad_frames == 0
+
+
+async def test_a_silent_vehicle_is_not_alive_after_its_timeout(fakes, origin):
+    fake = fakes.FakeAutopilot(airborne=True)
+    async with running(VehicleLink("udpin://127.0.0.1:0", vehicle_sysid=1,
+                                   dialect=Px4Dialect(), origin=origin,
+                                   timeout_s=0.5)) as link:
+        async with fakes.udp(fake, send_to=("127.0.0.1", link.transport.local_address[1])):
+            await until(lambda: link.alive)
+        await until(lambda: not link.alive, timeout_s=2.0)  # the fake is gone
+        age = message_ages(link.telemetry.last_heard_s, link.clock.now())["HEARTBEAT"]
+        assert age > 0.5
+
+
+async def test_a_vehicle_of_another_autopilot_is_refused(fakes, origin):
+    fake = fakes.FakeAutopilot(autopilot="px4")
+    async with fakes.udp(fake), running(link_to(fake, origin, ArduPilotDialect())) as link:
+        with pytest.raises(VehicleError, match="autopilot 12 does not match dialect"):
+            await bring_up(link, FAST)
