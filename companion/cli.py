@@ -112,6 +112,8 @@ def _parse_sets(items: Sequence[str]) -> dict[str, str]:
 
 def _check_or_stop(sc) -> None:
     """companion.scenario.checks: errors stop the run (exit 2), warnings go to stderr."""
+    from rich.markup import escape
+
     from companion.scenario.checks import check_scenario
 
     src = getattr(sc, "source", "<scenario>")
@@ -120,8 +122,7 @@ def _check_or_stop(sc) -> None:
     err = _console(stderr=True)
     for f in findings:
         if f.level != "error":
-            err.print(f"[yellow]warning:[/yellow] {src}: {f.path}: {f.message}",
-                      markup=True, highlight=False)
+            err.print(f"[yellow]warning:[/yellow] {escape(f'{src}: {f.path}: {f.message}')}")
     if errors:
         raise ScenarioError(src, errors[0].path, "; ".join(
             [errors[0].message] + [f"{f.path}: {f.message}" for f in errors[1:]]))

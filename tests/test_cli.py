@@ -176,3 +176,14 @@ radius_m = 200
     assert "inside.toml" in p.stderr and "uav[0]" in p.stderr
     assert "Traceback" not in p.stderr
     assert not (tmp_path / "run").exists()
+
+
+def test_pre_run_check_warning_is_printed_and_the_run_goes_on(tmp_path):
+    close = SMALL.replace("start = [300, 200, 650]", "start = [50, 0, 600]")
+    (tmp_path / "close.toml").write_text(close)
+    p = _companion("sim", "close.toml", "--out", "run", "--quiet", "--no-plots",
+                   "--duration", "5", cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert "warning" in p.stderr and "uav[1]" in p.stderr
+    assert (tmp_path / "run" / "metrics.json").is_file()
+    assert json.loads((tmp_path / "run" / "metrics.json").read_text())["samples"] == 6
