@@ -9,8 +9,8 @@ Five kinds, each a frozen dataclass: `StateMsg`, `PlanMsg`, `TargetMsg`, `AliveM
 `decode(topic, payload, topics) -> msg` raises `BusMessageError(topic, reason, detail)`
 for invalid JSON, a non-object, a wrong or missing version, missing / unknown fields,
 wrong types, NaN or infinite numbers, bad values, an unknown topic, a payload over
-`MAX_PAYLOAD_BYTES` and a topic whose vehicle is not the sender. `reason` is a short code (the drop counters use it), the
-message says what, where and why.
+`MAX_PAYLOAD_BYTES` and a topic whose vehicle is not the sender. `reason` is a short
+code (the drop counters use it), the message says what, where and why.
 """
 
 from __future__ import annotations

@@ -18,8 +18,9 @@ previous run (see docs/bus.md).
 from __future__ import annotations
 
 import logging
+import math
 from collections import Counter
-from collections.abc import Collection
+from collections.abc import Collection, Iterable
 from dataclasses import dataclass, field
 
 from companion.bus.messages import (
@@ -130,9 +131,15 @@ class Receiver:
         while len(self.commands) >= self.max_commands:
             del self.commands[next(iter(self.commands))]
 
-    def ages_s(self, now_s: float) -> dict[str, float]:
-        """Age of each vehicle's newest state, from its message time: {id: now - t_s}."""
-        return {vid: now_s - m.t_s for vid, m in self.states.items()}
+    def ages_s(self, now_s: float, expected: Iterable[str] | None = None) -> dict[str, float]:
+        """Age of each vehicle's newest state, from its message time: {id: now - t_s}.
+
+        With `expected` (the peers' ids), exactly those, `math.inf` for one never heard
+        (what `failsafe.bus_lost` wants)."""
+        if expected is None:
+            return {vid: now_s - m.t_s for vid, m in self.states.items()}
+        return {vid: (now_s - self.states[vid].t_s) if vid in self.states else math.inf
+                for vid in expected}
 
     def live_commands(self, now_s: float) -> list[CommandMsg]:
         """Commands accepted and not yet expired at `now_s`, oldest first."""

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from companion.bus import (
@@ -53,6 +55,7 @@ def test_latest_value_wins_and_ages_come_from_message_time():
     r.accept(state("uav2", 1, t_s=9.0), now_s=50.0)
     assert r.states["uav1"].position_enu_m[0] == 2.0
     assert r.ages_s(12.0) == pytest.approx({"uav1": 1.5, "uav2": 3.0})
+    assert r.ages_s(12.0, expected=["uav2", "uav3"]) == {"uav2": 3.0, "uav3": math.inf}
 
 
 @pytest.mark.parametrize(("now_s", "ok", "reason"), [
