@@ -35,9 +35,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from companion.planner.cooperation import (
-    VIRTUAL_PARK_M,
     cluster_velocity,
     saturate,
+    switch,
     virtual_centers,
 )
 from companion.planner.iifds import modulate, weights
@@ -54,6 +54,10 @@ from companion.planner.params import PlannerParams
 from companion.planner.phase import phase_errors, phase_speeds
 
 FloatArray = NDArray[np.float64]
+
+# Γ given to the obstacles a UAV did not avoid when its weights are reported: their
+# weight is then 0 and the others' are unchanged (finite: 2·_ABSENT_GAMMA < 1.8e308).
+_ABSENT_GAMMA = 1e300
 
 
 def _array(value: ArrayLike, shape: tuple[int, ...], what: str) -> FloatArray:
@@ -170,7 +174,8 @@ class Planner:
         then "uav[0]" … "uav[N−2]", "avoided" (N, W + N − 1) bool what each UAV avoided,
         "gamma" / "weights" (N, W + N − 1) Γ and ω̃ at each UAV (weight 0 where not
         avoided), "dominant" per UAV the id of the heaviest weight (None if nothing was
-        avoided), "virtual_active" (N, N − 1), "nonfinite" count of fallbacks.
+        avoided), "virtual_active" (N, N − 1), "batched" (N,) the UAVs no earlier UAV
+        could affect (planned in one batch), "nonfinite" count of fallbacks.
         """
         desired, info = self._plan(snap, settings, want_info=True)
         flyable = limit_velocity(snap.velocities_mps, desired, dt_s, self.params.limits,
@@ -247,35 +252,51 @@ class Planner:
         tmpl = self._templates(real)
         ubar = np.zeros((n, 3))
         active = np.zeros((n, max(n - 1, 0)), dtype=bool)
-        centers = np.empty((n, max(n - 1, 0), 3))
         nonfinite = 0
-        for i in range(n):
-            if i == 0:
-                u = saturate(u_b[0], pp.v_max_mps)
+        # UAVs that no earlier UAV can affect — f(d_ij) is exactly 0 (u_i = u_b,i to the
+        # bit) and every earlier UAV is beyond the virtual range — are planned together
+        # in one batch; the others in order, on the ū_j planned before them.
+        if n > 1:
+            diff = p[:, None, :] - p[None, :, :]
+            dist = np.sqrt((diff * diff).sum(axis=-1))                  # (N, N)
+            far = (switch(dist, pp.d_inf_m, pp.delta_d_m) == 0.0) & (
+                dist >= self._virtual_range_m)
+            alone = np.tril(far, -1).sum(axis=1) == np.arange(n)
+        else:
+            alone = np.ones(1, dtype=bool)
+        rows = np.flatnonzero(alone)
+        u = saturate(u_b[rows], pp.v_max_mps)
+        ubar[rows] = u
+        if w:
+            out = saturate(modulate(p[rows], u, real, rst[0, rows, :w], rst[1, rows, :w],
+                                    rst[2, rows, :w], pp.method, pp.moving_decay),
+                           pp.v_max_mps)
+            bad = np.logical_not(np.isfinite(out).all(axis=-1))
+            nonfinite += int(bad.sum())
+            ubar[rows] = np.where(bad[..., None], u, out)
+        for i in np.flatnonzero(~alone).tolist():
+            u_i = cluster_velocity(i, p, ubar, u_b[i], pp.d_inf_m, pp.delta_d_m,
+                                   pp.v0_mps, pp.v_max_mps)
+            c_i, active[i, :i] = virtual_centers(p[i], u_i, p[:i], ubar[:i],
+                                                 self._virtual_range_m)
+            if active[i].any():
+                fld, k = tmpl[i].moved(np.concatenate([real.center_m, c_i]),
+                                       np.concatenate([real.velocity_mps, ubar[:i]])), w + i
+            else:  # all parked: the same result as the real field alone, to rounding
                 fld, k = real, w
-            else:
-                u = cluster_velocity(i, p, ubar, u_b[i], pp.d_inf_m, pp.delta_d_m,
-                                     pp.v0_mps, pp.v_max_mps)
-                c_i, active[i, :i] = virtual_centers(p[i], u, p[:i], ubar[:i],
-                                                     self._virtual_range_m)
-                centers[i, :i] = c_i
-                if active[i].any():
-                    fld, k = tmpl[i].moved(np.concatenate([real.center_m, c_i]),
-                                           np.concatenate([real.velocity_mps, ubar[:i]])), w + i
-                else:  # all parked: the same result as the real field alone, to rounding
-                    fld, k = real, w
-            out = u
+            out_i = u_i
             if k:
-                out = saturate(modulate(p[i], u, fld, rst[0, i, :k], rst[1, i, :k],
-                                        rst[2, i, :k], pp.method, pp.moving_decay),
-                               pp.v_max_mps)
-                if not np.isfinite(out).all():
+                out_i = saturate(modulate(p[i], u_i, fld, rst[0, i, :k], rst[1, i, :k],
+                                          rst[2, i, :k], pp.method, pp.moving_decay),
+                                 pp.v_max_mps)
+                if not np.isfinite(out_i).all():
                     nonfinite += 1
-                    out = u
-            ubar[i] = out
+                    out_i = u_i
+            ubar[i] = out_i
         if want_info:
             info["nonfinite"] = nonfinite
-            self._obstacle_info(info, real, tmpl[-1], p, centers, active)
+            info["batched"] = alone
+            self._obstacle_info(info, real, tmpl[-1], p, active)
         return ubar, info
 
     def _real_field(self, obstacles: tuple[ObstacleState, ...]) -> ObstacleField:
@@ -303,27 +324,21 @@ class Planner:
         return tmpl
 
     def _obstacle_info(self, info: dict[str, Any], real: ObstacleField,
-                       last: ObstacleField, p: FloatArray, centers: FloatArray,
-                       active: NDArray[np.bool_]) -> None:
-        """Γ and ω̃ (N, W + N − 1) of each UAV over the last follower's field (real, then
-        "uav[j]" virtual), in one batch; `avoided` marks what UAV i avoided (the real
-        obstacles and its active virtual spheres); other weights are 0, their Γ is of
-        a parked sphere (huge, finite)."""
+                       last: ObstacleField, p: FloatArray, active: NDArray[np.bool_]) -> None:
+        """Γ (N, W + N − 1) of every obstacle at every UAV (real, then the spheres of
+        radius d_safe around UAVs 0 … N−2 at their true positions), `avoided` (what
+        UAV i's IIFDS used: the real obstacles and its active virtual spheres) and the
+        normalised weights ω̃ over the avoided ones (0 elsewhere), in one batch."""
         n, w = p.shape[0], real.size
         if last.size == 0:
             empty = np.zeros((n, 0))
             info.update(obstacle_ids=(), avoided=empty.astype(bool), gamma=empty,
                         weights=empty, dominant=[None] * n, virtual_active=active)
             return
-        # UAV i: its own virtual centres for j < i, parked for j ≥ i
-        park = p[:, None, :] + np.array([0.0, 0.0, VIRTUAL_PARK_M])
-        cen_v = np.broadcast_to(park, (n, n - 1, 3)).copy()
-        cen_v[active] = centers[active]
-        cen = np.concatenate([np.broadcast_to(real.center_m, (n, w, 3)), cen_v], axis=1)
-        fld = last.moved(cen, np.broadcast_to(last.velocity_mps, cen.shape))
+        fld = last.moved(np.concatenate([real.center_m, p[:n - 1]]), last.velocity_mps)
         g = gamma(fld, p)                                          # (N, W + N − 1)
         keep = np.concatenate([np.ones((n, w), dtype=bool), active], axis=1)
-        om = np.where(keep, weights(g), 0.0)
+        om = np.where(keep, weights(np.where(keep, g, _ABSENT_GAMMA)), 0.0)
         top = np.argmax(om, axis=1)
         ids = last.ids
         info["obstacle_ids"] = ids

@@ -245,3 +245,24 @@ def test_a_receding_leader_is_not_an_obstacle():
     np.testing.assert_allclose(step.desired_mps[1], free, atol=1e-9)
     assert not step.info["virtual_active"][1].any()
     assert not step.info["avoided"][1].any() and step.info["dominant"][1] is None
+
+
+def test_uavs_no_earlier_uav_can_affect_are_batched_with_the_same_result():
+    from companion.planner.iifds import modulate
+    from companion.planner.lgvf import moving_target_velocity
+    from companion.planner.obstacles import build_field
+
+    obs = [_sphere([1500.0, 300.0, 1200.0], 400.0, vel=(5.0, 0.0, 0.0))]
+    pos = np.array([[0.0, 0.0, 1000.0], [60.0, 40.0, 1000.0], [-700.0, 600.0, 1400.0]])
+    snap = _snap(pos, obstacles=obs, target_vel=(8.0, 3.0, 0.0))
+    step = Planner(PP).step(snap, 1.0)
+    assert step.info["batched"].tolist() == [True, False, True]
+    field = build_field(snap.obstacles, PP.expansion, PP.buffer_m)
+    for i in (0, 2):  # exactly the single-UAV computation: modulated own field, saturated
+        u = lgvf_velocity(pos[i] - snap.target_position_m, step.info["speeds_mps"][i],
+                          500.0, 500.0, 0.01)
+        u = moving_target_velocity(u, snap.target_velocity_mps, step.info["speeds_mps"][i])
+        one = modulate(pos[i], u, field, PP.rho, PP.sigma, PP.theta_rad, PP.method,
+                       PP.moving_decay)
+        one = one * min(1.0, PP.v_max_mps / np.linalg.norm(one))
+        np.testing.assert_allclose(step.desired_mps[i], one, rtol=1e-12, atol=1e-12)
