@@ -250,7 +250,7 @@ REGISTRARS: list[Callable] = [register_sim, register_check, register_plot, regis
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="companion",
-        description="UAV team planner (LGVF + IIFDS, Yao/Wang/Su 2016): simulate, check, plot.")
+        description="UAV team planner (LGVF + IIFDS, Yao/Wang/Su 2016).")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for register in REGISTRARS:
         register(sub)
