@@ -134,7 +134,9 @@ def cmd_table3(args: argparse.Namespace) -> int:
     from companion.errors import CompanionError
     from companion.scenario import load_scenario
 
-    sc = load_scenario(args.scenario)
+    overrides = None if args.duration is None else {
+        "scenario.duration_s": repr(float(args.duration))}
+    sc = load_scenario(args.scenario, overrides=overrides)
     uav_ids = [u.id for u in sc.uavs]
     if args.uav not in uav_ids:
         raise CompanionError(f"table3: --uav {args.uav!r} is not in the scenario ({uav_ids})")
@@ -170,6 +172,8 @@ def register(sub: Any) -> None:
     p.add_argument("--threat", default="threat", help="obstacle id of the moving threat")
     p.add_argument("--mode", choices=("joint", "leader_first"), default=None,
                    help="rolling search mode (default: RollingConfig's)")
+    p.add_argument("--duration", type=float, help="mission duration in s (overrides "
+                                                  "scenario.duration_s)")
     p.add_argument("--doc", help="also write the Markdown table here "
                                  "(e.g. docs/results/table3.md)")
     p.add_argument("--quiet", action="store_true")

@@ -3,9 +3,12 @@ never worse than its warm start or the defaults; skipped without obstacles; seed
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
+from companion.metrics import run_metrics
 from companion.planner.obstacles import ObstacleState, build_field
 from companion.planner.params import PlannerParams
 from companion.planner.planner import AvoidanceSettings, Planner, TeamSnapshot
@@ -13,9 +16,13 @@ from companion.planner.rolling import (
     RollingConfig,
     RollingOptimizer,
     constant_velocity_prediction,
+    make_settings_fn,
     rollout,
     rollout_cost,
 )
+from companion.runfiles import write_run
+from companion.scenario import load_scenario
+from companion.sim import simulate
 
 PARAMS = PlannerParams(buffer_m=60.0)
 START = np.array([[0.0, 0.0, 1200.0], [0.0, 250.0, 1000.0], [0.0, 500.0, 800.0]])
@@ -145,3 +152,48 @@ def test_same_seed_same_settings():
     for a, b in zip(runs[0], runs[1], strict=True):
         for x, y in zip(a, b, strict=True):
             np.testing.assert_array_equal(x, y)
+
+
+# ---------------------------------------------------------------- whole scenario (6.4)
+ROOT = Path(__file__).resolve().parents[2]
+SC64 = ROOT / "configs" / "scenarios" / "paper-6.4.toml"
+
+
+def fly(sc, n: int):
+    fn = make_settings_fn(sc, horizon=n)
+    return simulate(sc, horizon=n, settings_fn=fn)
+
+
+@pytest.fixture(scope="module")
+def runs_64():
+    sc = load_scenario(SC64)
+    return {n: run_metrics(fly(sc, n)) for n in (1, 3, 5)}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("n", [3, 5])
+def test_64_rolling_is_feasible(runs_64, n):
+    """eq. (3) at every sample, clearance ≥ buffer from every true surface, spacing."""
+    m = runs_64[n]
+    assert m["feasible"], [u["violations"] for u in m["uav"].values()]
+    buffer_m = load_scenario(SC64).avoidance.buffer_m
+    assert min(u["min_clearance_m"] for u in m["uav"].values()) >= buffer_m
+
+
+@pytest.mark.slow
+def test_64_one_step_is_rougher_and_gs_falls_with_n(runs_64):
+    gs = {n: runs_64[n]["uav"]["uav2"]["global_smoothness_deg"] for n in runs_64}
+    assert gs[1] > 1.2 * gs[5]
+    assert gs[1] > gs[3] > gs[5]
+
+
+@pytest.mark.slow
+def test_same_scenario_and_seed_give_identical_trajectory_csv(tmp_path):
+    sc = load_scenario(SC64, overrides={"scenario.duration_s": "80"})
+    for k in (0, 1):
+        write_run(fly(sc, 3), tmp_path / f"r{k}")
+    # every column but planning_ms (a wall-clock measurement, by the run-output spec)
+    a, b = ([ln.rsplit(",", 1)[0] for ln in (tmp_path / f"r{k}" / "trajectory.csv")
+             .read_text().splitlines()] for k in (0, 1))
+    assert a[0].endswith("turn_rate_dps") and len(a) > 200
+    assert a == b

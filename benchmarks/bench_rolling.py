@@ -1,0 +1,103 @@
+"""Benchmark of the rolling optimisation (issue 3): T_p per planning step.
+
+`python benchmarks/bench_rolling.py` replays the 6.4 scenario (3 UAVs) without
+rolling to record the team snapshots, then times one `settings_fn` call (prediction +
+batched rollout + search) on every recorded ΔT snapshot at N = 1, 3, 5, 7, printing
+median / p99 / max over the steps where the search ran (and over all steps). Then the
+growth of T_p at N = 5 with the UAV count (2, 3, 5) and the obstacle count (the random
+field's count 4, 8, 16). Timing is `time.perf_counter`; figures depend on the machine's
+load (this one is shared).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from companion.planner.planner import TeamSnapshot
+from companion.planner.rolling import RollingConfig, make_settings_fn
+from companion.scenario import load_scenario, scenario_from_dict
+from companion.sim import simulate
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIO = ROOT / "configs" / "scenarios" / "paper-6.4.toml"
+
+
+def record_snapshots(sc) -> list[TeamSnapshot]:
+    """The snapshot at the start of every ΔT of a run (the settings hook sees these)."""
+    snaps: list[TeamSnapshot] = []
+
+    def grab(snap):
+        snaps.append(snap)
+        return None
+
+    simulate(sc, horizon=1, settings_fn=grab)
+    return snaps
+
+
+def time_horizon(sc, snaps, n: int, repeat: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    fn = make_settings_fn(sc, horizon=n, config=RollingConfig(horizon=n))
+    all_ms, hit = [], []
+    for snap in snaps:
+        best = np.inf
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            fn(snap)
+            best = min(best, time.perf_counter() - t0)
+        all_ms.append(best * 1e3)
+        hit.append(bool(fn.optimizer.last_info["searched"]))
+    a = np.array(all_ms)
+    return a, a[np.array(hit)]
+
+
+def stats(x: np.ndarray) -> str:
+    if not x.size:
+        return "      –        –        –"
+    return "{:8.2f} {:8.2f} {:8.2f}".format(*np.percentile(x, [50, 99, 100]))
+
+
+def with_team(sc, n_uavs: int):
+    base = sc.uavs
+    uavs = [base[k % len(base)] for k in range(n_uavs)]
+    uavs = [replace(u, id=f"uav{k + 1}", start_m=(u.start_m[0], u.start_m[1] + 250.0 * (k // 3),
+                                                   u.start_m[2])) for k, u in enumerate(uavs)]
+    gains = tuple(sc.tracking.phase_gains) + (sc.tracking.phase_gains[-1],) * n_uavs
+    return replace(sc, uavs=tuple(uavs),
+                   tracking=replace(sc.tracking, phase_gains=gains[: n_uavs - 1]))
+
+
+def with_obstacles(count: int):
+    import tomllib
+
+    data = tomllib.loads(SCENARIO.read_text())
+    data["obstacles_random"]["count"] = count
+    return scenario_from_dict(data, f"{SCENARIO.name} (count={count})")
+
+
+def main() -> int:
+    sc = load_scenario(SCENARIO)
+    snaps = record_snapshots(sc)
+    print(f"6.4, 3 UAVs, {len(sc.obstacles)} obstacles, {len(snaps)} ΔT steps")
+    print("   N | searching: p50      p99      max  (ms) | all steps: p50      p99      max")
+    for n in (1, 3, 5, 7):
+        a, h = time_horizon(sc, snaps, n)
+        print(f"{n:4d} | {stats(h)}        | {stats(a)}   ({h.size} searched)")
+    print("\nN = 5, growth with the UAV count (searching steps, ms)")
+    for k in (2, 3, 5):
+        s2 = with_team(sc, k)
+        a, h = time_horizon(s2, record_snapshots(s2), 5)
+        print(f"  {k} UAVs | {stats(h)}")
+    print("\nN = 5, growth with the random obstacle count (searching steps, ms)")
+    for c in (4, 8, 16):
+        s3 = with_obstacles(c)
+        a, h = time_horizon(s3, record_snapshots(s3), 5)
+        print(f"  {len(s3.obstacles):2d} obstacles | {stats(h)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,72 @@
+"""`companion table3`: the table's layout, files and errors (a short real run)."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from companion.errors import CompanionError
+from companion.table3 import PAPER, ROWS, cells, register, render_markdown, row_values
+
+ROOT = Path(__file__).resolve().parents[1]
+SC64 = ROOT / "configs" / "scenarios" / "paper-6.4.toml"
+
+
+def parse(argv):
+    ap = argparse.ArgumentParser()
+    register(ap.add_subparsers(dest="command"))
+    return ap.parse_args(argv)
+
+
+def fake_result(gs: float) -> dict:
+    uav = {"min_clearance_m": 80.0, "min_clearance_by_obstacle_m": {"threat": 120.0},
+           "global_smoothness_deg": gs, "local_smoothness_deg": 4.5,
+           "gamma_deg": [-10.0, 9.0], "turn_rate_dps": [-20.0, 19.0],
+           "speed_h_mps": [31.0, 69.0]}
+    return {"metrics": {"uav": {"uav2": uav}, "feasible": True},
+            "tp_ms": np.array([0.5, 1.0, 12.0]), "tp_search_ms": np.array([1.0, 12.0])}
+
+
+def test_markdown_has_every_row_with_ours_beside_the_papers():
+    results = {n: row_values(fake_result(30.0 - n), "uav2", "threat") for n in (1, 3, 5, 7)}
+    text = render_markdown("paper-6.4", "uav2", results)
+    lines = [ln for ln in text.splitlines() if ln.startswith("| ")]
+    assert len(lines) == 1 + len(ROWS)
+    assert "N=5 ours | N=5 paper" in lines[0]
+    gs_row = next(ln for ln in lines if ln.startswith("| GS"))
+    assert "25.0" in gs_row and str(PAPER[5]["gs"]) in gs_row
+    threat_row = next(ln for ln in lines if ln.startswith("| min d_UAV-threat"))
+    assert "120.0" in threat_row  # the threat's own clearance, not the minimum over all
+    assert len(cells(results[5], PAPER[5])) == len(ROWS)
+
+
+def test_missing_threat_falls_back_to_the_minimum_clearance():
+    v = row_values(fake_result(20.0), "uav2", "no-such-threat")
+    assert v["min_d_m"] == 80.0
+
+
+def test_unknown_uav_is_a_clear_error(tmp_path):
+    args = parse(["table3", str(SC64), "--out", str(tmp_path), "--uav", "uav9", "--quiet"])
+    with pytest.raises(CompanionError, match="uav9"):
+        args.func(args)
+
+
+@pytest.mark.slow
+def test_short_run_writes_markdown_csv_and_run_folders(tmp_path):
+    doc = tmp_path / "doc" / "table3.md"
+    args = parse(["table3", str(SC64), "--out", str(tmp_path / "t3"), "--horizons", "1,3",
+                  "--duration", "40", "--doc", str(doc), "--quiet"])
+    assert args.func(args) == 0
+    out = tmp_path / "t3"
+    for n in (1, 3):
+        assert (out / f"N{n}" / "trajectory.csv").is_file()
+        assert (out / f"N{n}" / "metrics.json").is_file()
+    md = (out / "table3.md").read_text()
+    assert doc.read_text() == md
+    rows = list(csv.reader((out / "table3.csv").open()))
+    assert rows[0] == ["performance", "uav", "N=1 ours", "N=1 paper", "N=3 ours", "N=3 paper"]
+    assert [r[0] for r in rows[1:]] == list(ROWS)
