@@ -94,6 +94,7 @@ class Autopilot:
         self.setpoint_ned_mps: tuple[float, float, float] | None = None
         self.setpoint_type_mask = 0
         self.setpoint_s = -math.inf
+        self.command_frame: int | None = None
         self.guided_stopped = False
         self.guided_stop_s: float | None = None
         self.plane_heading_rad: float | None = None
@@ -192,10 +193,9 @@ class Autopilot:
             self.counters.setpoint_rate_hz = 0.0
             self._sp_window_start_s, self._sp_window_count = now_s, 0
         self._check_failsafes()
-        cmd = self._command()
+        vx, vy, vz = self._command()
         wx, wy = self.wind.sample(dt_s)
-        cmd = Command(cmd[0], cmd[1], cmd[2], motors_on=self.armed, wind_x_mps=wx,
-                      wind_y_mps=wy)
+        cmd = Command(vx, vy, vz, motors_on=self.armed, wind_x_mps=wx, wind_y_mps=wy)
         was_airborne = self.airborne
         self.state = step(self.state, cmd, dt_s, self.dyn)
         self._after_step(was_airborne)

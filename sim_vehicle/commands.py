@@ -63,11 +63,12 @@ def _command_int(ap, msg) -> list:
     x = msg.x / 1e7 if global_frame else float(msg.x)
     y = msg.y / 1e7 if global_frame else float(msg.y)
     p = [msg.param1, msg.param2, msg.param3, msg.param4, x, y, msg.z]
-    return _command(ap, msg, msg.command, p)
+    return _command(ap, msg, msg.command, p, frame=msg.frame)
 
 
-def _command(ap, msg, command: int, p: list) -> list:
+def _command(ap, msg, command: int, p: list, frame: int | None = None) -> list:
     ap.counters.commands += 1
+    ap.command_frame = frame  # COMMAND_INT's frame (None for COMMAND_LONG)
     fn = _COMMANDS.get(command)
     extra: list = []
     if fn is None:
@@ -138,7 +139,12 @@ def _takeoff(ap, p):
         return FAILED, []
     alt = p[6]
     if math.isnan(alt):
-        rel = ap.param("MIS_TAKEOFF_ALT") if ap.is_px4 else ap.param("PILOT_TKOFF_ALT") / 100.0
+        if ap.is_px4:
+            rel = ap.param("MIS_TAKEOFF_ALT")
+        elif ap.is_fw:
+            rel = ap.param("TKOFF_ALT")  # ArduPlane: metres
+        else:
+            rel = ap.param("PILOT_TKOFF_ALT") / 100.0
     elif ap.is_px4:  # PX4: param7 is AMSL
         rel = alt - ap.cfg.origin[2]
     else:  # ArduPilot: relative to home
@@ -180,12 +186,22 @@ def _reposition(ap, p):
     if lat is not None and lon is not None:
         x, y, _ = geodetic_to_enu(ap, lat, lon, ap.cfg.origin[2])
     if not math.isnan(p[6]):
-        z = p[6] - ap.cfg.origin[2]
+        z = _altitude_enu_m(ap, p[6])
     if p[0] > 0:
         ap.cruise_mps = _clamp_speed(ap, p[0])
     ap.set_mode(Mode.HOLD)
     ap.hold_enu_m = (x, y, ap._fence_clamp(z) if ap.cfg.limits.fence else z)
     return ACCEPTED, []
+
+
+RELATIVE_ALT_FRAMES = (3, 6, 10, 11)  # GLOBAL_RELATIVE_ALT(_INT), terrain: from home
+
+
+def _altitude_enu_m(ap, alt_m: float) -> float:
+    """Mission ENU z of a command altitude: AMSL unless COMMAND_INT's frame says relative."""
+    if ap.command_frame in RELATIVE_ALT_FRAMES:
+        return ap.home_enu_m[2] + alt_m
+    return alt_m - ap.cfg.origin[2]
 
 
 def _clamp_speed(ap, v: float) -> float:
@@ -225,7 +241,7 @@ def _plane_guided(kind: str):
             ap.cruise_mps = _clamp_speed(ap, p[1])
         elif kind == "altitude":
             x, y, _ = ap.hold_enu_m
-            ap.hold_enu_m = (x, y, p[6] - ap.cfg.origin[2] if p[6] > 1000 else p[6])
+            ap.hold_enu_m = (x, y, _altitude_enu_m(ap, p[6]))
         else:  # heading: compass degrees -> ENU psi
             ap.plane_heading_rad = wrap_pi(math.radians(90.0 - p[1]))
         return ACCEPTED, []

@@ -128,12 +128,15 @@ def load_scenario_starts(path: str | Path) -> ScenarioStarts:
     except tomllib.TOMLDecodeError as err:
         raise SimConfigError(source, "<file>", f"not valid TOML: {err}") from err
     origin_d = data.get("scenario", {}).get("origin", {})
-    origin = PX4_SITL_HOME
-    if origin_d:
-        origin = tuple(
-            _number(source, f"scenario.origin.{k}", origin_d.get(k, d))
-            for k, d in zip(("lat_deg", "lon_deg", "alt_m"), PX4_SITL_HOME, strict=True)
-        )
+    if not isinstance(origin_d, dict):
+        raise SimConfigError(source, "scenario.origin", "must be a table {lat_deg, lon_deg, alt_m}")
+    lat, lon, alt = (
+        _number(source, f"scenario.origin.{k}", origin_d.get(k, d))
+        for k, d in zip(("lat_deg", "lon_deg", "alt_m"), PX4_SITL_HOME, strict=True)
+    )
+    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+        raise SimConfigError(source, "scenario.origin", f"lat/lon out of range: {lat}, {lon}")
+    origin = (lat, lon, alt)
     lim_d = data.get("limits", {})
     if not isinstance(lim_d, dict):
         raise SimConfigError(source, "limits", "must be a table")
@@ -151,10 +154,11 @@ def load_scenario_starts(path: str | Path) -> ScenarioStarts:
         start = u.get("start")
         if not isinstance(start, list) or len(start) != 3:
             raise SimConfigError(source, f"uav[{i}].start", "expected [x, y, z] in metres")
-        pos = tuple(_number(source, f"uav[{i}].start[{j}]", c) for j, c in enumerate(start))
+        x, y, z = (_number(source, f"uav[{i}].start[{j}]", c) for j, c in enumerate(start))
+        pos = (x, y, z)
         heading = _number(source, f"uav[{i}].heading_deg", u.get("heading_deg", 0.0))
         starts.append(StartState(pos, heading, airborne=pos[2] > 0.5))
-    return ScenarioStarts(origin, limits, tuple(starts))  # type: ignore[arg-type]
+    return ScenarioStarts(origin, limits, tuple(starts))
 
 
 def create_vehicle_configs(

@@ -118,6 +118,7 @@ def ardupilot_params(airframe: str, sysid: int) -> dict[str, tuple[int, float]]:
         "ARMING_CHECK": (INT32, 1),
         "DISARM_DELAY": (INT8, 2),
         "TRIM_ARSPD_CM": (INT32, 5000),
+        "TKOFF_ALT": (REAL32, 50.0),  # ArduPlane takeoff altitude, m
         "FRAME_CLASS": (INT8, 0 if airframe == FIXED_WING else 1),
     }
 

@@ -277,11 +277,14 @@ def test_set_mode_message_and_command_int_are_handled():
     sim.takeoff()
     out = sim.send(CLIENT.set_mode_encode(1, 1, 4 << 16 | 5 << 24))
     assert out[0][1]["result"] == 0 and sim.ap.mode == Mode.RTL
-    out = sim.send(CLIENT.command_int_encode(1, 1, 6, 192, 0, 0, -1, 0, 0, math.nan,
+    out = sim.send(CLIENT.command_int_encode(1, 1, 5, 192, 0, 0, -1, 0, 0, math.nan,
                                              int(47.3978 * 1e7), int(8.5456 * 1e7), 510.0))
     assert out[0][1]["result"] == 0 and sim.ap.mode == Mode.HOLD
     hx, hy, hz = sim.ap.hold_enu_m
-    assert hz == pytest.approx(22.0) and hy == pytest.approx(6.5, abs=0.5)
+    assert hz == pytest.approx(22.0) and hy == pytest.approx(6.5, abs=0.5)  # AMSL frame
+    sim.send(CLIENT.command_int_encode(1, 1, 6, 192, 0, 0, -1, 0, 0, math.nan,
+                                       int(47.3978 * 1e7), int(8.5456 * 1e7), 15.0))
+    assert sim.ap.hold_enu_m[2] == pytest.approx(15.0)  # relative-altitude frame
 
 
 def test_infinite_command_parameters_are_denied():
@@ -321,7 +324,7 @@ def test_arduplane_guided_takes_speed_altitude_heading_not_velocity():
     sim.setpoint(0.0, 50.0, 0.0)
     assert sim.ap.counters.setpoints_rejected == 1
     assert sim.command(43000, 0, 40.0)[0] == 0
-    assert sim.command(43001, 0, 0, 0, 0, 0, 0, 600.0)[0] == 0
+    assert sim.command(43001, 0, 0, 0, 0, 0, 0, 488.0 + 600.0)[0] == 0  # AMSL
     assert sim.command(43002, 0, 180.0)[0] == 0  # compass 180: fly south
     sim.run(40.0)
     e, n, u = sim.ap.state.velocity_enu_mps
@@ -357,3 +360,26 @@ def test_timesync_answers_in_mission_time():
     sim.run(2.0)
     out = sim.send(CLIENT.timesync_encode(0, 123))
     assert out == [("timesync", {"tc1": int(sim.t * 1e9), "ts1": 123})]
+
+
+def test_arduplane_guided_slew_commands_as_command_int_global_frame():
+    sim = Sim("ardupilot", "fixed-wing", start=StartState((0.0, 0.0, 500.0), 0.0, airborne=True))
+    sim.command(176, 1, 15)
+    for cmd, params, z in ((43000, (0, 35.0, 0, 0), 0.0), (43002, (0, 90.0, 10.0, 0), 0.0),
+                           (43001, (0, 0, 5.0, 0), 488.0 + 450.0)):
+        out = sim.send(CLIENT.command_int_encode(1, 1, 0, cmd, 0, 0, *params, 0, 0, z))
+        assert out[0][1]["result"] == mavlink.MAV_RESULT_ACCEPTED
+    sim.send(CLIENT.command_int_encode(1, 1, 3, 43001, 0, 0, 0, 0, 0, 0, 0, 0, 420.0))
+    assert sim.ap.hold_enu_m[2] == pytest.approx(420.0)  # relative-altitude frame
+    sim.run(40.0)
+    e, n, _ = sim.ap.state.velocity_enu_mps
+    assert e == pytest.approx(35.0, abs=0.5) and abs(n) < 0.5  # course 090: east
+
+
+def test_arduplane_takeoff_mode_climbs_to_tkoff_alt_then_loiters():
+    sim = Sim("ardupilot", "fixed-wing")
+    assert sim.command(400, 1)[0] == 0
+    assert sim.command(176, 1, 13)[0] == 0
+    sim.run(90.0)
+    assert sim.ap.mode == Mode.HOLD and sim.ap.custom_mode == 12
+    assert sim.ap.state.z_m == pytest.approx(50.0, abs=5.0) and not sim.ap.state.crashed
