@@ -156,7 +156,8 @@ def _numbers(path: Path, rows: list[list[str]], header: tuple[str, ...], skip: s
 
 
 def read_trajectory(path: Path) -> dict[str, UavTrack]:
-    """UAV tracks in the order of first appearance; rows of a UAV sorted by t."""
+    """UAV tracks in the order of first appearance (read_run puts them in scenario
+    order); rows of a UAV sorted by t."""
     rows = _read_rows(path, TRAJECTORY_HEADER)
     vals = _numbers(path, rows, TRAJECTORY_HEADER, skip={1})
     for name, j in (("t", 0), ("x", 2), ("y", 3), ("z", 4), ("vx", 5), ("vy", 6), ("vz", 7)):
@@ -208,7 +209,12 @@ def read_run(run_dir: str | Path) -> RunData:
     if not (d / SCENARIO_FILE).is_file():
         raise RunFolderError(f"{d / SCENARIO_FILE}: missing (a run folder needs it)")
     sc = load_scenario(d / SCENARIO_FILE)
-    uavs = read_trajectory(d / TRAJECTORY_FILE)
+    found = read_trajectory(d / TRAJECTORY_FILE)
+    # scenario order (the leader first: phases and spacing pairs depend on it), then any
+    # vehicle the scenario does not list
+    order = [u.id for u in sc.uavs if u.id in found] + [u for u in found
+                                                         if u not in {v.id for v in sc.uavs}]
+    uavs = {uid: found[uid] for uid in order}
     target = read_target(d / TARGET_FILE)
     obstacles = read_obstacles(d / OBSTACLES_FILE)
     return RunData(scenario=sc, uavs=uavs, target=target, obstacles=obstacles)

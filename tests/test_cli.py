@@ -146,16 +146,19 @@ def test_live_run_folder_at_telemetry_rate_is_checked(run_dir: Path, tmp_path):
     for r in rows[1:]:
         r = list(r)
         if r[1] == "uav2":
-            r[0] = repr(float(r[0]) + 0.05)  # its telemetry arrives 50 ms later
+            r[0] = repr(float(r[0]) - 0.05)  # its telemetry is stamped 50 ms earlier
         r[12] = ""
         out.append(r)
+    out[1:] = sorted(out[1:], key=lambda r: float(r[0]))  # uav2's rows come first
     with (live / "trajectory.csv").open("w", newline="") as f:
         csv.writer(f).writerows(out)
     with (run_dir / "target.csv").open() as f:
         trows = list(csv.reader(f))
     with (live / "target.csv").open("w", newline="") as f:
         csv.writer(f).writerows([trows[0]] + [[r[0], "", "", "", *r[4:]] for r in trows[1:]])
-    m = run_metrics(runfiles.read_run(live))
+    run = runfiles.read_run(live)
+    assert list(run.uavs) == ["uav1", "uav2"]  # scenario order, the leader first
+    m = run_metrics(run)
     assert m["planning_ms"]["p50"] is None
     assert all(math.isfinite(v) for v in m["spacing_m"]["uav1-uav2"])
     assert _companion("check", str(live), cwd=tmp_path).returncode == 0
