@@ -291,8 +291,7 @@ def rollout_cost(params: PlannerParams, cfg: RollingConfig, ro: Rollout, pred: P
         dd = dij[:, iu, ju]                                                  # (B, P, N)
         pair = (np.maximum(p.d_safe_m - dd, 0.0) / p.d_safe_m
                 + np.maximum(dd - p.d_inf_m, 0.0) / p.d_inf_m).sum(axis=-1)
-        per_uav = np.zeros((b, u_n))
-        np.add.at(per_uav, (slice(None), ju), pair)                          # blame the follower
+        per_uav = pair @ (ju[:, None] == np.arange(u_n)[None, :])            # blame the follower
         viol = viol + per_uav
     total = j_i + cfg.penalty * viol
     return total[:, only] if only is not None else total.sum(axis=1)
@@ -426,7 +425,7 @@ class RollingOptimizer:
             return self._from_z(z_full)
         # the rollout sees the obstacles near some UAV (the others' influence is nil)
         cols = np.nonzero(near.any(axis=0))[0]
-        field = build_field([obs[c] for c in cols], p.expansion, p.buffer_m)
+        field = build_field([obs[int(c)] for c in cols], p.expansion, p.buffer_m)
         sub = _extend(Prediction(pred.target_m, pred.target_vel_mps, pred.obstacle_m[:, cols],
                                  pred.obstacle_vel_mps[:, cols]), cfg.lookahead, dt_s)
         z0, std0, mask = z_full[:, cols], std_full[:, cols], tune[:, cols]
@@ -448,8 +447,10 @@ class RollingOptimizer:
                     continue
                 m_i = np.zeros_like(mask)
                 m_i[i] = mask[i]
-                z, std, b_i, n = self._search(
-                    z, std, m_i, lambda zb, i=i: evaluate(zb, i + 1, i))
+                def stage(zb: FloatArray, i: int = i) -> FloatArray:
+                    return evaluate(zb, i + 1, i)
+
+                z, std, b_i, n = self._search(z, std, m_i, stage)
                 best += b_i
                 evals += n
         z_full[:, cols], std_full[:, cols] = z, std
