@@ -103,6 +103,8 @@ class VehicleLink:
         self.counters = LinkCounters()
         self.telemetry = VehicleTelemetry(sysid=vehicle_sysid)
         self.transport: Transport = create_transport(url, self._on_data)
+        if hasattr(self.transport, "confirm_peers"):
+            self.transport.confirm_peers = True  # udpin: reply only to the real vehicle
         self._waiters: list[tuple[Callable[[Any], bool], asyncio.Future]] = []
         self._listeners: list[Callable[[str, Any], None]] = []
         self._confirmation = 0
@@ -155,6 +157,7 @@ class VehicleLink:
         if msg.get_srcSystem() != self.sysid:
             self.counters.spoofed += 1
             return
+        self.transport.confirm_peer()  # a good frame from the vehicle's sysid
         target = getattr(msg, "target_system", 0)
         if target not in (0, self.codec.mav.srcSystem):
             self.counters.not_for_us += 1

@@ -110,6 +110,9 @@ class Transport:
     def connected(self) -> bool:
         return False
 
+    def confirm_peer(self) -> None:
+        """Stream and fixed-peer transports have nothing to learn."""
+
 
 class _UdpProtocol(asyncio.DatagramProtocol):
     def __init__(self, owner: UdpTransport) -> None:
@@ -132,6 +135,10 @@ class UdpTransport(Transport):
         self._tr: asyncio.DatagramTransport | None = None
         self.peer: tuple[str, int] | None = None
         self.other_peers = 0  # datagrams from addresses other than the learned peer
+        # udpin: when True the peer is learned only via confirm_peer() (the owner checks
+        # the datagram first, e.g. its MAVLink sysid), so a spoofer cannot claim it
+        self.confirm_peers = False
+        self.last_addr: tuple[str, int] | None = None
 
     async def open(self) -> None:
         loop = asyncio.get_running_loop()
@@ -150,12 +157,19 @@ class UdpTransport(Transport):
         return self._tr.get_extra_info("sockname")[:2]
 
     def _received(self, data: bytes, addr) -> None:
-        if self.peer is None:
-            self.peer = (addr[0], addr[1])
-        elif (addr[0], addr[1]) != self.peer and self.endpoint.scheme == "udpin":
+        self.last_addr = (addr[0], addr[1])
+        if self.peer is None and not self.confirm_peers:
+            self.peer = self.last_addr
+        elif self.peer is not None and self.last_addr != self.peer \
+                and self.endpoint.scheme == "udpin":
             self.other_peers += 1
         self.bytes_in += len(data)
         self.on_data(data, True)
+
+    def confirm_peer(self) -> None:
+        """Adopt the sender of the datagram being handled as the peer (udpin, once)."""
+        if self.peer is None and self.last_addr is not None:
+            self.peer = self.last_addr
 
     def send(self, data: bytes) -> bool:
         if self._tr is None or self.peer is None:

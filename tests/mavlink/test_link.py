@@ -249,3 +249,28 @@ async def test_a_vehicle_of_another_autopilot_is_refused(fakes, origin):
     async with fakes.udp(fake), running(link_to(fake, origin, ArduPilotDialect())) as link:
         with pytest.raises(VehicleError, match="autopilot 12 does not match dialect"):
             await bring_up(link, FAST)
+
+
+async def test_udpin_does_not_let_a_spoofer_claim_the_peer(fakes, origin):
+    import socket
+
+    link = VehicleLink("udpin://127.0.0.1:0", vehicle_sysid=1, dialect=Px4Dialect(),
+                       origin=origin)
+    async with running(link):
+        port = link.transport.local_address[1]
+        spoofer = mav2.MAVLink(None, srcSystem=66, srcComponent=1)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+            sock.bind(("127.0.0.1", 0))
+            sock.setblocking(False)
+            sock.sendto(spoofer.heartbeat_encode(2, 12, 0, 0, 4).pack(spoofer),
+                        ("127.0.0.1", port))
+            sock.sendto(b"garbage first", ("127.0.0.1", port))
+            await until(lambda: link.counters.spoofed >= 1)
+            assert link.transport.peer is None  # neither a spoofer nor garbage is a peer
+            fake = fakes.FakeAutopilot(airborne=True)
+            async with fakes.udp(fake, send_to=("127.0.0.1", port)):
+                await until(lambda: link.transport.peer is not None)
+                assert link.transport.peer[1] == fake.port
+                await until(lambda: any(m.get_type() == "HEARTBEAT" for m in fake.received))
+            with pytest.raises(BlockingIOError):
+                sock.recv(2048)  # the spoofer never heard from the link
