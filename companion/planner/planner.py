@@ -21,6 +21,9 @@ and in a live run.
    a follower just ahead of the leader (docs/planner.md);
 5. ‖ū_i‖ ≤ v_max; a non-finite result (never expected) falls back to the unmodulated
    flow and is counted in info["nonfinite"].
+UAVs that no earlier UAV can affect (f(d_ij) exactly 0 and every earlier UAV beyond the
+virtual range) are planned together in one batched IIFDS call: the same numbers, fewer
+calls (on the standoff circle the whole team is one batch).
 `step` then bends each ū_i into a flyable command with the eq. (3) filter against the
 UAV's current velocity.
 """
@@ -146,18 +149,24 @@ class PlanStep:
 class Planner:
     """The paper's planner for a team of `params.n_uavs` UAVs.
 
-    Stateless between steps except for a memo of the last obstacle field (keyed on the
-    identity of the frozen ObstacleStates), so one object may serve any caller.
+    Stateless between steps except for memos that depend only on the (frozen) params and
+    on the identity of the (frozen) ObstacleStates — the last obstacle field, its
+    templates with virtual spheres, the default ρ/σ/θ rows — so one object may serve any
+    caller (the simulation, the live runtime, the rolling optimiser).
     """
 
     def __init__(self, params: PlannerParams) -> None:
-        self.params = params
+        self._params = params
         self._gains = np.asarray(params.phase_gains, dtype=np.float64)
         self._virtual_ids = tuple(f"uav[{j}]" for j in range(params.n_uavs))
         self._rows_cache: dict[int, FloatArray] = {}
         self._virtual_range_m = params.virtual_range_factor * params.d_safe_m
         self._field_cache: tuple[tuple[ObstacleState, ...], ObstacleField] | None = None
         self._tmpl_cache: tuple[ObstacleField, list[ObstacleField]] | None = None
+
+    @property
+    def params(self) -> PlannerParams:
+        return self._params
 
     def desired_velocities(self, snap: TeamSnapshot,
                            settings: AvoidanceSettings | None = None) -> FloatArray:
