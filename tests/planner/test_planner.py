@@ -266,3 +266,23 @@ def test_uavs_no_earlier_uav_can_affect_are_batched_with_the_same_result():
                        PP.moving_decay)
         one = one * min(1.0, PP.v_max_mps / np.linalg.norm(one))
         np.testing.assert_allclose(step.desired_mps[i], one, rtol=1e-12, atol=1e-12)
+
+
+def test_closed_loop_moving_target_keeps_the_standoff_radius_in_the_target_frame():
+    """Target at 15 m/s (eqs. 9/10 in the loop): the UAVs circle it at R in its frame;
+    the phase errors keep oscillating (Fig. 12), so only the radius is asserted."""
+    pl = Planner(PP)
+    tv = np.array([15.0, 0.0, 0.0])
+    pos = STARTS_61.copy()
+    vel = np.tile([50.0, 0.0, 0.0], (3, 1))
+    dt = 0.5
+    radii = []
+    for k in range(3000):
+        target = np.array([1000.0, 0.0, 0.0]) + tv * k * dt
+        step = pl.step(TeamSnapshot(k * dt, pos, vel, target, tv), dt)
+        vel = step.velocity_mps
+        pos = pos + vel * dt
+        if k >= 2000:
+            rel = pos - (target + tv * dt)
+            radii.append(np.hypot(rel[:, 0], rel[:, 1]))
+    np.testing.assert_allclose(np.array(radii), PP.standoff_radius_m, rtol=0.05)
