@@ -92,8 +92,8 @@ async def bring_up(link: VehicleLink, cfg: BringUpConfig | None = None,
                            f"{link.telemetry.autopilot} does not match dialect {d.name}")
     if cfg.request_streams:
         if d.autopilot == 3:  # older ArduPilot: the legacy stream groups first
-            for stream_id, hz in DATA_STREAMS_HZ.items():
-                link.send(C.request_data_stream(sys_, comp, hz, stream_id))
+            for stream_id, rate in DATA_STREAMS_HZ.items():
+                link.send(C.request_data_stream(sys_, comp, rate, stream_id))
         for msg_id, hz in STREAMS_HZ.items():  # best effort: not every vehicle answers
             link.send(C.set_message_interval(sys_, comp, msg_id, 1e6 / hz))
         link.send(C.request_message(sys_, comp, 242))

@@ -98,7 +98,7 @@ def command_long(target_sys: int, target_comp: int, command: int,
     if len(p) > 7:
         raise ValueError(f"command {command}: {len(p)} params given, at most 7")
     p += [0.0] * (7 - len(p))
-    fields = {"target_system": target_sys, "target_component": target_comp,
+    fields: dict[str, Any] = {"target_system": target_sys, "target_component": target_comp,
               "command": command, "confirmation": confirmation}
     fields.update({f"param{i + 1}": v for i, v in enumerate(p)})
     return ("COMMAND_LONG", fields)
