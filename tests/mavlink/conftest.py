@@ -222,6 +222,40 @@ async def fake_pty(fake: FakeAutopilot):
         os.close(slave)
 
 
+@contextlib.asynccontextmanager
+async def fake_tcp(fake: FakeAutopilot):
+    """Serve `fake` as a TCP server on 127.0.0.1:<ephemeral> (one client at a time);
+    `fake.drop()` closes the current connection (the link must reconnect)."""
+    conns = []
+
+    async def handle(reader, writer):
+        conns.append(writer)
+        fake.write = writer.write
+        with contextlib.suppress(ConnectionError):
+            while data := await reader.read(65536):
+                fake.feed(data)
+
+    srv = await asyncio.start_server(handle, "127.0.0.1", 0)
+    fake.port = srv.sockets[0].getsockname()[1]
+    fake.connections = conns
+
+    def drop():
+        fake.write = None
+        conns[-1].close()
+
+    fake.drop = drop
+    task = asyncio.create_task(fake.run())
+    try:
+        yield fake
+    finally:
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+        for w in conns:
+            w.close()
+        srv.close()
+
+
 @pytest.fixture
 def origin():
     from companion.mavlink.frames import Geodetic
@@ -233,4 +267,4 @@ def fakes():
     """The fake autopilot and its servers (conftest modules are not importable here)."""
     import types
     return types.SimpleNamespace(FakeAutopilot=FakeAutopilot, udp=fake_udp, pty=fake_pty,
-                                 ORIGIN=ORIGIN)
+                                 tcp=fake_tcp, ORIGIN=ORIGIN)

@@ -274,3 +274,20 @@ async def test_udpin_does_not_let_a_spoofer_claim_the_peer(fakes, origin):
                 await until(lambda: any(m.get_type() == "HEARTBEAT" for m in fake.received))
             with pytest.raises(BlockingIOError):
                 sock.recv(2048)  # the spoofer never heard from the link
+
+
+async def test_tcp_link_brings_up_and_survives_a_dropped_connection(fakes, origin):
+    fake = fakes.FakeAutopilot(airborne=True)
+    async with fakes.tcp(fake):
+        link = VehicleLink(f"tcp://127.0.0.1:{fake.port}", vehicle_sysid=1,
+                           dialect=Px4Dialect(), origin=origin)
+        async with running(link):
+            assert (await bring_up(link, FAST)).path == "takeover"
+            fake.drop()
+            await until(lambda: len(fake.connections) == 2, timeout_s=5.0)  # reconnected
+            t0 = link.telemetry.last_heard_s["GLOBAL_POSITION_INT"]
+            await until(lambda: link.telemetry.last_heard_s["GLOBAL_POSITION_INT"] > t0)
+            n = len(fake.setpoints)
+            assert link.send_velocity_enu(VecEnu(1.0, 0.0, 0.0))
+            await until(lambda: len(fake.setpoints) > n)
+            assert link.transport.reconnects == 1
