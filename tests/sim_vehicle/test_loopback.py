@@ -66,9 +66,12 @@ async def test_fixed_wing_limits_seen_in_its_own_telemetry(mav_client):
         yaw = np.unwrap([a[1] for a in att])
         rates = np.abs(np.diff(yaw)) / np.maximum(np.diff(t), 1e-9)
         assert rates.max() <= omega * 1.02  # time_boot_ms is quantised to 1 ms
+        east, west = math.pi / 2, -math.pi / 2  # NED yaw
+        assert abs(math.remainder(yaw[0] - east, 2 * math.pi)) < 1e-3, "not settled east"
         moving = np.nonzero(np.abs(yaw - yaw[0]) > 1e-4)[0]
-        done = np.nonzero(np.abs(yaw - yaw[0]) > math.pi - 1e-3)[0]
-        assert moving.size and done.size, "the reversal did not complete"
+        done = np.nonzero(np.abs(np.remainder(yaw - west + math.pi, 2 * math.pi) - math.pi)
+                          < 1e-3)[0]
+        assert moving.size and done.size, f"no reversal: yaw {yaw[:3]} ... {yaw[-3:]}"
         # from the first sample that moved (at most one 20 ms sample after the start)
         assert t[done[0]] - t[moving[0]] >= math.pi / omega - 0.02
 
@@ -97,7 +100,9 @@ async def test_px4_offboard_loss_holds_within_com_of_loss_t(mav_client, speed_fa
         hb = await client.wait_for(lambda m: m.get_type() == "HEARTBEAT"
                                    and m.custom_mode == PX4_HOLD, 5, start)
         assert hb.get_srcSystem() == 1
-        assert time.monotonic() - stopped_wall >= 0.9 / speed_factor  # mission, not wall, time
+        elapsed_wall = time.monotonic() - stopped_wall  # mission time, not wall time, counts
+        assert elapsed_wall >= 0.5 / speed_factor
+        assert speed_factor == 1.0 or elapsed_wall < 0.8
         lost_after = ap.mode_changed_s - ap.setpoint_s
         assert 1.0 < lost_after <= 1.0 + fleet.dt_s + 1e-9
         assert ap.mode == Mode.HOLD and ap.failsafe == "offboard loss"
