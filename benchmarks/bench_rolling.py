@@ -3,7 +3,8 @@
 `python benchmarks/bench_rolling.py` replays the 6.4 scenario (3 UAVs) without
 rolling to record the team snapshots, then times one `settings_fn` call (prediction +
 batched rollout + search) on every recorded ΔT snapshot at N = 1, 3, 5, 7, printing
-median / p99 / max over the steps where the search ran (and over all steps). Then the
+median / p99 / max over the steps where the search ran (and over all steps), each step
+timed as the best of 3 calls (the machine is shared: the minimum filters other load). Then the
 growth of T_p at N = 5 with the UAV count (2, 3, 5) and the obstacle count (the random
 field's count 4, 8, 16). Timing is `time.perf_counter`; figures depend on the machine's
 load (this one is shared).
@@ -39,7 +40,7 @@ def record_snapshots(sc) -> list[TeamSnapshot]:
     return snaps
 
 
-def time_horizon(sc, snaps, n: int, repeat: int = 1) -> tuple[np.ndarray, np.ndarray]:
+def time_horizon(sc, snaps, n: int, repeat: int = 3) -> tuple[np.ndarray, np.ndarray]:
     fn = make_settings_fn(sc, horizon=n, config=RollingConfig(horizon=n))
     all_ms, hit = [], []
     for snap in snaps:

@@ -7,7 +7,8 @@ the UAV's (default uav2) row values collected — T_p (the optimisation time per
 measured here with `time.perf_counter` around the settings hook; the core never reads a
 clock), min distance to the threat's true surface, GS, LS and the γ, ψ̇, v ranges — next
 to the paper's figures. The table is printed and written as OUT/table3.md and
-OUT/table3.csv (and to `--doc PATH`, e.g. docs/results/table3.md).
+OUT/table3.csv (and to `--doc PATH`, e.g. docs/results/table3.md), with the top views
+of N = 1 and N = 5 side by side in OUT/paths_one_step_vs_rolling.png (Figs. 20–21).
 """
 
 from __future__ import annotations
@@ -130,6 +131,39 @@ def write_csv(path: Path, uav: str, results: dict[int, dict[str, Any]]) -> None:
             w.writerow([name, uav] + [c for n in sorted(results) for c in table[n][k]])
 
 
+def plot_paths(sc: Any, runs: dict[int, Path], out_png: Path) -> Path:
+    """Top views of the team's paths, one panel per horizon (Figs. 20–21 side by side)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from companion.runfiles import read_run
+
+    ns = sorted(runs)
+    fig, axes = plt.subplots(1, len(ns), figsize=(5.5 * len(ns), 5.5), squeeze=False)
+    for ax, n in zip(axes[0], ns, strict=True):
+        run = read_run(runs[n])
+        for spec in sc.obstacles:
+            ref = np.asarray(spec.motion.position_m(np.asarray(run.target.t_s)))
+            r = spec.radius_m or (max(spec.size_m[:2]) if spec.size_m else 0.0)
+            step = max(1, len(ref) // 8) if not spec.is_static else len(ref)
+            for c in ref[::step]:
+                ax.add_patch(plt.Circle((c[0], c[1]), r, color="grey", alpha=0.25, lw=0))
+        ax.plot(run.target.true_m[:, 0], run.target.true_m[:, 1], "k--", lw=1, label="target")
+        for uid, tr in run.uavs.items():
+            ax.plot(tr.position_m[:, 0], tr.position_m[:, 1], lw=1.2, label=uid)
+        ax.set_title(f"N = {n}" + (" (one-step)" if n == 1 else " (rolling)"))
+        ax.set_aspect("equal")
+        ax.set_xlabel("x east (m)")
+        ax.set_ylabel("y north (m)")
+        ax.legend(fontsize=8, loc="lower left")
+    fig.tight_layout()
+    fig.savefig(out_png, dpi=110)
+    plt.close(fig)
+    return out_png
+
+
 def cmd_table3(args: argparse.Namespace) -> int:
     from companion.errors import CompanionError
     from companion.scenario import load_scenario
@@ -151,6 +185,9 @@ def cmd_table3(args: argparse.Namespace) -> int:
             print(f"table3: N = {n} …", flush=True)
         res = run_horizon(sc, n, out / f"N{n}", args.mode)
         results[n] = row_values(res, args.uav, args.threat)
+    pair = [n for n in (1, 5) if n in ns] if {1, 5} <= set(ns) else ns[:2]
+    if len(pair) == 2:
+        plot_paths(sc, {n: out / f"N{n}" for n in pair}, out / "paths_one_step_vs_rolling.png")
     text = render_markdown(sc.name, args.uav, results)
     (out / "table3.md").write_text(text)
     write_csv(out / "table3.csv", args.uav, results)

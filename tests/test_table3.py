@@ -65,6 +65,7 @@ def test_short_run_writes_markdown_csv_and_run_folders(tmp_path):
     for n in (1, 3):
         assert (out / f"N{n}" / "trajectory.csv").is_file()
         assert (out / f"N{n}" / "metrics.json").is_file()
+    assert (out / "paths_one_step_vs_rolling.png").stat().st_size > 10_000
     md = (out / "table3.md").read_text()
     assert doc.read_text() == md
     rows = list(csv.reader((out / "table3.csv").open()))
