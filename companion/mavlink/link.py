@@ -56,6 +56,10 @@ class VehicleTelemetry:
     position_rx_perf_s: float | None = None  # perf_counter at arrival (latency figures)
     last_heard_s: dict[str, float] = field(default_factory=dict)
 
+    def ages(self, now_s: float) -> dict[str, float]:
+        """Age in mission seconds of the newest message of each type at `now_s`."""
+        return message_ages(self.last_heard_s, now_s)
+
 
 def message_ages(last_heard_s: dict[str, float], now_s: float) -> dict[str, float]:
     """Age in seconds of the newest message of each type (pure)."""

@@ -236,12 +236,13 @@ async def test_a_silent_vehicle_is_not_alive_after_its_timeout(fakes, origin):
     fake = fakes.FakeAutopilot(airborne=True)
     async with running(VehicleLink("udpin://127.0.0.1:0", vehicle_sysid=1,
                                    dialect=Px4Dialect(), origin=origin,
-                                   timeout_s=0.5)) as link:
+                                   timeout_s=1.5)) as link:  # > the 1 s heartbeat period
         async with fakes.udp(fake, send_to=("127.0.0.1", link.transport.local_address[1])):
             await until(lambda: link.alive)
-        await until(lambda: not link.alive, timeout_s=2.0)  # the fake is gone
-        age = message_ages(link.telemetry.last_heard_s, link.clock.now())["HEARTBEAT"]
-        assert age > 0.5
+            assert link.alive
+        await until(lambda: not link.alive, timeout_s=3.0)  # the fake is gone
+        ages = link.telemetry.ages(link.clock.now())
+        assert ages["HEARTBEAT"] > 1.5 and ages["GLOBAL_POSITION_INT"] > 0.4
 
 
 async def test_a_vehicle_of_another_autopilot_is_refused(fakes, origin):
