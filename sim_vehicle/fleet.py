@@ -23,9 +23,12 @@ import math
 from pathlib import Path
 from typing import IO
 
+import numpy as np
+
 from sim_vehicle.autopilot import Autopilot
 from sim_vehicle.clock import MissionClock
 from sim_vehicle.config import VehicleConfig
+from sim_vehicle.faults import FaultyEndpoint, LinkFaults
 from sim_vehicle.link import Codec, SerialEndpoint, UdpEndpoint
 from sim_vehicle.personality import mode_name
 from sim_vehicle.telemetry import build_by_name, heartbeat
@@ -42,7 +45,7 @@ class SimVehicle:
         self.autopilot = Autopilot(cfg, log=log_fn)
         self.counters = self.autopilot.counters
         self.codec = Codec(cfg.sysid, signing_key=signing_key)
-        self.endpoint: UdpEndpoint | SerialEndpoint
+        self.endpoint: UdpEndpoint | SerialEndpoint | FaultyEndpoint
         if cfg.serial:
             self.endpoint = SerialEndpoint(cfg.serial, self._on_datagram)
         else:
@@ -134,6 +137,13 @@ class SimVehicle:
             "setpoint_age_s": round(age, 2) if math.isfinite(age) else None,
             "crashed": s.crashed, "failsafe": ap.failsafe or None,
         }
+
+    def set_faults(self, faults: LinkFaults | None, seed: int = 0) -> None:
+        """Install (or with None remove) link faults on this vehicle's endpoint."""
+        if isinstance(self.endpoint, FaultyEndpoint):
+            self.endpoint = self.endpoint.unwrap()
+        if faults is not None:
+            self.endpoint = FaultyEndpoint(self.endpoint, faults, np.random.default_rng(seed))
 
     def close(self) -> None:
         self.endpoint.close()

@@ -307,3 +307,29 @@ async def test_a_stalled_loop_is_caught_up_or_dropped_when_asked():
                 assert summary["dropped_mission_s"] >= 1.5
                 assert fleet.now_s - t < 0.5  # no physics jump after the stall
                 assert fleet.mission_clock_s() - fleet.now_s < 0.5
+
+
+async def test_link_faults_silence_and_loss_are_a_wrapper(mav_client):
+    from sim_vehicle.faults import LinkFaults
+
+    client = await mav_client()
+    async with VehicleSet([VehicleConfig(index=0, bind_host="127.0.0.1",
+                                         remotes=(("127.0.0.1", client.port),))],
+                          speed_factor=5) as fleet:
+        v = fleet.vehicles[0]
+        await client.wait_for(lambda m: m.get_type() == "ATTITUDE", 5)
+        v.set_faults(LinkFaults(silent=True))
+        await fleet.wait_mission_time(fleet.now_s + 0.5, timeout_s=5)  # drain in-flight
+        n = len(client.messages)
+        client.send(client.mav.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0), v.port)
+        await fleet.wait_mission_time(fleet.now_s + 2.0, timeout_s=5)
+        assert len(client.messages) == n and not v.autopilot.armed  # nothing in, nothing out
+        assert v.endpoint.dropped_in == 1 and v.endpoint.dropped_out > 10
+        v.set_faults(LinkFaults(drop_out=0.5), seed=3)
+        n = len(client.messages)
+        await fleet.wait_mission_time(fleet.now_s + 4.0, timeout_s=5)
+        await fleet.wait_mission_time(fleet.now_s + 0.5, timeout_s=5)  # drain in-flight
+        sent, lost = len(client.messages) - n, v.endpoint.dropped_out
+        assert 0.3 < lost / (sent + lost) < 0.7
+        v.set_faults(None)
+        assert await client.command(v.port, 1, 400, 1) == mavlink.MAV_RESULT_ACCEPTED
