@@ -74,6 +74,8 @@ class RollingConfig:
     gamma_margin: float = 1.05
     max_obstacles_per_uav: int = 2
     lookahead: int = 0
+    w_los: float = 0.0
+    los_points: int = 8
     anchors: bool = False
     lookahead_weight: float = 1.0
     init_std: float = 0.25
@@ -124,12 +126,14 @@ class Rollout:
     """Result of `rollout` for B candidates, U UAVs, S = N·substeps sub-steps.
 
     positions_m (B, U, S+1, 3) (index 0 = now), speeds_cmd_mps (B, U, S) the phase
-    speeds v_i, gamma_real (B, U, S, W) Γ of the real obstacles' model at each sub-step.
+    speeds v_i, gamma_real (B, U, S, W) Γ of the real obstacles' model at each sub-step,
+    gamma_los (B, U, M, W) Γ on M points of the line from the plan's end to the target.
     """
 
     positions_m: FloatArray
     speeds_cmd_mps: FloatArray
     gamma_real: FloatArray
+    gamma_los: FloatArray
 
 
 def _phase_speeds(p: PlannerParams, phi: FloatArray, gains: FloatArray,
@@ -151,7 +155,8 @@ def _phase_speeds(p: PlannerParams, phi: FloatArray, gains: FloatArray,
 
 def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: FloatArray,
             pred: Prediction, real: ObstacleField, rho: FloatArray, sigma: FloatArray,
-            theta: FloatArray, dt_s: float, substeps: int, n_uavs: int | None = None) -> Rollout:
+            theta: FloatArray, dt_s: float, substeps: int, n_uavs: int | None = None,
+            los_points: int = 0) -> Rollout:
     """Fly the first `n_uavs` UAVs N = len(pred) − 1 steps for B candidate settings.
 
     positions/velocities (U, 3) now; rho/sigma/theta (B, U, W) per UAV, per real obstacle.
@@ -230,7 +235,15 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
                 (1 - f2 / k_sub) * pred.obstacle_m[j2] + f2 / k_sub * pred.obstacle_m[j2 + 1])
             gam_out[:, :, s] = gamma(real.moved(real.center_m + (c2 - pred.obstacle_m[0]),
                                                 real.velocity_mps), pos)
-    return Rollout(path, speeds_out, gam_out)
+    gam_los = np.zeros((b, u_n, 0, w_real))
+    if w_real and los_points:
+        # line of sight from the end of the plan to the target: Γ on its interior points
+        f = (np.arange(1, los_points + 1, dtype=np.float64) / (los_points + 1))[:, None]
+        tgt = pred.target_m[-1]
+        line = pos[:, :, None, :] + f * (tgt - pos[:, :, None, :])           # (B, U, M, 3)
+        cen = real.center_m + (pred.obstacle_m[-1] - pred.obstacle_m[0])
+        gam_los = gamma(real.moved(cen, real.velocity_mps), line)
+    return Rollout(path, speeds_out, gam_out, gam_los)
 
 
 def rollout_cost(params: PlannerParams, cfg: RollingConfig, ro: Rollout, pred: Prediction,
@@ -293,6 +306,10 @@ def rollout_cost(params: PlannerParams, cfg: RollingConfig, ro: Rollout, pred: P
                 + np.maximum(dd - p.d_inf_m, 0.0) / p.d_inf_m).sum(axis=-1)
         per_uav = pair @ (ju[:, None] == np.arange(u_n)[None, :])            # blame the follower
         viol = viol + per_uav
+    if ro.gamma_los.shape[-2] and ro.gamma_los.shape[-1]:
+        # cost-to-go: how deep the straight line to the target cuts through obstacles
+        blocked = np.maximum(1.0 - np.sqrt(np.minimum(ro.gamma_los, 4.0)), 0.0)
+        j_i = j_i + cfg.w_los * blocked.sum(axis=(-1, -2))
     total = j_i + cfg.penalty * viol
     return total[:, only] if only is not None else total.sum(axis=1)
 
@@ -433,7 +450,8 @@ class RollingOptimizer:
         def evaluate(zb: FloatArray, n_uavs: int | None = None,
                      only: int | None = None) -> FloatArray:
             r, s, t = self._from_z(zb[:, :n_uavs] if n_uavs else zb)
-            ro = rollout(p, pos, vel, sub, field, r, s, t, dt_s, cfg.substeps, n_uavs)
+            ro = rollout(p, pos, vel, sub, field, r, s, t, dt_s, cfg.substeps, n_uavs,
+                         cfg.los_points if cfg.w_los > 0 else 0)
             return rollout_cost(p, cfg, ro, sub, vel, dt_s, only, steps)
 
         z, std = z0, std0
@@ -513,3 +531,11 @@ def make_settings_fn(sc: Any, *, horizon: int | None = None,
 
     settings_fn.optimizer = opt  # type: ignore[attr-defined]
     return settings_fn
+
+
+def rolling_settings_fn(sc: Any, horizon: int | None = None) -> Callable[[Any], Any] | None:
+    """The settings hook a run should use: `make_settings_fn` when `rolling.enabled`,
+    else None (the planner then flies the scenario's fixed ρ, σ, θ)."""
+    if not getattr(sc.rolling, "enabled", True):
+        return None
+    return make_settings_fn(sc, horizon=horizon)
