@@ -256,7 +256,9 @@ class VehicleSet:
         return {
             "mission_time_s": round(self.now_s, 3),
             "clock_mission_s": round(clock_s, 3),
-            "drift_fraction": round((clock_s - self.now_s) / clock_s, 5) if clock_s > 0 else 0.0,
+            # behind the clock by more than the one tick in progress, as a fraction
+            "drift_fraction": round(max(0.0, clock_s - self.now_s - self.dt_s) / clock_s, 5)
+            if clock_s > 0 else 0.0,
             "lag_events": self.lag_events,
             "dropped_mission_s": round(self.dropped_s, 3),
             "vehicles": [{**v.status(), "port": v.endpoint.local[1] if v.endpoint.local else None,
