@@ -220,9 +220,8 @@ def test_closed_loop_from_the_6_1_starts_reaches_the_standoff_circle_and_height(
         step = pl.step(TeamSnapshot(k * dt, pos, vel, target, np.zeros(3)), dt)
         vel = step.velocity_mps
         pos = pos + vel * dt
-        if k > 400:
-            d = np.linalg.norm(pos[:, None] - pos[None], axis=-1)[np.triu_indices(3, 1)]
-            min_sep = min(min_sep, d.min())
+        d = np.linalg.norm(pos[:, None] - pos[None], axis=-1)[np.triu_indices(3, 1)]
+        min_sep = min(min_sep, d.min())
     rel = pos - target
     r = np.hypot(rel[:, 0], rel[:, 1])
     np.testing.assert_allclose(r, PP.standoff_radius_m, rtol=0.05)
