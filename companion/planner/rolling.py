@@ -1,11 +1,11 @@
 """Rolling (receding-horizon) optimisation of section 5.2: tune ρ_w, σ_w, θ_w every ΔT.
 
-Owns `RollingConfig`, `Prediction` (target and obstacle motion over the horizon),
-`rollout` (the N-step LGVF + IIFDS + cooperation rollout of a whole batch of candidate
-parameter sets, eq. (3) applied at every sub-step), `rollout_cost` (J of NOTES.md),
-`RollingOptimizer` (the bounded derivative-free search, warm-started) and
-`make_settings_fn` (the `settings_fn(snapshot) -> AvoidanceSettings` hook of the
-simulation and the live runtime).
+Owns `RollingConfig`, `rollout` (the N-step LGVF + IIFDS + cooperation rollout of a
+whole batch of candidate parameter sets, eq. (3) applied at every sub-step),
+`rollout_cost` (J of NOTES.md), `RollingOptimizer` (the bounded derivative-free search,
+warm-started) and `make_settings_fn` (the `settings_fn(snapshot) -> AvoidanceSettings` hook of the
+simulation and the live runtime). The world prediction over the horizon is
+`companion.estimation.prediction`.
 
 The rollout re-implements the planner's guidance with a leading batch axis B (one row
 per candidate) on the same functions the `Planner` uses (lgvf, phase, cooperation,
@@ -37,6 +37,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from companion.estimation.prediction import (
+    Prediction,
+    extend_prediction,
+    predict_world,
+)
 from companion.planner.cooperation import cluster_velocity, saturate, virtual_centers
 from companion.planner.iifds import modulate
 from companion.planner.lgvf import goal_velocity, lgvf_velocity, moving_target_velocity
@@ -92,33 +97,6 @@ class RollingConfig:
                              "1 ≤ elite ≤ population")
         if self.substeps < 1:
             raise ValueError(f"RollingConfig.substeps must be ≥ 1, got {self.substeps}")
-
-
-@dataclass(frozen=True)
-class Prediction:
-    """Predicted world at t_k + j ΔT, j = 0..N (row 0 is now).
-
-    target_m / target_vel_mps (N+1, 3); obstacle_m / obstacle_vel_mps (N+1, W, 3) the
-    reference points and velocities of the snapshot's W real obstacles.
-    """
-
-    target_m: FloatArray
-    target_vel_mps: FloatArray
-    obstacle_m: FloatArray
-    obstacle_vel_mps: FloatArray
-
-
-def constant_velocity_prediction(snap: Any, steps: int, dt_s: float) -> Prediction:
-    """Target and obstacles extrapolated at their snapshot velocities."""
-    k = np.arange(steps + 1, dtype=np.float64)[:, None] * dt_s
-    tp = np.asarray(snap.target_position_m, dtype=np.float64)
-    tv = np.asarray(snap.target_velocity_mps, dtype=np.float64)
-    obs = tuple(snap.obstacles)
-    ref = np.array([o.reference_m for o in obs]).reshape(-1, 3)
-    vel = np.array([o.velocity_mps for o in obs]).reshape(-1, 3)
-    return Prediction(tp + k * tv, np.broadcast_to(tv, (steps + 1, 3)).copy(),
-                      ref[None] + k[:, :, None] * vel[None],
-                      np.broadcast_to(vel, (steps + 1,) + vel.shape).copy())
 
 
 @dataclass
@@ -314,20 +292,6 @@ def rollout_cost(params: PlannerParams, cfg: RollingConfig, ro: Rollout, pred: P
     return total[:, only] if only is not None else total.sum(axis=1)
 
 
-def _extend(pred: Prediction, extra: int, dt_s: float) -> Prediction:
-    """`pred` continued `extra` more ΔT at its last velocities (the look-ahead)."""
-    if extra <= 0:
-        return pred
-    k = dt_s * np.arange(1, extra + 1, dtype=np.float64)[:, None]
-    tv = np.broadcast_to(pred.target_vel_mps[-1], (extra, 3))
-    ov = np.broadcast_to(pred.obstacle_vel_mps[-1], (extra,) + pred.obstacle_vel_mps.shape[1:])
-    return Prediction(
-        np.concatenate([pred.target_m, pred.target_m[-1] + k * tv]),
-        np.concatenate([pred.target_vel_mps, tv]),
-        np.concatenate([pred.obstacle_m, pred.obstacle_m[-1] + k[:, :, None] * ov]),
-        np.concatenate([pred.obstacle_vel_mps, ov]))
-
-
 def _relevance(pos: FloatArray, field: ObstacleField, pred: Prediction, reach_m: float,
                top_k: int) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
     """(near, tune), each (U, W): obstacle w is within `reach_m` of UAV i (approximate
@@ -443,8 +407,9 @@ class RollingOptimizer:
         # the rollout sees the obstacles near some UAV (the others' influence is nil)
         cols = np.nonzero(near.any(axis=0))[0]
         field = build_field([obs[int(c)] for c in cols], p.expansion, p.buffer_m)
-        sub = _extend(Prediction(pred.target_m, pred.target_vel_mps, pred.obstacle_m[:, cols],
-                                 pred.obstacle_vel_mps[:, cols]), cfg.lookahead, dt_s)
+        sub = extend_prediction(Prediction(pred.target_m, pred.target_vel_mps,
+                                           pred.obstacle_m[:, cols],
+                                           pred.obstacle_vel_mps[:, cols]), cfg.lookahead, dt_s)
         z0, std0, mask = z_full[:, cols], std_full[:, cols], tune[:, cols]
 
         def evaluate(zb: FloatArray, n_uavs: int | None = None,
@@ -476,29 +441,6 @@ class RollingOptimizer:
         self._warm = {(i, o.id): (z_full[i, k].copy(), std_full[i, k].copy())
                       for i in range(u_n) for k, o in enumerate(obs) if tune[i, k]}
         return self._from_z(z_full)
-
-def predict_world(snap: Any, steps: int, dt_s: float,
-                  known_motions: dict[str, Any] | None = None,
-                  target_path: FloatArray | None = None) -> Prediction:
-    """Prediction over `steps` ΔT: constant velocity from the snapshot, except obstacles
-    whose motion is known (`known_motions[id]` a scenario Motion: the reference point
-    follows it) and the target when `target_path` (steps, 6) is given (e.g. the EKF's
-    `predict_path`)."""
-    pred = constant_velocity_prediction(snap, steps, dt_s)
-    t = float(snap.t_s) + dt_s * np.arange(steps + 1, dtype=np.float64)
-    if known_motions:
-        for k, o in enumerate(tuple(snap.obstacles)):
-            motion = known_motions.get(o.id)
-            if motion is None or motion.is_static:
-                continue
-            pos = np.asarray(motion.position_m(t), dtype=np.float64).reshape(-1, 3)
-            pred.obstacle_m[:, k] = o.reference_m + (pos - pos[0])
-            pred.obstacle_vel_mps[:, k] = np.asarray(motion.velocity_mps(t)).reshape(-1, 3)
-    if target_path is not None and steps:
-        pred.target_m[1:] = target_path[:steps, :3]
-        pred.target_vel_mps[1:] = target_path[:steps, 3:]
-    return pred
-
 
 def make_settings_fn(sc: Any, *, horizon: int | None = None,
                      config: RollingConfig | None = None,

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from companion.estimation.prediction import constant_velocity_prediction
 from companion.metrics import run_metrics
 from companion.planner.obstacles import ObstacleState, build_field
 from companion.planner.params import PlannerParams
@@ -15,7 +16,6 @@ from companion.planner.planner import AvoidanceSettings, Planner, TeamSnapshot
 from companion.planner.rolling import (
     RollingConfig,
     RollingOptimizer,
-    constant_velocity_prediction,
     make_settings_fn,
     rollout,
     rollout_cost,
