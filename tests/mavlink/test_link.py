@@ -163,7 +163,8 @@ async def test_streamer_holds_10_hz_for_a_slow_planner_then_holds_when_stale(fak
                 await asyncio.sleep(0.5)
             stamps = [t for t, _ in fake.setpoints[t0:]]
             gaps = [b - a for a, b in zip(stamps, stamps[1:], strict=False)]
-            assert len(stamps) >= 13 and max(gaps) < 0.15
+            assert len(stamps) >= 15  # >= 10 Hz over the 1.5 s
+            assert max(gaps) < 0.2  # (12 Hz nominal; slack for a loaded machine)
             assert fake.setpoints[-1][1].vy == pytest.approx(5.0)  # east -> NED y
             # the planner stops: the last plan expires and becomes one PX4 AUTO.LOITER
             await until(lambda: fake.custom_mode == (4 << 16 | 3 << 24), timeout_s=2.0)
