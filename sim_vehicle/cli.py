@@ -89,8 +89,10 @@ def configs_from_args(args: argparse.Namespace) -> list:
     overrides = {f: getattr(args, k) for k, f in _LIMIT_FLAGS.items()
                  if getattr(args, k) is not None}
     if args.scenario is not None:
-        base = load_scenario_starts(args.scenario).limits
-        count = args.count or len(load_scenario_starts(args.scenario).starts)
+        sc = load_scenario_starts(args.scenario)
+        base, count = sc.limits, args.count or len(sc.starts)
+        if args.h_min is not None or args.h_max is not None:
+            base = Limits(**{**base.__dict__, "fence": True})
     else:
         base = Limits(fence=args.h_min is not None or args.h_max is not None)
         count = args.count or 1

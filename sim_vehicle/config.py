@@ -44,6 +44,18 @@ class Limits:
     h_max_m: float = 3000.0
     fence: bool = False
 
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.v_min_mps <= self.v0_mps <= self.v_max_mps:
+            raise ValueError(f"need 0 <= v_min <= v0 <= v_max, got {self.v_min_mps}, "
+                             f"{self.v0_mps}, {self.v_max_mps} m/s")
+        if not self.omega_max_dps > 0.0:
+            raise ValueError(f"omega_max must be > 0, got {self.omega_max_dps} deg/s")
+        if not -90.0 < self.gamma_min_deg < 0.0 < self.gamma_max_deg < 90.0:
+            raise ValueError(f"need -90 < gamma_min < 0 < gamma_max < 90, got "
+                             f"{self.gamma_min_deg}, {self.gamma_max_deg} deg")
+        if not self.h_min_m < self.h_max_m:
+            raise ValueError(f"need h_min < h_max, got {self.h_min_m}, {self.h_max_m} m")
+
     def dynamics(self, airframe: str) -> DynamicsParams:
         if airframe == MULTIROTOR:
             # a multirotor hovers: no v_min; its speed limit is the multirotor's own
@@ -119,7 +131,7 @@ def _number(source: str, path: str, value: object) -> float:
 
 
 def load_scenario_starts(path: str | Path) -> ScenarioStarts:
-    """Origin, limits (fence on) and the UAV starts of a scenario file."""
+    """Origin, limits (fence on if h_min_m / h_max_m are given) and the UAV starts."""
     source = str(path)
     try:
         data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
@@ -145,7 +157,11 @@ def load_scenario_starts(path: str | Path) -> ScenarioStarts:
         if k not in _LIMIT_KEYS:
             raise SimConfigError(source, f"limits.{k}", "unknown key")
         kwargs[k] = _number(source, f"limits.{k}", v)
-    limits = Limits(**kwargs, fence=True)
+    # the altitude geofence is on when the scenario states h_min_m or h_max_m
+    try:
+        limits = Limits(**kwargs, fence="h_min_m" in kwargs or "h_max_m" in kwargs)
+    except ValueError as err:
+        raise SimConfigError(source, "limits", str(err)) from err
     uavs = data.get("uav", [])
     if not isinstance(uavs, list) or not uavs:
         raise SimConfigError(source, "uav", "at least one [[uav]] is required")

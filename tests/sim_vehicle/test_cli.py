@@ -126,3 +126,29 @@ async def test_cli_config_errors_exit_2_with_a_message(tmp_path):
     assert rc == 2 and "missing.toml" in err and "cannot read" in err and out == ""
     rc, _, err = await run("--home", "91,8,400")
     assert rc == 2 and "--home" in err
+
+
+def test_fence_only_when_the_scenario_states_altitude_limits(tmp_path):
+    path = tmp_path / "s.toml"
+    path.write_text(SCENARIO)
+    assert not load_scenario_starts(path).limits.fence
+    path.write_text(SCENARIO.replace("v_min_mps = 25", "v_min_mps = 25\nh_min_m = 150"))
+    lim = load_scenario_starts(path).limits
+    assert lim.fence and lim.h_min_m == 150 and lim.h_max_m == 3000
+
+
+def test_limit_flags_override_the_scenario(tmp_path):
+    from sim_vehicle.cli import build_parser, configs_from_args
+
+    path = tmp_path / "s.toml"
+    path.write_text(SCENARIO)
+    args = build_parser().parse_args(["--scenario", str(path), "--airframe", "fixed-wing",
+                                      "--v-max", "60", "--h-max", "2500"])
+    cfgs = configs_from_args(args)
+    assert len(cfgs) == 2 and all(c.limits.v_max_mps == 60 for c in cfgs)
+    assert cfgs[0].limits.v0_mps == 40 and cfgs[0].limits.fence and cfgs[0].limits.h_max_m == 2500
+    assert [c.bind_port for c in cfgs] == [14580, 14581]
+    assert cfgs[1].remotes == (("127.0.0.1", 14541), ("127.0.0.1", 14550))
+    bad = build_parser().parse_args(["--v-min", "80"])
+    with pytest.raises(SimConfigError, match="limits"):
+        configs_from_args(bad)
