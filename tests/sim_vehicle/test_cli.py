@@ -2,6 +2,7 @@
 
 import asyncio
 import json
+import math
 import signal
 import sys
 
@@ -105,6 +106,7 @@ async def test_cli_sigterm_is_a_clean_shutdown_with_summary_and_log(tmp_path, ma
     try:
         hb = await gcs.wait_for(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 2,
                                 10)
+        gcs.setpoint(hb.src_port, 2, math.nan, 0.0, 0.0)
         assert await gcs.command(hb.src_port, 2, 31337) == mavlink.MAV_RESULT_UNSUPPORTED
         proc.send_signal(signal.SIGTERM)
         async with asyncio.timeout(10):
@@ -115,12 +117,15 @@ async def test_cli_sigterm_is_a_clean_shutdown_with_summary_and_log(tmp_path, ma
             await proc.wait()
     assert proc.returncode == 0, err
     summary = json.loads(out)
-    assert summary["vehicles"][1]["counters"]["rejected"] == 1
+    assert summary["vehicles"][1]["counters"]["rejected"] == 2
     records = [json.loads(line) for line in log.read_text().splitlines()]
-    assert {"t_s": records[0]["t_s"], "sysid": 2, "kind": "command", "command": 31337,
-            "params": [0.0] * 7, "result": mavlink.MAV_RESULT_UNSUPPORTED} == records[0]
+    assert records[0]["kind"] == "setpoint" and records[0]["sysid"] == 2
+    assert records[0]["v_ned_mps"][0] == "nan" and records[0]["rejected"] == "non-finite velocity"
+    assert {"t_s": records[1]["t_s"], "sysid": 2, "kind": "command", "command": 31337,
+            "params": [0.0] * 7, "result": mavlink.MAV_RESULT_UNSUPPORTED} == records[1]
 
 
+@pytest.mark.integration
 async def test_cli_config_errors_exit_2_with_a_message(tmp_path):
     rc, out, err = await run("--scenario", str(tmp_path / "missing.toml"))
     assert rc == 2 and "missing.toml" in err and "cannot read" in err and out == ""
