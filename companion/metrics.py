@@ -59,13 +59,31 @@ class ObstacleTrack:
 
 
 @dataclass(frozen=True)
+class Quantisation:
+    """The resolution of recorded telemetry: a live run's samples are MAVLink integers
+    (GLOBAL_POSITION_INT: velocity in cm/s, time_boot_ms in ms), and a rate computed from
+    them carries that rounding. A sample breaks a limit of eq. (3) only by more than the
+    rounding can explain (`eq3_measurement_bound`); a simulation has none."""
+
+    velocity_mps: float = 0.0
+    time_s: float = 0.0
+    altitude_m: float = 0.0
+
+
+#: GLOBAL_POSITION_INT: vx/vy/vz int16 cm/s, time_boot_ms uint32 ms, alt int32 mm.
+MAVLINK_TELEMETRY = Quantisation(velocity_mps=0.01, time_s=0.001, altitude_m=0.001)
+
+
+@dataclass(frozen=True)
 class RunData:
-    """Everything a run folder holds, in memory. `uavs` keeps the scenario's order."""
+    """Everything a run folder holds, in memory. `uavs` keeps the scenario's order.
+    `quantisation`: the telemetry resolution of a live run (None for a simulation)."""
 
     scenario: Any
     uavs: Mapping[str, UavTrack]
     target: TargetTrack
     obstacles: Mapping[str, ObstacleTrack] = field(default_factory=dict)
+    quantisation: Quantisation | None = None
 
 
 def wrap_pi(angle_rad: np.ndarray | float) -> np.ndarray:
@@ -122,6 +140,31 @@ def eq3_excess(track: UavTrack, limits: Any) -> dict[str, np.ndarray]:
         "z < h_min": limits.h_min_m - z,
         "z > h_max": z - limits.h_max_m,
     }
+
+
+def eq3_measurement_bound(track: UavTrack, q: Quantisation | None) -> dict[str, np.ndarray]:
+    """Per-sample bound on how far rounding alone can move each eq. (3) quantity, (S,)
+    each, keyed as `eq3_excess`. Velocity components off by up to one quantum each move
+    the horizontal speed by ≤ √2·q_v, γ and ψ by ≤ 2·q_v/v_h rad, and a turn rate over
+    Δt by ≤ (2·δψ)/Δt + |ψ̇|·2·q_t/Δt (two stamps, each off by one time quantum)."""
+    n = len(np.asarray(track.t_s))
+    zero = np.zeros(n)
+    if q is None:
+        return dict.fromkeys(_EQ3_LIMIT_ATTR, zero)
+    d = derived_columns(track)
+    vh = np.maximum(d["speed_h"], 1e-3)
+    dv = math.sqrt(2.0) * q.velocity_mps
+    dang = np.minimum(2.0 * q.velocity_mps / vh, np.pi)  # rad
+    turn = zero.copy()
+    if n > 1:
+        dt = np.maximum(np.diff(np.asarray(track.t_s, dtype=float)), 1e-9)
+        rate = np.nan_to_num(np.abs(d["turn_rate_dps"][1:]), nan=0.0)
+        turn[1:] = np.degrees(2.0 * dang[1:] / dt) + rate * 2.0 * q.time_s / dt
+    gam = np.degrees(dang)
+    return {"speed_h < v_min": zero + dv, "speed_h > v_max": zero + dv,
+            "gamma < gamma_min": gam, "gamma > gamma_max": gam,
+            "|turn_rate| > omega_max": turn,
+            "z < h_min": zero + q.altitude_m, "z > h_max": zero + q.altitude_m}
 
 
 _EQ3_LIMIT_ATTR = {
@@ -323,14 +366,17 @@ def _round(x: float | None, nd: int = 6) -> float | None:
     return None if x is None or not math.isfinite(x) else round(float(x), nd)
 
 
-def uav_metrics(sc: Any, track: UavTrack, obstacles: Mapping[str, ObstacleTrack]) -> dict:
-    """The per-UAV block of metrics.json."""
+def uav_metrics(sc: Any, track: UavTrack, obstacles: Mapping[str, ObstacleTrack],
+                quantisation: Quantisation | None = None) -> dict:
+    """The per-UAV block of metrics.json (eq. (3) judged net of the telemetry rounding
+    when `quantisation` is given: see Quantisation)."""
     t = np.asarray(track.t_s, dtype=float)
     d = derived_columns(track)
     violations: list[dict] = []
+    bound = eq3_measurement_bound(track, quantisation)
     for what, excess in eq3_excess(track, sc.limits).items():
-        violations += violation_spans(t, excess, _tol(getattr(sc.limits, _EQ3_LIMIT_ATTR[what])),
-                                      what)
+        violations += violation_spans(t, excess - bound[what],
+                                      _tol(getattr(sc.limits, _EQ3_LIMIT_ATTR[what])), what)
     buffer_m = sc.avoidance.buffer_m
     by_obstacle: dict[str, float | None] = {}
     for spec in sc.obstacles:
@@ -367,14 +413,15 @@ def planning_stats(uavs: Mapping[str, UavTrack]) -> dict[str, float | None]:
 
 
 def compute_metrics(sc: Any, trajectory: Mapping[str, UavTrack], target: TargetTrack,
-                    obstacles: Mapping[str, ObstacleTrack] | None = None) -> dict:
+                    obstacles: Mapping[str, ObstacleTrack] | None = None,
+                    quantisation: Quantisation | None = None) -> dict:
     """metrics.json as a dict (spec/run-output.md), plus two project additions:
     `spacing_violations` (pairs outside [d_safe, d_inf]) and a top-level `feasible`
     (every UAV feasible and no spacing violation)."""
     if not trajectory:
         raise ValueError("compute_metrics: the trajectory has no UAV")
     obstacles = obstacles or {}
-    uav = {uid: uav_metrics(sc, tr, obstacles) for uid, tr in trajectory.items()}
+    uav = {uid: uav_metrics(sc, tr, obstacles, quantisation) for uid, tr in trajectory.items()}
     d_safe, d_inf = sc.cooperation.d_safe_m, sc.cooperation.d_inf_m
     first = next(iter(trajectory.values()))
     pairs = spacing(trajectory)
@@ -401,4 +448,5 @@ def compute_metrics(sc: Any, trajectory: Mapping[str, UavTrack], target: TargetT
 
 def run_metrics(run: RunData) -> dict:
     """compute_metrics on a RunData."""
-    return compute_metrics(run.scenario, run.uavs, run.target, run.obstacles)
+    return compute_metrics(run.scenario, run.uavs, run.target, run.obstacles,
+                           run.quantisation)

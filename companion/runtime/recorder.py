@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.metrics import ObstacleTrack, RunData, TargetTrack, UavTrack
+from companion.metrics import MAVLINK_TELEMETRY, ObstacleTrack, RunData, TargetTrack, UavTrack
 
 
 class Recorder:
@@ -71,4 +71,5 @@ class Recorder:
         for oid, rows in self._obstacles.items():
             oa = np.asarray(rows, dtype=float).reshape(-1, 4)
             obstacles[oid] = ObstacleTrack(t_s=oa[:, 0], position_m=oa[:, 1:4])
-        return RunData(scenario=sc, uavs=uavs, target=target, obstacles=obstacles)
+        return RunData(scenario=sc, uavs=uavs, target=target, obstacles=obstacles,
+                       quantisation=MAVLINK_TELEMETRY)

@@ -92,6 +92,10 @@ def _rolling_init(sc: Any) -> None:
     _ROLLING_FN = make_settings_fn(sc)
 
 
+def _rolling_ready() -> bool:
+    return _ROLLING_FN is not None
+
+
 def _rolling_call(snap: TeamSnapshot) -> Any:
     return _ROLLING_FN(snap)
 
@@ -138,6 +142,7 @@ class TeamRuntime:
         self.t0: float | None = None  # clock.now() at mission t = 0
         self.tlog: TlogWriter | None = None
         self.planning_ms: list[float] = []
+        self.loop_lag_ms: list[float] = []
         self.last_plan_ms: float | None = None
         self.holding = False
         self.tick_count = 0
@@ -156,6 +161,8 @@ class TeamRuntime:
         slices long enough to starve the setpoint loop (measured: holds at 10×)."""
         if not (self.sc.rolling.enabled and self.sc.rolling.horizon > 1 and self.sc.obstacles):
             return None
+        if self.distributed:  # the paper's rolling optimisation is centralised (5.2):
+            return None       # one process per airframe flies the scenario's ρ, σ, θ
         import concurrent.futures
         import multiprocessing
 
@@ -239,6 +246,8 @@ class TeamRuntime:
             self.out_dir.mkdir(parents=True, exist_ok=True)
             self.tlog = TlogWriter(self.out_dir / "flight.tlog")
         self._create_links()
+        if self.rolling_fn is not None:  # start the worker now, not mid-flight
+            await asyncio.wrap_future(self.rolling_fn.submit(_rolling_ready))
         try:
             async with contextlib.AsyncExitStack() as stack:
                 for link in self.links.values():
@@ -293,9 +302,19 @@ class TeamRuntime:
                       for vid, bus in self.buses.items()]
             if self.status_cb is not None:
                 loops.append(tg.create_task(self._status_loop(), name="status"))
+            loops.append(tg.create_task(self._lag_monitor(), name="loop lag"))
             await tg.create_task(self._planner_loop(), name="planner")
             for task in loops:  # the mission is over: stop the long-lived loops
                 task.cancel()
+
+    async def _lag_monitor(self, period_s: float = 0.01) -> None:
+        """How late the event loop wakes a 10 ms (wall) sleep: the stalls that make a
+        plan go stale at high speed factors show here (counters: loop_lag_ms)."""
+        loop = asyncio.get_running_loop()
+        while True:
+            t0 = loop.time()
+            await asyncio.sleep(period_s)
+            self.loop_lag_ms.append((loop.time() - t0 - period_s) * 1e3)
 
     async def _drain(self, vid: str, bus: Any) -> None:
         """Consume the bus (the receiver keeps the team state); record the peers."""
@@ -333,7 +352,9 @@ class TeamRuntime:
             heard = tel.last_heard_s.get("GLOBAL_POSITION_INT", -math.inf)
             track = Track(heard - (self.t0 or 0.0), np.array(tuple(tel.position_enu_m)),
                           np.array(tuple(tel.velocity_enu_mps)))
-            ok = link.alive and t - track.t_s <= self.cfg.failsafe.link_timeout_s
+            # the planner needs positions: a vehicle is lost when its position stream is
+            # older than the link timeout (heartbeat liveness is shown, not acted on)
+            ok = t - track.t_s <= self.cfg.failsafe.link_timeout_s
             (fresh if ok else lost)[vid] = track
         if self.distributed:
             receiver = self.buses[self.own[0]].receiver
@@ -351,7 +372,8 @@ class TeamRuntime:
         fresh, lost = self._tracks(t)
         if self.distributed:
             bus = self.buses[self.own[0]]
-            decision = bus_lost(bus.connected, bus.receiver.ages_s(t), self.fs)
+            decision = bus_lost(bus.connected, bus.receiver.ages_s(
+                t, expected=[v for v in self.order if v not in self.own]), self.fs)
             if decision.action == "hold":
                 if not self.holding:
                     log.warning("bus lost: %s: holding", decision.reason)
@@ -451,7 +473,8 @@ class TeamRuntime:
         state = StateMsg(vid, 0, t, tuple(map(float, track.position_enu_m)),
                          tuple(map(float, v)), math.degrees(math.atan2(v[1], v[0])),
                          math.degrees(math.atan2(v[2], vh)) if vh > 0 or v[2] else 0.0,
-                         tel.mode, tel.armed, link.alive,
+                         tel.mode, tel.armed,
+                         t - track.t_s <= self.cfg.failsafe.link_timeout_s,
                          max(0.0, t - track.t_s))
         plan = PlanMsg(vid, 0, t, tuple(map(float, track.position_enu_m)),
                        tuple(map(float, ubar)), float(self.sc.dt_s))
@@ -502,6 +525,11 @@ class TeamRuntime:
         if self.planning_ms:
             a = np.asarray(self.planning_ms)
             counters["planning_ms"] = {"p50": float(np.percentile(a, 50)),
+                                       "p99": float(np.percentile(a, 99)),
+                                       "max": float(a.max())}
+        if self.loop_lag_ms:
+            a = np.asarray(self.loop_lag_ms)
+            counters["loop_lag_ms"] = {"p50": float(np.percentile(a, 50)),
                                        "p99": float(np.percentile(a, 99)),
                                        "max": float(a.max())}
         return RunOutcome(self.recorder.to_run(), self.out_dir, counters)
