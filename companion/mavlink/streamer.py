@@ -142,8 +142,11 @@ class SetpointStreamer:
         self.core = core or StreamerCore()
         self.on_sent = on_sent
         self.sent = 0
+        self.resume_attempts = 0
         self._wake = asyncio.Event()
         self._tasks: set[asyncio.Task] = set()
+        self._resume_pending = False  # we put the vehicle in hold and want it back
+        self._resume_task: asyncio.Task | None = None
 
     def submit(self, velocity_enu_mps: VecEnu, valid_for_s: float, tag: Any = None) -> bool:
         now = self.link.clock.now()
@@ -180,11 +183,35 @@ class SetpointStreamer:
             if self.on_sent is not None:
                 self.on_sent(action, time.perf_counter())
         if action.resume:
-            spec = C.set_mode(link.sysid, link.compid, link.dialect, link.dialect.offboard_mode)
-            # PX4 wants the setpoint stream to have lasted prestream_s before OFFBOARD
-            self._background(spec, "resume offboard", delay_s=link.dialect.prestream_s)
+            self._resume_pending = True
+        if self._resume_pending:
+            self._check_resume()
 
-    def _background(self, spec: C.Spec, step: str, delay_s: float = 0.0) -> None:
+    def _resume(self) -> None:
+        link = self.link
+        spec = C.set_mode(link.sysid, link.compid, link.dialect, link.dialect.offboard_mode)
+        self.resume_attempts += 1
+        # PX4 wants the setpoint stream to have lasted prestream_s before OFFBOARD
+        self._resume_task = self._background(spec, "resume offboard",
+                                             delay_s=link.dialect.prestream_s)
+
+    def _check_resume(self) -> None:
+        """After our own hold, get back to OFFBOARD/GUIDED until the vehicle shows it: a
+        resume command lost or refused is tried again (one in flight at a time). A mode
+        that is neither ours nor our hold was set by someone else (a pilot, a failsafe of
+        the autopilot): never fight it, stop trying."""
+        d = self.link.dialect
+        mode = self.link.telemetry.mode
+        if mode == d.offboard_mode:
+            self._resume_pending = False
+        elif mode not in (d.hold_mode, "UNKNOWN"):
+            self._resume_pending = False
+            log.warning("vehicle %d: mode %s was not set by the companion: not resuming "
+                        "%s", self.link.sysid, mode, d.offboard_mode)
+        elif self._resume_task is None or self._resume_task.done():
+            self._resume()
+
+    def _background(self, spec: C.Spec, step: str, delay_s: float = 0.0) -> asyncio.Task:
         async def go() -> None:
             try:
                 if delay_s > 0:
@@ -198,3 +225,4 @@ class SetpointStreamer:
         task = asyncio.create_task(go(), name=f"{step} sys{self.link.sysid}")
         self._tasks.add(task)
         task.add_done_callback(self._tasks.discard)
+        return task

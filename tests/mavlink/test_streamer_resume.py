@@ -1,0 +1,82 @@
+"""After its own hold, the streamer gets the vehicle back to OFFBOARD: a resume that was
+lost is retried; a mode someone else chose (a pilot) is never fought."""
+
+from __future__ import annotations
+
+import asyncio
+from dataclasses import dataclass, field
+
+from companion.errors import VehicleError
+from companion.mavlink import MissionClock, Px4Dialect, SetpointStreamer, StreamerCore, VecEnu
+
+
+@dataclass
+class _Tel:
+    mode: str = "OFFBOARD"
+
+
+@dataclass
+class FakeLink:
+    """Just what SetpointStreamer touches; commands are recorded, ACK'd or refused."""
+
+    clock: MissionClock
+    sysid: int = 1
+    compid: int = 1
+    dialect: Px4Dialect = field(default_factory=Px4Dialect)
+    telemetry: _Tel = field(default_factory=_Tel)
+    refuse: bool = False
+    commands: list = field(default_factory=list)
+
+    def send_velocity_enu(self, v: VecEnu) -> bool:
+        return True
+
+    async def command(self, spec, *, step: str, **_kw) -> int:
+        self.commands.append(step)
+        if self.refuse:
+            raise VehicleError(f"vehicle 1: {step}: command 176 not accepted")
+        if step == "hold":
+            self.telemetry.mode = self.dialect.hold_mode
+        elif step == "resume offboard":
+            self.telemetry.mode = self.dialect.offboard_mode
+        return 0
+
+
+async def _drive(st: SetpointStreamer, link: FakeLink, plans: range, stop_at: int,
+                 step_s: float = 0.1) -> None:
+    for k in range(stop_at):
+        if k in plans:
+            st.submit(VecEnu(50.0, 0.0, 0.0), valid_for_s=0.5)
+        for action in st.core.on_tick(link.clock.now()):
+            st._execute(action)
+        await link.clock.sleep(step_s)
+
+
+async def test_lost_resume_is_retried_until_offboard() -> None:
+    link = FakeLink(MissionClock(50.0))
+    st = SetpointStreamer(link, StreamerCore(20.0))
+    link.refuse = True  # hold and the first resumes fail
+    task = asyncio.create_task(_drive(st, link, range(0, 10), 10))
+    await task
+    plans = list(range(20, 80))
+    link.telemetry.mode = link.dialect.hold_mode  # the autopilot's own failsafe held it
+    st.core.state = "holding"
+
+    async def heal() -> None:
+        await link.clock.sleep(3.0)
+        link.refuse = False
+    healer = asyncio.create_task(heal())
+    await _drive(st, link, range(0, len(plans)), len(plans))
+    await healer
+    assert link.telemetry.mode == "OFFBOARD"
+    assert st.resume_attempts >= 2  # the refused ones were tried again
+
+
+async def test_a_pilots_mode_is_not_fought() -> None:
+    link = FakeLink(MissionClock(50.0))
+    st = SetpointStreamer(link, StreamerCore(20.0))
+    await _drive(st, link, range(0, 5), 15)  # plan goes stale → our hold
+    assert link.telemetry.mode == link.dialect.hold_mode
+    link.telemetry.mode = "POSCTL"  # the pilot takes over
+    await _drive(st, link, range(0, 40), 40)
+    assert link.telemetry.mode == "POSCTL"
+    assert st.resume_attempts <= 1
