@@ -38,6 +38,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from companion.planner.cooperation import (
+    VIRTUAL_PARK_M,
     cluster_velocity,
     saturate,
     switch,
@@ -61,6 +62,8 @@ FloatArray = NDArray[np.float64]
 # Γ given to the obstacles a UAV did not avoid when its weights are reported: their
 # weight is then 0 and the others' are unchanged (finite: 2·_ABSENT_GAMMA < 1.8e308).
 _ABSENT_GAMMA = 1e300
+# Where an inactive virtual sphere is parked (cooperation.VIRTUAL_PARK_M straight up).
+_PARK_OFFSET = np.array([0.0, 0.0, VIRTUAL_PARK_M])
 
 
 def _array(value: ArrayLike, shape: tuple[int, ...], what: str) -> FloatArray:
@@ -162,7 +165,7 @@ class Planner:
         self._rows_cache: dict[int, FloatArray] = {}
         self._virtual_range_m = params.virtual_range_factor * params.d_safe_m
         self._field_cache: tuple[tuple[ObstacleState, ...], ObstacleField] | None = None
-        self._tmpl_cache: tuple[ObstacleField, list[ObstacleField]] | None = None
+        self._tmpl_cache: tuple[ObstacleField, ObstacleField] | None = None
 
     @property
     def params(self) -> PlannerParams:
@@ -258,7 +261,6 @@ class Planner:
         real = self._real_field(snap.obstacles)
         w = real.size
         rst = self._settings_rows(settings, n, w)        # (3, N, W + N − 1)
-        tmpl = self._templates(real)
         ubar = np.zeros((n, 3))
         active = np.zeros((n, max(n - 1, 0)), dtype=bool)
         nonfinite = 0
@@ -272,6 +274,7 @@ class Planner:
                 dist >= self._virtual_range_m)
             alone = np.tril(far, -1).sum(axis=1) == np.arange(n)
         else:
+            dist = np.zeros((1, 1))
             alone = np.ones(1, dtype=bool)
         rows = np.flatnonzero(alone)
         u = saturate(u_b[rows], pp.v_max_mps)
@@ -289,8 +292,16 @@ class Planner:
             c_i, active[i, :i] = virtual_centers(p[i], u_i, p[:i], ubar[:i],
                                                  self._virtual_range_m)
             if active[i].any():
-                fld, k = tmpl[i].moved(np.concatenate([real.center_m, c_i]),
-                                       np.concatenate([real.velocity_mps, ubar[:i]])), w + i
+                # real + all N − 1 spheres, those of UAVs j ≥ i parked (like the inactive)
+                k = w + n - 1
+                cen = np.empty((k, 3))
+                cen[:w] = real.center_m
+                cen[w:w + i] = c_i
+                cen[w + i:] = p[i] + _PARK_OFFSET
+                vel = np.zeros((k, 3))
+                vel[:w] = real.velocity_mps
+                vel[w:w + i] = ubar[:i]
+                fld = self._full_template(real).moved(cen, vel)
             else:  # all parked: the same result as the real field alone, to rounding
                 fld, k = real, w
             out_i = u_i
@@ -305,7 +316,7 @@ class Planner:
         if want_info:
             info["nonfinite"] = nonfinite
             info["batched"] = alone
-            self._obstacle_info(info, real, tmpl[-1], p, active)
+            self._obstacle_info(info, real, p, dist, active)
         return ubar, info
 
     def _real_field(self, obstacles: tuple[ObstacleState, ...]) -> ObstacleField:
@@ -320,36 +331,35 @@ class Planner:
         self._field_cache = (obstacles, fld)
         return fld
 
-    def _templates(self, real: ObstacleField) -> list[ObstacleField]:
-        """[real, real + 1 virtual sphere, …, real + (N−1)]: shapes only, moved per step."""
+    def _full_template(self, real: ObstacleField) -> ObstacleField:
+        """real + N − 1 virtual spheres of radius d_safe (shapes; moved per use), built
+        once per real field and only when a virtual sphere is active."""
         cached = self._tmpl_cache
         if cached is not None and cached[0] is real:
             return cached[1]
-        n = self.params.n_uavs
-        tmpl = [real] + [real.concat(virtual_spheres(
-            np.zeros((i, 3)), np.zeros((i, 3)), self.params.d_safe_m,
-            self._virtual_ids[:i])) for i in range(1, n)]
-        self._tmpl_cache = (real, tmpl)
-        return tmpl
+        k = self.params.n_uavs - 1
+        full = real.concat(virtual_spheres(np.zeros((k, 3)), np.zeros((k, 3)),
+                                           self.params.d_safe_m, self._virtual_ids[:k]))
+        self._tmpl_cache = (real, full)
+        return full
 
-    def _obstacle_info(self, info: dict[str, Any], real: ObstacleField,
-                       last: ObstacleField, p: FloatArray, active: NDArray[np.bool_]) -> None:
+    def _obstacle_info(self, info: dict[str, Any], real: ObstacleField, p: FloatArray,
+                       dist: FloatArray, active: NDArray[np.bool_]) -> None:
         """Γ (N, W + N − 1) of every obstacle at every UAV (real, then the spheres of
-        radius d_safe around UAVs 0 … N−2 at their true positions), `avoided` (what
-        UAV i's IIFDS used: the real obstacles and its active virtual spheres) and the
-        normalised weights ω̃ over the avoided ones (0 elsewhere), in one batch."""
+        radius d_safe around UAVs 0 … N−2 at their true positions, Γ = (d/d_safe)²),
+        `avoided` (what UAV i's IIFDS used: the real obstacles and its active virtual
+        spheres) and the normalised weights ω̃ over the avoided ones (0 elsewhere)."""
         n, w = p.shape[0], real.size
-        if last.size == 0:
-            empty = np.zeros((n, 0))
-            info.update(obstacle_ids=(), avoided=empty.astype(bool), gamma=empty,
-                        weights=empty, dominant=[None] * n, virtual_active=active)
-            return
-        fld = last.moved(np.concatenate([real.center_m, p[:n - 1]]), last.velocity_mps)
-        g = gamma(fld, p)                                          # (N, W + N − 1)
+        ids = real.ids + self._virtual_ids[:n - 1]
+        g = np.empty((n, w + n - 1))
+        if w:
+            g[:, :w] = gamma(real, p)
+        g[:, w:] = (dist[:, :n - 1] / self.params.d_safe_m) ** 2
         keep = np.concatenate([np.ones((n, w), dtype=bool), active], axis=1)
-        om = np.where(keep, weights(np.where(keep, g, _ABSENT_GAMMA)), 0.0)
-        top = np.argmax(om, axis=1)
-        ids = last.ids
+        om = np.zeros_like(g)
+        if g.shape[1]:
+            om = np.where(keep, weights(np.where(keep, g, _ABSENT_GAMMA)), 0.0)
+        top = np.argmax(om, axis=1) if g.shape[1] else np.zeros(n, dtype=int)
         info["obstacle_ids"] = ids
         info["avoided"] = keep
         info["gamma"] = g

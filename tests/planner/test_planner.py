@@ -285,3 +285,43 @@ def test_closed_loop_moving_target_keeps_the_standoff_radius_in_the_target_frame
             rel = pos - (target + tv * dt)
             radii.append(np.hypot(rel[:, 0], rel[:, 1]))
     np.testing.assert_allclose(np.array(radii), PP.standoff_radius_m, rtol=0.05)
+
+
+@pytest.mark.parametrize("n", [1, 2, 5])
+def test_any_team_size(n):
+    rng = np.random.default_rng(n)
+    pp = PlannerParams(n_uavs=n)
+    pl = Planner(pp)
+    obs = [_sphere([800.0, 0.0, 900.0], 300.0, vel=(3.0, 0.0, 0.0))]
+    for _ in range(20):
+        pos = np.column_stack([rng.uniform(-1500, 1500, (n, 2)), rng.uniform(300, 2500, n)])
+        step = pl.step(_snap(pos, obstacles=obs, target=(0.0, 0.0, 0.0)), 0.5)
+        assert step.velocity_mps.shape == (n, 3) and np.isfinite(step.velocity_mps).all()
+        assert step.info["gamma"].shape == (n, 1 + n - 1) == step.info["weights"].shape
+        assert step.info["phase_errors_rad"].shape == (n - 1,)
+        assert len(step.info["dominant"]) == n and step.info["dominant"][0] == "s"
+
+
+def test_parked_virtual_spheres_change_nothing():
+    """UAV2 closing on UAV1 (its sphere active) in a 3-UAV team, where UAV2's field also
+    holds a parked sphere in UAV3's slot: ū_2 equals IIFDS over the real obstacle plus
+    UAV1's sphere alone."""
+    from companion.planner.cooperation import cluster_velocity, saturate
+    from companion.planner.iifds import modulate
+    from companion.planner.obstacles import build_field, virtual_spheres
+
+    obs = [_sphere([1500.0, -900.0, 1000.0], 300.0)]
+    leader = np.array([0.0, 0.0, 1000.0])
+    pos = np.array([leader, leader + [-130.0, 10.0, 0.0], [-1200.0, 1500.0, 900.0]])
+    snap = _snap(pos, obstacles=obs, target=(1e5, 0.0, 0.0))
+    step = Planner(PP).step(snap, 1.0)
+    assert step.info["virtual_active"][1, 0] and not step.info["batched"][1]
+    d = step.desired_mps
+    u_b = lgvf_velocity(pos[1] - snap.target_position_m, step.info["speeds_mps"][1],
+                        500.0, 500.0, 0.01)
+    u = cluster_velocity(1, pos, d, u_b, PP.d_inf_m, PP.delta_d_m, PP.v0_mps, PP.v_max_mps)
+    field = build_field(snap.obstacles, PP.expansion, PP.buffer_m).concat(
+        virtual_spheres(pos[:1], d[:1], PP.d_safe_m, ["uav[0]"]))
+    one = saturate(modulate(pos[1], u, field, PP.rho, PP.sigma, PP.theta_rad, PP.method,
+                            PP.moving_decay), PP.v_max_mps)
+    np.testing.assert_allclose(d[1], one, rtol=1e-12, atol=1e-12)
