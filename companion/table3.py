@@ -37,15 +37,34 @@ ROWS = ("T_p (ms) p50 / p99 / max", "T_p range when searching (ms)", "min d_UAV-
         "v (m/s)", "feasible (whole team)")
 
 
+def _target_predictor(sc: Any, estimator: Any) -> Any:
+    """The horizon prediction of the target that `companion sim` uses (sim.py's rule)."""
+    from companion.estimation import known_motion_path
+    from companion.sim import EkfTarget, KnownTarget
+
+    if isinstance(estimator, KnownTarget):
+        return lambda t_s, steps, dt_s: known_motion_path(sc.target.motion, t_s, steps, dt_s)
+    if isinstance(estimator, EkfTarget):
+        return lambda t_s, steps, dt_s: estimator.tracker.predict_path(steps, dt_s)
+    return None
+
+
 def run_horizon(sc: Any, n: int, out_dir: Path | None, mode: str | None = None) -> dict:
-    """Simulate `sc` at horizon n with rolling optimisation; the row values (all UAVs)."""
+    """Simulate `sc` at horizon n with rolling optimisation, as `companion sim --horizon n`
+    does (same estimator, same target prediction); the row values (all UAVs)."""
+    from dataclasses import replace
+
     from companion.metrics import run_metrics
     from companion.planner.rolling import RollingConfig, make_settings_fn
     from companion.runfiles import write_run
-    from companion.sim import simulate
+    from companion.sim import default_target_estimator, simulate
 
+    sc = replace(sc, rolling=replace(sc.rolling, horizon=int(n), enabled=True))
+    rng = np.random.default_rng(sc.sensing.seed)
+    estimator = default_target_estimator(sc, rng)
     cfg = RollingConfig(horizon=n) if mode is None else RollingConfig(horizon=n, mode=mode)
-    fn = make_settings_fn(sc, horizon=n, config=cfg)
+    fn = make_settings_fn(sc, horizon=n, config=cfg,
+                          target_predictor=_target_predictor(sc, estimator))
     times: list[float] = []
     searched: list[bool] = []
 
@@ -56,7 +75,7 @@ def run_horizon(sc: Any, n: int, out_dir: Path | None, mode: str | None = None) 
         searched.append(bool(fn.optimizer.last_info.get("searched")))  # type: ignore[attr-defined]
         return out
 
-    run = simulate(sc, horizon=n, settings_fn=timed)
+    run = simulate(sc, horizon=n, rng=rng, target_estimator=estimator, settings_fn=timed)
     metrics = write_run(run, out_dir) if out_dir is not None else run_metrics(run)
     tp = np.array(times) * 1e3
     hit = tp[np.array(searched, dtype=bool)] if tp.size else tp

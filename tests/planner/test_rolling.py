@@ -16,7 +16,6 @@ from companion.planner.planner import AvoidanceSettings, Planner, TeamSnapshot
 from companion.planner.rolling import (
     RollingConfig,
     RollingOptimizer,
-    make_settings_fn,
     rollout,
     rollout_cost,
 )
@@ -160,8 +159,9 @@ SC64 = ROOT / "configs" / "scenarios" / "paper-6.4.toml"
 
 
 def fly(sc, n: int):
-    fn = make_settings_fn(sc, horizon=n)
-    return simulate(sc, horizon=n, settings_fn=fn)
+    """The `companion sim --horizon n` path: simulate's default rolling hook."""
+    assert sc.rolling.enabled
+    return simulate(sc, horizon=n)
 
 
 @pytest.fixture(scope="module")
