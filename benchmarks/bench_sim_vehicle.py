@@ -5,8 +5,9 @@
 
 1. Real time: N PX4 multirotors hovering airborne, 50 Hz physics, the default telemetry
    rates (about 47 messages/s per vehicle) streamed over loopback UDP to a sink socket.
-   Reported: CPU seconds per wall second (process time), CPU per vehicle, whether mission
-   time kept within 1 % of the wall clock, and vehicles per core = 1 / CPU-per-vehicle.
+   Reported: CPU seconds per wall second (process time), CPU per vehicle, whether the
+   simulated mission time kept within 1 % of the mission clock (K x wall since start)
+   over the whole run, and vehicles per core = 1 / CPU-per-vehicle.
 2. Speed factor: 3 vehicles at speed factor K for `--seconds`; the largest K whose mission
    time stays within 1 % of K x wall time.
 Everything runs in one process and one event loop, as `sim-vehicle` does.
@@ -31,19 +32,25 @@ def _configs(n: int, sink_port: int) -> list[VehicleConfig]:
             for i in range(n)]
 
 
+def _frames(fleet: VehicleSet) -> int:
+    return sum(v.counters.frames_out for v in fleet.vehicles)
+
+
 async def _run(n: int, speed_factor: float, seconds: float, sink_port: int) -> dict:
     fleet = VehicleSet(_configs(n, sink_port), speed_factor=speed_factor)
     async with fleet:
         await asyncio.sleep(0.5)  # warm up
-        t0_wall, t0_cpu, m0 = time.monotonic(), time.process_time(), fleet.now_s
+        t0_wall, t0_cpu, f0 = time.monotonic(), time.process_time(), _frames(fleet)
         await asyncio.sleep(seconds)
         wall = time.monotonic() - t0_wall
         cpu = time.process_time() - t0_cpu
-        mission = fleet.now_s - m0
-    frames = sum(v.counters.frames_out for v in fleet.vehicles)
-    ratio = mission / (wall * speed_factor)
+        frames = _frames(fleet) - f0
+        clock_s, mission_s = fleet.mission_clock_s(), fleet.now_s
+    # mission time simulated vs mission time the clock says, over the whole run
+    ratio = mission_s / clock_s
     return {"vehicles": n, "speed_factor": speed_factor, "wall_s": round(wall, 3),
-            "mission_s": round(mission, 3), "mission_over_clock": round(ratio, 4),
+            "mission_s": round(mission_s, 3), "clock_mission_s": round(clock_s, 3),
+            "mission_over_clock": round(ratio, 4),
             "within_1pct": ratio >= 0.99, "cpu_per_wall": round(cpu / wall, 4),
             "cpu_per_vehicle": round(cpu / wall / n, 5),
             "frames_out_per_s": round(frames / wall, 1)}
@@ -79,7 +86,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--vehicles", type=int, nargs="+", default=[10, 50])
     p.add_argument("--seconds", type=float, default=10.0)
-    p.add_argument("--factors", type=float, nargs="+", default=[10, 20, 50, 100, 200, 400])
+    p.add_argument("--factors", type=float, nargs="+", default=[10, 20, 30, 50, 70, 100, 150, 200])
     p.add_argument("--json", help="write the results here")
     args = p.parse_args()
     results = asyncio.run(main_async(args))
