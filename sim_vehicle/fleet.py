@@ -212,7 +212,12 @@ class VehicleSet:
                 self.ticks += 1
                 now = self.ticks * dt
                 for v in self.vehicles:
-                    v.tick(now, dt)
+                    try:
+                        v.tick(now, dt)
+                    except Exception:  # one vehicle's bug must not stop the others
+                        v.handler_errors += 1
+                        if v.handler_errors <= 3:
+                            log.exception("vehicle %d: error in tick", v.sysid)
                 n += 1
             if n == self.max_catchup_steps:
                 self.lag_events += 1

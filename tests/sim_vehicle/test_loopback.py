@@ -333,3 +333,16 @@ async def test_link_faults_silence_and_loss_are_a_wrapper(mav_client):
         assert 0.3 < lost / (sent + lost) < 0.7
         v.set_faults(None)
         assert await client.command(v.port, 1, 400, 1) == mavlink.MAV_RESULT_ACCEPTED
+
+
+async def test_an_error_in_one_vehicle_does_not_stop_the_others():
+    cfgs = [VehicleConfig(index=i, bind_host="127.0.0.1") for i in range(2)]
+    async with VehicleSet(cfgs, speed_factor=10) as fleet:
+        def broken(now_s, dt_s):
+            raise RuntimeError("injected")
+
+        fleet.vehicles[0].autopilot.update = broken
+        t = fleet.now_s
+        await fleet.wait_mission_time(t + 1.0, timeout_s=5)
+        assert fleet.vehicles[0].handler_errors >= 10
+        assert fleet.vehicles[1].handler_errors == 0 and fleet.vehicles[1].autopilot.now_s > t
