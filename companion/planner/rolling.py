@@ -207,12 +207,14 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
         pos = pos + vel * h
         path[:, :, s + 1] = pos
         speeds_out[:, :, s] = spd
-        if w_real:  # clearance check at the end of the sub-step, obstacles moved on
-            j2, f2 = divmod(s + 1, k_sub)
-            c2 = pred.obstacle_m[j2] if f2 == 0 else (
-                (1 - f2 / k_sub) * pred.obstacle_m[j2] + f2 / k_sub * pred.obstacle_m[j2 + 1])
-            gam_out[:, :, s] = gamma(real.moved(real.center_m + (c2 - pred.obstacle_m[0]),
-                                                real.velocity_mps), pos)
+    if w_real:  # clearance at the end of every sub-step, obstacles moved on: one call
+        f = np.arange(1, n_sub + 1, dtype=np.float64) / k_sub               # (S,) in ΔT
+        j2 = np.minimum(np.floor(f).astype(int), steps - 1)
+        a2 = (f - j2)[:, None, None]
+        c2 = (1 - a2) * pred.obstacle_m[j2] + a2 * pred.obstacle_m[j2 + 1]  # (S, W, 3)
+        cen = real.center_m + (c2 - pred.obstacle_m[0])
+        gam_out = gamma(real.moved(cen, np.broadcast_to(real.velocity_mps, cen.shape)),
+                        path[:, :, 1:])                                      # (B, U, S, W)
     gam_los = np.zeros((b, u_n, 0, w_real))
     if w_real and los_points:
         # line of sight from the end of the plan to the target: Γ on its interior points
