@@ -82,6 +82,16 @@ def failsafe_params(cfg: RunConfig, sc: Any) -> FailsafeParams:
                           target_predict_s=fs.target_lost_predict_s)
 
 
+def _jsonable(obj: Any) -> Any:
+    """Counters as JSON: mapping keys to strings (the bus counts drops by tuples)."""
+    if isinstance(obj, dict):
+        return {k if isinstance(k, str) else " ".join(map(str, k)) if isinstance(k, tuple)
+                else str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_jsonable(v) for v in obj]
+    return obj
+
+
 _ROLLING_FN: Any = None
 
 
@@ -151,6 +161,8 @@ class TeamRuntime:
         self._rolling_step = -1
         self._settings: Any = None
         self.lost_at: dict[str, float] = {}
+        self.operator_hold: set[str] = set()
+        self.commands_done: set[str] = set()
         self.events: list[tuple[float, str, str]] = []
         self.leader: str | None = None
 
@@ -381,7 +393,11 @@ class TeamRuntime:
                 return
         self._note_losses(t, fresh, lost)
         team = [vid for vid in self.order if vid in fresh]
-        mine = [vid for vid in team if vid in self.own]
+        self._operator_commands(t)
+        for vid in team:  # every vehicle we fly tells the team where it is, held or not
+            if vid in self.own:
+                await self._publish_state(vid, t, fresh[vid])
+        mine = [vid for vid in team if vid in self.own and vid not in self.operator_hold]
         if not mine:
             return
         # fresh peers are extrapolated to now (bus states arrive with an age)
@@ -407,14 +423,41 @@ class TeamRuntime:
         self.planning_ms.append(self.last_plan_ms)
         deadline = self.cfg.failsafe.plan_deadline_s
         for i, vid in enumerate(team):
-            if vid not in self.own:
+            if vid not in mine:
                 continue
             v = step.velocity_mps[i]
             self.streamers[vid].submit(VecEnu(float(v[0]), float(v[1]), float(v[2])),
                                        valid_for_s=deadline, tag=t)
-            await self._publish(vid, t, fresh[vid], step.desired_mps[i], period)
+            await self._publish_plan(vid, t, fresh[vid], step.desired_mps[i])
         self.holding = False
         self.recorder.world(t, target.true_position_m, target.position_m, obstacles)
+
+    def _operator_commands(self, t: float) -> None:
+        """Act once on each operator command of the bus (`swarm/<mission>/command`):
+        hold — stop sending plans (the streamer holds); resume — plan again; return /
+        land — RTL / LAND commanded, and the vehicle is no longer planned."""
+        if not self.buses:
+            return
+        receiver = self.buses[self.own[0]].receiver
+        for cmd in receiver.live_commands(t):
+            if cmd.id in self.commands_done:
+                continue
+            self.commands_done.add(cmd.id)
+            targets = [v for v in self.own if not cmd.vehicles or v in cmd.vehicles]
+            if not targets:
+                continue
+            self.events.append((t, f"command {cmd.action}", ",".join(targets)))
+            log.warning("t=%.1f s: operator %s: %s %s", t, cmd.sender, cmd.action, targets)
+            for vid in targets:
+                if cmd.action == "resume":
+                    self.operator_hold.discard(vid)
+                    continue
+                self.operator_hold.add(vid)
+                link = self.links[vid]
+                if cmd.action in ("return", "land"):
+                    spec = (C.rtl if cmd.action == "return" else C.land)(link.sysid, link.compid)
+                    task = asyncio.ensure_future(link.command(spec, step=cmd.action))
+                    task.add_done_callback(lambda f: f.cancelled() or f.exception())
 
     def _note_losses(self, t: float, fresh: dict[str, Track], lost: dict[str, Track]) -> None:
         """Log and count each vehicle's loss and recovery, and leadership changes."""
@@ -461,25 +504,24 @@ class TeamRuntime:
             return None
         return self.buses[self.own[0]].receiver.target
 
-    async def _publish(self, vid: str, t: float, track: Track, ubar: np.ndarray,
-                       period: float) -> None:
+    async def _publish_state(self, vid: str, t: float, track: Track) -> None:
         bus = self.buses.get(vid)
         if bus is None:
             return
-        link = self.links[vid]
-        tel = link.telemetry
+        tel = self.links[vid].telemetry
         v = track.velocity_enu_mps
         vh = math.hypot(v[0], v[1])
-        state = StateMsg(vid, 0, t, tuple(map(float, track.position_enu_m)),
-                         tuple(map(float, v)), math.degrees(math.atan2(v[1], v[0])),
-                         math.degrees(math.atan2(v[2], vh)) if vh > 0 or v[2] else 0.0,
-                         tel.mode, tel.armed,
-                         t - track.t_s <= self.cfg.failsafe.link_timeout_s,
-                         max(0.0, t - track.t_s))
-        plan = PlanMsg(vid, 0, t, tuple(map(float, track.position_enu_m)),
-                       tuple(map(float, ubar)), float(self.sc.dt_s))
-        await bus.publish(state)
-        await bus.publish(plan)
+        await bus.publish(StateMsg(
+            vid, 0, t, tuple(map(float, track.position_enu_m)), tuple(map(float, v)),
+            math.degrees(math.atan2(v[1], v[0])), math.degrees(math.atan2(v[2], vh)),
+            tel.mode, tel.armed, t - track.t_s <= self.cfg.failsafe.link_timeout_s,
+            max(0.0, t - track.t_s)))
+
+    async def _publish_plan(self, vid: str, t: float, track: Track, ubar: np.ndarray) -> None:
+        bus = self.buses.get(vid)
+        if bus is not None:
+            await bus.publish(PlanMsg(vid, 0, t, tuple(map(float, track.position_enu_m)),
+                                      tuple(map(float, ubar)), float(self.sc.dt_s)))
 
     async def _hold_all(self) -> None:
         """Every own vehicle to its hold mode, bounded; a refusal is logged, not raised."""
@@ -520,8 +562,8 @@ class TeamRuntime:
                 "bad_frames": link.codec.stats.bad_frames,
                 "samples": self.recorder.samples(vid)}
         for vid, bus in self.buses.items():
-            counters[f"bus {vid}"] = dataclasses.asdict(bus.stats) if dataclasses.is_dataclass(
-                bus.stats) else {}
+            counters[f"bus {vid}"] = _jsonable(dataclasses.asdict(bus.stats)) \
+                if dataclasses.is_dataclass(bus.stats) else {}
         if self.planning_ms:
             a = np.asarray(self.planning_ms)
             counters["planning_ms"] = {"p50": float(np.percentile(a, 50)),

@@ -16,6 +16,7 @@ import pytest
 from brokers import mosquitto_available, start_mosquitto
 from livetools import ROOT, companion, free_udp_block, stop, tail, wait
 
+from companion.bus import CommandMsg, Topics, encode
 from companion.runtime.launch import start_emulator
 
 pytestmark = [pytest.mark.integration,
@@ -62,6 +63,16 @@ async def _last_state_t(bus_port: int, vehicle: str, at_least_s: float, timeout_
     raise AssertionError("unreachable")
 
 
+async def _command(bus_port: int, action: str, t_s: float, vehicles: tuple[str, ...],
+                   seq: int) -> None:
+    """An operator command on the bus, valid for 60 mission seconds."""
+    topics = Topics("dist")
+    msg = CommandMsg("operator", seq, t_s, f"{action}-{seq}", action, t_s + 60.0, vehicles)
+    async with asyncio.timeout(10):
+        async with aiomqtt.Client("127.0.0.1", bus_port) as client:
+            await client.publish(topics.name("command"), encode(msg), qos=1)
+
+
 async def test_three_processes_one_killed(tmp_path: Path) -> None:
     bus_port, stop_broker = start_mosquitto(tmp_path)
     base, api = free_udp_block(3), free_udp_block(3)
@@ -81,6 +92,9 @@ async def test_three_processes_one_killed(tmp_path: Path) -> None:
         wall_budget = DURATION_S / SPEED + 60
         t_kill = await _last_state_t(bus_port, "uav3", KILL_AFTER_S, wall_budget)
         procs["uav3"].send_signal(signal.SIGKILL)
+        await _command(bus_port, "hold", t_kill, ("uav2",), seq=1)
+        t_resume = await _last_state_t(bus_port, "uav1", t_kill + 5.0, wall_budget)
+        await _command(bus_port, "resume", t_resume, ("uav2",), seq=2)
         for vid in ("uav1", "uav2"):
             rc = await asyncio.to_thread(wait, procs[vid], wall_budget)
             assert rc == 0, tail(tmp_path / f"{vid}.log")
@@ -101,5 +115,10 @@ async def test_three_processes_one_killed(tmp_path: Path) -> None:
         m = metrics["uav"][vid]
         assert m["min_clearance_m"] >= 100.0, m["violations"][:5]
         assert m["feasible"], m["violations"][:5]
+    events = {vid: json.loads((tmp_path / vid / "metrics.json").read_text())["live"]["events"]
+              for vid in ("uav1", "uav2")}
+    assert [e[1] for e in events["uav2"] if e[1].startswith("command")] == [
+        "command hold", "command resume"], events["uav2"]
+    assert not any(e[1].startswith("command") for e in events["uav1"]), events["uav1"]
     spacing = metrics["spacing_m"]["uav1-uav2"]
     assert 100.0 <= spacing[0] and spacing[1] <= 2000.0, spacing
