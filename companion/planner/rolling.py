@@ -15,16 +15,19 @@ their ū (default ρ, σ, θ); then saturation to v_max and `limit_velocity` (eq
 the UAV's previous velocity. Obstacles and target move on their prediction.
 
 Decisions (docs/rolling.md):
-- J_i(k) = Σ_j [w1 ln(1 + V_d/R⁴) + w2 (Δψ/(ω_max ΔT))² + w3 (Δγ/γ_max)² + w4 ((v − v_i)/v_i)²]
-  + penalty · (clearance, spacing and eq. (3) violations). NOTES.md has w1 V_d/R⁴: far
-  from the target V_d/R⁴ ~ 10³–10⁴ and its differences swamp every smoothness term, so
-  the logarithm is used (≈ V_d/R⁴ near the circle).
-- Search variables: for each UAV and each obstacle in range, (ρ, σ) on a log scale
-  within their ranges and θ linearly. Cross-entropy search: `iterations` batches of
-  `population` candidates, the first ones being the warm start (last step's optimum)
-  and the scenario's defaults, so the result is never worse than either (on the rollout).
-- `mode = "leader_first"` optimises UAV 1, then UAV 2 given UAV 1's plan, …;
-  `"joint"` all at once on J = Σ J_i.
+- J_i(k) = Σ_j [w1 ln(1 + V_d/R⁴) + w2 (Δψ/(ω_max ΔT))² + w3 ((Δγ)² + (γ)²)/γ_max²
+  + w4 ((v − v_i)/v_i)²] + penalty · (clearance, spacing and eq. (3) violations).
+  NOTES.md has w1 V_d/R⁴: far from the target V_d/R⁴ ~ 10³–10⁴ and its differences
+  swamp every smoothness term, so the logarithm is used (≈ V_d/R⁴ near the circle); the
+  γ² term stops candidates from diving at a constant steep γ for free.
+- Search variables: for each UAV its `max_obstacles_per_uav` nearest obstacles within
+  reach, (ρ, σ) on a log scale within their ranges and θ linearly. One vectorised batch
+  of `population` candidates per ΔT (`iterations` = 1): candidate 0 the warm start
+  (last step's optimum), candidate 1 the scenario's defaults, so the result is never
+  worse than either on the rollout; the sampling spread is carried between steps
+  (a cross-entropy search spread over time). No obstacle within reach: no search.
+- `mode = "joint"` (default) all at once on J = Σ J_i; `"leader_first"` optimises
+  UAV 1, then UAV 2 given UAV 1's plan, …
 """
 
 from __future__ import annotations
@@ -359,7 +362,8 @@ class RollingOptimizer:
                 (cfg.population,) + mean.shape)
             cand[0] = best_z
             if it == 0:   # the defaults (and the four pure tangent directions)
-                anchors = self._anchors if cfg.anchors else self._anchors[:1]
+                anchors = (self._anchors if cfg.anchors else self._anchors[:1])[
+                    : cfg.population - 1]
                 cand[1:1 + len(anchors)] = anchors[:, None, :]
             cand = np.clip(cand, 0.0, 1.0)
             zb = np.broadcast_to(z0, (cfg.population,) + z0.shape).copy()
