@@ -4,8 +4,8 @@
 emulator cannot produce); `StreamScheduler` holds each streamed message's interval in
 mission seconds (SET_MESSAGE_INTERVAL / REQUEST_DATA_STREAM change it) and says which are
 due. Frames: LOCAL_POSITION_NED is relative to the vehicle's own EKF origin (its home, the
-ground below its start); GLOBAL_POSITION_INT is WGS-84 from the mission ENU frame via
-pymap3d.
+ground below its start); GLOBAL_POSITION_INT is WGS-84 from the mission ENU frame (exact
+closed form of `geodesy.py`; pymap3d for the inverse).
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ import time
 import pymap3d
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from sim_vehicle.geodesy import EnuToGeodetic
 from sim_vehicle.personality import Mode
 
 M = mavlink
@@ -90,9 +91,10 @@ class StreamScheduler:
 
 # ---------------------------------------------------------------- frames
 def enu_to_geodetic(ap, x_m: float, y_m: float, z_m: float) -> tuple[float, float, float]:
-    lat0, lon0, h0 = ap.cfg.origin
-    lat, lon, h = pymap3d.enu2geodetic(x_m, y_m, z_m, lat0, lon0, h0)
-    return float(lat), float(lon), float(h)
+    conv = getattr(ap, "_enu_to_geodetic", None)
+    if conv is None:
+        conv = ap._enu_to_geodetic = EnuToGeodetic(*ap.cfg.origin)
+    return conv(x_m, y_m, z_m)
 
 
 def geodetic_to_enu(ap, lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, float, float]:
