@@ -6,6 +6,7 @@ board that shows it is in `companion.runtime.launch`.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -64,3 +65,38 @@ def vehicle_rows(rt: Any) -> list[VehicleStatus]:
         rows.append(s)
     return rows
 
+
+def _jsonable(obj: Any) -> Any:
+    """Counters as JSON: mapping keys to strings (the bus counts drops by tuples)."""
+    if isinstance(obj, dict):
+        return {k if isinstance(k, str) else " ".join(map(str, k)) if isinstance(k, tuple)
+                else str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_jsonable(v) for v in obj]
+    return obj
+
+
+def run_counters(rt: Any) -> dict[str, Any]:
+    """The `live` block of a live run's metrics.json."""
+    counters: dict[str, Any] = {"ticks": rt.tick_count,
+                                "events": [list(e) for e in rt.events]}
+    for vid, link in rt.links.items():
+        counters[vid] = {
+            "setpoints_sent": rt.streamers[vid].sent,
+            "spoofed": link.counters.spoofed, "not_for_us": link.counters.not_for_us,
+            "refused_setpoints": link.counters.refused_setpoints,
+            "bad_frames": link.codec.stats.bad_frames,
+            "samples": rt.recorder.samples(vid)}
+    for vid, bus in rt.buses.items():
+        counters[f"bus {vid}"] = _jsonable(dataclasses.asdict(bus.stats)) \
+            if dataclasses.is_dataclass(bus.stats) else {}
+    for name in ("planning_ms", "loop_lag_ms"):
+        values = getattr(rt, name)
+        if values:
+            a = np.asarray(values)
+            counters[name] = {"p50": float(np.percentile(a, 50)),
+                              "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+    if rt.rolling is not None:
+        counters["rolling"] = {"searches": rt.rolling.searches,
+                               "failures": rt.rolling.failures}
+    return counters

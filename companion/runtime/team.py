@@ -53,6 +53,7 @@ from companion.planner.planner import Planner, TeamSnapshot
 from companion.runtime.config import RunConfig
 from companion.runtime.failsafe import FailsafeParams, bus_lost, lost_peer_obstacle
 from companion.runtime.recorder import Recorder
+from companion.runtime.rolling_worker import RollingWorker
 from companion.runtime.status import VehicleStatus
 from companion.runtime.world import World
 
@@ -80,34 +81,6 @@ def failsafe_params(cfg: RunConfig, sc: Any) -> FailsafeParams:
     return FailsafeParams(d_safe_m=sc.cooperation.d_safe_m, peer_timeout_s=fs.peer_state_timeout_s,
                           bus_timeout_s=fs.bus_lost_hold_s,
                           target_predict_s=fs.target_lost_predict_s)
-
-
-def _jsonable(obj: Any) -> Any:
-    """Counters as JSON: mapping keys to strings (the bus counts drops by tuples)."""
-    if isinstance(obj, dict):
-        return {k if isinstance(k, str) else " ".join(map(str, k)) if isinstance(k, tuple)
-                else str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    return obj
-
-
-_ROLLING_FN: Any = None
-
-
-def _rolling_init(sc: Any) -> None:
-    """In the rolling worker process: build the settings function once (warm starts)."""
-    global _ROLLING_FN
-    from companion.planner.rolling import make_settings_fn
-    _ROLLING_FN = make_settings_fn(sc)
-
-
-def _rolling_ready() -> bool:
-    return _ROLLING_FN is not None
-
-
-def _rolling_call(snap: TeamSnapshot) -> Any:
-    return _ROLLING_FN(snap)
 
 
 class TeamRuntime:
@@ -145,7 +118,9 @@ class TeamRuntime:
         self.recorder = Recorder(sc, self.order)
         self.base_params = PlannerParams.from_scenario(sc)
         self._planners: dict[int, Planner] = {}
-        self.rolling_fn = self._make_rolling()
+        # the paper's rolling optimisation is centralised (5.2): a distributed process
+        # (one per airframe) flies the scenario's ρ, σ, θ
+        self.rolling = RollingWorker.create(sc) if not self.distributed else None
         self.links: dict[str, VehicleLink] = {}
         self.streamers: dict[str, SetpointStreamer] = {}
         self.buses: dict[str, Any] = {}
@@ -157,9 +132,6 @@ class TeamRuntime:
         self.holding = False
         self.tick_count = 0
         self._sent_prev: dict[str, tuple[float, int]] = {}
-        self._rolling_job: Any = None  # concurrent.futures.Future
-        self._rolling_step = -1
-        self._settings: Any = None
         self.lost_at: dict[str, float] = {}
         self.operator_hold: set[str] = set()
         self.commands_done: set[str] = set()
@@ -167,21 +139,6 @@ class TeamRuntime:
         self.leader: str | None = None
 
     # ---- set-up ----------------------------------------------------------------------
-    def _make_rolling(self) -> Any:
-        """A one-worker process pool for the rolling optimisation (section 5.2): the
-        search is CPU-bound Python + numpy, and in a thread it would hold the GIL in
-        slices long enough to starve the setpoint loop (measured: holds at 10×)."""
-        if not (self.sc.rolling.enabled and self.sc.rolling.horizon > 1 and self.sc.obstacles):
-            return None
-        if self.distributed:  # the paper's rolling optimisation is centralised (5.2):
-            return None       # one process per airframe flies the scenario's ρ, σ, θ
-        import concurrent.futures
-        import multiprocessing
-
-        return concurrent.futures.ProcessPoolExecutor(
-            max_workers=1, mp_context=multiprocessing.get_context("spawn"),
-            initializer=_rolling_init, initargs=(self.sc,))
-
     def planner(self, n: int) -> Planner:
         """The planner for a team of n (a lost vehicle leaves the team: fewer gains)."""
         if n not in self._planners:
@@ -258,8 +215,8 @@ class TeamRuntime:
             self.out_dir.mkdir(parents=True, exist_ok=True)
             self.tlog = TlogWriter(self.out_dir / "flight.tlog")
         self._create_links()
-        if self.rolling_fn is not None:  # start the worker now, not mid-flight
-            await asyncio.wrap_future(self.rolling_fn.submit(_rolling_ready))
+        if self.rolling is not None:  # start the worker now, not mid-flight
+            await self.rolling.start()
         try:
             async with contextlib.AsyncExitStack() as stack:
                 for link in self.links.values():
@@ -283,8 +240,8 @@ class TeamRuntime:
         finally:
             if self.tlog is not None:
                 self.tlog.close()
-            if self.rolling_fn is not None:
-                self.rolling_fn.shutdown(wait=False, cancel_futures=True)
+            if self.rolling is not None:
+                self.rolling.close()
         return self._outcome()
 
     async def _bring_up_all(self) -> None:
@@ -413,8 +370,8 @@ class TeamRuntime:
                             obstacles=obstacles + lost_obstacles)
         t_start = time.perf_counter()
         settings = None
-        if self.rolling_fn is not None and len(team) == len(self.order) and not lost_obstacles:
-            settings = self._rolling_settings(snap)
+        if self.rolling is not None and len(team) == len(self.order) and not lost_obstacles:
+            settings = self.rolling.settings(snap)
         # eq. (3) over the planning step ΔT, not over one tick: the vehicle follows the
         # command with its own lag, so a command limited to what is flyable in 50 ms
         # (1.5° of heading) would make it turn at a fraction of ω_max (docs/runtime.md)
@@ -479,26 +436,6 @@ class TeamRuntime:
                 log.warning("t=%.1f s: %s leads now", t, leader)
             self.leader = leader
 
-    def _rolling_settings(self, snap: TeamSnapshot) -> Any:
-        """The rolling optimisation re-tunes ρ, σ, θ once per ΔT of the scenario, in its
-        worker process: the guidance goes on at the plan rate with the settings it has,
-        and picks up the new ones when the search is done (one search in flight)."""
-        k = math.floor(snap.t_s / float(self.sc.dt_s) + 1e-9)
-        job = self._rolling_job
-        if job is not None and job.done():
-            self._rolling_job = None
-            if job.exception() is None:
-                self._settings = job.result()
-            else:
-                log.warning("rolling optimisation failed: %s", job.exception())
-        if k != self._rolling_step and self._rolling_job is None and self.rolling_fn:
-            self._rolling_step = k
-            self._rolling_job = self.rolling_fn.submit(_rolling_call, snap)
-        s = self._settings
-        if s is None or s.rho.shape != (snap.n_uavs, len(snap.obstacles)):
-            return None  # the world changed since the search: the scenario's parameters
-        return s
-
     def _bus_target(self) -> Any:
         if not self.buses:
             return None
@@ -552,26 +489,5 @@ class TeamRuntime:
         return vehicle_rows(self)
 
     def _outcome(self) -> RunOutcome:
-        counters: dict[str, Any] = {"ticks": self.tick_count,
-                                    "events": [list(e) for e in self.events]}
-        for vid, link in self.links.items():
-            counters[vid] = {
-                "setpoints_sent": self.streamers[vid].sent,
-                "spoofed": link.counters.spoofed, "not_for_us": link.counters.not_for_us,
-                "refused_setpoints": link.counters.refused_setpoints,
-                "bad_frames": link.codec.stats.bad_frames,
-                "samples": self.recorder.samples(vid)}
-        for vid, bus in self.buses.items():
-            counters[f"bus {vid}"] = _jsonable(dataclasses.asdict(bus.stats)) \
-                if dataclasses.is_dataclass(bus.stats) else {}
-        if self.planning_ms:
-            a = np.asarray(self.planning_ms)
-            counters["planning_ms"] = {"p50": float(np.percentile(a, 50)),
-                                       "p99": float(np.percentile(a, 99)),
-                                       "max": float(a.max())}
-        if self.loop_lag_ms:
-            a = np.asarray(self.loop_lag_ms)
-            counters["loop_lag_ms"] = {"p50": float(np.percentile(a, 50)),
-                                       "p99": float(np.percentile(a, 99)),
-                                       "max": float(a.max())}
-        return RunOutcome(self.recorder.to_run(), self.out_dir, counters)
+        from companion.runtime.status import run_counters
+        return RunOutcome(self.recorder.to_run(), self.out_dir, run_counters(self))
