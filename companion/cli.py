@@ -243,8 +243,15 @@ def register_live(sub) -> None:
     register_run(sub)
 
 
+def register_table3(sub) -> None:
+    from companion.table3 import register
+
+    register(sub)
+
+
 # Subcommands; other modules' register functions are appended here.
-REGISTRARS: list[Callable] = [register_sim, register_check, register_plot, register_live]
+REGISTRARS: list[Callable] = [register_sim, register_check, register_plot, register_live,
+                              register_table3]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -57,6 +57,8 @@ class StreamScheduler:
             self.set_rate_by_name(name, hz)
 
     def set_rate_by_name(self, name: str, rate_hz: float, now_s: float = 0.0) -> None:
+        if name not in BUILDERS:
+            return  # a stream this vehicle does not emulate (e.g. RAW_IMU of group 1)
         if rate_hz > 0.0 and math.isfinite(rate_hz):
             self.interval_s[name] = 1.0 / rate_hz
             self.next_s[name] = min(self.next_s.get(name, now_s), now_s + 1.0 / rate_hz)

@@ -383,3 +383,19 @@ def test_arduplane_takeoff_mode_climbs_to_tkoff_alt_then_loiters():
     sim.run(90.0)
     assert sim.ap.mode == Mode.HOLD and sim.ap.custom_mode == 12
     assert sim.ap.state.z_m == pytest.approx(50.0, abs=5.0) and not sim.ap.state.crashed
+
+
+@pytest.mark.parametrize("stream_id", [0, 1, 2, 3, 6, 10, 11, 12, 99])
+def test_request_data_stream_any_group_keeps_streaming(stream_id):
+    """ArduPilot's REQUEST_DATA_STREAM for a group with messages the emulator does not
+    build (RAW_IMU, SERVO_OUTPUT_RAW) must not break the stream (it once raised KeyError
+    and the vehicle went silent, e.g. under MAVProxy or Mission Planner)."""
+    from sim_vehicle.telemetry import build_by_name
+
+    sim = Sim(autopilot="ardupilot")
+    sim.send(CLIENT.request_data_stream_encode(1, 1, stream_id, 5, 1))
+    for _ in range(100):  # 2 s of scheduling at 50 Hz
+        sim.t += DT
+        for name in sim.ap.streams.due(sim.t):
+            assert build_by_name(sim.ap, name) is not None
+    assert "HEARTBEAT" in sim.ap.streams.interval_s
