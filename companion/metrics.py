@@ -428,9 +428,10 @@ def compute_metrics(sc: Any, trajectory: Mapping[str, UavTrack], target: TargetT
     spacing_m = {k: _range(v) for k, v in pairs.items()}
     spacing_violations: list[dict] = []
     for k, v in pairs.items():
-        spacing_violations += violation_spans(first.t_s, np.nan_to_num(d_safe - v, nan=-np.inf),
+        t_pair = trajectory[k.split("-")[0]].t_s  # spacing() is on the pair's first UAV
+        spacing_violations += violation_spans(t_pair, np.nan_to_num(d_safe - v, nan=-np.inf),
                                               _tol(d_safe), f"spacing({k}) < d_safe")
-        spacing_violations += violation_spans(first.t_s, np.nan_to_num(v - d_inf, nan=-np.inf),
+        spacing_violations += violation_spans(t_pair, np.nan_to_num(v - d_inf, nan=-np.inf),
                                               _tol(d_inf), f"spacing({k}) > d_inf")
     return {
         "scenario": sc.name,

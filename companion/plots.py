@@ -196,9 +196,8 @@ def plot_clearance(run: M.RunData, ax) -> None:
 
 
 def plot_spacing(run: M.RunData, ax) -> None:
-    t = _times(run)
-    for pair, d in M.spacing(run.uavs).items():
-        ax.plot(t, d, label=pair)
+    for pair, d in M.spacing(run.uavs).items():  # on the first UAV of the pair's samples
+        ax.plot(run.uavs[pair.split("-")[0]].t_s, d, label=pair)
     c = run.scenario.cooperation
     ax.axhline(c.d_safe_m, color="r", linestyle="--", label="d_safe")
     ax.axhline(c.d_inf_m, color="m", linestyle="--", label="d_inf")

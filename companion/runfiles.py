@@ -17,13 +17,21 @@ from pathlib import Path
 import numpy as np
 
 from companion.errors import CompanionError
-from companion.metrics import ObstacleTrack, RunData, TargetTrack, UavTrack, derived_columns
+from companion.metrics import (
+    MAVLINK_TELEMETRY,
+    ObstacleTrack,
+    RunData,
+    TargetTrack,
+    UavTrack,
+    derived_columns,
+)
 
 SCENARIO_FILE = "scenario.toml"
 TRAJECTORY_FILE = "trajectory.csv"
 TARGET_FILE = "target.csv"
 OBSTACLES_FILE = "obstacles.csv"
 METRICS_FILE = "metrics.json"
+TLOG_FILE = "flight.tlog"  # live runs only
 PLOTS_DIR = "plots"
 
 TRAJECTORY_HEADER = ("t", "uav", "x", "y", "z", "vx", "vy", "vz", "speed_h", "heading_deg",
@@ -217,7 +225,11 @@ def read_run(run_dir: str | Path) -> RunData:
     uavs = {uid: found[uid] for uid in order}
     target = read_target(d / TARGET_FILE)
     obstacles = read_obstacles(d / OBSTACLES_FILE)
-    return RunData(scenario=sc, uavs=uavs, target=target, obstacles=obstacles)
+    # a live run (it has a flight.tlog) was sampled from MAVLink integers: judge eq. (3)
+    # net of their rounding, as when the run was recorded (metrics.Quantisation)
+    quantisation = MAVLINK_TELEMETRY if (d / TLOG_FILE).is_file() else None
+    return RunData(scenario=sc, uavs=uavs, target=target, obstacles=obstacles,
+                   quantisation=quantisation)
 
 
 def read_metrics(run_dir: str | Path) -> dict:
