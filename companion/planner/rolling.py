@@ -42,7 +42,6 @@ from numpy.typing import NDArray
 
 from companion.estimation.prediction import (
     Prediction,
-    extend_prediction,
     predict_world,
 )
 from companion.planner.cooperation import cluster_velocity, saturate, virtual_centers
@@ -81,11 +80,12 @@ class RollingConfig:
     penalty: float = 1e3
     gamma_margin: float = 1.05
     max_obstacles_per_uav: int = 2
-    lookahead: int = 0
-    w_los: float = 0.0
-    los_points: int = 8
-    anchors: bool = False
-    lookahead_weight: float = 1.0
+    probe_length_m: float = 2500.0
+    probe_step_m: float = 100.0
+    w_probe_progress: float = 10.0
+    probe_penalty: float = 100.0
+    theta_grid: int = 8
+    hold_margin: float = 0.02
     init_std: float = 0.25
     min_std: float = 0.03
     seed: int = 0
@@ -100,6 +100,11 @@ class RollingConfig:
                              "1 ≤ elite ≤ population")
         if self.substeps < 1:
             raise ValueError(f"RollingConfig.substeps must be ≥ 1, got {self.substeps}")
+        if self.probe_length_m < 0 or not self.probe_step_m > 0 or self.theta_grid < 0:
+            raise ValueError("RollingConfig: need probe_length_m ≥ 0, probe_step_m > 0, "
+                             "theta_grid ≥ 0")
+        if self.hold_margin < 0:
+            raise ValueError(f"RollingConfig.hold_margin must be ≥ 0, got {self.hold_margin}")
 
 
 @dataclass
@@ -107,14 +112,16 @@ class Rollout:
     """Result of `rollout` for B candidates, U UAVs, S = N·substeps sub-steps.
 
     positions_m (B, U, S+1, 3) (index 0 = now), speeds_cmd_mps (B, U, S) the phase
-    speeds v_i, gamma_real (B, U, S, W) Γ of the real obstacles' model at each sub-step,
-    gamma_los (B, U, M, W) Γ on M points of the line from the plan's end to the target.
+    speeds v_i, gamma_real (B, U, S, W) Γ of the real obstacles' model at each sub-step;
+    probe_m (B, U, L+1, 3) the cost-to-go probe from the plan's end (index 0 = the end)
+    and gamma_probe (B, U, L, W) Γ along it (L = 0: no probe).
     """
 
     positions_m: FloatArray
     speeds_cmd_mps: FloatArray
     gamma_real: FloatArray
-    gamma_los: FloatArray
+    probe_m: FloatArray
+    gamma_probe: FloatArray
 
 
 def _phase_speeds(p: PlannerParams, phi: FloatArray, gains: FloatArray,
@@ -137,10 +144,12 @@ def _phase_speeds(p: PlannerParams, phi: FloatArray, gains: FloatArray,
 def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: FloatArray,
             pred: Prediction, real: ObstacleField, rho: FloatArray, sigma: FloatArray,
             theta: FloatArray, dt_s: float, substeps: int, n_uavs: int | None = None,
-            los_points: int = 0) -> Rollout:
+            probe_steps: int = 0, probe_dt_s: float = 2.0) -> Rollout:
     """Fly the first `n_uavs` UAVs N = len(pred) − 1 steps for B candidate settings.
 
     positions/velocities (U, 3) now; rho/sigma/theta (B, U, W) per UAV, per real obstacle.
+    probe_steps > 0: then follow each UAV's own guided, modulated streamline from the
+    plan's end (`probe`) as the cost-to-go's evidence.
     """
     p = params
     u_n = positions_m.shape[0] if n_uavs is None else n_uavs
@@ -218,31 +227,63 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
         cen = real.center_m + (c2 - pred.obstacle_m[0])
         gam_out = gamma(real.moved(cen, np.broadcast_to(real.velocity_mps, cen.shape)),
                         path[:, :, 1:])                                      # (B, U, S, W)
-    gam_los = np.zeros((b, u_n, 0, w_real))
-    if w_real and los_points:
-        # line of sight from the end of the plan to the target: Γ on its interior points
-        f = (np.arange(1, los_points + 1, dtype=np.float64) / (los_points + 1))[:, None]
-        tgt = pred.target_m[-1]
-        line = pos[:, :, None, :] + f * (tgt - pos[:, :, None, :])           # (B, U, M, 3)
-        cen = real.center_m + (pred.obstacle_m[-1] - pred.obstacle_m[0])
-        gam_los = gamma(real.moved(cen, real.velocity_mps), line)
-    return Rollout(path, speeds_out, gam_out, gam_los)
+    probe_m, gam_probe = probe(p, pos, vel, pred, real, rho, sigma, theta,
+                               probe_steps, probe_dt_s)
+    return Rollout(path, speeds_out, gam_out, probe_m, gam_probe)
+
+
+def probe(params: PlannerParams, pos_m: FloatArray, vel_mps: FloatArray, pred: Prediction,
+          real: ObstacleField, rho: FloatArray, sigma: FloatArray, theta: FloatArray,
+          steps: int, dt_s: float) -> tuple[FloatArray, FloatArray]:
+    """The cost-to-go probe: from pos_m (B, U, 3), `steps` explicit-Euler steps of dt_s on
+    each UAV's own streamline (guidance to the last predicted target, IIFDS-modulated by
+    the real obstacles frozen at their last predicted place with the candidate's ρ, σ, θ,
+    saturated to v_max, γ clipped to its limits; no other part of eq. (3), no
+    cooperation). It sees what the N-step rollout
+    cannot: whether this candidate's flow leads past the obstacles ahead or into them
+    (pushed through an overlap, or stalled in a concave pocket).
+    Returns (points (B, U, steps+1, 3), Γ (B, U, steps, W))."""
+    p = params
+    b, u_n = pos_m.shape[:2]
+    w_real = real.size
+    pts = np.empty((b, u_n, steps + 1, 3))
+    pts[:, :, 0] = pos_m
+    if steps == 0 or w_real == 0:
+        return pts[:, :, :1], np.zeros((b, u_n, 0, w_real))
+    cen = real.center_m + (pred.obstacle_m[-1] - pred.obstacle_m[0])
+    fld = real.moved(cen, np.zeros_like(cen))
+    tgt, tvel = pred.target_m[-1], pred.target_vel_mps[-1]
+    t_speed = math.hypot(tvel[0], tvel[1])
+    spd = np.full((b, u_n), p.v0_mps)
+    tan_lo, tan_hi = math.tan(p.limits.gamma_min_rad), math.tan(p.limits.gamma_max_rad)
+    pos, vel = pos_m, vel_mps
+    for k in range(steps):
+        rel = pos - tgt
+        if p.guidance == "goal":
+            u = goal_velocity(rel, spd)
+        else:
+            u = lgvf_velocity(rel, spd, p.standoff_radius_m, p.height_m, p.height_gain,
+                              np.arctan2(vel[..., 1], vel[..., 0]))
+            if t_speed > 0.0:
+                u = moving_target_velocity(u, tvel, spd)
+        vel = saturate(modulate(pos, u, fld, rho, sigma, theta, p.method, p.moving_decay),
+                       p.v_max_mps)
+        vxy = np.hypot(vel[..., 0], vel[..., 1])   # no steeper than eq. (3)'s γ limits
+        vel[..., 2] = np.clip(vel[..., 2], tan_lo * vxy, tan_hi * vxy)
+        pos = pos + vel * dt_s
+        pts[:, :, k + 1] = pos
+    return pts, gamma(fld, pts[:, :, 1:])
 
 
 def rollout_cost(params: PlannerParams, cfg: RollingConfig, ro: Rollout, pred: Prediction,
-                 velocities_mps: FloatArray, dt_s: float, only: int | None = None,
-                 n_cost: int | None = None) -> FloatArray:
-    """J per candidate (B,): Σ over UAVs (or UAV `only`) of J_i, plus penalties.
-
-    With `n_cost` < the rollout's steps, the steps beyond n_cost are a look-ahead: they
-    only add their clearance violations (× lookahead_weight) and a terminal V_d term.
-    """
+                 velocities_mps: FloatArray, dt_s: float, only: int | None = None
+                 ) -> FloatArray:
+    """J per candidate (B,): Σ over UAVs (or UAV `only`) of J_i, plus penalties, plus
+    the cost-to-go of the probe when the rollout has one (`probe_cost`)."""
     p = params
     k = cfg.substeps
-    full = ro.positions_m[:, :, ::k]
-    n_all = full.shape[2] - 1
-    n_c = n_all if n_cost is None else int(n_cost)
-    samp = full[:, :, : n_c + 1]                                             # (B, U, N+1, 3)
+    samp = ro.positions_m[:, :, ::k]                                         # (B, U, N+1, 3)
+    n_c = samp.shape[2] - 1
     b, u_n = samp.shape[:2]
     v0 = np.asarray(velocities_mps[:u_n], dtype=np.float64)
     prev = samp[:, :, :1] - v0[None, :, None, :] * dt_s
@@ -256,8 +297,6 @@ def rollout_cost(params: PlannerParams, cfg: RollingConfig, ro: Rollout, pred: P
     speed = dxy[..., 1:] / dt_s
     v_cmd = np.maximum(ro.speeds_cmd_mps[:, :, ::k][:, :, :n_c], 1e-3)
     rel = samp[:, :, 1:] - pred.target_m[None, None, 1:n_c + 1]
-    if n_all > n_c:   # terminal point of the look-ahead, as one more V_d term
-        rel = np.concatenate([rel, full[:, :, -1:] - pred.target_m[None, None, -1:]], axis=2)
     r2 = rel[..., 0] ** 2 + rel[..., 1] ** 2
     big_r2 = p.standoff_radius_m ** 2
     vd = 0.5 * (r2 - big_r2) ** 2 + 0.5 * (rel[..., 2] ** 2 - p.height_m ** 2) ** 2
@@ -279,7 +318,6 @@ def rollout_cost(params: PlannerParams, cfg: RollingConfig, ro: Rollout, pred: P
         # Γ < 1 inside the planner's buffered model: sqrt(Γ) ~ distance ratio
         # the rollout is coarser than the flown path: keep a margin (√Γ ~ distance ratio)
         inside = np.maximum(cfg.gamma_margin - np.sqrt(np.minimum(ro.gamma_real, 4.0)), 0.0)
-        inside[:, :, n_c * k:] *= cfg.lookahead_weight
         viol = viol + 10.0 * inside.sum(axis=(-1, -2)) + (inside > 0).sum(axis=(-1, -2))
     if u_n > 1:
         dij = np.linalg.norm(samp[:, :, None, 1:] - samp[:, None, :, 1:], axis=-1)
@@ -289,31 +327,57 @@ def rollout_cost(params: PlannerParams, cfg: RollingConfig, ro: Rollout, pred: P
                 + np.maximum(dd - p.d_inf_m, 0.0) / p.d_inf_m).sum(axis=-1)
         per_uav = pair @ (ju[:, None] == np.arange(u_n)[None, :])            # blame the follower
         viol = viol + per_uav
-    if ro.gamma_los.shape[-2] and ro.gamma_los.shape[-1]:
-        # cost-to-go: how deep the straight line to the target cuts through obstacles
-        blocked = np.maximum(1.0 - np.sqrt(np.minimum(ro.gamma_los, 4.0)), 0.0)
-        j_i = j_i + cfg.w_los * blocked.sum(axis=(-1, -2))
+    if ro.gamma_probe.shape[-2] and ro.gamma_probe.shape[-1]:
+        j_i = j_i + probe_cost(p, cfg, ro, pred)
     total = j_i + cfg.penalty * viol
     return total[:, only] if only is not None else total.sum(axis=1)
 
 
+def _distance_to_go(p: PlannerParams, rel: FloatArray) -> FloatArray:
+    """Distance (m) from rel = P − P_target (..., 3) to where the guidance leads: the goal
+    point (`guidance = "goal"`) or the standoff circle at height H."""
+    if p.guidance == "goal":
+        return np.linalg.norm(rel, axis=-1)
+    return np.hypot(np.hypot(rel[..., 0], rel[..., 1]) - p.standoff_radius_m,
+                    np.abs(rel[..., 2]) - p.height_m)
+
+
+def probe_cost(p: PlannerParams, cfg: RollingConfig, ro: Rollout, pred: Prediction
+               ) -> FloatArray:
+    """Cost-to-go (B, U) from the probe: probe_penalty × its entries into the buffered
+    obstacle model or out of [h_min, h_max] (depth in √Γ or in buffers, + 1 per point
+    outside) + w_probe_progress × (shortfall)²,
+    shortfall = 1 − (distance to go gained along the probe) / (what straight flight at v0
+    would gain, at most the distance left): 0 when the flow leads on, ≈ 1 when it stalls
+    against a wall, > 1 when it turns back."""
+    inside = np.maximum(1.0 - np.sqrt(np.minimum(ro.gamma_probe, 4.0)), 0.0)
+    pen = 10.0 * inside.sum(axis=(-1, -2)) + (inside > 0).sum(axis=(-1, -2))
+    z = ro.probe_m[:, :, 1:, 2]   # below h_min or above h_max: as deep as the buffer
+    out = np.maximum(np.maximum(p.limits.h_min_m - z, z - p.limits.h_max_m), 0.0)
+    pen = pen + (10.0 * out / max(p.buffer_m, 1.0) + (out > 0)).sum(axis=-1)
+    d = _distance_to_go(p, ro.probe_m[:, :, [0, -1]] - pred.target_m[-1])
+    best = np.maximum(np.minimum(cfg.probe_length_m, d[..., 0]), 1.0)
+    short = np.maximum(1.0 - (d[..., 0] - d[..., 1]) / best, 0.0)
+    return cfg.probe_penalty * pen + cfg.w_probe_progress * short ** 2
+
+
 def _relevance(pos: FloatArray, field: ObstacleField, pred: Prediction, reach_m: float,
-               top_k: int) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
-    """(near, tune), each (U, W): obstacle w is within `reach_m` of UAV i (approximate
-    distance to its model surface, (√Γ − 1)·min axis, at any predicted time), and it is
-    one of the `top_k` nearest such obstacles of UAV i (the ones whose ρ, σ, θ are
-    searched)."""
+               top_k: int) -> tuple[NDArray[np.bool_], NDArray[np.bool_], NDArray[np.intp]]:
+    """(near, tune) each (U, W), lead (U,): obstacle w is within `reach_m` of UAV i
+    (approximate distance to its model surface, (√Γ − 1)·min axis, at any predicted
+    time), it is one of the `top_k` nearest such obstacles of UAV i (the ones whose ρ, σ,
+    θ are searched); lead[i] is UAV i's nearest obstacle."""
     u_n, w = pos.shape[0], field.size
     if w == 0:
         empty = np.zeros((u_n, 0), dtype=bool)
-        return empty, empty
+        return empty, empty, np.zeros(u_n, dtype=np.intp)
     centers = field.center_m + (pred.obstacle_m - pred.obstacle_m[:1])      # (N+1, W, 3)
     g = gamma(field.moved(centers, np.broadcast_to(field.velocity_mps, centers.shape)),
               pos[:, None, :])                                               # (U, N+1, W)
     dist = np.min((np.sqrt(g) - 1.0), axis=1) * np.min(field.axes_m, axis=-1)
     near = dist <= reach_m
     rank = np.argsort(np.argsort(dist, axis=1, kind="stable"), axis=1, kind="stable")
-    return near, near & (rank < top_k)
+    return near, near & (rank < top_k), np.argmin(dist, axis=1)
 
 
 class RollingOptimizer:
@@ -330,11 +394,12 @@ class RollingOptimizer:
         self._lo = np.array([math.log(lo_r), math.log(lo_s), params.theta_range_rad[0]])
         self._hi = np.array([math.log(hi_r), math.log(hi_s), params.theta_range_rad[1]])
         self._default_z = self._to_z(np.array([params.rho, params.sigma, params.theta_rad]))
-        # structured candidates: defaults, then θ = π/2 (over), −π/2 (under), ±π (the
-        # other horizontal side) at the default ρ, σ — the escapes of a concave trap
-        thetas = [params.theta_rad, math.pi / 2, -math.pi / 2, params.theta_rad + math.pi]
-        self._anchors = np.array([self._to_z(np.array(
-            [params.rho, params.sigma, float(wrap_angle(th))])) for th in thetas])
+        # θ spans the whole circle (Table 2): sampled θ wraps instead of piling up at ±π
+        self._theta_wraps = params.theta_range_rad[1] - params.theta_range_rad[0] >= (
+            2.0 * math.pi - 1e-9)
+        g = self.config.theta_grid
+        self._theta_grid = (np.arange(g) / g if self._theta_wraps
+                            else np.linspace(0.0, 1.0, g))  # z of the coarse θ grid
 
     def _to_z(self, x: FloatArray) -> FloatArray:
         y = np.array([math.log(x[0]), math.log(x[1]), x[2]])
@@ -360,18 +425,29 @@ class RollingOptimizer:
         for it in range(cfg.iterations):
             cand = mean[None] + std[None] * self._rng.standard_normal(
                 (cfg.population,) + mean.shape)
+            if self._theta_wraps:
+                cand[..., 2] = np.mod(cand[..., 2], 1.0)
             cand[0] = best_z
-            if it == 0:   # the defaults (and the four pure tangent directions)
-                anchors = (self._anchors if cfg.anchors else self._anchors[:1])[
-                    : cfg.population - 1]
-                cand[1:1 + len(anchors)] = anchors[:, None, :]
+            n_fix = 1
+            if it == 0:   # the defaults, then the warm start at every θ of a coarse grid
+                fixed = [np.broadcast_to(self._default_z, mean.shape)]
+                for zt in self._theta_grid:
+                    c = best_z.copy()
+                    c[:, 2] = zt
+                    fixed.append(c)
+                fixed = fixed[: cfg.population - 1]
+                cand[1:1 + len(fixed)] = fixed
+                n_fix += len(fixed)
             cand = np.clip(cand, 0.0, 1.0)
             zb = np.broadcast_to(z0, (cfg.population,) + z0.shape).copy()
             zb[(slice(None),) + idx] = cand
             cost = evaluate(zb)
             n_eval += cfg.population
-            order = np.argsort(cost, kind="stable")
-            if cost[order[0]] < best_j:
+            rank = cost.copy()
+            if it == 0 and np.isfinite(cost[0]):   # hysteresis: the held choice is kept
+                rank[0] -= cfg.hold_margin * abs(cost[0])  # unless clearly beaten
+            order = np.argsort(rank, kind="stable")
+            if cost[order[0]] < best_j or it == 0:
                 best_j, best_z = float(cost[order[0]]), cand[order[0]].copy()
             elite = cand[order[: cfg.elite]]
             mean = elite.mean(axis=0)
@@ -389,8 +465,8 @@ class RollingOptimizer:
         u_n, w = pos.shape[0], len(obs)
         full = build_field(obs, p.expansion, p.buffer_m)
         steps = pred.target_m.shape[0] - 1
-        reach = p.v_max_mps * dt_s * (steps + cfg.lookahead) + p.buffer_m
-        near, tune = _relevance(pos, full, pred, reach,
+        reach = p.v_max_mps * dt_s * steps + cfg.probe_length_m + p.buffer_m
+        near, tune, lead = _relevance(pos, full, pred, reach,
                                 cfg.max_obstacles_per_uav)
         z_full = np.broadcast_to(self._default_z, (u_n, w, 3)).copy()
         std_full = np.full((u_n, w, 3), cfg.init_std)
@@ -400,7 +476,7 @@ class RollingOptimizer:
                 if not near[i, k]:
                     continue
                 if not tune[i, k]:
-                    continue   # near but not searched: the scenario's defaults
+                    continue   # near but not searched: follows the UAV's lead obstacle
                 if (i, o.id) in self._warm:
                     z_full[i, k], std_full[i, k] = self._warm[(i, o.id)]
                 elif mine:   # a newcomer starts from what works on its neighbours
@@ -413,17 +489,24 @@ class RollingOptimizer:
         # the rollout sees the obstacles near some UAV (the others' influence is nil)
         cols = np.nonzero(near.any(axis=0))[0]
         field = build_field([obs[int(c)] for c in cols], p.expansion, p.buffer_m)
-        sub = extend_prediction(Prediction(pred.target_m, pred.target_vel_mps,
-                                           pred.obstacle_m[:, cols],
-                                           pred.obstacle_vel_mps[:, cols]), cfg.lookahead, dt_s)
+        sub = Prediction(pred.target_m, pred.target_vel_mps, pred.obstacle_m[:, cols],
+                         pred.obstacle_vel_mps[:, cols])
         z0, std0, mask = z_full[:, cols], std_full[:, cols], tune[:, cols]
+        # obstacles in reach but not searched take the values of the UAV's nearest one:
+        # overlapping obstacles then bend the flow the same way (one concave blob acts
+        # as one obstacle), instead of the defaults pushing into it
+        fi, fk = np.nonzero(near[:, cols] & ~mask)
+        n_probe = math.ceil(cfg.probe_length_m / cfg.probe_step_m - 1e-9)
+        lead_c = np.searchsorted(cols, lead)[fi]
 
         def evaluate(zb: FloatArray, n_uavs: int | None = None,
                      only: int | None = None) -> FloatArray:
+            zb = zb.copy()
+            zb[:, fi, fk] = zb[:, fi, lead_c]
             r, s, t = self._from_z(zb[:, :n_uavs] if n_uavs else zb)
             ro = rollout(p, pos, vel, sub, field, r, s, t, dt_s, cfg.substeps, n_uavs,
-                         cfg.los_points if cfg.w_los > 0 else 0)
-            return rollout_cost(p, cfg, ro, sub, vel, dt_s, only, steps)
+                         n_probe, cfg.probe_step_m / p.v0_mps)
+            return rollout_cost(p, cfg, ro, sub, vel, dt_s, only)
 
         z, std = z0, std0
         evals = 0
@@ -442,6 +525,8 @@ class RollingOptimizer:
                 z, std, b_i, n = self._search(z, std, m_i, stage)
                 best += b_i
                 evals += n
+        z = z.copy()
+        z[fi, fk] = z[fi, lead_c]
         z_full[:, cols], std_full[:, cols] = z, std
         self.last_info.update(evaluations=evals, best_cost=best)
         self._warm = {(i, o.id): (z_full[i, k].copy(), std_full[i, k].copy())
