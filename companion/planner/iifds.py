@@ -28,7 +28,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from companion.planner.obstacles import ObstacleField, gamma_normal
 
-__all__ = ["METHODS", "modulate", "streamline", "tangent_basis", "weights"]
+__all__ = ["METHODS", "modulate", "modulation_terms", "streamline", "tangent_basis", "weights"]
 
 METHODS = ("iifds", "ifds")
 _EPS_G = 1e-300  # added to Γ − 1 in the weights, see `weights`
@@ -106,6 +106,52 @@ def _check_positive(name: str, value: ArrayLike) -> NDArray[np.float64] | float:
     return arr
 
 
+def modulation_terms(
+    gam: NDArray[np.float64],
+    n_hat: NDArray[np.float64],
+    u: NDArray[np.float64],
+    rho: ArrayLike,
+    sigma: ArrayLike,
+    theta_rad: ArrayLike,
+    method: str = "iifds",
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The per-obstacle parts of eq. (20) that do not depend on the weights or on v.
+
+    gam (..., W), n_hat (..., W, 3) from `gamma_normal`; u (..., 3) the flow (only used
+    where a normal is vertical, for t̂1). Returns (cap (..., W), m (..., W, 3)) with
+    m = Γ^{-1/ρ} n̂ − Γ^{-1/σ} t̂ ("ifds": Γ^{-1/ρ} n̂), Γ clamped ≥ 1, and cap = 0 where
+    Γ < 1 (lee-side rule: min(n̂·(u − v), cap) lets an outward flow out), +inf elsewhere,
+    so that M̄(u − v) = (u − v) − Σ_w ω̃_w min(n̂_w·(u − v), cap_w) m_w. For `modulate`
+    and for callers (the planner) that apply one geometry to several flows.
+    """
+    g1 = np.maximum(gam, 1.0)  # Γ clamped ≥ 1: Γ^{-1/ρ} ∈ (0, 1], never overflows
+    cap = np.where(gam < 1.0, 0.0, np.inf)
+    if isinstance(rho, float | int):
+        m = n_hat * (g1 ** (-1.0 / rho))[..., None]
+    else:
+        m = n_hat * np.power(g1, -1.0 / np.asarray(rho, dtype=np.float64))[..., None]
+    if method != "iifds":
+        return cap, m
+    if isinstance(theta_rad, float | int):
+        c, s = math.cos(theta_rad), math.sin(theta_rad)
+    else:
+        theta = np.asarray(theta_rad, dtype=np.float64)
+        c, s = np.cos(theta), np.sin(theta)
+    cx, cy = _horizontal_unit(n_hat, u[..., None, :])
+    nx, ny, nz = n_hat[..., 0], n_hat[..., 1], n_hat[..., 2]
+    # t̂ = cos θ t̂1 + sin θ t̂2, t̂1 = (cx, cy, 0), t̂2 = n̂ × t̂1, scaled by Γ^{-1/σ}
+    if isinstance(sigma, float | int):
+        ps = g1 ** (-1.0 / sigma)
+    else:
+        ps = np.power(g1, -1.0 / np.asarray(sigma, dtype=np.float64))
+    cps, sps = c * ps, s * ps
+    snz = sps * nz
+    m[..., 0] -= cps * cx - snz * cy
+    m[..., 1] -= cps * cy + snz * cx
+    m[..., 2] -= sps * (nx * cy - ny * cx)
+    return cap, m
+
+
 def modulate(
     points_m: ArrayLike,
     u_mps: ArrayLike,
@@ -132,44 +178,25 @@ def modulate(
         raise ValueError(f"modulate: u_mps must have shape (..., 3), got {u.shape}")
     if field.size == 0:
         return np.array(np.broadcast_to(u, np.broadcast_shapes(p.shape, u.shape)))
-    neg_inv_rho = -1.0 / _check_positive("rho", rho)
+    rho = _check_positive("rho", rho)
+    if method == "iifds":
+        sigma = _check_positive("sigma", sigma)
     gam, n_hat = gamma_normal(field, p)  # (..., W), (..., W, 3)
-    g1 = np.maximum(gam, 1.0)  # Γ clamped ≥ 1: Γ^{-1/ρ} ∈ (0, 1], never overflows
     omega = weights(gam)
     # v = Σ ω̃ exp(−(Γ−1)/λ_m) v_w  (the paper's exp(−Γ/λ_m) shifted, see module doc)
     if field.velocity_mps.any():
-        v = ((omega * np.exp((1.0 - g1) / moving_decay))[..., None] * field.velocity_mps).sum(
-            axis=-2
-        )
+        decay = np.exp((1.0 - np.maximum(gam, 1.0)) / moving_decay)
+        v = ((omega * decay)[..., None] * field.velocity_mps).sum(axis=-2)
         rel = u - v  # (..., 3)
     else:
         v, rel = 0.0, u
-    n_rel = (n_hat * rel[..., None, :]).sum(axis=-1)  # (..., W)  n̂·(u − v)
+    cap, m = modulation_terms(gam, n_hat, u, rho, sigma, theta_rad, method)
     # inside a model (Γ < 1, a discrete step overshot) an outward flow is let out instead of
     # being made tangent: otherwise a point that lands inside on the lee side is held at
     # the rear stagnation point for ever (docs/iifds.md, "lee-side rule")
-    n_rel = np.where((gam < 1.0) & (n_rel > 0.0), 0.0, n_rel)
+    n_rel = np.minimum((n_hat * rel[..., None, :]).sum(axis=-1), cap)  # n̂·(u − v)
     # Σ ω M_w (u − v) = (u − v) − Σ ω (n̂·(u−v)) [Γ^{-1/ρ} n̂ − Γ^{-1/σ} t̂]
-    w_n = omega * n_rel
-    push = (w_n * np.power(g1, neg_inv_rho))[..., None] * n_hat
-    if method == "iifds":
-        neg_inv_sigma = -1.0 / _check_positive("sigma", sigma)
-        if isinstance(theta_rad, float | int):
-            c, s = math.cos(theta_rad), math.sin(theta_rad)
-        else:
-            theta = np.asarray(theta_rad, dtype=np.float64)
-            c, s = np.cos(theta), np.sin(theta)
-        cx, cy = _horizontal_unit(n_hat, u[..., None, :])
-        nx, ny, nz = n_hat[..., 0], n_hat[..., 1], n_hat[..., 2]
-        # t̂ = cos θ t̂1 + sin θ t̂2, t̂1 = (cx, cy, 0), t̂2 = n̂ × t̂1
-        snz = s * nz
-        tx = c * cx - snz * cy
-        t_hat = np.empty(tx.shape + (3,))  # cheaper than np.stack for small arrays
-        t_hat[..., 0] = tx
-        t_hat[..., 1] = c * cy + snz * cx
-        t_hat[..., 2] = s * (nx * cy - ny * cx)
-        push = push - (w_n * np.power(g1, neg_inv_sigma))[..., None] * t_hat
-    return rel - push.sum(axis=-2) + v
+    return rel - ((omega * n_rel)[..., None] * m).sum(axis=-2) + v
 
 
 def streamline(

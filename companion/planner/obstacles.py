@@ -19,6 +19,7 @@ The expansion rules and their containment proofs are in docs/iifds.md.
 from __future__ import annotations
 
 import copy
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -172,6 +173,26 @@ class ObstacleField:
         object.__setattr__(self, "ids", tuple(self.ids))
         object.__setattr__(self, "_any_half_space", bool(hs.any()))
 
+    @classmethod
+    def _trusted(cls, ids: tuple[str, ...], center_m: NDArray[np.float64],
+                 axes_m: NDArray[np.float64], exponents: NDArray[np.float64],
+                 velocity_mps: NDArray[np.float64], half_space: NDArray[np.bool_],
+                 derived: tuple[NDArray[np.float64], ...] | None = None) -> ObstacleField:
+        """A field from arrays already known to be valid (built here from validated
+        states or fields): no checks, no copies. derived = (_two_p, _two_p_minus_1,
+        _grad_log_scale) when known."""
+        out = object.__new__(cls)
+        if derived is None:
+            two_p = 2.0 * exponents
+            derived = (two_p, two_p - 1.0, np.log(two_p / axes_m))
+        for name, value in (("ids", ids), ("center_m", center_m), ("axes_m", axes_m),
+                            ("exponents", exponents), ("velocity_mps", velocity_mps),
+                            ("half_space", half_space), ("_two_p", derived[0]),
+                            ("_two_p_minus_1", derived[1]), ("_grad_log_scale", derived[2]),
+                            ("_any_half_space", bool(half_space.any()))):
+            object.__setattr__(out, name, value)
+        return out
+
     @property
     def size(self) -> int:
         """W, the number of obstacles."""
@@ -211,13 +232,16 @@ class ObstacleField:
         c1, c2 = self.center_m, other.center_m
         v1, v2 = self.velocity_mps, other.velocity_mps
         batched = max(c1.ndim, c2.ndim, v1.ndim, v2.ndim) > 2
-        base = ObstacleField(
+        base = ObstacleField._trusted(
             self.ids + other.ids,
             np.concatenate([_first(c1), _first(c2)]),
             np.concatenate([self.axes_m, other.axes_m]),
             np.concatenate([self.exponents, other.exponents]),
             np.concatenate([_first(v1), _first(v2)]),
             np.concatenate([self.half_space, other.half_space]),
+            tuple(np.concatenate([a, b]) for a, b in (
+                (self._two_p, other._two_p), (self._two_p_minus_1, other._two_p_minus_1),
+                (self._grad_log_scale, other._grad_log_scale))),
         )
         if not batched:
             return base
@@ -235,53 +259,50 @@ def _first(arr: NDArray[np.float64]) -> NDArray[np.float64]:
     return arr.reshape((-1,) + arr.shape[-2:])[0] if arr.ndim > 2 else arr
 
 
-def _expanded_model(
-    st: ObstacleState, expansion: float, grow_m: float
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], bool]:
-    """(center, axes, exponents, half_space) of a model containing st ⊕ ball(grow_m)."""
-    ref = st.reference_m
-    lam = expansion
-    if st.shape == "sphere":
-        r = float(st.radius_m)  # type: ignore[arg-type]
-        a = max(lam * r, r + grow_m)
-        return ref.copy(), np.full(3, a), np.ones(3), False
-    if st.shape == "cylinder":
-        r, h = float(st.radius_m), float(st.height_m)  # type: ignore[arg-type]
+@functools.lru_cache(maxsize=4096)
+def _model(shape: str, r: float | None, h: float | None,
+           size: tuple[float, float, float] | None, ex: tuple[float, float, float] | None,
+           lam: float, grow_m: float
+           ) -> tuple[tuple[float, float, float], tuple[float, ...], tuple[float, ...], bool]:
+    """(centre offset from the reference point, axes, exponents, half_space) of a model
+    containing the true shape ⊕ ball(grow_m); plain floats, memoised on the dimensions
+    (an obstacle keeps its dimensions while it moves)."""
+    if shape == "sphere":
+        a = max(lam * r, r + grow_m)  # type: ignore[operator]
+        return (0.0, 0.0, 0.0), (a, a, a), (1.0, 1.0, 1.0), False
+    if shape == "cylinder":
         rz = CYLINDER_Z_EXPONENT
         eta = CYLINDER_RIM_SHARE
         # bounding cylinder of the grown shape, then fit its rim: (A/a)² + (C/c)^{2r} = 1
-        big_a = max(lam * r, r + grow_m)
-        big_c = max(lam * h / 2.0, h / 2.0 + grow_m)
+        big_a = max(lam * r, r + grow_m)  # type: ignore[operator]
+        big_c = max(lam * h / 2.0, h / 2.0 + grow_m)  # type: ignore[operator]
         a = big_a / math.sqrt(1.0 - eta)
         c = big_c * eta ** (-1.0 / (2.0 * rz))
-        center = ref + np.array([0.0, 0.0, h / 2.0])
-        return center, np.array([a, a, c]), np.array([1.0, 1.0, rz]), False
-    if st.shape == "cone":
-        r, h = float(st.radius_m), float(st.height_m)  # type: ignore[arg-type]
-        slant = math.hypot(r, h)
+        return (0.0, 0.0, h / 2.0), (a, a, c), (1.0, 1.0, rz), False  # type: ignore[operator]
+    if shape == "cone":
+        slant = math.hypot(r, h)  # type: ignore[arg-type]
         # the grown cone lies in the cone whose faces are pushed out by grow_m and whose
         # base is lowered by grow_m; the paraboloid ρ²/a² + (z−z0)/c = 1 through that
         # cone's base rim and apex contains it.
-        r_base = r + (r / h) * grow_m + grow_m * slant / h
-        h_cone = h + grow_m + grow_m * slant / r
-        a = max(lam * r, r_base)
-        c = max(lam * h, h_cone)
-        center = ref - np.array([0.0, 0.0, grow_m])
-        return center, np.array([a, a, c]), np.array([1.0, 1.0, 0.5]), True
-    if st.shape == "box":
-        half = np.asarray(st.size_m, dtype=np.float64)
+        r_base = r + (r / h) * grow_m + grow_m * slant / h  # type: ignore[operator]
+        h_cone = h + grow_m + grow_m * slant / r  # type: ignore[operator]
+        a = max(lam * r, r_base)  # type: ignore[operator]
+        c = max(lam * h, h_cone)  # type: ignore[operator]
+        return (0.0, 0.0, -grow_m), (a, a, c), (1.0, 1.0, 0.5), True
+    if shape == "box":
+        half = np.asarray(size, dtype=np.float64)
         big = np.maximum(lam * half, half + grow_m)
         axes = big * 3.0 ** (1.0 / (2.0 * BOX_EXPONENT))
-        return ref.copy(), axes, np.full(3, BOX_EXPONENT), False
+        return (0.0, 0.0, 0.0), tuple(axes.tolist()), (BOX_EXPONENT,) * 3, False
     # superquadric: uniform scale s = 1 + κ so that a ball of radius grow_m fits in the
     # model with axes κ·a (then convexity gives containment, docs/iifds.md)
-    axes0 = np.asarray(st.size_m, dtype=np.float64)
-    ex = np.asarray(st.exponents, dtype=np.float64)
-    kappa = grow_m * float(np.max(3.0 ** (1.0 / (2.0 * ex)) / axes0))
-    if np.all(ex >= 1.0):
+    axes0 = np.asarray(size, dtype=np.float64)
+    exa = np.asarray(ex, dtype=np.float64)
+    kappa = grow_m * float(np.max(3.0 ** (1.0 / (2.0 * exa)) / axes0))
+    if np.all(exa >= 1.0):
         kappa = min(kappa, grow_m / float(np.min(axes0)))
     scale = max(lam, 1.0 + kappa)
-    return ref.copy(), axes0 * scale, ex.copy(), False
+    return (0.0, 0.0, 0.0), tuple((axes0 * scale).tolist()), tuple(exa.tolist()), False
 
 
 def build_field(
@@ -299,15 +320,19 @@ def build_field(
     if len(states) == 0:
         return ObstacleField.empty()
     grow_m = buffer_m * (1.0 + MARGIN_FRACTION)
-    models = [_expanded_model(st, float(expansion), grow_m) for st in states]
-    return ObstacleField(
-        tuple(st.id for st in states),
-        np.array([m[0] for m in models]),
-        np.array([m[1] for m in models]),
-        np.array([m[2] for m in models]),
-        np.array([st.velocity_mps for st in states]),
-        np.array([m[3] for m in models], dtype=bool),
-    )
+    lam = float(expansion)
+    models = [_model(st.shape, st.radius_m, st.height_m, st.size_m, st.exponents, lam, grow_m)
+              for st in states]
+    arrays = [np.array([m[j] for m in models]) for j in range(3)]
+    for arr in arrays:
+        arr.flags.writeable = False
+    center = np.array([st.reference_m for st in states]) + arrays[0]
+    velocity = np.array([st.velocity_mps for st in states])
+    half_space = np.array([m[3] for m in models], dtype=bool)
+    for arr in (center, velocity, half_space):
+        arr.flags.writeable = False
+    return ObstacleField._trusted(tuple(st.id for st in states), center, arrays[1], arrays[2],
+                                  velocity, half_space)
 
 
 def virtual_spheres(

@@ -37,21 +37,17 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from companion.planner.cooperation import (
-    VIRTUAL_PARK_M,
-    cluster_velocity,
-    saturate,
-    switch,
-    virtual_centers,
-)
-from companion.planner.iifds import modulate, weights
+from companion.planner.cooperation import cluster_weights, saturate, switch
+from companion.planner.iifds import modulation_terms, weights
 from companion.planner.lgvf import goal_velocity, lgvf_velocity, moving_target_correction
 from companion.planner.limits import limit_velocity
 from companion.planner.obstacles import (
+    GAMMA_MAX,
     ObstacleField,
     ObstacleState,
     build_field,
     gamma,
+    gamma_normal,
     virtual_spheres,
 )
 from companion.planner.params import PlannerParams
@@ -62,8 +58,6 @@ FloatArray = NDArray[np.float64]
 # Γ given to the obstacles a UAV did not avoid when its weights are reported: their
 # weight is then 0 and the others' are unchanged (finite: 2·_ABSENT_GAMMA < 1.8e308).
 _ABSENT_GAMMA = 1e300
-# Where an inactive virtual sphere is parked (cooperation.VIRTUAL_PARK_M straight up).
-_PARK_OFFSET = np.array([0.0, 0.0, VIRTUAL_PARK_M])
 
 
 def _array(value: ArrayLike, shape: tuple[int, ...], what: str) -> FloatArray:
@@ -166,6 +160,11 @@ class Planner:
         self._virtual_range_m = params.virtual_range_factor * params.d_safe_m
         self._field_cache: tuple[tuple[ObstacleState, ...], ObstacleField] | None = None
         self._tmpl_cache: tuple[ObstacleField, ObstacleField] | None = None
+        self._arange = np.arange(params.n_uavs)
+        k = params.n_uavs - 1
+        self._spheres = virtual_spheres(np.zeros((k, 3)), np.zeros((k, 3)), params.d_safe_m,
+                                        self._virtual_ids[:k])
+        self._zeros: dict[int, FloatArray] = {}
 
     @property
     def params(self) -> PlannerParams:
@@ -257,67 +256,124 @@ class Planner:
             raise ValueError(f"TeamSnapshot has {n} UAVs, the planner was built for "
                              f"{pp.n_uavs}")
         p = snap.positions_m
+        v_max = pp.v_max_mps
         u_b, info = self._guidance(snap)
         real = self._real_field(snap.obstacles)
         w = real.size
-        rst = self._settings_rows(settings, n, w)        # (3, N, W + N − 1)
-        ubar = np.zeros((n, 3))
-        active = np.zeros((n, max(n - 1, 0)), dtype=bool)
+        k = w + n - 1                                    # real + virtual spheres
+        rst = self._settings_rows(settings, n, w)        # (3, N, K)
+        ubar = np.empty((n, 3))
+        active = np.zeros((n, n - 1), dtype=bool)
         nonfinite = 0
         # UAVs that no earlier UAV can affect — f(d_ij) is exactly 0 (u_i = u_b,i to the
         # bit) and every earlier UAV is beyond the virtual range — are planned together
         # in one batch; the others in order, on the ū_j planned before them.
         if n > 1:
-            diff = p[:, None, :] - p[None, :, :]
-            dist = np.sqrt((diff * diff).sum(axis=-1))                  # (N, N)
-            far = (switch(dist, pp.d_inf_m, pp.delta_d_m) == 0.0) & (
-                dist >= self._virtual_range_m)
-            alone = np.tril(far, -1).sum(axis=1) == np.arange(n)
+            diff = p[:, None, :] - p[None, :, :]                       # (N, N, 3) P_i − P_j
+            dist2 = (diff * diff).sum(axis=-1)
+            dist = np.sqrt(dist2)                                      # (N, N)
+            f_sw = switch(dist, pp.d_inf_m, pp.delta_d_m)
+            far = (f_sw == 0.0) & (dist >= self._virtual_range_m)
+            alone = np.tril(far, -1).sum(axis=1) == self._arange
         else:
             dist = np.zeros((1, 1))
             alone = np.ones(1, dtype=bool)
-        rows = np.flatnonzero(alone)
-        u = saturate(u_b[rows], pp.v_max_mps)
-        ubar[rows] = u
+        u0 = saturate(u_b, v_max)        # u of the batched UAVs (and t̂1's fallback)
+        if k:
+            # one geometry for every UAV: Γ, n̂ of the real obstacles and of spheres of
+            # radius d_safe at P_0 … P_{N−2} (used only where active, j < i)
+            cen = np.empty((k, 3))
+            cen[:w] = real.center_m
+            cen[w:] = p[:n - 1]
+            gam, n_hat = gamma_normal(self._full_template(real).moved(
+                cen, self._zero_vel(k)), p)                            # (N, K), (N, K, 3)
+            cap, m = modulation_terms(gam, n_hat, u0, rst[0], rst[1], rst[2], pp.method)
+            decay = np.exp((1.0 - np.maximum(gam, 1.0)) / pp.moving_decay)
         if w:
-            out = saturate(modulate(p[rows], u, real, rst[0, rows, :w], rst[1, rows, :w],
-                                    rst[2, rows, :w], pp.method, pp.moving_decay),
-                           pp.v_max_mps)
-            bad = np.logical_not(np.isfinite(out).all(axis=-1))
-            nonfinite += int(bad.sum())
-            ubar[rows] = np.where(bad[..., None], u, out)
-        for i in np.flatnonzero(~alone).tolist():
-            u_i = cluster_velocity(i, p, ubar, u_b[i], pp.d_inf_m, pp.delta_d_m,
-                                   pp.v0_mps, pp.v_max_mps)
-            c_i, active[i, :i] = virtual_centers(p[i], u_i, p[:i], ubar[:i],
-                                                 self._virtual_range_m)
-            if active[i].any():
-                # real + all N − 1 spheres, those of UAVs j ≥ i parked (like the inactive)
-                k = w + n - 1
-                cen = np.empty((k, 3))
-                cen[:w] = real.center_m
-                cen[w:w + i] = c_i
-                cen[w + i:] = p[i] + _PARK_OFFSET
-                vel = np.zeros((k, 3))
-                vel[:w] = real.velocity_mps
-                vel[w:w + i] = ubar[:i]
-                fld = self._full_template(real).moved(cen, vel)
-            else:  # all parked: the same result as the real field alone, to rounding
-                fld, k = real, w
-            out_i = u_i
-            if k:
-                out_i = saturate(modulate(p[i], u_i, fld, rst[0, i, :k], rst[1, i, :k],
-                                          rst[2, i, :k], pp.method, pp.moving_decay),
-                                 pp.v_max_mps)
+            om_real = weights(gam[:, :w])
+            od_real = om_real * decay[:, :w]
+        all_alone = bool(alone.all())
+        rows = slice(None) if all_alone else np.flatnonzero(alone)
+        u = u0[rows]
+        if w:
+            v = od_real[rows] @ real.velocity_mps                      # (B, 3)
+            rel = u - v
+            n_rel = np.minimum((n_hat[rows, :w] @ rel[:, :, None])[..., 0], cap[rows, :w])
+            out = rel - ((om_real[rows] * n_rel)[:, None, :] @ m[rows, :w])[:, 0] + v
+            out = saturate(out, v_max)
+            bad = ~np.isfinite(out).all(axis=-1)
+            if bad.any():
+                nonfinite += int(bad.sum())
+                out = np.where(bad[..., None], u, out)
+            ubar[rows] = out
+        else:
+            ubar[rows] = u
+        if not all_alone:
+            near = dist2 < self._virtual_range_m ** 2
+            u_ij = diff * (-pp.v0_mps / np.maximum(dist, 1e-9))[..., None]   # eq. (23)
+            deg_any = k and bool(self._degenerate(n_hat).any())
+            for i in np.flatnonzero(~alone).tolist():
+                u_i = self._cluster(i, f_sw[i, :i], u_ij[i, :i], ubar[:i], u_b[i])
+                act = (((u_i - ubar[:i]) * diff[i, :i]).sum(axis=-1) < 0.0) & near[i, :i]
+                active[i, :i] = act
+                if not k:
+                    ubar[i] = u_i
+                    continue
+                if act.any():
+                    keep = np.zeros(k, dtype=bool)
+                    keep[:w] = True
+                    keep[w:w + i] = act
+                    om = np.where(keep, weights(np.where(keep, gam[i], _ABSENT_GAMMA)), 0.0)
+                    od = om * decay[i]
+                    v = od[:w] @ real.velocity_mps + od[w:w + i] @ ubar[:i]
+                    g_i, n_i, cap_i, m_i = gam[i], n_hat[i], cap[i], m[i]
+                else:  # no sphere active: the real obstacles alone
+                    if not w:
+                        ubar[i] = u_i
+                        continue
+                    om = om_real[i]
+                    v = od_real[i] @ real.velocity_mps
+                    g_i, n_i, cap_i, m_i = gam[i, :w], n_hat[i, :w], cap[i, :w], m[i, :w]
+                if deg_any and self._degenerate(n_i).any():   # t̂1 from this UAV's u_i
+                    cols = slice(None) if act.any() else slice(0, w)
+                    cap_i, m_i = modulation_terms(g_i, n_i, u_i, rst[0, i, cols],
+                                                  rst[1, i, cols], rst[2, i, cols],
+                                                  pp.method)
+                rel = u_i - v
+                out_i = rel - (om * np.minimum(n_i @ rel, cap_i)) @ m_i + v
+                out_i = saturate(out_i, v_max)
                 if not np.isfinite(out_i).all():
                     nonfinite += 1
                     out_i = u_i
-            ubar[i] = out_i
+                ubar[i] = out_i
         if want_info:
             info["nonfinite"] = nonfinite
             info["batched"] = alone
-            self._obstacle_info(info, real, p, dist, active)
+            self._obstacle_info(info, real, p, dist, active,
+                                gam[:, :w] if w else None)
         return ubar, info
+
+    @staticmethod
+    def _degenerate(n_hat: FloatArray) -> NDArray[np.bool_]:
+        """Where t̂1 is taken from the flow (vertical normal, iifds._horizontal_unit)."""
+        return n_hat[..., 0] * n_hat[..., 0] + n_hat[..., 1] * n_hat[..., 1] < 1e-200
+
+    def _cluster(self, i: int, f: FloatArray, u_ij: FloatArray, ubar: FloatArray,
+                 u_b: FloatArray) -> FloatArray:
+        """cooperation.cluster_velocity for UAV i ≥ 1 on the precomputed f(d_ij) (i,)
+        and u_ij (i, 3) of eq. (23): eq. (25), saturated to v_max."""
+        pp = self.params
+        wf = cluster_weights(f) * f
+        rest = 1.0 - min(max(float(wf.sum()), 0.0), 1.0)
+        return saturate(wf @ (u_ij + ubar) + rest * u_b, pp.v_max_mps)
+
+    def _zero_vel(self, k: int) -> FloatArray:
+        z = self._zeros.get(k)
+        if z is None:
+            z = np.zeros((k, 3))
+            z.flags.writeable = False
+            self._zeros[k] = z
+        return z
 
     def _real_field(self, obstacles: tuple[ObstacleState, ...]) -> ObstacleField:
         """build_field, memoised on the identity of the obstacle states (a static world
@@ -333,18 +389,17 @@ class Planner:
 
     def _full_template(self, real: ObstacleField) -> ObstacleField:
         """real + N − 1 virtual spheres of radius d_safe (shapes; moved per use), built
-        once per real field and only when a virtual sphere is active."""
+        once per real field."""
         cached = self._tmpl_cache
         if cached is not None and cached[0] is real:
             return cached[1]
-        k = self.params.n_uavs - 1
-        full = real.concat(virtual_spheres(np.zeros((k, 3)), np.zeros((k, 3)),
-                                           self.params.d_safe_m, self._virtual_ids[:k]))
+        full = real.concat(self._spheres)
         self._tmpl_cache = (real, full)
         return full
 
     def _obstacle_info(self, info: dict[str, Any], real: ObstacleField, p: FloatArray,
-                       dist: FloatArray, active: NDArray[np.bool_]) -> None:
+                       dist: FloatArray, active: NDArray[np.bool_],
+                       gam_real: FloatArray | None = None) -> None:
         """Γ (N, W + N − 1) of every obstacle at every UAV (real, then the spheres of
         radius d_safe around UAVs 0 … N−2 at their true positions, Γ = (d/d_safe)²),
         `avoided` (what UAV i's IIFDS used: the real obstacles and its active virtual
@@ -353,7 +408,7 @@ class Planner:
         ids = real.ids + self._virtual_ids[:n - 1]
         g = np.empty((n, w + n - 1))
         if w:
-            g[:, :w] = gamma(real, p)
+            g[:, :w] = gamma(real, p) if gam_real is None else np.minimum(gam_real, GAMMA_MAX)
         g[:, w:] = (dist[:, :n - 1] / self.params.d_safe_m) ** 2
         keep = np.concatenate([np.ones((n, w), dtype=bool), active], axis=1)
         om = np.zeros_like(g)
