@@ -25,6 +25,19 @@ EARLY_RMS_FRACTION_OF_R = 0.5
 SPEED = 5.0  # 10× (the demo's default) on a 2-core CI machine shared with pytest
 
 
+_FLIGHTS: dict[str, tuple[Path, dict]] = {}
+
+
+@pytest.fixture(scope="module")
+def fly(tmp_path_factory: pytest.TempPathFactory):
+    """One demo flight per autopilot, shared by the tests of this module."""
+    def get(autopilot: str) -> tuple[Path, dict]:
+        if autopilot not in _FLIGHTS:
+            _FLIGHTS[autopilot] = _fly(tmp_path_factory.mktemp(f"demo-{autopilot}"), autopilot)
+        return _FLIGHTS[autopilot]
+    return get
+
+
 def _fly(tmp_path: Path, autopilot: str) -> tuple[Path, dict]:
     out = tmp_path / f"demo-{autopilot}"
     base, api = free_udp_block(3), free_udp_block(3)
@@ -61,8 +74,8 @@ def _rms_vs_sim(out: Path, t_max_s: float = float("inf")) -> dict[str, float]:
 
 
 @pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
-def test_demo_keeps_every_constraint(tmp_path: Path, autopilot: str) -> None:
-    out, metrics = _fly(tmp_path, autopilot)
+def test_demo_keeps_every_constraint(fly, autopilot: str) -> None:
+    out, metrics = fly(autopilot)
     sc = load_scenario(out / "scenario.toml")
     for name in ("scenario.toml", "trajectory.csv", "target.csv", "obstacles.csv",
                  "metrics.json", "flight.tlog"):
@@ -87,10 +100,10 @@ def test_demo_keeps_every_constraint(tmp_path: Path, autopilot: str) -> None:
     assert max(early.values()) < EARLY_RMS_FRACTION_OF_R * sc.tracking.standoff_radius_m, early
 
 
-def test_flight_tlog_holds_every_setpoint_sent(tmp_path: Path) -> None:
+def test_flight_tlog_holds_every_setpoint_sent(fly) -> None:
     from pymavlink import mavutil
 
-    out, metrics = _fly(tmp_path, "px4")
+    out, metrics = fly("px4")
     conn = mavutil.mavlink_connection(str(out / "flight.tlog"))
     sent = {1: 0, 2: 0, 3: 0}
     heard = 0
