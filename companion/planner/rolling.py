@@ -81,7 +81,7 @@ class RollingConfig:
     gamma_margin: float = 1.05
     max_obstacles_per_uav: int = 2
     probe_length_m: float = 2500.0
-    probe_step_m: float = 100.0
+    probe_step_m: float = 200.0
     w_probe_progress: float = 10.0
     probe_penalty: float = 100.0
     theta_grid: int = 8
@@ -362,22 +362,23 @@ def probe_cost(p: PlannerParams, cfg: RollingConfig, ro: Rollout, pred: Predicti
 
 
 def _relevance(pos: FloatArray, field: ObstacleField, pred: Prediction, reach_m: float,
-               top_k: int) -> tuple[NDArray[np.bool_], NDArray[np.bool_], NDArray[np.intp]]:
-    """(near, tune) each (U, W), lead (U,): obstacle w is within `reach_m` of UAV i
+               top_k: int) -> tuple[NDArray[np.bool_], NDArray[np.bool_], NDArray[np.intp],
+                                    FloatArray]:
+    """(near, tune, lead, dist): near, tune (U, W): obstacle w is within `reach_m` of UAV i
     (approximate distance to its model surface, (√Γ − 1)·min axis, at any predicted
     time), it is one of the `top_k` nearest such obstacles of UAV i (the ones whose ρ, σ,
-    θ are searched); lead[i] is UAV i's nearest obstacle."""
+    θ are searched); lead[i] is UAV i's nearest obstacle; dist (U, W) that distance."""
     u_n, w = pos.shape[0], field.size
     if w == 0:
         empty = np.zeros((u_n, 0), dtype=bool)
-        return empty, empty, np.zeros(u_n, dtype=np.intp)
+        return empty, empty, np.zeros(u_n, dtype=np.intp), np.zeros((u_n, 0))
     centers = field.center_m + (pred.obstacle_m - pred.obstacle_m[:1])      # (N+1, W, 3)
     g = gamma(field.moved(centers, np.broadcast_to(field.velocity_mps, centers.shape)),
               pos[:, None, :])                                               # (U, N+1, W)
     dist = np.min((np.sqrt(g) - 1.0), axis=1) * np.min(field.axes_m, axis=-1)
     near = dist <= reach_m
     rank = np.argsort(np.argsort(dist, axis=1, kind="stable"), axis=1, kind="stable")
-    return near, near & (rank < top_k), np.argmin(dist, axis=1)
+    return near, near & (rank < top_k), np.argmin(dist, axis=1), dist
 
 
 class RollingOptimizer:
@@ -466,8 +467,8 @@ class RollingOptimizer:
         full = build_field(obs, p.expansion, p.buffer_m)
         steps = pred.target_m.shape[0] - 1
         reach = p.v_max_mps * dt_s * steps + cfg.probe_length_m + p.buffer_m
-        near, tune, lead = _relevance(pos, full, pred, reach,
-                                cfg.max_obstacles_per_uav)
+        near, tune, lead, dist = _relevance(pos, full, pred, reach,
+                                            cfg.max_obstacles_per_uav)
         z_full = np.broadcast_to(self._default_z, (u_n, w, 3)).copy()
         std_full = np.full((u_n, w, 3), cfg.init_std)
         for i in range(u_n):
@@ -486,11 +487,19 @@ class RollingOptimizer:
         if not tune.any():
             self._warm.clear()
             return self._from_z(z_full)
-        # the rollout sees the obstacles near some UAV (the others' influence is nil)
+        # the probe sees the obstacles within its reach of some UAV, the N-step rollout
+        # those within the rollout's own reach (the others' influence there is nil)
         cols = np.nonzero(near.any(axis=0))[0]
-        field = build_field([obs[int(c)] for c in cols], p.expansion, p.buffer_m)
-        sub = Prediction(pred.target_m, pred.target_vel_mps, pred.obstacle_m[:, cols],
-                         pred.obstacle_vel_mps[:, cols])
+        rc = np.nonzero((dist[:, cols] <= p.v_max_mps * dt_s * steps + p.buffer_m)
+                        .any(axis=0))[0]
+
+        def world(idx: NDArray[np.intp]) -> tuple[ObstacleField, Prediction]:
+            return (build_field([obs[int(c)] for c in idx], p.expansion, p.buffer_m),
+                    Prediction(pred.target_m, pred.target_vel_mps, pred.obstacle_m[:, idx],
+                               pred.obstacle_vel_mps[:, idx]))
+
+        field, sub = world(cols)
+        field_r, sub_r = world(cols[rc])
         z0, std0, mask = z_full[:, cols], std_full[:, cols], tune[:, cols]
         # obstacles in reach but not searched take the values of the UAV's nearest one:
         # overlapping obstacles then bend the flow the same way (one concave blob acts
@@ -504,9 +513,14 @@ class RollingOptimizer:
             zb = zb.copy()
             zb[:, fi, fk] = zb[:, fi, lead_c]
             r, s, t = self._from_z(zb[:, :n_uavs] if n_uavs else zb)
-            ro = rollout(p, pos, vel, sub, field, r, s, t, dt_s, cfg.substeps, n_uavs,
-                         n_probe, cfg.probe_step_m / p.v0_mps)
-            return rollout_cost(p, cfg, ro, sub, vel, dt_s, only)
+            ro = rollout(p, pos, vel, sub_r, field_r, r[..., rc], s[..., rc], t[..., rc],
+                         dt_s, cfg.substeps, n_uavs)
+            if n_probe:
+                end = ro.positions_m[:, :, -2:]
+                v_end = (end[:, :, 1] - end[:, :, 0]) * (cfg.substeps / dt_s)
+                ro.probe_m, ro.gamma_probe = probe(p, end[:, :, 1], v_end, sub, field, r, s,
+                                                   t, n_probe, cfg.probe_step_m / p.v0_mps)
+            return rollout_cost(p, cfg, ro, sub_r, vel, dt_s, only)
 
         z, std = z0, std0
         evals = 0
