@@ -187,12 +187,41 @@ def attitude(ap) -> tuple:
                          "yawspeed": 0.0})
 
 
+def _enu_rotation(lat_deg: float, lon_deg: float) -> tuple[tuple[float, ...], ...]:
+    """Rows: the east, north and up unit vectors at (lat, lon), in ECEF."""
+    p, lam = math.radians(lat_deg), math.radians(lon_deg)
+    sp, cp, sl, cl = math.sin(p), math.cos(p), math.sin(lam), math.cos(lam)
+    return ((-sl, cl, 0.0), (-sp * cl, -sp * sl, cp), (cp * cl, cp * sl, sp))
+
+
+def _home_frame(ap) -> tuple[tuple[float, ...], ...]:
+    """M with home-ENU = M · mission-ENU (both tangent frames, rotated by the curvature
+    between the mission origin and the vehicle's home), cached per home."""
+    cache = getattr(ap, "_home_frame_cache", None)
+    if cache is not None and cache[0] == ap.home_enu_m:
+        return cache[1]
+    lat0, lon0, _ = ap.cfg.origin
+    hlat, hlon, _ = enu_to_geodetic(ap, *ap.home_enu_m)
+    r0, rh = _enu_rotation(lat0, lon0), _enu_rotation(hlat, hlon)
+    # mission ENU -> ECEF is r0ᵀ; ECEF -> home ENU is rh
+    m = tuple(tuple(sum(rh[i][k] * r0[j][k] for k in range(3)) for j in range(3))
+              for i in range(3))
+    ap._home_frame_cache = (ap.home_enu_m, m)
+    return m
+
+
 def local_position_ned(ap) -> tuple:
+    """LOCAL_POSITION_NED in the vehicle's own frame: the tangent plane at its home (its
+    EKF origin), as MAVLink defines it — not the mission frame shifted to the home, which
+    is off by metres once the home is kilometres from the mission origin."""
     s, h = ap.state, ap.home_enu_m
-    vn, ve, vd = _vel_ned(ap)
-    return ("local_position_ned", {"time_boot_ms": _boot_ms(ap), "x": s.y_m - h[1],
-                                   "y": s.x_m - h[0], "z": -(s.z_m - h[2]), "vx": vn, "vy": ve,
-                                   "vz": vd})
+    m = _home_frame(ap)
+    d = (s.x_m - h[0], s.y_m - h[1], s.z_m - h[2])
+    e, n, u = (sum(m[i][j] * d[j] for j in range(3)) for i in range(3))
+    v = ap.state.velocity_enu_mps
+    ve, vn, vu = (sum(m[i][j] * v[j] for j in range(3)) for i in range(3))
+    return ("local_position_ned", {"time_boot_ms": _boot_ms(ap), "x": n, "y": e, "z": -u,
+                                   "vx": vn, "vy": ve, "vz": -vu})
 
 
 def global_position_int(ap) -> tuple:

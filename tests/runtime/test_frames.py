@@ -12,8 +12,8 @@ around the scenario origin (here far from the default, at a high latitude).
   (this test's event loop); every trajectory.csv row is compared with the emulator's
   internal ENU state at the moment it stamped that GLOBAL_POSITION_INT (matched on
   time_boot_ms, not on arrival times); the vehicles' LOCAL_POSITION_NED in flight.tlog
-  are shown to be kilometres apart from the mission frame (their error through
-  HOME_POSITION is printed: see EMULATOR_LOCAL_BUG).
+  are shown to be kilometres apart from the mission frame, and through HOME_POSITION
+  they agree with it to < 1 m as well.
 """
 
 from __future__ import annotations
@@ -127,19 +127,9 @@ def test_one_point_through_two_homes_is_one_mission_position(ea, na, ua, eb, nb,
     assert abs(np.linalg.norm(raw[0] - raw[1]) - apart) < 0.01 * apart + 15.0
 
 
-# The emulator's LOCAL_POSITION_NED through its own HOME_POSITION: a product bug.
-EMULATOR_LOCAL_BUG = (
-    "sim_vehicle/telemetry.py local_position_ned (line ~190) reports the mission-ENU "
-    "difference state - home_enu_m (a flat shift in the tangent plane of the scenario "
-    "origin), not NED in the tangent frame at the vehicle's home (MAV_FRAME_LOCAL_NED); "
-    "through its own HOME_POSITION a client is off by metres, growing with the distances "
-    "home-origin and point-home (measured: 10.0 m and 2.6 m for a point 4.3 km from a home "
-    "6 km / 5 km from the origin; 0 for a home at the origin). Fix: ECEF of the position "
-    "minus ECEF of the home, rotated into the home's NED (closed form as geodesy.EnuToGeodetic; "
-    "pymap3d.geodetic2ned gives the same), and the velocity rotated likewise")
-
-
-@pytest.mark.xfail(strict=True, reason=EMULATOR_LOCAL_BUG)
+# LOCAL_POSITION_NED is the tangent frame at the vehicle's home (MAV_FRAME_LOCAL_NED):
+# through its own HOME_POSITION a client lands on the mission position (once a flat
+# shift in the origin's plane, off by 10.0 m and 2.6 m here; fixed in sim_vehicle).
 @pytest.mark.parametrize("start", [STARTS_ENU_M[1], STARTS_ENU_M[2]])
 def test_the_emulators_local_position_through_its_home_is_the_mission_position(start):
     origin = Geodetic(*ORIGIN)
@@ -308,11 +298,11 @@ async def test_homes_kilometres_apart_agree_on_every_position(tmp_path: Path) ->
     local = _tlog_local_vs_truth(out / "flight.tlog", truth, Geodetic(*ORIGIN))
     for i, o in local.items():
         assert o["n"] >= 10 * MIN_FLOWN_S, (i, o)
-        # local + home vs truth is reported, not asserted: the emulator's local frame is a
-        # flat shift (EMULATOR_LOCAL_BUG, the strict xfail above)
+        # LOCAL_POSITION_NED through the vehicle's own HOME_POSITION agrees too
+        assert o["max_err_m"] < 1.0, (i, o)
         home_m = math.hypot(*STARTS_ENU_M[i - 1][:2])
         # LOCAL_POSITION_NED alone is off by the home's offset (km for uav2 and uav3)
-        assert o["min_frame_offset_m"] >= home_m - 1.0, (i, o)
+        assert o["min_frame_offset_m"] >= 0.99 * home_m, (i, o)
         report.append(f"sysid {i}: {o['n']} LOCAL_POSITION_NED + home, max error "
                       f"{o['max_err_m'] * 100:.1f} cm; raw local frame off by "
                       f"≥ {o['min_frame_offset_m']:.0f} m")
