@@ -58,21 +58,31 @@ def _horizontal_unit(
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """(cx, cy), each like n̂[..., 0]: t̂1 = (cx, cy, 0) ∝ [n̂y, −n̂x, 0], or ∝ [u_y, −u_x, 0]
     (east if u is vertical too) where the normal is vertical; u broadcasts against n̂."""
+    cx, cy, _ = _horizontal_unit_deg(n_hat, u)
+    return cx, cy
+
+
+def _horizontal_unit_deg(
+    n_hat: NDArray[np.float64], u: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_] | None]:
+    """`_horizontal_unit` and the mask of vertical normals (None when there is none)."""
     nx, ny = n_hat[..., 0], n_hat[..., 1]
     h2 = nx * nx + ny * ny
     deg = h2 < _DEGENERATE
+    if not deg.any():
+        h = np.sqrt(h2)
+        return ny / h, -nx / h, None
     h = np.sqrt(np.where(deg, 1.0, h2))
     cx, cy = ny / h, -nx / h
-    if deg.any():
-        ux, uy = u[..., 0], u[..., 1]
-        uh = np.sqrt(ux * ux + uy * uy)
-        ok = uh > 0.0
-        uh = np.where(ok, uh, 1.0)
-        fx = np.where(ok, uy / uh, 1.0)
-        fy = np.where(ok, -ux / uh, 0.0)
-        cx = np.where(deg, fx, cx)
-        cy = np.where(deg, fy, cy)
-    return cx, cy
+    ux, uy = u[..., 0], u[..., 1]
+    uh = np.sqrt(ux * ux + uy * uy)
+    ok = uh > 0.0
+    uh = np.where(ok, uh, 1.0)
+    fx = np.where(ok, uy / uh, 1.0)
+    fy = np.where(ok, -ux / uh, 0.0)
+    cx = np.where(deg, fx, cx)
+    cy = np.where(deg, fy, cy)
+    return cx, cy, deg
 
 
 def tangent_basis(
@@ -124,32 +134,41 @@ def modulation_terms(
     so that M̄(u − v) = (u − v) − Σ_w ω̃_w min(n̂_w·(u − v), cap_w) m_w. For `modulate`
     and for callers (the planner) that apply one geometry to several flows.
     """
-    g1 = np.maximum(gam, 1.0)  # Γ clamped ≥ 1: Γ^{-1/ρ} ∈ (0, 1], never overflows
-    cap = np.where(gam < 1.0, 0.0, np.inf)
-    if isinstance(rho, float | int):
-        m = n_hat * (g1 ** (-1.0 / rho))[..., None]
-    else:
-        m = n_hat * np.power(g1, -1.0 / np.asarray(rho, dtype=np.float64))[..., None]
-    if method != "iifds":
-        return cap, m
+    def neg_inv(x: ArrayLike) -> ArrayLike:
+        return -1.0 / x if isinstance(x, float | int) else -1.0 / np.asarray(x, np.float64)
+
     if isinstance(theta_rad, float | int):
         c, s = math.cos(theta_rad), math.sin(theta_rad)
     else:
         theta = np.asarray(theta_rad, dtype=np.float64)
         c, s = np.cos(theta), np.sin(theta)
-    cx, cy = _horizontal_unit(n_hat, u[..., None, :])
+    nis = neg_inv(sigma) if method == "iifds" else -1.0
+    cap, m, _ = _terms_pre(gam, n_hat, u, neg_inv(rho), nis, c, s, method)
+    return cap, m
+
+
+def _terms_pre(
+    gam: NDArray[np.float64], n_hat: NDArray[np.float64], u: NDArray[np.float64],
+    neg_inv_rho: ArrayLike, neg_inv_sigma: ArrayLike, c: ArrayLike, s: ArrayLike,
+    method: str,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_] | None]:
+    """`modulation_terms` from −1/ρ, −1/σ, cos θ, sin θ (precomputed by a caller that
+    reuses them); also returns where t̂1 came from u (vertical normal), or None."""
+    g1 = np.maximum(gam, 1.0)  # Γ clamped ≥ 1: Γ^{-1/ρ} ∈ (0, 1], never overflows
+    cap = np.where(gam < 1.0, 0.0, np.inf)
+    m = n_hat * np.power(g1, neg_inv_rho)[..., None]
+    if method != "iifds":
+        return cap, m, None
+    cx, cy, deg = _horizontal_unit_deg(n_hat, u[..., None, :])
     nx, ny, nz = n_hat[..., 0], n_hat[..., 1], n_hat[..., 2]
     # t̂ = cos θ t̂1 + sin θ t̂2, t̂1 = (cx, cy, 0), t̂2 = n̂ × t̂1, scaled by Γ^{-1/σ}
-    if isinstance(sigma, float | int):
-        ps = g1 ** (-1.0 / sigma)
-    else:
-        ps = np.power(g1, -1.0 / np.asarray(sigma, dtype=np.float64))
+    ps = np.power(g1, neg_inv_sigma)
     cps, sps = c * ps, s * ps
     snz = sps * nz
     m[..., 0] -= cps * cx - snz * cy
     m[..., 1] -= cps * cy + snz * cx
     m[..., 2] -= sps * (nx * cy - ny * cx)
-    return cap, m
+    return cap, m, deg
 
 
 def modulate(

@@ -358,11 +358,11 @@ def virtual_spheres(
     )
 
 
-def _terms(field_: ObstacleField, points_m: ArrayLike):
+def _terms(field_: ObstacleField, points_m: ArrayLike, center_m: Any = None):
     p = np.asarray(points_m, dtype=np.float64)
     if p.shape[-1:] != (3,):
         raise ValueError(f"points_m must have shape (..., 3), got {p.shape}")
-    d = p[..., None, :] - field_.center_m  # (..., W, 3)
+    d = p[..., None, :] - (field_.center_m if center_m is None else center_m)  # (..., W, 3)
     log_r = np.log(np.maximum(np.abs(d) / field_.axes_m, _TINY))
     # one-sided z term (cone): 0 below the centre
     keep_z = ~(field_.half_space & (d[..., 2] < 0.0)) if field_._any_half_space else None
@@ -404,7 +404,15 @@ def gamma_normal(
     The direction is exact for any magnitude of ∇Γ (normalised in log space, so no
     component saturates); n̂ = 0 where ∇Γ = 0 (the centre).
     """
-    d, log_r, keep_z = _terms(field_, points_m)
+    return _gamma_normal_at(field_, field_.center_m, points_m)
+
+
+def _gamma_normal_at(
+    field_: ObstacleField, center_m: NDArray[np.float64], points_m: ArrayLike
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """`gamma_normal` of field_'s models placed at center_m (..., W, 3) (= field_.moved
+    without building a field; for the planner's per-step real + virtual geometry)."""
+    d, log_r, keep_z = _terms(field_, points_m, center_m)
     terms = np.exp(np.minimum(field_._two_p * log_r, _LOG_TERM_MAX))
     log_g = field_._grad_log_scale + field_._two_p_minus_1 * log_r
     if keep_z is not None:

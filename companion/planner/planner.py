@@ -37,27 +37,33 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from companion.planner.cooperation import cluster_weights, saturate, switch
-from companion.planner.iifds import modulation_terms, weights
-from companion.planner.lgvf import goal_velocity, lgvf_velocity, moving_target_correction
+from companion.planner.cooperation import saturate, switch
+from companion.planner.iifds import _terms_pre, weights
+from companion.planner.lgvf import R_EPS_M, goal_velocity
 from companion.planner.limits import limit_velocity
 from companion.planner.obstacles import (
     GAMMA_MAX,
     ObstacleField,
     ObstacleState,
+    _gamma_normal_at,
     build_field,
     gamma,
-    gamma_normal,
     virtual_spheres,
 )
 from companion.planner.params import PlannerParams
-from companion.planner.phase import phase_errors, phase_speeds
 
 FloatArray = NDArray[np.float64]
 
 # Γ given to the obstacles a UAV did not avoid when its weights are reported: their
 # weight is then 0 and the others' are unchanged (finite: 2·_ABSENT_GAMMA < 1.8e308).
 _ABSENT_GAMMA = 1e300
+
+
+def _saturate1(v: FloatArray, v_max_mps: float) -> FloatArray:
+    """cooperation.saturate for one (3,) vector (scalar arithmetic, the same numbers)."""
+    x, y, z = v.tolist()
+    f = v_max_mps / max(math.sqrt(x * x + y * y + z * z), 1e-12)
+    return v * f if f < 1.0 else v
 
 
 def _array(value: ArrayLike, shape: tuple[int, ...], what: str) -> FloatArray:
@@ -161,10 +167,15 @@ class Planner:
         self._field_cache: tuple[tuple[ObstacleState, ...], ObstacleField] | None = None
         self._tmpl_cache: tuple[ObstacleField, ObstacleField] | None = None
         self._arange = np.arange(params.n_uavs)
+        self._phi_d = 2.0 * np.pi / params.n_uavs
+        nu = params.n_uavs
+        self._lower = np.tri(nu, nu, -1, dtype=bool)                  # j < i
+        self._diag_mask = np.broadcast_to(np.eye(nu, dtype=bool)[None], (nu, nu, nu))
+        self._k_not_before = np.broadcast_to(~self._lower[:, None, :], (nu, nu, nu))
+        self._pre_cache: dict[int, tuple[FloatArray, FloatArray, FloatArray, FloatArray]] = {}
         k = params.n_uavs - 1
         self._spheres = virtual_spheres(np.zeros((k, 3)), np.zeros((k, 3)), params.d_safe_m,
                                         self._virtual_ids[:k])
-        self._zeros: dict[int, FloatArray] = {}
 
     @property
     def params(self) -> PlannerParams:
@@ -205,24 +216,64 @@ class Planner:
             return goal_velocity(rel, speeds), {
                 "phase_errors_rad": np.zeros(max(n - 1, 0)), "speeds_mps": speeds,
                 "alpha": np.zeros(n), "target_no_root": np.zeros(n, dtype=bool)}
-        phases = np.arctan2(rel[:, 1], rel[:, 0])
-        speeds = phase_speeds(phases, self._gains, pp.v0_mps, pp.standoff_radius_m,
-                              pp.v_min_mps, pp.v_max_mps)
-        vel = snap.velocities_mps
-        heading = np.arctan2(vel[:, 1], vel[:, 0])
-        ut = snap.target_velocity_mps
-        target_speed = math.hypot(ut[0], ut[1])
-        no_root = speeds <= target_speed
+        # eqs. (12)–(15), (7), (9)/(10) fused: phase.phase_speeds, lgvf.lgvf_velocity and
+        # lgvf.moving_target_correction on (N,) columns (the same numbers, fewer calls)
+        x, y, h = rel[:, 0], rel[:, 1], rel[:, 2]
+        phases = np.arctan2(y, x)
+        big_r = pp.standoff_radius_m
+        speeds = np.empty(n)
+        speeds[0] = pp.v0_mps
+        if n > 1:
+            err = np.mod(phases[1:] - phases[:-1] - self._phi_d + np.pi, 2.0 * np.pi) - np.pi
+            speeds[1:] = pp.v0_mps - big_r * np.cumsum(self._gains * err)
+        else:
+            err = np.zeros(0)
+        speeds = np.minimum(np.maximum(speeds, pp.v_min_mps), pp.v_max_mps)
+        utx, uty = snap.target_velocity_mps[:2].tolist()
+        target_speed = math.hypot(utx, uty)
         if target_speed > 0.0:
             # eq. (10) has no positive root at or below the target's speed: fly v_max
-            speeds = np.where(no_root, pp.v_max_mps, speeds)
-        u = lgvf_velocity(rel, speeds, pp.standoff_radius_m, pp.height_m, pp.height_gain,
-                          heading)
-        alpha = np.ones(n)
+            speeds = np.where(speeds <= target_speed, pp.v_max_mps, speeds)
+        r = np.hypot(x, y)
+        near = r < R_EPS_M
+        r_safe = np.maximum(r, R_EPS_M)
+        ex, ey = x / r_safe, y / r_safe
+        if near.any():
+            vel = snap.velocities_mps
+            psi = np.arctan2(vel[:, 1], vel[:, 0])
+            ex = np.where(near, np.cos(psi), ex)
+            ey = np.where(near, np.sin(psi), ey)
+        big_r2 = big_r * big_r
+        r2 = r * r
+        scale = speeds / (r2 + big_r2)
+        radial = -(r2 - big_r2)
+        tangential = 2.0 * r * big_r
+        ux = scale * (radial * ex - tangential * ey)
+        uy = scale * (radial * ey + tangential * ex)
+        u = np.empty((n, 3))
+        u[:, 2] = -scale * pp.height_gain * (h * h - pp.height_m * pp.height_m)
         if target_speed > 0.0:
-            u, alpha, has_root = moving_target_correction(u, ut, speeds)
+            a = ux * ux + uy * uy
+            b = ux * utx + uy * uty                  # half of the linear coefficient
+            c = (utx * utx + uty * uty) - speeds * speeds
+            has_root = (c < 0) & (a > 0)
+            if has_root.all():
+                alpha = (np.sqrt(np.maximum(b * b - a * c, 0.0)) - b) / a
+                u[:, 0] = alpha * ux + utx
+                u[:, 1] = alpha * uy + uty
+            else:
+                alpha = np.where(has_root, (np.sqrt(np.maximum(b * b - a * c, 0.0)) - b)
+                                 / np.where(has_root, a, 1.0), 0.0)
+                kk = np.where(has_root, 1.0, speeds / target_speed)
+                u[:, 0] = alpha * ux + kk * utx
+                u[:, 1] = alpha * uy + kk * uty
             no_root = ~has_root
-        return u, {"phase_errors_rad": phase_errors(phases), "speeds_mps": speeds,
+        else:
+            u[:, 0] = ux
+            u[:, 1] = uy
+            alpha = np.ones(n)
+            no_root = np.zeros(n, dtype=bool)
+        return u, {"phase_errors_rad": err, "speeds_mps": speeds,
                    "alpha": alpha, "target_no_root": no_root}
 
     def _settings_rows(self, settings: AvoidanceSettings | None, n: int, w: int
@@ -261,7 +312,7 @@ class Planner:
         real = self._real_field(snap.obstacles)
         w = real.size
         k = w + n - 1                                    # real + virtual spheres
-        rst = self._settings_rows(settings, n, w)        # (3, N, K)
+        pre = self._settings_pre(settings, n, w)         # −1/ρ, −1/σ, cos θ, sin θ (N, K)
         ubar = np.empty((n, 3))
         active = np.zeros((n, n - 1), dtype=bool)
         nonfinite = 0
@@ -274,7 +325,7 @@ class Planner:
             dist = np.sqrt(dist2)                                      # (N, N)
             f_sw = switch(dist, pp.d_inf_m, pp.delta_d_m)
             far = (f_sw == 0.0) & (dist >= self._virtual_range_m)
-            alone = np.tril(far, -1).sum(axis=1) == self._arange
+            alone = (far & self._lower).sum(axis=1) == self._arange
         else:
             dist = np.zeros((1, 1))
             alone = np.ones(1, dtype=bool)
@@ -282,67 +333,67 @@ class Planner:
         if k:
             # one geometry for every UAV: Γ, n̂ of the real obstacles and of spheres of
             # radius d_safe at P_0 … P_{N−2} (used only where active, j < i)
-            cen = np.empty((k, 3))
-            cen[:w] = real.center_m
-            cen[w:] = p[:n - 1]
-            gam, n_hat = gamma_normal(self._full_template(real).moved(
-                cen, self._zero_vel(k)), p)                            # (N, K), (N, K, 3)
-            cap, m = modulation_terms(gam, n_hat, u0, rst[0], rst[1], rst[2], pp.method)
+            cen = np.concatenate([real.center_m, p[:n - 1]])
+            gam, n_hat = _gamma_normal_at(self._full_template(real), cen, p)  # (N, K), (N, K, 3)
+            cap, m, deg = _terms_pre(gam, n_hat, u0, *pre, pp.method)
             decay = np.exp((1.0 - np.maximum(gam, 1.0)) / pp.moving_decay)
         if w:
             om_real = weights(gam[:, :w])
             od_real = om_real * decay[:, :w]
         all_alone = bool(alone.all())
-        rows = slice(None) if all_alone else np.flatnonzero(alone)
-        u = u0[rows]
         if w:
-            v = od_real[rows] @ real.velocity_mps                      # (B, 3)
+            if all_alone:
+                u, om_b, od_b, n_b, cap_b, m_b = (u0, om_real, od_real, n_hat[:, :w],
+                                                  cap[:, :w], m[:, :w])
+            else:
+                rows = np.flatnonzero(alone)
+                u, om_b, od_b = u0[rows], om_real[rows], od_real[rows]
+                n_b, cap_b, m_b = n_hat[rows, :w], cap[rows, :w], m[rows, :w]
+            v = od_b @ real.velocity_mps                                 # (B, 3)
             rel = u - v
-            n_rel = np.minimum((n_hat[rows, :w] @ rel[:, :, None])[..., 0], cap[rows, :w])
-            out = rel - ((om_real[rows] * n_rel)[:, None, :] @ m[rows, :w])[:, 0] + v
-            out = saturate(out, v_max)
+            n_rel = np.minimum((n_b @ rel[:, :, None])[..., 0], cap_b)
+            out = saturate(rel - ((om_b * n_rel)[:, None, :] @ m_b)[:, 0] + v, v_max)
             bad = ~np.isfinite(out).all(axis=-1)
             if bad.any():
                 nonfinite += int(bad.sum())
                 out = np.where(bad[..., None], u, out)
-            ubar[rows] = out
+            ubar[alone] = out
         else:
-            ubar[rows] = u
+            ubar[alone] = u0[alone]
         if not all_alone:
             near = dist2 < self._virtual_range_m ** 2
             u_ij = diff * (-pp.v0_mps / np.maximum(dist, 1e-9))[..., None]   # eq. (23)
-            deg_any = k and bool(self._degenerate(n_hat).any())
+            wf, rest = self._cluster_weights(f_sw)
             for i in np.flatnonzero(~alone).tolist():
-                u_i = self._cluster(i, f_sw[i, :i], u_ij[i, :i], ubar[:i], u_b[i])
+                # eq. (25), as cooperation.cluster_velocity
+                u_i = _saturate1(wf[i, :i] @ (u_ij[i, :i] + ubar[:i]) + rest[i] * u_b[i],
+                                 v_max)
                 act = (((u_i - ubar[:i]) * diff[i, :i]).sum(axis=-1) < 0.0) & near[i, :i]
-                active[i, :i] = act
                 if not k:
                     ubar[i] = u_i
                     continue
                 if act.any():
-                    keep = np.zeros(k, dtype=bool)
-                    keep[:w] = True
+                    active[i, :i] = act
+                    keep = self._keep_base.copy() if w else np.zeros(k, dtype=bool)
                     keep[w:w + i] = act
                     om = np.where(keep, weights(np.where(keep, gam[i], _ABSENT_GAMMA)), 0.0)
                     od = om * decay[i]
                     v = od[:w] @ real.velocity_mps + od[w:w + i] @ ubar[:i]
-                    g_i, n_i, cap_i, m_i = gam[i], n_hat[i], cap[i], m[i]
+                    cols = slice(None)
                 else:  # no sphere active: the real obstacles alone
                     if not w:
                         ubar[i] = u_i
                         continue
                     om = om_real[i]
                     v = od_real[i] @ real.velocity_mps
-                    g_i, n_i, cap_i, m_i = gam[i, :w], n_hat[i, :w], cap[i, :w], m[i, :w]
-                if deg_any and self._degenerate(n_i).any():   # t̂1 from this UAV's u_i
-                    cols = slice(None) if act.any() else slice(0, w)
-                    cap_i, m_i = modulation_terms(g_i, n_i, u_i, rst[0, i, cols],
-                                                  rst[1, i, cols], rst[2, i, cols],
-                                                  pp.method)
+                    cols = slice(0, w)
+                n_i, cap_i, m_i = n_hat[i, cols], cap[i, cols], m[i, cols]
+                if deg is not None and deg[i, cols].any():   # t̂1 from this UAV's u_i
+                    cap_i, m_i, _ = _terms_pre(gam[i, cols], n_i, u_i,
+                                               *(a[i, cols] for a in pre), pp.method)
                 rel = u_i - v
-                out_i = rel - (om * np.minimum(n_i @ rel, cap_i)) @ m_i + v
-                out_i = saturate(out_i, v_max)
-                if not np.isfinite(out_i).all():
+                out_i = _saturate1(rel - (om * np.minimum(n_i @ rel, cap_i)) @ m_i + v, v_max)
+                if not all(map(math.isfinite, out_i.tolist())):
                     nonfinite += 1
                     out_i = u_i
                 ubar[i] = out_i
@@ -350,30 +401,34 @@ class Planner:
             info["nonfinite"] = nonfinite
             info["batched"] = alone
             self._obstacle_info(info, real, p, dist, active,
-                                gam[:, :w] if w else None)
+                                gam[:, :w] if w else None, om_real if w else None)
         return ubar, info
 
-    @staticmethod
-    def _degenerate(n_hat: FloatArray) -> NDArray[np.bool_]:
-        """Where t̂1 is taken from the flow (vertical normal, iifds._horizontal_unit)."""
-        return n_hat[..., 0] * n_hat[..., 0] + n_hat[..., 1] * n_hat[..., 1] < 1e-200
+    def _cluster_weights(self, f: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Eq. (22) for every follower at once, as cooperation.cluster_weights over the
+        earlier UAVs j < i: (w_ij f_ij (N, N), 0 for j ≥ i; 1 − clip(Σ_j w_ij f_ij))."""
+        g = np.minimum(np.maximum(1.0 - f, 0.0), 1.0)                  # g[i, k]
+        gk, gj = g[:, None, :], g[:, :, None]
+        den = gk + gj
+        terms = np.where(den > 0, gk / np.where(den > 0, den, 1.0), 0.5)   # [i, j, k]
+        terms[self._diag_mask] = 1.0
+        terms[self._k_not_before] = 1.0                                 # only k < i
+        wf = np.where(self._lower, terms.prod(axis=-1) * f, 0.0)
+        return wf, 1.0 - np.minimum(np.maximum(wf.sum(axis=-1), 0.0), 1.0)
 
-    def _cluster(self, i: int, f: FloatArray, u_ij: FloatArray, ubar: FloatArray,
-                 u_b: FloatArray) -> FloatArray:
-        """cooperation.cluster_velocity for UAV i ≥ 1 on the precomputed f(d_ij) (i,)
-        and u_ij (i, 3) of eq. (23): eq. (25), saturated to v_max."""
-        pp = self.params
-        wf = cluster_weights(f) * f
-        rest = 1.0 - min(max(float(wf.sum()), 0.0), 1.0)
-        return saturate(wf @ (u_ij + ubar) + rest * u_b, pp.v_max_mps)
-
-    def _zero_vel(self, k: int) -> FloatArray:
-        z = self._zeros.get(k)
-        if z is None:
-            z = np.zeros((k, 3))
-            z.flags.writeable = False
-            self._zeros[k] = z
-        return z
+    def _settings_pre(self, settings: AvoidanceSettings | None, n: int, w: int
+                      ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """(−1/ρ, −1/σ, cos θ, sin θ), each (N, W + N − 1), from `_settings_rows`;
+        memoised for the scenario's values (settings None)."""
+        if settings is None:
+            cached = self._pre_cache.get(w)
+            if cached is not None:
+                return cached
+        rho, sigma, theta = self._settings_rows(settings, n, w)
+        pre = (-1.0 / rho, -1.0 / sigma, np.cos(theta), np.sin(theta))
+        if settings is None:
+            self._pre_cache[w] = pre
+        return pre
 
     def _real_field(self, obstacles: tuple[ObstacleState, ...]) -> ObstacleField:
         """build_field, memoised on the identity of the obstacle states (a static world
@@ -395,29 +450,49 @@ class Planner:
             return cached[1]
         full = real.concat(self._spheres)
         self._tmpl_cache = (real, full)
+        self._keep_base = np.zeros(full.size, dtype=bool)
+        self._keep_base[:real.size] = True
         return full
 
     def _obstacle_info(self, info: dict[str, Any], real: ObstacleField, p: FloatArray,
                        dist: FloatArray, active: NDArray[np.bool_],
-                       gam_real: FloatArray | None = None) -> None:
+                       gam_real: FloatArray | None = None,
+                       om_real: FloatArray | None = None) -> None:
         """Γ (N, W + N − 1) of every obstacle at every UAV (real, then the spheres of
         radius d_safe around UAVs 0 … N−2 at their true positions, Γ = (d/d_safe)²),
         `avoided` (what UAV i's IIFDS used: the real obstacles and its active virtual
-        spheres) and the normalised weights ω̃ over the avoided ones (0 elsewhere)."""
+        spheres) and the normalised weights ω̃ over the avoided ones (0 elsewhere).
+        gam_real / om_real: Γ and ω̃ of the real obstacles alone, when already known."""
         n, w = p.shape[0], real.size
         ids = real.ids + self._virtual_ids[:n - 1]
-        g = np.empty((n, w + n - 1))
+        k = w + n - 1
+        g = np.empty((n, k))
         if w:
             g[:, :w] = gamma(real, p) if gam_real is None else np.minimum(gam_real, GAMMA_MAX)
         g[:, w:] = (dist[:, :n - 1] / self.params.d_safe_m) ** 2
-        keep = np.concatenate([np.ones((n, w), dtype=bool), active], axis=1)
-        om = np.zeros_like(g)
-        if g.shape[1]:
+        keep = np.empty((n, k), dtype=bool)
+        keep[:, :w] = True
+        keep[:, w:] = active
+        any_active = bool(active.any())
+        if not k:
+            om = np.zeros_like(g)
+        elif om_real is not None and not any_active:
+            # the virtual columns are absent everywhere: ω̃ of the real obstacles alone
+            om = np.zeros((n, k))
+            om[:, :w] = om_real
+        else:
             om = np.where(keep, weights(np.where(keep, g, _ABSENT_GAMMA)), 0.0)
-        top = np.argmax(om, axis=1) if g.shape[1] else np.zeros(n, dtype=int)
         info["obstacle_ids"] = ids
         info["avoided"] = keep
         info["gamma"] = g
         info["weights"] = om
-        info["dominant"] = [ids[int(top[i])] if keep[i].any() else None for i in range(n)]
+        if w:
+            top = np.argmax(om, axis=1).tolist()
+            info["dominant"] = [ids[t] for t in top]
+        elif k and any_active:
+            top = np.argmax(om, axis=1).tolist()
+            info["dominant"] = [ids[t] if a else None
+                                for t, a in zip(top, active.any(axis=1).tolist(), strict=True)]
+        else:
+            info["dominant"] = [None] * n
         info["virtual_active"] = active
