@@ -82,8 +82,9 @@ class RollingConfig:
     max_obstacles_per_uav: int = 2
     probe_length_m: float = 2500.0
     probe_step_m: float = 200.0
+    probe_with_lgvf: bool = False
     w_probe_progress: float = 10.0
-    probe_penalty: float = 100.0
+    probe_penalty: float = 10.0
     theta_grid: int = 8
     hold_margin: float = 0.02
     init_std: float = 0.25
@@ -237,7 +238,8 @@ def probe(params: PlannerParams, pos_m: FloatArray, vel_mps: FloatArray, pred: P
           steps: int, dt_s: float) -> tuple[FloatArray, FloatArray]:
     """The cost-to-go probe: from pos_m (B, U, 3), `steps` explicit-Euler steps of dt_s on
     each UAV's own streamline (guidance to the last predicted target, IIFDS-modulated by
-    the real obstacles frozen at their last predicted place with the candidate's ρ, σ, θ,
+    the real obstacles moving on from their last predicted place at their last predicted
+    velocity, with the candidate's ρ, σ, θ,
     saturated to v_max, γ clipped to its limits; no other part of eq. (3), no
     cooperation). It sees what the N-step rollout
     cannot: whether this candidate's flow leads past the obstacles ahead or into them
@@ -251,7 +253,8 @@ def probe(params: PlannerParams, pos_m: FloatArray, vel_mps: FloatArray, pred: P
     if steps == 0 or w_real == 0:
         return pts[:, :, :1], np.zeros((b, u_n, 0, w_real))
     cen = real.center_m + (pred.obstacle_m[-1] - pred.obstacle_m[0])
-    fld = real.moved(cen, np.zeros_like(cen))
+    ovel = pred.obstacle_vel_mps[-1]
+    traj = cen + dt_s * np.arange(1, steps + 1)[:, None, None] * ovel            # (L, W, 3)
     tgt, tvel = pred.target_m[-1], pred.target_vel_mps[-1]
     t_speed = math.hypot(tvel[0], tvel[1])
     spd = np.full((b, u_n), p.v0_mps)
@@ -266,13 +269,14 @@ def probe(params: PlannerParams, pos_m: FloatArray, vel_mps: FloatArray, pred: P
                               np.arctan2(vel[..., 1], vel[..., 0]))
             if t_speed > 0.0:
                 u = moving_target_velocity(u, tvel, spd)
+        fld = real.moved(traj[k] - dt_s * ovel, ovel)
         vel = saturate(modulate(pos, u, fld, rho, sigma, theta, p.method, p.moving_decay),
                        p.v_max_mps)
         vxy = np.hypot(vel[..., 0], vel[..., 1])   # no steeper than eq. (3)'s γ limits
         vel[..., 2] = np.clip(vel[..., 2], tan_lo * vxy, tan_hi * vxy)
         pos = pos + vel * dt_s
         pts[:, :, k + 1] = pos
-    return pts, gamma(fld, pts[:, :, 1:])
+    return pts, gamma(real.moved(traj, np.broadcast_to(ovel, traj.shape)), pts[:, :, 1:])
 
 
 def rollout_cost(params: PlannerParams, cfg: RollingConfig, ro: Rollout, pred: Prediction,
@@ -411,7 +415,7 @@ class RollingOptimizer:
         return np.exp(y[..., 0]), np.exp(y[..., 1]), y[..., 2]
 
     def _search(self, z0: FloatArray, std0: FloatArray, mask: NDArray[np.bool_],
-                evaluate: Callable[[FloatArray], FloatArray]
+                evaluate: Callable[[FloatArray], FloatArray], probing: bool = False
                 ) -> tuple[FloatArray, FloatArray, float, int]:
         """Cross-entropy search over the entries of z (U, W, 3) where mask (U, W).
 
@@ -430,9 +434,9 @@ class RollingOptimizer:
                 cand[..., 2] = np.mod(cand[..., 2], 1.0)
             cand[0] = best_z
             n_fix = 1
-            if it == 0:   # the defaults, then the warm start at every θ of a coarse grid
+            if it == 0:   # the defaults, then (probing) the warm start on a coarse θ grid
                 fixed = [np.broadcast_to(self._default_z, mean.shape)]
-                for zt in self._theta_grid:
+                for zt in (self._theta_grid if probing else ()):
                     c = best_z.copy()
                     c[:, 2] = zt
                     fixed.append(c)
@@ -466,7 +470,11 @@ class RollingOptimizer:
         u_n, w = pos.shape[0], len(obs)
         full = build_field(obs, p.expansion, p.buffer_m)
         steps = pred.target_m.shape[0] - 1
-        reach = p.v_max_mps * dt_s * steps + cfg.probe_length_m + p.buffer_m
+        # the probe (cost-to-go) runs toward a destination (guidance = "goal"); with the
+        # LGVF orbit only when asked (it breached 6.3's buffer and spacing: docs/rolling.md)
+        probe_m = cfg.probe_length_m if (p.guidance == "goal" or cfg.probe_with_lgvf) else 0.0
+        n_probe = math.ceil(probe_m / cfg.probe_step_m - 1e-9)
+        reach = p.v_max_mps * dt_s * steps + probe_m + p.buffer_m
         near, tune, lead, dist = _relevance(pos, full, pred, reach,
                                             cfg.max_obstacles_per_uav)
         z_full = np.broadcast_to(self._default_z, (u_n, w, 3)).copy()
@@ -505,7 +513,6 @@ class RollingOptimizer:
         # overlapping obstacles then bend the flow the same way (one concave blob acts
         # as one obstacle), instead of the defaults pushing into it
         fi, fk = np.nonzero(near[:, cols] & ~mask)
-        n_probe = math.ceil(cfg.probe_length_m / cfg.probe_step_m - 1e-9)
         lead_c = np.searchsorted(cols, lead)[fi]
 
         def evaluate(zb: FloatArray, n_uavs: int | None = None,
@@ -525,7 +532,7 @@ class RollingOptimizer:
         z, std = z0, std0
         evals = 0
         if cfg.mode == "joint":
-            z, std, best, evals = self._search(z, std, mask, evaluate)
+            z, std, best, evals = self._search(z, std, mask, evaluate, n_probe > 0)
         else:
             best = 0.0
             for i in range(u_n):
@@ -536,7 +543,7 @@ class RollingOptimizer:
                 def stage(zb: FloatArray, i: int = i) -> FloatArray:
                     return evaluate(zb, i + 1, i)
 
-                z, std, b_i, n = self._search(z, std, m_i, stage)
+                z, std, b_i, n = self._search(z, std, m_i, stage, n_probe > 0)
                 best += b_i
                 evals += n
         z = z.copy()
