@@ -342,24 +342,20 @@ class Planner:
             od_real = om_real * decay[:, :w]
         all_alone = bool(alone.all())
         if w:
-            if all_alone:
-                u, om_b, od_b, n_b, cap_b, m_b = (u0, om_real, od_real, n_hat[:, :w],
-                                                  cap[:, :w], m[:, :w])
-            else:
-                rows = np.flatnonzero(alone)
-                u, om_b, od_b = u0[rows], om_real[rows], od_real[rows]
-                n_b, cap_b, m_b = n_hat[rows, :w], cap[rows, :w], m[rows, :w]
-            v = od_b @ real.velocity_mps                                 # (B, 3)
-            rel = u - v
+            # every row at once (no gathers; the rows planned in order are overwritten)
+            n_b, cap_b, m_b = n_hat[:, :w], cap[:, :w], m[:, :w]
+            v = od_real @ real.velocity_mps                              # (N, 3)
+            rel = u0 - v
             n_rel = np.minimum((n_b @ rel[:, :, None])[..., 0], cap_b)
-            out = saturate(rel - ((om_b * n_rel)[:, None, :] @ m_b)[:, 0] + v, v_max)
+            out = saturate(rel - ((om_real * n_rel)[:, None, :] @ m_b)[:, 0] + v, v_max)
             bad = ~np.isfinite(out).all(axis=-1)
             if bad.any():
+                bad &= alone
                 nonfinite += int(bad.sum())
-                out = np.where(bad[..., None], u, out)
-            ubar[alone] = out
+                out = np.where(bad[..., None], u0, out)
+            ubar[:] = out
         else:
-            ubar[alone] = u0[alone]
+            ubar[:] = u0
         if not all_alone:
             near = dist2 < self._virtual_range_m ** 2
             u_ij = diff * (-pp.v0_mps / np.maximum(dist, 1e-9))[..., None]   # eq. (23)
