@@ -93,28 +93,26 @@ def limit_velocity(v_prev_mps: ArrayLike, v_des_mps: ArrayLike, dt_s: float,
     if v_prev.shape[-1:] != (3,) or v_des.shape[-1:] != (3,):
         raise ValueError(f"limit_velocity: velocities must have shape (..., 3), got "
                          f"{v_prev.shape} and {v_des.shape}")
-    if not math.isfinite(float(v_prev.sum()) + float(v_des.sum()) + float(z.sum())):
-        # only then (a NaN/inf somewhere, or sums that overflow): the per-row fallbacks
-        v_prev = np.where(np.isfinite(v_prev).all(axis=-1, keepdims=True), v_prev, 0.0)
-        v_des = np.where(np.isfinite(v_des).all(axis=-1, keepdims=True), v_des, v_prev)
-        z = np.where(np.isfinite(z), z, 0.5 * (limits.h_min_m + limits.h_max_m))
+    v_prev = np.where(np.isfinite(v_prev).all(axis=-1, keepdims=True), v_prev, 0.0)
+    v_des = np.where(np.isfinite(v_des).all(axis=-1, keepdims=True), v_des, v_prev)
+    z = np.where(np.isfinite(z), z, 0.5 * (limits.h_min_m + limits.h_max_m))
+    return _limit_finite(v_prev, v_des, dt_s, limits, z)
 
+
+def _limit_finite(v_prev: FloatArray, v_des: FloatArray, dt_s: float, limits: FlightLimits,
+                  z: FloatArray) -> FloatArray:
+    """`limit_velocity` for inputs known to be finite arrays (the planner's: validated
+    snapshot, finite guidance field) and dt_s > 0."""
     px, py = v_prev[..., 0], v_prev[..., 1]
     dx, dy = v_des[..., 0], v_des[..., 1]
     psi_prev = np.arctan2(py, px)
     speed_des = np.hypot(dx, dy)
-    has_des = speed_des > _HEADING_EPS_MPS
-    psi_des = np.arctan2(dy, dx)
-    if not has_des.all():
-        psi_des = np.where(has_des, psi_des, psi_prev)
+    psi_des = np.where(speed_des > _HEADING_EPS_MPS, np.arctan2(dy, dx), psi_prev)
     max_turn = limits.omega_max_rad_s * dt_s
     # wrap_angle inlined: mod(Δψ + π, 2π) − π
     turn = np.minimum(np.maximum(np.mod(psi_des - psi_prev + np.pi, 2 * np.pi) - np.pi,
                                  -max_turn), max_turn)
-    psi = psi_prev + turn
-    has_prev = np.hypot(px, py) > _HEADING_EPS_MPS
-    if not has_prev.all():
-        psi = np.where(has_prev, psi, psi_des)
+    psi = np.where(np.hypot(px, py) > _HEADING_EPS_MPS, psi_prev + turn, psi_des)
 
     speed = np.minimum(np.maximum(speed_des, limits.v_min_mps), limits.v_max_mps)
     # altitude band first, then γ (which wins when z is already outside the band)

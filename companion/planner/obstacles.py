@@ -321,18 +321,32 @@ def build_field(
         return ObstacleField.empty()
     grow_m = buffer_m * (1.0 + MARGIN_FRACTION)
     lam = float(expansion)
-    models = [_model(st.shape, st.radius_m, st.height_m, st.size_m, st.exponents, lam, grow_m)
-              for st in states]
-    arrays = [np.array([m[j] for m in models]) for j in range(3)]
-    for arr in arrays:
-        arr.flags.writeable = False
-    center = np.array([st.reference_m for st in states]) + arrays[0]
+    offset, axes, exps, half_space, derived = _models(
+        tuple((st.shape, st.radius_m, st.height_m, st.size_m, st.exponents) for st in states),
+        lam, grow_m)
+    center = np.array([st.reference_m for st in states]) + offset
     velocity = np.array([st.velocity_mps for st in states])
+    center.flags.writeable = False
+    velocity.flags.writeable = False
+    return ObstacleField._trusted(tuple(st.id for st in states), center, axes, exps,
+                                  velocity, half_space, derived)
+
+
+@functools.lru_cache(maxsize=256)
+def _models(dims: tuple[tuple[Any, ...], ...], lam: float, grow_m: float
+            ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64],
+                       NDArray[np.bool_], tuple[NDArray[np.float64], ...]]:
+    """The read-only model arrays (offset, axes, exponents, half_space, derived) of W
+    obstacles with these dimensions, memoised on the dimensions (a moving world rebuilds
+    its ObstacleStates every step but keeps their shapes: the same arrays come back)."""
+    models = [_model(*d, lam, grow_m) for d in dims]
+    arrays = [np.array([m[j] for m in models]) for j in range(3)]
     half_space = np.array([m[3] for m in models], dtype=bool)
-    for arr in (center, velocity, half_space):
+    two_p = 2.0 * arrays[2]
+    derived = (two_p, two_p - 1.0, np.log(two_p / arrays[1]))
+    for arr in (*arrays, half_space, *derived):
         arr.flags.writeable = False
-    return ObstacleField._trusted(tuple(st.id for st in states), center, arrays[1], arrays[2],
-                                  velocity, half_space)
+    return arrays[0], arrays[1], arrays[2], half_space, derived
 
 
 def virtual_spheres(

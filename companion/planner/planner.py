@@ -40,7 +40,7 @@ from numpy.typing import ArrayLike, NDArray
 from companion.planner.cooperation import saturate, switch
 from companion.planner.iifds import _terms_pre, weights
 from companion.planner.lgvf import R_EPS_M, goal_velocity
-from companion.planner.limits import limit_velocity
+from companion.planner.limits import _limit_finite
 from companion.planner.obstacles import (
     GAMMA_MAX,
     ObstacleField,
@@ -200,8 +200,12 @@ class Planner:
         could affect (planned in one batch), "nonfinite" count of fallbacks.
         """
         desired, info = self._plan(snap, settings, want_info=True)
-        flyable = limit_velocity(snap.velocities_mps, desired, dt_s, self.params.limits,
-                                 snap.positions_m[:, 2])
+        if not (dt_s > 0 and math.isfinite(dt_s)):
+            raise ValueError(f"Planner.step: dt_s must be a finite number > 0, got {dt_s!r}")
+        # limit_velocity without its NaN/inf fallbacks: the snapshot is validated and the
+        # guidance field is finite (a non-finite modulation falls back to the flow)
+        flyable = _limit_finite(snap.velocities_mps, desired, dt_s, self.params.limits,
+                                snap.positions_m[:, 2])
         return PlanStep(flyable, desired, info)
 
     # -- internals ---------------------------------------------------------------
@@ -348,9 +352,8 @@ class Planner:
             rel = u0 - v
             n_rel = np.minimum((n_b @ rel[:, :, None])[..., 0], cap_b)
             out = saturate(rel - ((om_real * n_rel)[:, None, :] @ m_b)[:, 0] + v, v_max)
-            bad = ~np.isfinite(out).all(axis=-1)
-            if bad.any():
-                bad &= alone
+            if not np.isfinite(out).all():
+                bad = ~np.isfinite(out).all(axis=-1) & alone
                 nonfinite += int(bad.sum())
                 out = np.where(bad[..., None], u0, out)
             ubar[:] = out
@@ -439,10 +442,12 @@ class Planner:
         return fld
 
     def _full_template(self, real: ObstacleField) -> ObstacleField:
-        """real + N − 1 virtual spheres of radius d_safe (shapes; moved per use), built
-        once per real field."""
+        """real + N − 1 virtual spheres of radius d_safe (shapes only: the planner places
+        them per step), built once per set of real obstacle models."""
         cached = self._tmpl_cache
-        if cached is not None and cached[0] is real:
+        # build_field hands out the same (read-only) model arrays for the same dimensions
+        if cached is not None and cached[0].axes_m is real.axes_m and (
+                cached[0].half_space is real.half_space):
             return cached[1]
         full = real.concat(self._spheres)
         self._tmpl_cache = (real, full)
