@@ -79,6 +79,7 @@ class RollingConfig:
     w_speed: float = 0.2
     penalty: float = 1e3
     gamma_margin: float = 1.05
+    spacing_margin_m: float = 10.0
     max_obstacles_per_uav: int = 2
     probe_length_m: float = 2500.0
     probe_step_m: float = 200.0
@@ -86,7 +87,8 @@ class RollingConfig:
     w_probe_progress: float = 10.0
     probe_penalty: float = 10.0
     theta_grid: int = 8
-    hold_margin: float = 0.02
+    hold_margin: float = 0.0
+    follow_lead: bool = True
     init_std: float = 0.25
     min_std: float = 0.03
     seed: int = 0
@@ -280,10 +282,11 @@ def probe(params: PlannerParams, pos_m: FloatArray, vel_mps: FloatArray, pred: P
 
 
 def rollout_cost(params: PlannerParams, cfg: RollingConfig, ro: Rollout, pred: Prediction,
-                 velocities_mps: FloatArray, dt_s: float, only: int | None = None
-                 ) -> FloatArray:
+                 velocities_mps: FloatArray, dt_s: float, only: int | None = None,
+                 split: bool = False) -> Any:
     """J per candidate (B,): Σ over UAVs (or UAV `only`) of J_i, plus penalties, plus
-    the cost-to-go of the probe when the rollout has one (`probe_cost`)."""
+    the cost-to-go of the probe when the rollout has one (`probe_cost`). split: return
+    (J, violations (B,)) — the hard-constraint part before its penalty factor."""
     p = params
     k = cfg.substeps
     samp = ro.positions_m[:, :, ::k]                                         # (B, U, N+1, 3)
@@ -327,14 +330,18 @@ def rollout_cost(params: PlannerParams, cfg: RollingConfig, ro: Rollout, pred: P
         dij = np.linalg.norm(samp[:, :, None, 1:] - samp[:, None, :, 1:], axis=-1)
         iu, ju = np.triu_indices(u_n, 1)
         dd = dij[:, iu, ju]                                                  # (B, P, N)
-        pair = (np.maximum(p.d_safe_m - dd, 0.0) / p.d_safe_m
+        pair = (np.maximum(p.d_safe_m + cfg.spacing_margin_m - dd, 0.0) / p.d_safe_m
                 + np.maximum(dd - p.d_inf_m, 0.0) / p.d_inf_m).sum(axis=-1)
         per_uav = pair @ (ju[:, None] == np.arange(u_n)[None, :])            # blame the follower
         viol = viol + per_uav
     if ro.gamma_probe.shape[-2] and ro.gamma_probe.shape[-1]:
         j_i = j_i + probe_cost(p, cfg, ro, pred)
     total = j_i + cfg.penalty * viol
-    return total[:, only] if only is not None else total.sum(axis=1)
+    if only is not None:
+        total, viol = total[:, only], viol[:, only]
+    else:
+        total, viol = total.sum(axis=1), viol.sum(axis=1)
+    return (total, viol) if split else total
 
 
 def _distance_to_go(p: PlannerParams, rel: FloatArray) -> FloatArray:
@@ -415,7 +422,8 @@ class RollingOptimizer:
         return np.exp(y[..., 0]), np.exp(y[..., 1]), y[..., 2]
 
     def _search(self, z0: FloatArray, std0: FloatArray, mask: NDArray[np.bool_],
-                evaluate: Callable[[FloatArray], FloatArray], probing: bool = False
+                evaluate: Callable[[FloatArray], tuple[FloatArray, FloatArray]],
+                probing: bool = False
                 ) -> tuple[FloatArray, FloatArray, float, int]:
         """Cross-entropy search over the entries of z (U, W, 3) where mask (U, W).
 
@@ -430,7 +438,7 @@ class RollingOptimizer:
         for it in range(cfg.iterations):
             cand = mean[None] + std[None] * self._rng.standard_normal(
                 (cfg.population,) + mean.shape)
-            if self._theta_wraps:
+            if probing and self._theta_wraps:   # free to go round to the other side
                 cand[..., 2] = np.mod(cand[..., 2], 1.0)
             cand[0] = best_z
             n_fix = 1
@@ -446,11 +454,11 @@ class RollingOptimizer:
             cand = np.clip(cand, 0.0, 1.0)
             zb = np.broadcast_to(z0, (cfg.population,) + z0.shape).copy()
             zb[(slice(None),) + idx] = cand
-            cost = evaluate(zb)
+            cost, viol = evaluate(zb)
             n_eval += cfg.population
             rank = cost.copy()
-            if it == 0 and np.isfinite(cost[0]):   # hysteresis: the held choice is kept
-                rank[0] -= cfg.hold_margin * abs(cost[0])  # unless clearly beaten
+            if it == 0 and viol[0] <= 0.0:   # hysteresis: a feasible held choice is kept
+                rank[0] -= cfg.hold_margin * cfg.horizon  # unless beaten by hold_margin/step
             order = np.argsort(rank, kind="stable")
             if cost[order[0]] < best_j or it == 0:
                 best_j, best_z = float(cost[order[0]]), cand[order[0]].copy()
@@ -512,11 +520,11 @@ class RollingOptimizer:
         # obstacles in reach but not searched take the values of the UAV's nearest one:
         # overlapping obstacles then bend the flow the same way (one concave blob acts
         # as one obstacle), instead of the defaults pushing into it
-        fi, fk = np.nonzero(near[:, cols] & ~mask)
+        fi, fk = np.nonzero(near[:, cols] & ~mask & cfg.follow_lead)
         lead_c = np.searchsorted(cols, lead)[fi]
 
         def evaluate(zb: FloatArray, n_uavs: int | None = None,
-                     only: int | None = None) -> FloatArray:
+                     only: int | None = None) -> tuple[FloatArray, FloatArray]:
             zb = zb.copy()
             zb[:, fi, fk] = zb[:, fi, lead_c]
             r, s, t = self._from_z(zb[:, :n_uavs] if n_uavs else zb)
@@ -527,7 +535,7 @@ class RollingOptimizer:
                 v_end = (end[:, :, 1] - end[:, :, 0]) * (cfg.substeps / dt_s)
                 ro.probe_m, ro.gamma_probe = probe(p, end[:, :, 1], v_end, sub, field, r, s,
                                                    t, n_probe, cfg.probe_step_m / p.v0_mps)
-            return rollout_cost(p, cfg, ro, sub_r, vel, dt_s, only)
+            return rollout_cost(p, cfg, ro, sub_r, vel, dt_s, only, split=True)
 
         z, std = z0, std0
         evals = 0
@@ -540,7 +548,7 @@ class RollingOptimizer:
                     continue
                 m_i = np.zeros_like(mask)
                 m_i[i] = mask[i]
-                def stage(zb: FloatArray, i: int = i) -> FloatArray:
+                def stage(zb: FloatArray, i: int = i) -> tuple[FloatArray, FloatArray]:
                     return evaluate(zb, i + 1, i)
 
                 z, std, b_i, n = self._search(z, std, m_i, stage, n_probe > 0)
