@@ -168,6 +168,7 @@ class Planner:
         self._tmpl_cache: tuple[ObstacleField, ObstacleField] | None = None
         self._arange = np.arange(params.n_uavs)
         self._phi_d = 2.0 * np.pi / params.n_uavs
+        self._own = np.arange(params.n_uavs - 1)
         nu = params.n_uavs
         self._lower = np.tri(nu, nu, -1, dtype=bool)                  # j < i
         self._diag_mask = np.broadcast_to(np.eye(nu, dtype=bool)[None], (nu, nu, nu))
@@ -339,6 +340,10 @@ class Planner:
             # radius d_safe at P_0 … P_{N−2} (used only where active, j < i)
             cen = np.concatenate([real.center_m, p[:n - 1]])
             gam, n_hat = _gamma_normal_at(self._full_template(real), cen, p)  # (N, K), (N, K, 3)
+            if n > 1:
+                # UAV i's own sphere (never used: only j < i are) has n̂ = 0 there, which
+                # would send t̂1 to its vertical-normal fallback for nothing
+                n_hat[self._own, w + self._own, 0] = 1.0
             cap, m, deg = _terms_pre(gam, n_hat, u0, *pre, pp.method)
             decay = np.exp((1.0 - np.maximum(gam, 1.0)) / pp.moving_decay)
         if w:
@@ -387,7 +392,8 @@ class Planner:
                     v = od_real[i] @ real.velocity_mps
                     cols = slice(0, w)
                 n_i, cap_i, m_i = n_hat[i, cols], cap[i, cols], m[i, cols]
-                if deg is not None and deg[i, cols].any():   # t̂1 from this UAV's u_i
+                if deg is not None and (deg[i, :w].any() or (
+                        act.any() and deg[i, w:w + i][act].any())):   # t̂1 from u_i
                     cap_i, m_i, _ = _terms_pre(gam[i, cols], n_i, u_i,
                                                *(a[i, cols] for a in pre), pp.method)
                 rel = u_i - v
