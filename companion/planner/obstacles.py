@@ -266,7 +266,10 @@ def _model(shape: str, r: float | None, h: float | None,
            ) -> tuple[tuple[float, float, float], tuple[float, ...], tuple[float, ...], bool]:
     """(centre offset from the reference point, axes, exponents, half_space) of a model
     containing the true shape ⊕ ball(grow_m); plain floats, memoised on the dimensions
-    (an obstacle keeps its dimensions while it moves)."""
+    (an obstacle keeps its dimensions while it moves). Shape "virtual": a sphere of
+    radius r that is its own model (no expansion, as `virtual_spheres`)."""
+    if shape == "virtual":
+        return (0.0, 0.0, 0.0), (r, r, r), (1.0, 1.0, 1.0), False  # type: ignore[return-value]
     if shape == "sphere":
         a = max(lam * r, r + grow_m)  # type: ignore[operator]
         return (0.0, 0.0, 0.0), (a, a, a), (1.0, 1.0, 1.0), False
@@ -313,23 +316,46 @@ def build_field(
     Each model contains the true shape grown by buffer_m·(1 + MARGIN_FRACTION) and is at
     least the paper's λ_d-scaled model (`expansion` = λ_d ≥ 1). Velocities are copied.
     """
+    return _build_with_spheres(states, expansion, buffer_m, 1.0, ())[0]
+
+
+def _build_with_spheres(
+    states: Sequence[ObstacleState], expansion: float, buffer_m: float,
+    sphere_radius_m: float, sphere_ids: tuple[str, ...]
+) -> tuple[ObstacleField, ObstacleField]:
+    """(build_field(states, expansion, buffer_m), a template of the same models followed
+    by len(sphere_ids) spheres of radius sphere_radius_m); the template's centres and
+    velocities are zeros, to be given per use (`_gamma_normal_at`, `moved`). One memo
+    lookup on the dimensions (the planner's real + virtual obstacles)."""
     if not (math.isfinite(expansion) and expansion >= 1.0):
         raise ValueError(f"build_field: expansion (λ_d) must be ≥ 1, got {expansion!r}")
     if not (math.isfinite(buffer_m) and buffer_m >= 0.0):
         raise ValueError(f"build_field: buffer_m must be ≥ 0, got {buffer_m!r}")
-    if len(states) == 0:
-        return ObstacleField.empty()
+    w = len(states)
+    k = w + len(sphere_ids)
+    if k == 0:
+        return ObstacleField.empty(), ObstacleField.empty()
     grow_m = buffer_m * (1.0 + MARGIN_FRACTION)
-    lam = float(expansion)
-    offset, axes, exps, half_space, derived = _models(
-        tuple((st.shape, st.radius_m, st.height_m, st.size_m, st.exponents) for st in states),
-        lam, grow_m)
-    center = np.array([st.reference_m for st in states]) + offset
-    velocity = np.array([st.velocity_mps for st in states])
-    center.flags.writeable = False
-    velocity.flags.writeable = False
-    return ObstacleField._trusted(tuple(st.id for st in states), center, axes, exps,
-                                  velocity, half_space, derived)
+    dims = tuple((st.shape, st.radius_m, st.height_m, st.size_m, st.exponents)
+                 for st in states) + (("virtual", float(sphere_radius_m), None, None, None),) * (
+        k - w)
+    offset, axes, exps, half_space, derived = _models(dims, float(expansion), grow_m)
+    ids = tuple(st.id for st in states)
+    if w == 0:
+        real = ObstacleField.empty()
+    else:
+        center = np.array([st.reference_m for st in states]) + offset[:w]
+        velocity = np.array([st.velocity_mps for st in states])
+        center.flags.writeable = False
+        velocity.flags.writeable = False
+        real = ObstacleField._trusted(ids, center, axes[:w], exps[:w], velocity,
+                                      half_space[:w], tuple(d[:w] for d in derived))
+    if k == w:
+        return real, real
+    zeros = np.zeros((k, 3))
+    zeros.flags.writeable = False
+    return real, ObstacleField._trusted(ids + tuple(sphere_ids), zeros, axes, exps, zeros,
+                                        half_space, derived)
 
 
 @functools.lru_cache(maxsize=256)

@@ -45,10 +45,9 @@ from companion.planner.obstacles import (
     GAMMA_MAX,
     ObstacleField,
     ObstacleState,
+    _build_with_spheres,
     _gamma_normal_at,
-    build_field,
     gamma,
-    virtual_spheres,
 )
 from companion.planner.params import PlannerParams
 
@@ -164,8 +163,8 @@ class Planner:
         self._virtual_ids = tuple(f"uav[{j}]" for j in range(params.n_uavs))
         self._rows_cache: dict[int, FloatArray] = {}
         self._virtual_range_m = params.virtual_range_factor * params.d_safe_m
-        self._field_cache: tuple[tuple[ObstacleState, ...], ObstacleField] | None = None
-        self._tmpl_cache: tuple[ObstacleField, ObstacleField] | None = None
+        self._field_cache: tuple[tuple[ObstacleState, ...], ObstacleField,
+                                 ObstacleField] | None = None
         self._arange = np.arange(params.n_uavs)
         self._phi_d = 2.0 * np.pi / params.n_uavs
         self._own = np.arange(params.n_uavs - 1)
@@ -174,9 +173,6 @@ class Planner:
         self._diag_mask = np.broadcast_to(np.eye(nu, dtype=bool)[None], (nu, nu, nu))
         self._k_not_before = np.broadcast_to(~self._lower[:, None, :], (nu, nu, nu))
         self._pre_cache: dict[int, tuple[FloatArray, FloatArray, FloatArray, FloatArray]] = {}
-        k = params.n_uavs - 1
-        self._spheres = virtual_spheres(np.zeros((k, 3)), np.zeros((k, 3)), params.d_safe_m,
-                                        self._virtual_ids[:k])
 
     @property
     def params(self) -> PlannerParams:
@@ -314,7 +310,7 @@ class Planner:
         p = snap.positions_m
         v_max = pp.v_max_mps
         u_b, info = self._guidance(snap)
-        real = self._real_field(snap.obstacles)
+        real, full = self._real_field(snap.obstacles)
         w = real.size
         k = w + n - 1                                    # real + virtual spheres
         pre = self._settings_pre(settings, n, w)         # −1/ρ, −1/σ, cos θ, sin θ (N, K)
@@ -339,7 +335,7 @@ class Planner:
             # one geometry for every UAV: Γ, n̂ of the real obstacles and of spheres of
             # radius d_safe at P_0 … P_{N−2} (used only where active, j < i)
             cen = np.concatenate([real.center_m, p[:n - 1]])
-            gam, n_hat = _gamma_normal_at(self._full_template(real), cen, p)  # (N, K), (N, K, 3)
+            gam, n_hat = _gamma_normal_at(full, cen, p)  # (N, K), (N, K, 3)
             if n > 1:
                 # UAV i's own sphere (never used: only j < i are) has n̂ = 0 there, which
                 # would send t̂1 to its vertical-normal fallback for nothing
@@ -378,7 +374,8 @@ class Planner:
                     continue
                 if act.any():
                     active[i, :i] = act
-                    keep = self._keep_base.copy() if w else np.zeros(k, dtype=bool)
+                    keep = np.zeros(k, dtype=bool)
+                    keep[:w] = True
                     keep[w:w + i] = act
                     om = np.where(keep, weights(np.where(keep, gam[i], _ABSENT_GAMMA)), 0.0)
                     od = om * decay[i]
@@ -435,31 +432,21 @@ class Planner:
             self._pre_cache[w] = pre
         return pre
 
-    def _real_field(self, obstacles: tuple[ObstacleState, ...]) -> ObstacleField:
-        """build_field, memoised on the identity of the obstacle states (a static world
-        hands the same states every step)."""
+    def _real_field(self, obstacles: tuple[ObstacleState, ...]
+                    ) -> tuple[ObstacleField, ObstacleField]:
+        """(build_field of the obstacles, that field's models followed by the N − 1
+        virtual spheres of radius d_safe, centres given per step), memoised on the
+        identity of the obstacle states (a static world hands the same states every
+        step); the models themselves are memoised on the obstacles' dimensions."""
         cached = self._field_cache
         if cached is not None and len(cached[0]) == len(obstacles) and all(
                 a is b for a, b in zip(cached[0], obstacles, strict=True)):
-            return cached[1]
+            return cached[1], cached[2]
         pp = self.params
-        fld = build_field(obstacles, pp.expansion, pp.buffer_m)
-        self._field_cache = (obstacles, fld)
-        return fld
-
-    def _full_template(self, real: ObstacleField) -> ObstacleField:
-        """real + N − 1 virtual spheres of radius d_safe (shapes only: the planner places
-        them per step), built once per set of real obstacle models."""
-        cached = self._tmpl_cache
-        # build_field hands out the same (read-only) model arrays for the same dimensions
-        if cached is not None and cached[0].axes_m is real.axes_m and (
-                cached[0].half_space is real.half_space):
-            return cached[1]
-        full = real.concat(self._spheres)
-        self._tmpl_cache = (real, full)
-        self._keep_base = np.zeros(full.size, dtype=bool)
-        self._keep_base[:real.size] = True
-        return full
+        real, full = _build_with_spheres(obstacles, pp.expansion, pp.buffer_m, pp.d_safe_m,
+                                         self._virtual_ids[:pp.n_uavs - 1])
+        self._field_cache = (obstacles, real, full)
+        return real, full
 
     def _obstacle_info(self, info: dict[str, Any], real: ObstacleField, p: FloatArray,
                        dist: FloatArray, active: NDArray[np.bool_],
