@@ -28,7 +28,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from companion.planner.obstacles import ObstacleField, gamma_normal
 
-__all__ = ["METHODS", "modulate", "modulation_terms", "streamline", "tangent_basis", "weights"]
+__all__ = ["METHODS", "modulate", "streamline", "tangent_basis", "weights"]
 
 METHODS = ("iifds", "ifds")
 _EPS_G = 1e-300  # added to Γ − 1 in the weights, see `weights`
@@ -116,7 +116,7 @@ def _check_positive(name: str, value: ArrayLike) -> NDArray[np.float64] | float:
     return arr
 
 
-def modulation_terms(
+def _modulation_terms(
     gam: NDArray[np.float64],
     n_hat: NDArray[np.float64],
     u: NDArray[np.float64],
@@ -152,7 +152,7 @@ def _terms_pre(
     neg_inv_rho: ArrayLike, neg_inv_sigma: ArrayLike, c: ArrayLike, s: ArrayLike,
     method: str,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_] | None]:
-    """`modulation_terms` from −1/ρ, −1/σ, cos θ, sin θ (precomputed by a caller that
+    """`_modulation_terms` from −1/ρ, −1/σ, cos θ, sin θ (precomputed by a caller that
     reuses them); also returns where t̂1 came from u (vertical normal), or None."""
     g1 = np.maximum(gam, 1.0)  # Γ clamped ≥ 1: Γ^{-1/ρ} ∈ (0, 1], never overflows
     cap = np.where(gam < 1.0, 0.0, np.inf)
@@ -209,7 +209,7 @@ def modulate(
         rel = u - v  # (..., 3)
     else:
         v, rel = 0.0, u
-    cap, m = modulation_terms(gam, n_hat, u, rho, sigma, theta_rad, method)
+    cap, m = _modulation_terms(gam, n_hat, u, rho, sigma, theta_rad, method)
     # inside a model (Γ < 1, a discrete step overshot) an outward flow is let out instead of
     # being made tangent: otherwise a point that lands inside on the lee side is held at
     # the rear stagnation point for ever (docs/iifds.md, "lee-side rule")

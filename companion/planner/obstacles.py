@@ -366,13 +366,15 @@ def _models(dims: tuple[tuple[Any, ...], ...], lam: float, grow_m: float
     obstacles with these dimensions, memoised on the dimensions (a moving world rebuilds
     its ObstacleStates every step but keeps their shapes: the same arrays come back)."""
     models = [_model(*d, lam, grow_m) for d in dims]
-    arrays = [np.array([m[j] for m in models]) for j in range(3)]
+    table = np.array([m[0] + m[1] + m[2] for m in models])        # (W, 9) in one call
+    table.flags.writeable = False                                  # (before the views)
+    offset, axes, exps = table[:, 0:3], table[:, 3:6], table[:, 6:9]
     half_space = np.array([m[3] for m in models], dtype=bool)
-    two_p = 2.0 * arrays[2]
-    derived = (two_p, two_p - 1.0, np.log(two_p / arrays[1]))
-    for arr in (*arrays, half_space, *derived):
+    two_p = 2.0 * exps
+    derived = (two_p, two_p - 1.0, np.log(two_p / axes))
+    for arr in (half_space, *derived):
         arr.flags.writeable = False
-    return arrays[0], arrays[1], arrays[2], half_space, derived
+    return offset, axes, exps, half_space, derived
 
 
 def virtual_spheres(
