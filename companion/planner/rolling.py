@@ -79,7 +79,7 @@ class RollingConfig:
     w_speed: float = 0.2
     penalty: float = 1e3
     gamma_margin: float = 1.05
-    spacing_margin_m: float = 10.0
+    spacing_margin_m: float = 0.0
     max_obstacles_per_uav: int = 2
     probe_length_m: float = 2500.0
     probe_step_m: float = 200.0
