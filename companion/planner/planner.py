@@ -349,10 +349,10 @@ class Planner:
         if w:
             # every row at once (no gathers; the rows planned in order are overwritten)
             n_b, cap_b, m_b = n_hat[:, :w], cap[:, :w], m[:, :w]
-            v = od_real @ real.velocity_mps                              # (N, 3)
-            rel = u0 - v
+            v_real = od_real @ real.velocity_mps          # (N, 3) v of the real obstacles
+            rel = u0 - v_real
             n_rel = np.minimum((n_b @ rel[:, :, None])[..., 0], cap_b)
-            out = saturate(rel - ((om_real * n_rel)[:, None, :] @ m_b)[:, 0] + v, v_max)
+            out = saturate(rel - ((om_real * n_rel)[:, None, :] @ m_b)[:, 0] + v_real, v_max)
             if not np.isfinite(out).all():
                 bad = ~np.isfinite(out).all(axis=-1) & alone
                 nonfinite += int(bad.sum())
@@ -362,17 +362,22 @@ class Planner:
             ubar[:] = u0
         if not all_alone:
             near = dist2 < self._virtual_range_m ** 2
+            near_any = (near & self._lower).any(axis=1).tolist()
             u_ij = diff * (-pp.v0_mps / np.maximum(dist, 1e-9))[..., None]   # eq. (23)
             wf, rest = self._cluster_weights(f_sw)
             for i in np.flatnonzero(~alone).tolist():
                 # eq. (25), as cooperation.cluster_velocity
                 u_i = _saturate1(wf[i, :i] @ (u_ij[i, :i] + ubar[:i]) + rest[i] * u_b[i],
                                  v_max)
-                act = (((u_i - ubar[:i]) * diff[i, :i]).sum(axis=-1) < 0.0) & near[i, :i]
+                if near_any[i]:     # an earlier UAV within the virtual range: closing?
+                    act = (((u_i - ubar[:i]) * diff[i, :i]).sum(axis=-1) < 0.0) & near[i, :i]
+                    any_act = bool(act.any())
+                else:
+                    any_act = False
                 if not k:
                     ubar[i] = u_i
                     continue
-                if act.any():
+                if any_act:
                     active[i, :i] = act
                     keep = np.zeros(k, dtype=bool)
                     keep[:w] = True
@@ -386,11 +391,11 @@ class Planner:
                         ubar[i] = u_i
                         continue
                     om = om_real[i]
-                    v = od_real[i] @ real.velocity_mps
+                    v = v_real[i]
                     cols = slice(0, w)
                 n_i, cap_i, m_i = n_hat[i, cols], cap[i, cols], m[i, cols]
                 if deg is not None and (deg[i, :w].any() or (
-                        act.any() and deg[i, w:w + i][act].any())):   # t̂1 from u_i
+                        any_act and deg[i, w:w + i][act].any())):   # t̂1 from u_i
                     cap_i, m_i, _ = _terms_pre(gam[i, cols], n_i, u_i,
                                                *(a[i, cols] for a in pre), pp.method)
                 rel = u_i - v
