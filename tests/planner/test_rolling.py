@@ -197,3 +197,53 @@ def test_same_scenario_and_seed_give_identical_trajectory_csv(tmp_path):
              .read_text().splitlines()] for k in (0, 1))
     assert a[0].endswith("turn_rate_dps") and len(a) > 200
     assert a == b
+
+
+# ---------------------------------------------------------------- cost-to-go probe (6.2)
+TRAP = ROOT / "configs" / "scenarios" / "paper-6.2-trap.toml"
+
+
+def trap_snapshot(along_m: float) -> tuple[PlannerParams, TeamSnapshot]:
+    sc = load_scenario(TRAP)
+    obs = tuple(ObstacleState(o.id, "sphere", np.asarray(o.motion.position_m(0.0)),
+                              np.zeros(3), radius_m=o.radius_m) for o in sc.obstacles)
+    pos = np.array([[along_m / np.sqrt(2), along_m / np.sqrt(2), 500.0]])
+    snap = TeamSnapshot(t_s=0.0, positions_m=pos, velocities_mps=np.array([[35.4, 35.4, 0.0]]),
+                        target_position_m=np.array([4000.0, 4000.0, 500.0]),
+                        target_velocity_mps=np.zeros(3), obstacles=obs)
+    return PlannerParams.from_scenario(sc), snap
+
+
+def test_probe_sees_the_trap_the_short_rollout_cannot():
+    """1.5 km in front of the cup, θ = 0 and θ = π/2 look alike over N = 5 steps; the
+    probe's cost-to-go tells them apart (θ = 0 runs into the back wall)."""
+    prm, snap = trap_snapshot(1500.0)
+    cfg = RollingConfig(horizon=5)
+    pred = constant_velocity_prediction(snap, 5, 1.0)
+    field = build_field(snap.obstacles, prm.expansion, prm.buffer_m)
+    w = field.size
+    theta = np.array([0.0, np.pi / 2])[:, None, None] * np.ones((2, 1, w))
+    ones = np.ones((2, 1, w))
+    n_probe = int(np.ceil(cfg.probe_length_m / cfg.probe_step_m))
+    short = rollout(prm, snap.positions_m, snap.velocities_mps, pred, field, ones, ones,
+                    theta, 1.0, cfg.substeps)
+    j_short = rollout_cost(prm, cfg, short, pred, snap.velocities_mps, 1.0)
+    assert abs(j_short[0] - j_short[1]) < 1.0          # no visible difference in N steps
+    probed = rollout(prm, snap.positions_m, snap.velocities_mps, pred, field, ones, ones,
+                     theta, 1.0, cfg.substeps, probe_steps=n_probe,
+                     probe_dt_s=cfg.probe_step_m / prm.v0_mps)
+    inside = (probed.gamma_probe < 1.0).sum(axis=(1, 2, 3))   # probe points in the model
+    assert inside[0] >= 3 * max(inside[1], 1), inside   # θ = 0 runs along into the wall
+    assert probed.probe_m[1, 0, -1, 2] > 1000.0         # θ = π/2 climbs over it
+    j = rollout_cost(prm, cfg, probed, pred, snap.velocities_mps, 1.0)
+    assert j[1] + 10.0 < j[0]
+
+
+def test_search_on_the_trap_approach_turns_theta_upwards():
+    prm, snap = trap_snapshot(1500.0)
+    opt = RollingOptimizer(prm, RollingConfig(horizon=5, seed=3))
+    pred = constant_velocity_prediction(snap, 5, 1.0)
+    for _ in range(3):
+        _, _, theta = opt.settings(snap, pred, 1.0)
+    near = theta[0][np.abs(theta[0]) > 0]   # the obstacles in reach (tuned or following)
+    assert near.size and np.all(np.sin(near) > 0.5), theta   # θ ∈ (π/6, 5π/6): climb
