@@ -96,6 +96,11 @@ def run_counters(rt: Any) -> dict[str, Any]:
             a = np.asarray(values)
             counters[name] = {"p50": float(np.percentile(a, 50)),
                               "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+    for vid, values in rt.latency_ms.items():
+        a = np.asarray(values)
+        counters[vid]["telemetry_to_setpoint_ms"] = {
+            "p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
+            "max": float(a.max()), "n": int(a.size)}
     if rt.rolling is not None:
         counters["rolling"] = {"searches": rt.rolling.searches,
                                "failures": rt.rolling.failures}

@@ -128,6 +128,11 @@ class TeamRuntime:
         self.tlog: TlogWriter | None = None
         self.planning_ms: list[float] = []
         self.loop_lag_ms: list[float] = []
+        self.latency_ms: dict[str, list[float]] = {}  # telemetry → setpoint, per vehicle
+        self._last_sent_plan: dict[str, Any] = {}
+        self._fresh_telemetry: set[str] = set()
+        self._telemetry_event = asyncio.Event()
+        self._planned: dict[str, np.ndarray] = {}  # ū per vehicle, for the plan messages
         self.last_plan_ms: float | None = None
         self.holding = False
         self.tick_count = 0
@@ -173,7 +178,8 @@ class TeamRuntime:
             self.links[vid] = link
             hold_policy = "zero_velocity" if v.airframe == "multirotor" else "mode"
             self.streamers[vid] = SetpointStreamer(
-                link, StreamerCore(max(10.0, self.cfg.setpoint_rate_hz), hold_policy))
+                link, StreamerCore(max(10.0, self.cfg.setpoint_rate_hz), hold_policy),
+                on_sent=self._latency_recorder(vid))
 
     def _create_buses(self) -> None:
         topics = Topics(self.cfg.mission or self.sc.name)
@@ -207,7 +213,20 @@ class TeamRuntime:
             self.recorder.uav(vid, msg.time_boot_ms / 1000.0, tuple(tel.position_enu_m),
                               tuple(tel.velocity_enu_mps), self.last_plan_ms,
                               arrival_t_s=self.mission_t())
+            self._fresh_telemetry.add(vid)
+            if self._fresh_telemetry >= set(self.own):
+                self._telemetry_event.set()
         return on_message
+
+    def _latency_recorder(self, vid: str) -> Callable[[Any, float], None]:
+        """Telemetry arrival → the first send of the setpoint planned from it (wall ms)."""
+        def on_sent(action: Any, sent_perf: float) -> None:
+            plan = action.plan
+            if plan is None or plan.tag is None or plan is self._last_sent_plan.get(vid):
+                return
+            self._last_sent_plan[vid] = plan
+            self.latency_ms.setdefault(vid, []).append((sent_perf - plan.tag) * 1e3)
+        return on_sent
 
     # ---- the run ---------------------------------------------------------------------
     async def run(self) -> RunOutcome:
@@ -293,22 +312,39 @@ class TeamRuntime:
                                   msg.velocity_enu_mps)
 
     async def _planner_loop(self) -> None:
+        """Tick at about plan_rate_hz, locked to the telemetry: after half a period, wait
+        for the next position of every vehicle this process flies and plan at once, so a
+        setpoint leaves T_p after the sample it answers (not up to a telemetry period
+        later); with no fresh telemetry, tick anyway after 1.5 periods (a lost vehicle
+        must not stop the others)."""
         period = 1.0 / self.cfg.plan_rate_hz
-        next_t = self.mission_t()
+        last = -math.inf
+        collecting = False
         while True:
             t = self.mission_t()
             if t > self.duration_s:
                 return
-            if t < next_t:
-                await self.clock.sleep(next_t - t)
+            since = t - last
+            if since < 0.5 * period:
+                await self.clock.sleep(0.5 * period - since)
                 continue
-            next_t = max(next_t + period, t)  # never a burst of catch-up ticks
+            if not collecting:  # only samples that arrive from now on count as fresh
+                self._fresh_telemetry.clear()
+                collecting = True
+            if since < 1.5 * period and not self._fresh_telemetry >= set(self.own):
+                self._telemetry_event.clear()
+                with contextlib.suppress(TimeoutError):
+                    async with asyncio.timeout(self.clock.wall_s(1.5 * period - since)):
+                        await self._telemetry_event.wait()
+                continue
+            last = self.mission_t()
+            collecting = False
             try:
-                await self._tick(self.mission_t(), period)
+                await self._tick(last, period)
             except (VehicleError, ConfigError):
                 raise
             except Exception:  # one bad tick must not end the flight: the streamer holds
-                log.exception("planner tick at t = %.2f s failed", t)
+                log.exception("planner tick at t = %.2f s failed", last)
 
     def _tracks(self, t: float) -> tuple[dict[str, Track], dict[str, Track]]:
         """(fresh, lost) tracks of every vehicle this process knows, in mission time."""
@@ -351,12 +387,18 @@ class TeamRuntime:
         self._note_losses(t, fresh, lost)
         team = [vid for vid in self.order if vid in fresh]
         self._operator_commands(t)
-        for vid in team:  # every vehicle we fly tells the team where it is, held or not
-            if vid in self.own:
-                await self._publish_state(vid, t, fresh[vid])
         mine = [vid for vid in team if vid in self.own and vid not in self.operator_hold]
-        if not mine:
-            return
+        if mine:
+            await self._plan(t, team, mine, fresh, lost)
+        for vid in team:  # after the setpoints left: every vehicle we fly tells the team
+            if vid in self.own:  # where it is (held or not) and what it will fly
+                await self._publish_state(vid, t, fresh[vid])
+                if vid in self._planned:
+                    await self._publish_plan(vid, t, fresh[vid], self._planned.pop(vid))
+
+    async def _plan(self, t: float, team: list[str], mine: list[str],
+                    fresh: dict[str, Track], lost: dict[str, Track]) -> None:
+        """One planner step for the live team; setpoints to the streamers at once."""
         # fresh peers are extrapolated to now (bus states arrive with an age)
         pos = np.array([fresh[v].position_enu_m + fresh[v].velocity_enu_mps *
                         max(0.0, t - fresh[v].t_s) for v in team])
@@ -384,8 +426,9 @@ class TeamRuntime:
                 continue
             v = step.velocity_mps[i]
             self.streamers[vid].submit(VecEnu(float(v[0]), float(v[1]), float(v[2])),
-                                       valid_for_s=deadline, tag=t)
-            await self._publish_plan(vid, t, fresh[vid], step.desired_mps[i])
+                                       valid_for_s=deadline,
+                                       tag=self.links[vid].telemetry.position_rx_perf_s)
+            self._planned[vid] = step.desired_mps[i]
         self.holding = False
         self.recorder.world(t, target.true_position_m, target.position_m, obstacles)
 
