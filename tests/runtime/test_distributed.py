@@ -16,7 +16,7 @@ import pytest
 from brokers import mosquitto_available, start_mosquitto
 from livetools import ROOT, companion, free_udp_block, stop, tail, wait
 
-from companion.bus import CommandMsg, Topics, encode
+from companion.bus import CommandMsg, StateMsg, Topics, encode
 from companion.runtime.launch import start_emulator
 
 pytestmark = [pytest.mark.integration,
@@ -73,6 +73,31 @@ async def _command(bus_port: int, action: str, t_s: float, vehicles: tuple[str, 
             await client.publish(topics.name("command"), encode(msg), qos=1)
 
 
+async def _bad_input(bus_port: int, api: int) -> None:
+    """Garbage and spoofed MAVLink to uav1's companion link; bus messages that fail
+    their schema or come from the wrong sender on uav1's state topic."""
+    import socket
+
+    from pymavlink.dialects.v20 import common as mavlink
+
+    spoofer = mavlink.MAVLink(None, srcSystem=2, srcComponent=1)  # claims to be vehicle 2
+    frames = [b"\x00garbage\xff" * 5, b"\xfd\x09\x00\x00", bytes(range(256)),
+              mavlink.MAVLink_heartbeat_message(2, 12, 0x81, 6 << 16, 4, 3).pack(spoofer)]
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        for f in frames * 5:
+            s.sendto(f, ("127.0.0.1", api))
+    topic = Topics("dist").name("state", "uav1")
+    good = json.loads(encode(StateMsg("uav1", 10**12, 0.0, (0.0, 0.0, 1000.0),
+                                      (50.0, 0.0, 0.0), 0.0, 0.0, "OFFBOARD", True, True,
+                                      0.0)))
+    async with asyncio.timeout(10):
+        async with aiomqtt.Client("127.0.0.1", bus_port) as client:
+            for payload in (b"{not json", json.dumps(dict(good, sender="uav3")).encode(),
+                            json.dumps(dict(good, v=99)).encode(),
+                            json.dumps(dict(good, position_enu_m=[0, "x", 1])).encode()):
+                await client.publish(topic, payload)
+
+
 async def test_three_processes_one_killed(tmp_path: Path) -> None:
     bus_port, stop_broker = start_mosquitto(tmp_path)
     base, api = free_udp_block(3), free_udp_block(3)
@@ -93,6 +118,7 @@ async def test_three_processes_one_killed(tmp_path: Path) -> None:
         t_kill = await _last_state_t(bus_port, "uav3", KILL_AFTER_S, wall_budget)
         procs["uav3"].send_signal(signal.SIGKILL)
         await _command(bus_port, "hold", t_kill, ("uav2",), seq=1)
+        await _bad_input(bus_port, api)
         t_resume = await _last_state_t(bus_port, "uav1", t_kill + 5.0, wall_budget)
         await _command(bus_port, "resume", t_resume, ("uav2",), seq=2)
         for vid in ("uav1", "uav2"):
@@ -120,5 +146,10 @@ async def test_three_processes_one_killed(tmp_path: Path) -> None:
     assert [e[1] for e in events["uav2"] if e[1].startswith("command")] == [
         "command hold", "command resume"], events["uav2"]
     assert not any(e[1].startswith("command") for e in events["uav1"]), events["uav1"]
+    live1 = json.loads((tmp_path / "uav1" / "metrics.json").read_text())["live"]
+    assert live1["uav1"]["bad_frames"] > 0 and live1["uav1"]["spoofed"] > 0, live1["uav1"]
+    dropped = json.loads((tmp_path / "uav2" / "metrics.json").read_text())["live"][
+        "bus uav2"]["dropped"]
+    assert sum(dropped.values()) >= 4, dropped  # each bad bus message dropped, counted
     spacing = metrics["spacing_m"]["uav1-uav2"]
     assert 100.0 <= spacing[0] and spacing[1] <= 2000.0, spacing
