@@ -88,8 +88,10 @@ def run_counters(rt: Any) -> dict[str, Any]:
             "bad_frames": link.codec.stats.bad_frames,
             "samples": rt.recorder.samples(vid)}
     for vid, bus in rt.buses.items():
-        counters[f"bus {vid}"] = _jsonable(dataclasses.asdict(bus.stats)) \
-            if dataclasses.is_dataclass(bus.stats) else {}
+        # not dataclasses.asdict: it rebuilds a Counter from its items, mangling the keys
+        counters[f"bus {vid}"] = {f.name: _jsonable(dict(v) if isinstance(v, dict) else v)
+                                  for f in dataclasses.fields(bus.stats)
+                                  for v in (getattr(bus.stats, f.name),)}
     for name in ("planning_ms", "loop_lag_ms"):
         values = getattr(rt, name)
         if values:

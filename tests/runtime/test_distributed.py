@@ -150,6 +150,7 @@ async def test_three_processes_one_killed(tmp_path: Path) -> None:
     assert live1["uav1"]["bad_frames"] > 0 and live1["uav1"]["spoofed"] > 0, live1["uav1"]
     dropped = json.loads((tmp_path / "uav2" / "metrics.json").read_text())["live"][
         "bus uav2"]["dropped"]
-    assert sum(dropped.values()) >= 4, dropped  # each bad bus message dropped, counted
+    # each bad bus message dropped and counted by its reason
+    assert {"invalid_json", "sender_mismatch", "version", "wrong_type"} <= set(dropped), dropped
     spacing = metrics["spacing_m"]["uav1-uav2"]
     assert 100.0 <= spacing[0] and spacing[1] <= 2000.0, spacing
