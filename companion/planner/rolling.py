@@ -1,35 +1,28 @@
 """Rolling (receding-horizon) optimisation of section 5.2: tune ρ_w, σ_w, θ_w every ΔT.
 
 Owns `RollingConfig`, `rollout` (the N-step LGVF + IIFDS + cooperation rollout of a
-whole batch of candidate parameter sets, eq. (3) applied at every sub-step),
-`rollout_cost` (J of NOTES.md), `RollingOptimizer` (the bounded derivative-free search,
-warm-started) and `make_settings_fn` (the `settings_fn(snapshot) -> AvoidanceSettings` hook of the
-simulation and the live runtime). The world prediction over the horizon is
-`companion.estimation.prediction`.
+batch of candidate parameter sets, eq. (3) at every sub-step), `rollout_cost` (J),
+`RollingOptimizer` (the warm-started batched search) and `make_settings_fn` (the
+`settings_fn(snapshot) -> AvoidanceSettings` hook of the simulation and the runtime).
+World prediction: `companion.estimation.prediction`; the cost-to-go probe:
+`companion.planner.rolling_probe`.
 
-The rollout re-implements the planner's guidance with a leading batch axis B (one row
-per candidate) on the same functions the `Planner` uses (lgvf, phase, cooperation,
-iifds): leader first, each follower i with cluster keeping (eq. 25) on the already
-planned ū_j, j < i, and the earlier UAVs as virtual spheres of radius d_safe moving with
-their ū (default ρ, σ, θ); then saturation to v_max and `limit_velocity` (eq. 3) against
-the UAV's previous velocity. Obstacles and target move on their prediction.
+The rollout is the planner with a leading batch axis B on the planner's own functions:
+leader first, each follower with cluster keeping (eq. 25) on the planned ū_j, j < i, the
+earlier UAVs as virtual spheres, saturation to v_max, `limit_velocity` (eq. 3).
 
 Decisions (docs/rolling.md):
-- J_i(k) = Σ_j [w1 ln(1 + V_d/R⁴) + w2 (Δψ/(ω_max ΔT))² + w3 ((Δγ)² + (γ)²)/γ_max²
-  + w4 ((v − v_i)/v_i)²] + penalty · (clearance, spacing and eq. (3) violations).
-  NOTES.md has w1 V_d/R⁴: far from the target V_d/R⁴ ~ 10³–10⁴ and its differences
-  swamp every smoothness term, so the logarithm is used (≈ V_d/R⁴ near the circle); the
-  γ² term stops candidates from diving at a constant steep γ for free.
-- Search variables: for each UAV its `max_obstacles_per_uav` nearest obstacles within
-  reach, (ρ, σ) on a log scale within their ranges and θ linearly. One vectorised batch
-  of `population` candidates per ΔT (`iterations` = 1): candidate 0 the warm start
-  (last step's optimum), candidate 1 the scenario's defaults, so the result is never
-  worse than either on the rollout; the sampling spread is carried between steps
-  (a cross-entropy search spread over time). No obstacle within reach: no search.
-- `mode = "joint"` (default) all at once on J = Σ J_i; `"leader_first"` optimises
-  UAV 1, then UAV 2 given UAV 1's plan, …
+- J_i = Σ_j [w1 ln(1 + V_d/R⁴) + w2 (Δψ/(ω_max ΔT))² + w3 ((Δγ)² + γ²)/γ_max²
+  + w4 ((v − v_i)/v_i)²] + penalty · (clearance, spacing, eq. (3) violations)
+  (+ the probe's cost-to-go with `guidance = "goal"`). ln: far from the target V_d/R⁴
+  swamps every smoothness term; γ²: no steep dive at constant γ for free.
+- Variables: per UAV its `max_obstacles_per_uav` nearest obstacles in reach, (ln ρ,
+  ln σ, θ) scaled to [0, 1]; other obstacles in reach follow the UAV's nearest one
+  (`follow_lead`). One batch of `population` candidates per ΔT: 0 the warm start, 1 the
+  defaults (never worse than either), while probing a coarse θ grid, the rest Gaussian
+  with a spread carried between steps. No obstacle in reach: no search.
+- `mode = "joint"` (default) on J = Σ J_i; `"leader_first"` UAV by UAV.
 """
-
 from __future__ import annotations
 
 import math
@@ -57,6 +50,7 @@ from companion.planner.obstacles import (
 )
 from companion.planner.params import PlannerParams
 from companion.planner.phase import phase_angles, phase_speeds
+from companion.planner.rolling_probe import probe, probe_cost
 
 FloatArray = NDArray[np.float64]
 MODES = ("leader_first", "joint")
@@ -235,52 +229,6 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
     return Rollout(path, speeds_out, gam_out, probe_m, gam_probe)
 
 
-def probe(params: PlannerParams, pos_m: FloatArray, vel_mps: FloatArray, pred: Prediction,
-          real: ObstacleField, rho: FloatArray, sigma: FloatArray, theta: FloatArray,
-          steps: int, dt_s: float) -> tuple[FloatArray, FloatArray]:
-    """The cost-to-go probe: from pos_m (B, U, 3), `steps` explicit-Euler steps of dt_s on
-    each UAV's own streamline (guidance to the last predicted target, IIFDS-modulated by
-    the real obstacles moving on from their last predicted place at their last predicted
-    velocity, with the candidate's ρ, σ, θ,
-    saturated to v_max, γ clipped to its limits; no other part of eq. (3), no
-    cooperation). It sees what the N-step rollout
-    cannot: whether this candidate's flow leads past the obstacles ahead or into them
-    (pushed through an overlap, or stalled in a concave pocket).
-    Returns (points (B, U, steps+1, 3), Γ (B, U, steps, W))."""
-    p = params
-    b, u_n = pos_m.shape[:2]
-    w_real = real.size
-    pts = np.empty((b, u_n, steps + 1, 3))
-    pts[:, :, 0] = pos_m
-    if steps == 0 or w_real == 0:
-        return pts[:, :, :1], np.zeros((b, u_n, 0, w_real))
-    cen = real.center_m + (pred.obstacle_m[-1] - pred.obstacle_m[0])
-    ovel = pred.obstacle_vel_mps[-1]
-    traj = cen + dt_s * np.arange(1, steps + 1)[:, None, None] * ovel            # (L, W, 3)
-    tgt, tvel = pred.target_m[-1], pred.target_vel_mps[-1]
-    t_speed = math.hypot(tvel[0], tvel[1])
-    spd = np.full((b, u_n), p.v0_mps)
-    tan_lo, tan_hi = math.tan(p.limits.gamma_min_rad), math.tan(p.limits.gamma_max_rad)
-    pos, vel = pos_m, vel_mps
-    for k in range(steps):
-        rel = pos - tgt
-        if p.guidance == "goal":
-            u = goal_velocity(rel, spd)
-        else:
-            u = lgvf_velocity(rel, spd, p.standoff_radius_m, p.height_m, p.height_gain,
-                              np.arctan2(vel[..., 1], vel[..., 0]))
-            if t_speed > 0.0:
-                u = moving_target_velocity(u, tvel, spd)
-        fld = real.moved(traj[k] - dt_s * ovel, ovel)
-        vel = saturate(modulate(pos, u, fld, rho, sigma, theta, p.method, p.moving_decay),
-                       p.v_max_mps)
-        vxy = np.hypot(vel[..., 0], vel[..., 1])   # no steeper than eq. (3)'s γ limits
-        vel[..., 2] = np.clip(vel[..., 2], tan_lo * vxy, tan_hi * vxy)
-        pos = pos + vel * dt_s
-        pts[:, :, k + 1] = pos
-    return pts, gamma(real.moved(traj, np.broadcast_to(ovel, traj.shape)), pts[:, :, 1:])
-
-
 def rollout_cost(params: PlannerParams, cfg: RollingConfig, ro: Rollout, pred: Prediction,
                  velocities_mps: FloatArray, dt_s: float, only: int | None = None,
                  split: bool = False) -> Any:
@@ -335,41 +283,14 @@ def rollout_cost(params: PlannerParams, cfg: RollingConfig, ro: Rollout, pred: P
         per_uav = pair @ (ju[:, None] == np.arange(u_n)[None, :])            # blame the follower
         viol = viol + per_uav
     if ro.gamma_probe.shape[-2] and ro.gamma_probe.shape[-1]:
-        j_i = j_i + probe_cost(p, cfg, ro, pred)
+        j_i = j_i + probe_cost(p, ro.probe_m, ro.gamma_probe, pred.target_m[-1],
+                               cfg.probe_length_m, cfg.probe_penalty, cfg.w_probe_progress)
     total = j_i + cfg.penalty * viol
     if only is not None:
         total, viol = total[:, only], viol[:, only]
     else:
         total, viol = total.sum(axis=1), viol.sum(axis=1)
     return (total, viol) if split else total
-
-
-def _distance_to_go(p: PlannerParams, rel: FloatArray) -> FloatArray:
-    """Distance (m) from rel = P − P_target (..., 3) to where the guidance leads: the goal
-    point (`guidance = "goal"`) or the standoff circle at height H."""
-    if p.guidance == "goal":
-        return np.linalg.norm(rel, axis=-1)
-    return np.hypot(np.hypot(rel[..., 0], rel[..., 1]) - p.standoff_radius_m,
-                    np.abs(rel[..., 2]) - p.height_m)
-
-
-def probe_cost(p: PlannerParams, cfg: RollingConfig, ro: Rollout, pred: Prediction
-               ) -> FloatArray:
-    """Cost-to-go (B, U) from the probe: probe_penalty × its entries into the buffered
-    obstacle model or out of [h_min, h_max] (depth in √Γ or in buffers, + 1 per point
-    outside) + w_probe_progress × (shortfall)²,
-    shortfall = 1 − (distance to go gained along the probe) / (what straight flight at v0
-    would gain, at most the distance left): 0 when the flow leads on, ≈ 1 when it stalls
-    against a wall, > 1 when it turns back."""
-    inside = np.maximum(1.0 - np.sqrt(np.minimum(ro.gamma_probe, 4.0)), 0.0)
-    pen = 10.0 * inside.sum(axis=(-1, -2)) + (inside > 0).sum(axis=(-1, -2))
-    z = ro.probe_m[:, :, 1:, 2]   # below h_min or above h_max: as deep as the buffer
-    out = np.maximum(np.maximum(p.limits.h_min_m - z, z - p.limits.h_max_m), 0.0)
-    pen = pen + (10.0 * out / max(p.buffer_m, 1.0) + (out > 0)).sum(axis=-1)
-    d = _distance_to_go(p, ro.probe_m[:, :, [0, -1]] - pred.target_m[-1])
-    best = np.maximum(np.minimum(cfg.probe_length_m, d[..., 0]), 1.0)
-    short = np.maximum(1.0 - (d[..., 0] - d[..., 1]) / best, 0.0)
-    return cfg.probe_penalty * pen + cfg.w_probe_progress * short ** 2
 
 
 def _relevance(pos: FloatArray, field: ObstacleField, pred: Prediction, reach_m: float,
