@@ -170,8 +170,7 @@ class Planner:
         self._own = np.arange(params.n_uavs - 1)
         nu = params.n_uavs
         self._lower = np.tri(nu, nu, -1, dtype=bool)                  # j < i
-        self._diag_mask = np.broadcast_to(np.eye(nu, dtype=bool)[None], (nu, nu, nu))
-        self._k_not_before = np.broadcast_to(~self._lower[:, None, :], (nu, nu, nu))
+        self._ones_mask = np.eye(nu, dtype=bool)[None] | ~self._lower[:, None, :]
         self._pre_cache: dict[int, tuple[FloatArray, FloatArray, FloatArray, FloatArray]] = {}
 
     @property
@@ -247,12 +246,12 @@ class Planner:
         big_r2 = big_r * big_r
         r2 = r * r
         scale = speeds / (r2 + big_r2)
-        radial = -(r2 - big_r2)
-        tangential = 2.0 * r * big_r
+        radial = big_r2 - r2                     # −(r² − R²)
+        tangential = r * (2.0 * big_r)
         ux = scale * (radial * ex - tangential * ey)
         uy = scale * (radial * ey + tangential * ex)
         u = np.empty((n, 3))
-        u[:, 2] = -scale * pp.height_gain * (h * h - pp.height_m * pp.height_m)
+        u[:, 2] = scale * -pp.height_gain * (h * h - pp.height_m * pp.height_m)
         if target_speed > 0.0:
             a = ux * ux + uy * uy
             b = ux * utx + uy * uty                  # half of the linear coefficient
@@ -365,7 +364,7 @@ class Planner:
             near_any = (near & self._lower).any(axis=1).tolist()
             u_ij = diff * (-pp.v0_mps / np.maximum(dist, 1e-9))[..., None]   # eq. (23)
             wf, rest = self._cluster_weights(f_sw)
-            for i in np.flatnonzero(~alone).tolist():
+            for i in [j for j, a in enumerate(alone.tolist()) if not a]:
                 # eq. (25), as cooperation.cluster_velocity
                 u_i = _saturate1(wf[i, :i] @ (u_ij[i, :i] + ubar[:i]) + rest[i] * u_b[i],
                                  v_max)
@@ -417,9 +416,9 @@ class Planner:
         g = np.minimum(np.maximum(1.0 - f, 0.0), 1.0)                  # g[i, k]
         gk, gj = g[:, None, :], g[:, :, None]
         den = gk + gj
-        terms = np.where(den > 0, gk / np.where(den > 0, den, 1.0), 0.5)   # [i, j, k]
-        terms[self._diag_mask] = 1.0
-        terms[self._k_not_before] = 1.0                                 # only k < i
+        pos = den > 0
+        terms = np.where(pos, gk / np.where(pos, den, 1.0), 0.5)       # [i, j, k]
+        np.copyto(terms, 1.0, where=self._ones_mask)                    # k = j, and k ≥ i
         wf = np.where(self._lower, terms.prod(axis=-1) * f, 0.0)
         return wf, 1.0 - np.minimum(np.maximum(wf.sum(axis=-1), 0.0), 1.0)
 
