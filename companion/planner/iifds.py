@@ -134,7 +134,7 @@ def _modulation_terms(
     so that M̄(u − v) = (u − v) − Σ_w ω̃_w min(n̂_w·(u − v), cap_w) m_w. For `modulate`
     and for callers (the planner) that apply one geometry to several flows.
     """
-    def neg_inv(x: ArrayLike) -> ArrayLike:
+    def neg_inv(x: ArrayLike) -> NDArray[np.float64] | float:
         return -1.0 / x if isinstance(x, float | int) else -1.0 / np.asarray(x, np.float64)
 
     if isinstance(theta_rad, float | int):
@@ -149,8 +149,8 @@ def _modulation_terms(
 
 def _terms_pre(
     gam: NDArray[np.float64], n_hat: NDArray[np.float64], u: NDArray[np.float64],
-    neg_inv_rho: ArrayLike, neg_inv_sigma: ArrayLike, c: ArrayLike, s: ArrayLike,
-    method: str,
+    neg_inv_rho: NDArray[np.float64] | float, neg_inv_sigma: NDArray[np.float64] | float,
+    c: NDArray[np.float64] | float, s: NDArray[np.float64] | float, method: str,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_] | None]:
     """`_modulation_terms` from −1/ρ, −1/σ, cos θ, sin θ (precomputed by a caller that
     reuses them); also returns where t̂1 came from u (vertical normal), or None."""

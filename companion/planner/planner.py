@@ -395,8 +395,9 @@ class Planner:
                 n_i, cap_i, m_i = n_hat[i, cols], cap[i, cols], m[i, cols]
                 if deg is not None and (deg[i, :w].any() or (
                         any_act and deg[i, w:w + i][act].any())):   # t̂1 from u_i
-                    cap_i, m_i, _ = _terms_pre(gam[i, cols], n_i, u_i,
-                                               *(a[i, cols] for a in pre), pp.method)
+                    cap_i, m_i, _ = _terms_pre(gam[i, cols], n_i, u_i, pre[0][i, cols],
+                                               pre[1][i, cols], pre[2][i, cols],
+                                               pre[3][i, cols], pp.method)
                 rel = u_i - v
                 out_i = _saturate1(rel - (om * np.minimum(n_i @ rel, cap_i)) @ m_i + v, v_max)
                 if not all(map(math.isfinite, out_i.tolist())):
@@ -489,8 +490,8 @@ class Planner:
             info["dominant"] = [ids[t] for t in top]
         elif k and any_active:
             top = np.argmax(om, axis=1).tolist()
-            info["dominant"] = [ids[t] if a else None
-                                for t, a in zip(top, active.any(axis=1).tolist(), strict=True)]
+            used: list[bool] = np.asarray(active.any(axis=1)).tolist()
+            info["dominant"] = [ids[t] if a else None for t, a in zip(top, used, strict=True)]
         else:
             info["dominant"] = [None] * n
         info["virtual_active"] = active
