@@ -71,6 +71,9 @@ class RollingConfig:
     w_gamma: float = 1.0
     w_gamma_abs: float = 1.0
     w_speed: float = 0.2
+    w_near_limits: float = 0.0
+    turn_soft: float = 0.65
+    speed_soft_mps: float = 3.5
     penalty: float = 1e3
     gamma_margin: float = 1.05
     spacing_margin_m: float = 0.0
@@ -264,6 +267,11 @@ def rollout_cost(params: PlannerParams, cfg: RollingConfig, ro: Rollout, pred: P
            + cfg.w_gamma * ((dgam / g_max) ** 2 + cfg.w_gamma_abs * (gam[..., 1:] / g_max) ** 2)
            + cfg.w_speed * ((speed - v_cmd) / v_cmd) ** 2).sum(axis=-1))     # (B, U)
     lim = p.limits
+    if cfg.w_near_limits:   # soft walls inside eq. (3)'s turn-rate and speed limits
+        turn_x = np.maximum(np.abs(dpsi) / om - cfg.turn_soft, 0.0) / (1.0 - cfg.turn_soft)
+        lo, hi = lim.v_min_mps + cfg.speed_soft_mps, lim.v_max_mps - cfg.speed_soft_mps
+        v_x = np.maximum(np.maximum(lo - speed, speed - hi), 0.0) / cfg.speed_soft_mps
+        j_i = j_i + cfg.w_near_limits * (turn_x ** 2 + v_x ** 2).sum(axis=-1)
     viol = (np.maximum(np.abs(dpsi) - om, 0.0) / om
             + np.maximum(np.maximum(gam[..., 1:] - lim.gamma_max_rad,
                                     lim.gamma_min_rad - gam[..., 1:]), 0.0) / g_max
