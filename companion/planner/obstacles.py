@@ -13,7 +13,8 @@ so Γ stays finite (≤ GAMMA_MAX) for any exponent and any distance, and ∇Γ 
 (exactly 0 at the centre). For the cone (`half_space`) the z term is one-sided: it is
 |z−z0|/c above z0 and 0 below (the model continues straight down under the base).
 
-The expansion rules and their containment proofs are in docs/iifds.md.
+The expansion rules and their containment proofs are in docs/iifds.md. The models are
+memoised on the obstacles' dimensions (`_models`): a moving world keeps its shapes.
 """
 
 from __future__ import annotations

@@ -22,8 +22,9 @@ and in a live run.
 5. ‖ū_i‖ ≤ v_max; a non-finite result (never expected) falls back to the unmodulated
    flow and is counted in info["nonfinite"].
 UAVs that no earlier UAV can affect (f(d_ij) exactly 0 and every earlier UAV beyond the
-virtual range) are planned together in one batched IIFDS call: the same numbers, fewer
-calls (on the standoff circle the whole team is one batch).
+virtual range) are planned together in one batch; Γ, n̂ and the eq. (20) terms of every
+obstacle and virtual sphere at every UAV come from one call per step (docs/planner.md,
+Speed): the same numbers, fewer calls (on the standoff circle the team is one batch).
 `step` then bends each ū_i into a flyable command with the eq. (3) filter against the
 UAV's current velocity.
 """
