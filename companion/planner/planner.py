@@ -160,7 +160,9 @@ class Planner:
 
     def __init__(self, params: PlannerParams) -> None:
         self._params = params
-        self._gains = np.asarray(params.phase_gains, dtype=np.float64)
+        gains = np.asarray(params.phase_gains, dtype=np.float64)
+        # eq. (14)'s running sum as one matmul: row i holds k_0 … k_i (cheaper than cumsum)
+        self._gain_sums = np.tril(np.broadcast_to(gains, (len(gains),) * 2))
         self._virtual_ids = tuple(f"uav[{j}]" for j in range(params.n_uavs))
         self._rows_cache: dict[int, FloatArray] = {}
         self._virtual_range_m = params.virtual_range_factor * params.d_safe_m
@@ -226,7 +228,7 @@ class Planner:
         speeds[0] = pp.v0_mps
         if n > 1:
             err = np.mod(phases[1:] - phases[:-1] - self._phi_d + np.pi, 2.0 * np.pi) - np.pi
-            speeds[1:] = pp.v0_mps - big_r * np.cumsum(self._gains * err)
+            speeds[1:] = pp.v0_mps - big_r * (self._gain_sums @ err)  # Σ_{j≤i} k_j e_j
         else:
             err = np.zeros(0)
         speeds = np.minimum(np.maximum(speeds, pp.v_min_mps), pp.v_max_mps)
