@@ -48,9 +48,12 @@ def test_lyapunov_rate_closed_form_matches_gradient_and_numeric(x, y, h, v0):
                - lyapunov_distance(rel - eps * u, R, H)) / (2 * eps)
     scale = 1.0 + abs(closed)
     roundoff = 1e-15 * lyapunov_distance(rel, R, H) / eps  # of the central difference
+    # the central difference's truncation error scales with |∇V|·|u| (the size of the
+    # terms that cancel into V̇), not with V̇ itself, which can be near 0 on the cycle
+    fd_scale = 1.0 + float(np.linalg.norm(lyapunov_gradient(rel, R, H)) * np.linalg.norm(u))
     assert closed <= 0.0
     assert grad == pytest.approx(closed, abs=1e-9 * scale)
-    assert numeric == pytest.approx(closed, abs=1e-6 * scale + roundoff)
+    assert numeric == pytest.approx(closed, abs=1e-6 * fd_scale + roundoff)
 
 
 def test_lyapunov_rate_vanishes_only_on_the_limit_cycle():
