@@ -111,3 +111,21 @@ def test_figure_14_is_written(tmp_path):
     sc, roll, _ = _runs(str(TRAP), 0, ("rolling IIFDS",))
     png = plot_trap(sc, {**runs, **roll}, tmp_path / "fig14.png")
     assert png.stat().st_size > 10_000
+
+
+def test_trap_subcommand_writes_summary_theta_and_figure(tmp_path, capsys):
+    import argparse
+    import json
+
+    from companion.plots_rolling import register
+
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers())
+    args = parser.parse_args(["trap", str(TRAP), "--out", str(tmp_path)])
+    assert args.func(args) == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["rolling IIFDS"]["escaped"] and not summary["IFDS"]["escaped"]
+    theta = json.loads((tmp_path / "theta.json").read_text())
+    assert len(theta["theta_rad"]["trap3"]) == len(theta["t_s"]) > 100
+    assert (tmp_path / "fig14_trap.png").stat().st_size > 10_000
+    assert "rolling IIFDS  escaped=True" in capsys.readouterr().out
