@@ -43,8 +43,10 @@ def start_emulator(scenario: Path, count: int, *, autopilot: str, airframe: str,
            "--api-port", str(api_port), "--gcs-port", str(gcs_port), "--no-status"]
     out = open(log_path, "wb") if log_path is not None else subprocess.DEVNULL  # noqa: SIM115
     try:
+        # its own session: a Ctrl-C at the terminal reaches the companion only, which
+        # commands hold while the vehicles still fly, then stops the emulator itself
         return subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT,
-                                stdin=subprocess.DEVNULL)
+                                stdin=subprocess.DEVNULL, start_new_session=True)
     finally:
         if log_path is not None:
             out.close()  # type: ignore[union-attr]
