@@ -6,8 +6,8 @@ batched rollout + search) on every recorded ΔT snapshot at N = 1, 3, 5, 7, prin
 median / p99 / max over the steps where the search ran (and over all steps), each step
 timed as the best of 3 calls (the machine is shared: the minimum filters other load). Then the
 growth of T_p at N = 5 with the UAV count (2, 3, 5) and the obstacle count (the random
-field's count 4, 8, 16). Timing is `time.perf_counter`; figures depend on the machine's
-load (this one is shared).
+field's count 4, 8, 16), and on the 6.2 trap (1 UAV, the probe on). Timing is
+`time.perf_counter`; figures depend on the machine's load (this one is shared).
 """
 
 from __future__ import annotations
@@ -26,6 +26,7 @@ from companion.sim import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "configs" / "scenarios" / "paper-6.4.toml"
+TRAP = ROOT / "configs" / "scenarios" / "paper-6.2-trap.toml"
 
 
 def record_snapshots(sc) -> list[TeamSnapshot]:
@@ -37,6 +38,20 @@ def record_snapshots(sc) -> list[TeamSnapshot]:
         return None
 
     simulate(sc, horizon=1, settings_fn=grab)
+    return snaps
+
+
+def record_rolling_snapshots(sc) -> list[TeamSnapshot]:
+    """As record_snapshots, on a run flown with the rolling search (the trap: without
+    it the UAV goes somewhere else entirely)."""
+    snaps: list[TeamSnapshot] = []
+    inner = make_settings_fn(sc)
+
+    def grab(snap):
+        snaps.append(snap)
+        return inner(snap)
+
+    simulate(sc, settings_fn=grab)
     return snaps
 
 
@@ -97,6 +112,10 @@ def main() -> int:
         s3 = with_obstacles(c)
         a, h = time_horizon(s3, record_snapshots(s3), 5)
         print(f"  {len(s3.obstacles):2d} obstacles | {stats(h)}")
+    trap = load_scenario(TRAP)
+    a, h = time_horizon(trap, record_rolling_snapshots(trap), 5)
+    print(f"\n6.2 trap, 1 UAV, goal guidance with the cost-to-go probe, N = 5 (ms)\n"
+          f"  searching | {stats(h)}   all | {stats(a)}   ({h.size} searched)")
     return 0
 
 
