@@ -2,8 +2,9 @@
 
 Owns `trap_runs` (the three runs of a trap scenario, with the θ the rolling search chose
 for every obstacle at every ΔT), `trap_summary` (reached the goal? clearance, time),
-`plot_trap` (Fig. 14: top and side views of the three paths, and θ of the trap-forming
-obstacle against time, Fig. 14(b)) and `register(sub)`, which adds
+`approach_mask` (the samples of the approach to the trap-forming obstacle),
+`plot_trap` (Fig. 14: top and side views of the three paths, and θ of the
+trap-forming obstacle against time, Fig. 14(b)) and `register(sub)`, which adds
 `companion trap SCENARIO --out DIR [--seed S] [--obstacle ID]` to the CLI.
 The one-step vs rolling paths of Figs. 20–21 are drawn by `companion table3`.
 """
@@ -110,6 +111,20 @@ def trap_obstacle(sc: Any) -> str:
     return sc.obstacles[int(np.argmin(d_line))].id
 
 
+def approach_mask(sc: Any, roll: TrapRun, obstacle_id: str,
+                  within_m: float = 1500.0) -> np.ndarray:
+    """Per θ sample of `roll`: the UAV is within `within_m` (horizontally) of the
+    obstacle's surface and has not yet flown over it (the approach to the back wall)."""
+    spec = next(o for o in sc.obstacles if o.id == obstacle_id)
+    c = np.asarray(spec.motion.position_m(0.0), dtype=float).reshape(3)
+    uav = next(iter(roll.run.uavs.values()))
+    k = np.clip(np.searchsorted(uav.t_s, roll.theta_t_s), 0, len(uav.t_s) - 1)
+    d = np.hypot(*(uav.position_m[k, :2] - c[:2]).T) - float(spec.radius_m or 0.0)
+    over = np.nonzero(d < 0)[0]
+    before = np.arange(len(k)) < (over[0] if over.size else len(k))
+    return before & (d <= within_m)
+
+
 def plot_trap(sc: Any, runs: dict[str, TrapRun], out_png: Path,
               obstacle_id: str | None = None) -> Path:
     """Fig. 14: top view, side view (height against distance along start → goal) and
@@ -148,7 +163,12 @@ def plot_trap(sc: Any, runs: dict[str, TrapRun], out_png: Path,
     side.set_aspect("equal")
     roll = next((tr for tr in runs.values() if tr.theta_t_s), None)
     if roll is not None and oid in roll.theta_rad:
-        th.plot(roll.theta_t_s, roll.theta_rad[oid], ".-", lw=0.8, ms=3)
+        front = approach_mask(sc, roll, oid)
+        t = np.asarray(roll.theta_t_s)
+        if front.any():
+            th.axvspan(t[front][0], t[front][-1], color="orange", alpha=0.15,
+                       label=f"at the cup: ≤ 1.5 km in front of {oid}")
+        th.plot(t, roll.theta_rad[oid], ".-", lw=0.8, ms=3)
         th.axhline(np.pi / 2, color="k", ls="--", lw=0.8, label="π/2")
         th.legend(fontsize=8)
     th.set_ylim(-np.pi - 0.1, np.pi + 0.1)

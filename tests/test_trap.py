@@ -14,7 +14,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.plots_rolling import plot_trap, trap_obstacle, trap_runs, trap_summary
+from companion.plots_rolling import (
+    approach_mask,
+    plot_trap,
+    trap_obstacle,
+    trap_runs,
+    trap_summary,
+)
 from companion.scenario import load_scenario
 
 pytestmark = pytest.mark.slow
@@ -74,18 +80,9 @@ def test_theta_of_the_back_wall_turns_towards_pi_over_2_in_front_of_it():
     oid = trap_obstacle(sc)
     assert oid == "trap3"
     roll = runs["rolling IIFDS"]
-    t = np.array(roll.theta_t_s)
     th = np.array(roll.theta_rad[oid])
-    uav = next(iter(roll.run.uavs.values()))
-    spec = next(o for o in sc.obstacles if o.id == oid)
-    c = np.asarray(spec.motion.position_m(0.0), dtype=float).reshape(3)
-    pos = np.array([uav.position_m[np.searchsorted(uav.t_s, tk)] for tk in t])
-    d_xy = np.hypot(*(pos[:, :2] - c[:2]).T) - spec.radius_m
     # in front of the back wall: within 1.5 km of its surface, before flying over it
-    passed = np.nonzero(d_xy < 0)[0]
-    end = passed[0] if passed.size else len(t)
-    front = np.arange(len(t)) < end
-    front &= d_xy <= 1500.0
+    front = approach_mask(sc, roll, oid)
     assert front.sum() >= 10
     mean = math.atan2(np.sin(th[front]).mean(), np.cos(th[front]).mean())
     assert abs(mean - math.pi / 2) < math.pi / 4, mean     # default θ = 0 is π/2 away
