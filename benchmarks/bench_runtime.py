@@ -56,7 +56,8 @@ def run(n: int, speed: float, duration_s: float) -> dict:
         cfg = demo_config(path, n, autopilot="px4", airframe="fixed-wing", api_port=api,
                           speed_factor=speed)
         proc = start_emulator(path, n, autopilot="px4", airframe="fixed-wing",
-                              speed_factor=speed, base_port=base, api_port=api, gcs_port=0)
+                              speed_factor=speed, base_port=base, api_port=api, gcs_port=0,
+                              duration_s=duration_s + 300)
         try:
             rt = TeamRuntime(cfg, sc, out_dir=None)
             asyncio.run(rt.run())

@@ -31,16 +31,24 @@ DEFAULT_SCENARIO = Path(__file__).resolve().parents[2] / "configs" / "scenarios"
 
 log = logging.getLogger(__name__)
 
+#: the emulator outlives the mission by this much (mission s: bring-up, the final hold),
+#: then stops by itself — never an orphan flying on if the companion is killed
+EMULATOR_MARGIN_S = 600.0
+
 
 # ---- the emulator process ------------------------------------------------------------
 def start_emulator(scenario: Path, count: int, *, autopilot: str, airframe: str,
                    speed_factor: float, base_port: int, api_port: int, gcs_port: int,
-                   log_path: Path | None = None) -> subprocess.Popen:
-    """`sim-vehicle` for `scenario` as a child process (its output to `log_path`)."""
+                   log_path: Path | None = None,
+                   duration_s: float | None = None) -> subprocess.Popen:
+    """`sim-vehicle` for `scenario` as a child process (its output to `log_path`); with
+    `duration_s` (mission s) it stops by itself even if its parent dies."""
     cmd = [sys.executable, "-m", "sim_vehicle.cli", "--count", str(count),
            "--autopilot", autopilot, "--airframe", airframe, "--scenario", str(scenario),
            "--speed-factor", repr(float(speed_factor)), "--base-port", str(base_port),
            "--api-port", str(api_port), "--gcs-port", str(gcs_port), "--no-status"]
+    if duration_s is not None:
+        cmd += ["--duration", repr(float(duration_s))]
     out = open(log_path, "wb") if log_path is not None else subprocess.DEVNULL  # noqa: SIM115
     try:
         # its own session: a Ctrl-C at the terminal reaches the companion only, which
@@ -201,7 +209,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     proc = start_emulator(scenario, n, autopilot=args.autopilot, airframe=args.airframe,
                           speed_factor=args.speed_factor, base_port=args.base_port,
                           api_port=args.api_port, gcs_port=args.gcs_port,
-                          log_path=out / "sim-vehicle.log")
+                          log_path=out / "sim-vehicle.log",
+                          duration_s=sc.duration_s + EMULATOR_MARGIN_S)
     try:
         outcome = asyncio.run(_run_team(cfg, sc, own=None, out=out, quiet=args.quiet,
                                         start_at=None, duration=args.duration))

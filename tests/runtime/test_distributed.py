@@ -105,7 +105,7 @@ async def test_three_processes_one_killed(tmp_path: Path) -> None:
     scenario = ROOT / "configs" / "scenarios" / "paper-6.3.toml"
     emu = start_emulator(scenario, 3, autopilot="px4", airframe="fixed-wing",
                          speed_factor=SPEED, base_port=base, api_port=api, gcs_port=0,
-                         log_path=tmp_path / "sim-vehicle.log")
+                         log_path=tmp_path / "sim-vehicle.log", duration_s=DURATION_S + 300)
     start_at = time.time()
     procs = {}
     try:

@@ -146,7 +146,7 @@ def _sim_vehicle(scenario: Path, device: str, log_jsonl: Path, out: Path) -> sub
            "--airframe", "fixed-wing", "--scenario", str(scenario), "--speed-factor",
            str(SPEED), "--serial", f"{device}:{BAUD}", "--base-port", "0", "--api-port", "0",
            "--gcs-port", "0", "--bind-host", "127.0.0.1", "--log-jsonl", str(log_jsonl),
-           "--no-status"]
+           "--no-status", "--duration", "600"]  # stops by itself if the test dies
     with open(out, "wb") as f:
         return subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT,
                                 stdin=subprocess.DEVNULL, cwd=ROOT)
