@@ -249,9 +249,15 @@ def register_table3(sub) -> None:
     register(sub)
 
 
+def register_trap(sub) -> None:
+    from companion.plots_rolling import register
+
+    register(sub)
+
+
 # Subcommands; other modules' register functions are appended here.
 REGISTRARS: list[Callable] = [register_sim, register_check, register_plot, register_live,
-                              register_table3]
+                              register_table3, register_trap]
 
 
 def build_parser() -> argparse.ArgumentParser:
