@@ -186,7 +186,27 @@ def modulate(
     rho, sigma, theta_rad: scalars or arrays broadcastable to (..., W) (per obstacle, per
     batch row). method "iifds" or "ifds" (tangential term off). moving_decay = λ_m > 0.
     W = 0 returns u unchanged (broadcast to the points' shape).
+
+    **[decision]** A field with both virtual obstacles (`field.virtual`, the earlier UAVs'
+    spheres of section 4.2.1) and real ones is applied in two stages: the virtual ones
+    modulate u first, weighted among themselves, and the real ones then modulate that
+    result, weighted among themselves. The last modulation makes n̂·(ū − v) = 0 on its
+    surfaces whatever its input, so a real threat is never entered for another UAV's sake
+    (in one combined sum a UAV inside a virtual sphere gives it ω̃ = 1 and the real threat
+    next to it ω̃ ≈ 0).
     """
+    virt = field.virtual
+    if virt.any() and not virt.all():
+        r, s, t = (np.asarray(x, dtype=np.float64) for x in (rho, sigma, theta_rad))
+        vi, ri = np.flatnonzero(virt), np.flatnonzero(~virt)
+
+        def part(x: NDArray[np.float64], idx: NDArray[np.intp]) -> NDArray[np.float64]:
+            return np.broadcast_to(x, x.shape[:-1] + (field.size,))[..., idx] if x.ndim else x
+
+        first = modulate(points_m, u_mps, field.select(vi), part(r, vi), part(s, vi),
+                         part(t, vi), method, moving_decay)
+        return modulate(points_m, first, field.select(ri), part(r, ri), part(s, ri),
+                        part(t, ri), method, moving_decay)
     if method not in METHODS:
         raise ValueError(f"modulate: method must be one of {METHODS}, got {method!r}")
     if not moving_decay > 0.0:

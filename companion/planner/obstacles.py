@@ -132,7 +132,9 @@ class ObstacleField:
     """W obstacles as eq. (5) parameters; every array has W rows (W may be 0).
 
     center_m (W, 3), axes_m (W, 3) = (a, b, c) > 0, exponents (W, 3) = (p, q, r) > 0,
-    velocity_mps (W, 3), half_space (W,) bool: the z term is one-sided (cone).
+    velocity_mps (W, 3), half_space (W,) bool: the z term is one-sided (cone); virtual
+    (W,) bool (default all False): the obstacle is another UAV's virtual sphere (section
+    4.2.1), which `iifds.modulate` applies before the real ones (see there).
     `moved` gives a copy whose centres/velocities are (..., W, 3) (batched rollouts).
     """
 
@@ -142,6 +144,7 @@ class ObstacleField:
     exponents: NDArray[np.float64]
     velocity_mps: NDArray[np.float64]
     half_space: NDArray[np.bool_]
+    virtual: NDArray[np.bool_] | None = None
     # derived, for the hot path
     _two_p: NDArray[np.float64] = field(init=False, repr=False)
     _grad_log_scale: NDArray[np.float64] = field(init=False, repr=False)
@@ -164,6 +167,11 @@ class ObstacleField:
         if hs.shape != (w,):
             raise ValueError(f"ObstacleField.half_space must be ({w},), got {hs.shape}")
         arrays["half_space"] = hs
+        virt = np.zeros(w, dtype=bool) if self.virtual is None else np.array(
+            self.virtual, dtype=bool).reshape(-1)
+        if virt.shape != (w,):
+            raise ValueError(f"ObstacleField.virtual must be ({w},), got {virt.shape}")
+        arrays["virtual"] = virt
         two_p = 2.0 * arrays["exponents"]
         arrays["_two_p"] = two_p
         arrays["_two_p_minus_1"] = two_p - 1.0
@@ -178,17 +186,20 @@ class ObstacleField:
     def _trusted(cls, ids: tuple[str, ...], center_m: NDArray[np.float64],
                  axes_m: NDArray[np.float64], exponents: NDArray[np.float64],
                  velocity_mps: NDArray[np.float64], half_space: NDArray[np.bool_],
-                 derived: tuple[NDArray[np.float64], ...] | None = None) -> ObstacleField:
+                 derived: tuple[NDArray[np.float64], ...] | None = None,
+                 virtual: NDArray[np.bool_] | None = None) -> ObstacleField:
         """A field from arrays already known to be valid (built here from validated
         states or fields): no checks, no copies. derived = (_two_p, _two_p_minus_1,
-        _grad_log_scale) when known."""
+        _grad_log_scale) when known; virtual None = none virtual."""
         out = object.__new__(cls)
         if derived is None:
             two_p = 2.0 * exponents
             derived = (two_p, two_p - 1.0, np.log(two_p / axes_m))
         for name, value in (("ids", ids), ("center_m", center_m), ("axes_m", axes_m),
                             ("exponents", exponents), ("velocity_mps", velocity_mps),
-                            ("half_space", half_space), ("_two_p", derived[0]),
+                            ("half_space", half_space),
+                            ("virtual", np.zeros(len(ids), dtype=bool) if virtual is None
+                             else virtual), ("_two_p", derived[0]),
                             ("_two_p_minus_1", derived[1]), ("_grad_log_scale", derived[2]),
                             ("_any_half_space", bool(half_space.any()))):
             object.__setattr__(out, name, value)
@@ -225,6 +236,16 @@ class ObstacleField:
         object.__setattr__(out, "velocity_mps", v)
         return out
 
+    def select(self, idx: NDArray[np.intp]) -> ObstacleField:
+        """The obstacles at indices idx (in that order), batched centres and velocities
+        kept (e.g. the real or the virtual ones of a field)."""
+        ids = tuple(self.ids[int(i)] for i in idx)
+        return ObstacleField._trusted(
+            ids, self.center_m[..., idx, :], self.axes_m[idx], self.exponents[idx],
+            self.velocity_mps[..., idx, :], self.half_space[idx],
+            (self._two_p[idx], self._two_p_minus_1[idx], self._grad_log_scale[idx]),
+            self.virtual[idx])
+
     def concat(self, other: ObstacleField) -> ObstacleField:
         """This field's obstacles followed by `other`'s (e.g. real + virtual).
 
@@ -243,6 +264,7 @@ class ObstacleField:
             tuple(np.concatenate([a, b]) for a, b in (
                 (self._two_p, other._two_p), (self._two_p_minus_1, other._two_p_minus_1),
                 (self._grad_log_scale, other._grad_log_scale))),
+            np.concatenate([self.virtual, other.virtual]),
         )
         if not batched:
             return base
@@ -356,7 +378,7 @@ def _build_with_spheres(
     zeros = np.zeros((k, 3))
     zeros.flags.writeable = False
     return real, ObstacleField._trusted(ids + tuple(sphere_ids), zeros, axes, exps, zeros,
-                                        half_space, derived)
+                                        half_space, derived, np.arange(k) >= w)
 
 
 @functools.lru_cache(maxsize=256)
@@ -382,7 +404,8 @@ def virtual_spheres(
     centers_m: ArrayLike, velocities_mps: ArrayLike, radius_m: float, ids: Sequence[str]
 ) -> ObstacleField:
     """K spheres of radius `radius_m` (no expansion: the radius IS the model), e.g. the
-    earlier UAVs as threats of radius d_safe moving with their ū (section 4.2.1).
+    earlier UAVs as threats of radius d_safe moving with their ū (section 4.2.1); marked
+    `virtual` (iifds.modulate applies them before the real obstacles).
 
     centers_m (K, 3), velocities_mps (K, 3), ids K names.
     """
@@ -397,7 +420,7 @@ def virtual_spheres(
         raise ValueError(f"virtual_spheres: radius_m must be > 0, got {radius_m!r}")
     return ObstacleField(
         tuple(ids), c, np.full((k, 3), float(radius_m)), np.ones((k, 3)), v,
-        np.zeros(k, dtype=bool),
+        np.zeros(k, dtype=bool), np.ones(k, dtype=bool),
     )
 
 

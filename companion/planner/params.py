@@ -63,6 +63,9 @@ class PlannerParams:
     # project extension (not in the scenario file): an earlier UAV is a virtual obstacle
     # only within virtual_range_factor · d_safe_m (math.inf: the paper's unlimited range)
     virtual_range_factor: float = 5.0
+    # project extension: the earlier UAVs' virtual spheres have radius
+    # virtual_radius_factor · d_safe_m (1: the paper's d_safe; docs/planner.md measures 2)
+    virtual_radius_factor: float = 1.0
     limits: FlightLimits = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -84,7 +87,7 @@ class PlannerParams:
             object.__setattr__(self, "delta_d_m", 0.1 * float(self.d_inf_m))
         positive = ("v_min_mps", "omega_max_dps", "h_max_m", "standoff_radius_m",
                     "height_gain", "d_safe_m", "d_inf_m", "expansion", "rho", "sigma",
-                    "moving_decay", "virtual_range_factor")
+                    "moving_decay", "virtual_range_factor", "virtual_radius_factor")
         for name in positive:
             value = getattr(self, name)
             if not (value > 0 and (math.isfinite(value) or name == "virtual_range_factor")):
@@ -108,6 +111,11 @@ class PlannerParams:
             gamma_min_rad=math.radians(self.gamma_min_deg),
             gamma_max_rad=math.radians(self.gamma_max_deg),
             h_min_m=float(self.h_min_m), h_max_m=float(self.h_max_m)))
+
+    @property
+    def virtual_radius_m(self) -> float:
+        """Radius of the earlier UAVs' virtual spheres (section 4.2.1)."""
+        return self.virtual_radius_factor * self.d_safe_m
 
     @property
     def omega_max_rad_s(self) -> float:

@@ -371,6 +371,7 @@ class Planner:
                 # eq. (25), as cooperation.cluster_velocity
                 u_i = _saturate1(wf[i, :i] @ (u_ij[i, :i] + ubar[:i]) + rest[i] * u_b[i],
                                  v_max)
+                u_init = u_i
                 if near_any[i]:     # an earlier UAV within the virtual range: closing?
                     act = (((u_i - ubar[:i]) * diff[i, :i]).sum(axis=-1) < 0.0) & near[i, :i]
                     any_act = bool(act.any())
@@ -380,32 +381,36 @@ class Planner:
                     ubar[i] = u_i
                     continue
                 if any_act:
+                    # stage 1 (iifds.modulate, field.virtual): the active spheres among
+                    # themselves; the real obstacles then modulate the result (stage 2)
                     active[i, :i] = act
-                    keep = np.zeros(k, dtype=bool)
-                    keep[:w] = True
-                    keep[w:w + i] = act
-                    om = np.where(keep, weights(np.where(keep, gam[i], _ABSENT_GAMMA)), 0.0)
-                    od = om * decay[i]
-                    v = od[:w] @ real.velocity_mps + od[w:w + i] @ ubar[:i]
-                    cols = slice(None)
-                else:  # no sphere active: the real obstacles alone
-                    if not w:
-                        ubar[i] = u_i
-                        continue
+                    vs = slice(w, w + i)
+                    om_v = np.where(act, weights(np.where(act, gam[i, vs], _ABSENT_GAMMA)),
+                                    0.0)
+                    v1 = (om_v * decay[i, vs]) @ ubar[:i]
+                    n_v, cap_v, m_v = n_hat[i, vs], cap[i, vs], m[i, vs]
+                    if deg is not None and deg[i, vs][act].any():   # t̂1 from u_i
+                        cap_v, m_v, _ = _terms_pre(gam[i, vs], n_v, u_i, pre[0][i, vs],
+                                                   pre[1][i, vs], pre[2][i, vs],
+                                                   pre[3][i, vs], pp.method)
+                    rel = u_i - v1
+                    u_i = rel - (om_v * np.minimum(n_v @ rel, cap_v)) @ m_v + v1
+                if not w:
+                    out_i = _saturate1(u_i, v_max)
+                else:
                     om = om_real[i]
                     v = v_real[i]
-                    cols = slice(0, w)
-                n_i, cap_i, m_i = n_hat[i, cols], cap[i, cols], m[i, cols]
-                if deg is not None and (deg[i, :w].any() or (
-                        any_act and deg[i, w:w + i][act].any())):   # t̂1 from u_i
-                    cap_i, m_i, _ = _terms_pre(gam[i, cols], n_i, u_i, pre[0][i, cols],
-                                               pre[1][i, cols], pre[2][i, cols],
-                                               pre[3][i, cols], pp.method)
-                rel = u_i - v
-                out_i = _saturate1(rel - (om * np.minimum(n_i @ rel, cap_i)) @ m_i + v, v_max)
+                    n_i, cap_i, m_i = n_hat[i, :w], cap[i, :w], m[i, :w]
+                    if deg is not None and deg[i, :w].any():   # t̂1 from u_i
+                        cap_i, m_i, _ = _terms_pre(gam[i, :w], n_i, u_i, pre[0][i, :w],
+                                                   pre[1][i, :w], pre[2][i, :w],
+                                                   pre[3][i, :w], pp.method)
+                    rel = u_i - v
+                    out_i = _saturate1(rel - (om * np.minimum(n_i @ rel, cap_i)) @ m_i + v,
+                                       v_max)
                 if not all(map(math.isfinite, out_i.tolist())):
                     nonfinite += 1
-                    out_i = u_i
+                    out_i = u_init
                 ubar[i] = out_i
         if want_info:
             info["nonfinite"] = nonfinite
@@ -451,7 +456,7 @@ class Planner:
                 a is b for a, b in zip(cached[0], obstacles, strict=True)):
             return cached[1], cached[2]
         pp = self.params
-        real, full = _build_with_spheres(obstacles, pp.expansion, pp.buffer_m, pp.d_safe_m,
+        real, full = _build_with_spheres(obstacles, pp.expansion, pp.buffer_m, pp.virtual_radius_m,
                                          self._virtual_ids[:pp.n_uavs - 1])
         self._field_cache = (obstacles, real, full)
         return real, full
@@ -471,19 +476,19 @@ class Planner:
         g = np.empty((n, k))
         if w:
             g[:, :w] = gamma(real, p) if gam_real is None else np.minimum(gam_real, GAMMA_MAX)
-        g[:, w:] = (dist[:, :n - 1] / self.params.d_safe_m) ** 2
+        g[:, w:] = (dist[:, :n - 1] / self.params.virtual_radius_m) ** 2
         keep = np.empty((n, k), dtype=bool)
         keep[:, :w] = True
         keep[:, w:] = active
         any_active = bool(active.any())
-        if not k:
-            om = np.zeros_like(g)
-        elif om_real is not None and not any_active:
-            # the virtual columns are absent everywhere: ω̃ of the real obstacles alone
-            om = np.zeros((n, k))
-            om[:, :w] = om_real
-        else:
-            om = np.where(keep, weights(np.where(keep, g, _ABSENT_GAMMA)), 0.0)
+        # ω̃ per modulation stage (iifds.modulate, field.virtual): the real obstacles among
+        # themselves, the active virtual spheres among themselves
+        om = np.zeros((n, k))
+        if w:
+            om[:, :w] = weights(g[:, :w]) if om_real is None else om_real
+        if any_active:
+            om[:, w:] = np.where(active, weights(np.where(active, g[:, w:], _ABSENT_GAMMA)),
+                                 0.0)
         info["obstacle_ids"] = ids
         info["avoided"] = keep
         info["gamma"] = g

@@ -321,7 +321,7 @@ def test_parked_virtual_spheres_change_nothing():
                         500.0, 500.0, 0.01)
     u = cluster_velocity(1, pos, d, u_b, PP.d_inf_m, PP.delta_d_m, PP.v0_mps, PP.v_max_mps)
     field = build_field(snap.obstacles, PP.expansion, PP.buffer_m).concat(
-        virtual_spheres(pos[:1], d[:1], PP.d_safe_m, ["uav[0]"]))
+        virtual_spheres(pos[:1], d[:1], PP.virtual_radius_m, ["uav[0]"]))
     one = saturate(modulate(pos[1], u, field, PP.rho, PP.sigma, PP.theta_rad, PP.method,
                             PP.moving_decay), PP.v_max_mps)
     np.testing.assert_allclose(d[1], one, rtol=1e-12, atol=1e-12)
