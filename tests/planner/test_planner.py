@@ -325,3 +325,31 @@ def test_parked_virtual_spheres_change_nothing():
     one = saturate(modulate(pos[1], u, field, PP.rho, PP.sigma, PP.theta_rad, PP.method,
                             PP.moving_decay), PP.v_max_mps)
     np.testing.assert_allclose(d[1], one, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_a_real_threat_wins_over_a_virtual_sphere_on_its_surface(seed):
+    """A follower on the (buffered) surface of a real threat and inside an earlier UAV's
+    virtual sphere: the real threat's surface is not entered (n̂·(ū − v) ≥ 0), whatever
+    the sphere asks for. In one combined weighted sum the sphere (Γ < 1, ω̃ = 1) would
+    take all the weight and the follower fly into the threat."""
+    from companion.planner.iifds import modulate
+    from companion.planner.obstacles import build_field, gamma_normal, virtual_spheres
+
+    rng = np.random.default_rng(seed)
+    threat = _sphere([0.0, 0.0, 1000.0], 400.0, vel=tuple(rng.uniform(-10, 10, 3)))
+    real = build_field([threat], PP.expansion, PP.buffer_m)
+    radius = float(real.axes_m[0, 0])
+    n_out = rng.normal(size=3)
+    n_out /= np.linalg.norm(n_out)
+    p = real.center_m[0] + radius * n_out               # on the model surface, Γ = 1
+    # the earlier UAV 60 m away on the threat's side, so its sphere pushes inward
+    other = p - 60.0 * n_out
+    u = rng.uniform(-50, 50, 3)
+    field = real.concat(virtual_spheres(other[None], rng.uniform(-50, 50, (1, 3)),
+                                        PP.d_safe_m, ["uav[0]"]))
+    assert field.virtual.tolist() == [False, True]
+    ubar = modulate(p, u, field, 1.0, 1.0, 0.0)
+    gam, n_hat = gamma_normal(real, p)
+    assert gam[0] == pytest.approx(1.0, abs=1e-9)
+    assert float(n_hat[0] @ (ubar - real.velocity_mps[0])) >= -1e-9
