@@ -195,7 +195,7 @@ def modulate(
     (in one combined sum a UAV inside a virtual sphere gives it ω̃ = 1 and the real threat
     next to it ω̃ ≈ 0).
     """
-    virt = field.virtual
+    virt = np.asarray(field.virtual, dtype=bool)     # always (W,) after construction
     if virt.any() and not virt.all():
         r, s, t = (np.asarray(x, dtype=np.float64) for x in (rho, sigma, theta_rad))
         vi, ri = np.flatnonzero(virt), np.flatnonzero(~virt)

@@ -244,7 +244,7 @@ class ObstacleField:
             ids, self.center_m[..., idx, :], self.axes_m[idx], self.exponents[idx],
             self.velocity_mps[..., idx, :], self.half_space[idx],
             (self._two_p[idx], self._two_p_minus_1[idx], self._grad_log_scale[idx]),
-            self.virtual[idx])
+            np.asarray(self.virtual, dtype=bool)[idx])
 
     def concat(self, other: ObstacleField) -> ObstacleField:
         """This field's obstacles followed by `other`'s (e.g. real + virtual).
