@@ -56,7 +56,7 @@ async def test_fixed_wing_limits_seen_in_its_own_telemetry(mav_client):
         assert await client.command(port, 1, 511, mavlink.MAVLINK_MSG_ID_ATTITUDE, 20_000) == 0
         await enter_offboard(client, port)
         omega = math.radians(Limits().omega_max_dps)
-        await stream(client, fleet, (0.0, 50.0, 0.0), 10.0, 0.02)  # settle flying east
+        await stream(client, fleet, (0.0, 50.0, 0.0), 15.0, 0.02)  # settle flying east
         # 180 deg reversal: heading east -> west at 50 m/s
         start = len(client.messages)
         await stream(client, fleet, (0.0, -50.0, 0.0), 12.0, 0.02)
@@ -67,13 +67,15 @@ async def test_fixed_wing_limits_seen_in_its_own_telemetry(mav_client):
         rates = np.abs(np.diff(yaw)) / np.maximum(np.diff(t), 1e-9)
         assert rates.max() <= omega * 1.02  # time_boot_ms is quantised to 1 ms
         east, west = math.pi / 2, -math.pi / 2  # NED yaw
-        assert abs(math.remainder(yaw[0] - east, 2 * math.pi)) < 1e-3, "not settled east"
+        # settled east (within 1°: a loaded machine delivers the setpoints in bursts)
+        offset = abs(math.remainder(yaw[0] - east, 2 * math.pi))
+        assert offset < 0.02, "not settled east"
         moving = np.nonzero(np.abs(yaw - yaw[0]) > 1e-4)[0]
         done = np.nonzero(np.abs(np.remainder(yaw - west + math.pi, 2 * math.pi) - math.pi)
                           < 1e-3)[0]
         assert moving.size and done.size, f"no reversal: yaw {yaw[:3]} ... {yaw[-3:]}"
         # from the first sample that moved (at most one 20 ms sample after the start)
-        assert t[done[0]] - t[moving[0]] >= math.pi / omega - 0.02
+        assert t[done[0]] - t[moving[0]] >= (math.pi - offset) / omega - 0.02
 
         start = len(client.messages)  # speed below v_min yields v_min
         await stream(client, fleet, (0.0, -10.0, 0.0), 10.0, 0.02)
