@@ -64,8 +64,9 @@ async def test_fixed_wing_limits_seen_in_its_own_telemetry(mav_client):
                if m.get_type() == "ATTITUDE"]
         t = np.array([a[0] for a in att])
         yaw = np.unwrap([a[1] for a in att])
-        rates = np.abs(np.diff(yaw)) / np.maximum(np.diff(t), 1e-9)
-        assert rates.max() <= omega * 1.02  # time_boot_ms is quantised to 1 ms
+        # never faster than ω_max: each time_boot_ms is truncated to the ms, so over a
+        # sample interval Δt the vehicle may have turned for up to Δt + 1 ms
+        assert np.all(np.abs(np.diff(yaw)) <= omega * (np.diff(t) + 1e-3) + 1e-6)
         east, west = math.pi / 2, -math.pi / 2  # NED yaw
         # settled east (within 1°: a loaded machine delivers the setpoints in bursts)
         offset = abs(math.remainder(yaw[0] - east, 2 * math.pi))
