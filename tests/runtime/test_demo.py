@@ -97,7 +97,10 @@ def test_demo_keeps_every_constraint(fly, autopilot: str) -> None:
     print(f"{autopilot}: RMS live vs sim, first {EARLY_S:g} s: "
           + ", ".join(f"{k} {v:.0f} m" for k, v in early.items())
           + f"; whole {DURATION_S:g} s: " + ", ".join(f"{k} {v:.0f} m" for k, v in whole.items()))
-    assert max(early.values()) < EARLY_RMS_FRACTION_OF_R * sc.tracking.standoff_radius_m, early
+    # ArduPlane has no velocity setpoint: it flies speed, course and altitude commands
+    # (companion/mavlink/dialects.py), which follow the planner's velocity more loosely
+    fraction = EARLY_RMS_FRACTION_OF_R * (2.0 if autopilot == "ardupilot" else 1.0)
+    assert max(early.values()) < fraction * sc.tracking.standoff_radius_m, early
 
 
 def test_flight_tlog_holds_every_setpoint_sent(fly) -> None:
