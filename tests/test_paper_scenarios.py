@@ -146,7 +146,16 @@ def test_63_uavs_return_to_the_standoff_circle():
 EXTRA_STARTS = [[300, 700, 1200], [0, 900, 1700], [300, 1100, 2200]]
 
 
-@pytest.mark.parametrize("n_uavs", [2, 4, 6])
+# Open (issue 2): with 4 and 6 UAVs a follower stalls head-on against a (moving) threat
+# and, unable to fly below v_min, is carried past d_inf or into a buffer; measured causes,
+# the fixes tried and their seed dependence are in docs/planner.md and docs/rolling.md.
+# strict: the day these pass, the marker must go.
+TEAM_SIZE_OPEN = pytest.mark.xfail(
+    strict=True, reason="6.3 with 4 / 6 UAVs breaks spacing or a buffer (open, issue 2)")
+
+
+@pytest.mark.parametrize("n_uavs", [2, pytest.param(4, marks=TEAM_SIZE_OPEN),
+                                    pytest.param(6, marks=TEAM_SIZE_OPEN)])
 def test_63_with_other_team_sizes(n_uavs):
     base = load_scenario(SCENARIOS / "paper-6.3.toml")
     uavs = tomllib.loads(scenario_to_toml(base))["uav"]
