@@ -433,51 +433,12 @@ class TeamRuntime:
         self.recorder.world(t, target.true_position_m, target.position_m, obstacles)
 
     def _operator_commands(self, t: float) -> None:
-        """Act once on each operator command of the bus (`swarm/<mission>/command`):
-        hold — stop sending plans (the streamer holds); resume — plan again; return /
-        land — RTL / LAND commanded, and the vehicle is no longer planned."""
-        if not self.buses:
-            return
-        receiver = self.buses[self.own[0]].receiver
-        for cmd in receiver.live_commands(t):
-            if cmd.id in self.commands_done:
-                continue
-            self.commands_done.add(cmd.id)
-            targets = [v for v in self.own if not cmd.vehicles or v in cmd.vehicles]
-            if not targets:
-                continue
-            self.events.append((t, f"command {cmd.action}", ",".join(targets)))
-            log.warning("t=%.1f s: operator %s: %s %s", t, cmd.sender, cmd.action, targets)
-            for vid in targets:
-                if cmd.action == "resume":
-                    self.operator_hold.discard(vid)
-                    continue
-                self.operator_hold.add(vid)
-                link = self.links[vid]
-                if cmd.action in ("return", "land"):
-                    spec = (C.rtl if cmd.action == "return" else C.land)(link.sysid, link.compid)
-                    task = asyncio.ensure_future(link.command(spec, step=cmd.action))
-                    task.add_done_callback(lambda f: f.cancelled() or f.exception())
+        from companion.runtime.events import operator_commands
+        operator_commands(self, t)
 
     def _note_losses(self, t: float, fresh: dict[str, Track], lost: dict[str, Track]) -> None:
-        """Log and count each vehicle's loss and recovery, and leadership changes."""
-        for vid in lost:
-            if vid not in self.lost_at:
-                self.lost_at[vid] = t
-                self.events.append((t, "lost", vid))
-                log.warning("t=%.1f s: %s lost (last state %.1f s old): avoided as an "
-                            "obstacle at its last track", t, vid, t - lost[vid].t_s)
-        for vid in list(self.lost_at):
-            if vid in fresh:
-                del self.lost_at[vid]
-                self.events.append((t, "recovered", vid))
-                log.warning("t=%.1f s: %s back in the team", t, vid)
-        leader = next((v for v in self.order if v in fresh), None)
-        if leader != self.leader:
-            if self.leader is not None:
-                self.events.append((t, "leader", leader or "-"))
-                log.warning("t=%.1f s: %s leads now", t, leader)
-            self.leader = leader
+        from companion.runtime.events import note_losses
+        note_losses(self, t, fresh, lost)
 
     def _bus_target(self) -> Any:
         if not self.buses:
