@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 from collections.abc import AsyncIterator, Callable, Collection, Iterable
+from types import TracebackType
 
 from companion.bus.messages import AliveMsg, BusMessageError, Message, decode, encode, topic_of
 from companion.bus.receiver import BusStats, Receiver
@@ -51,6 +52,14 @@ class BusCore:
         self._seq = int(seq_start)
         self._queue: asyncio.Queue[object] = asyncio.Queue()
         self._closed = False
+
+    async def __aexit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        await self.close()  # type: ignore[attr-defined]  # each bus defines close()
 
     # ---- outgoing ----
     def _next_seq(self) -> int:

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Collection, Iterable
-from types import TracebackType
 
 from companion.bus.core import BusCore
 from companion.bus.messages import Message
@@ -93,14 +92,6 @@ class MemoryBus(BusCore):
         self.stats.connects += 1
         self.hub.publish(*self._alive("online", online_seq), retain=True)
         return self
-
-    async def __aexit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        await self.close()
 
     async def close(self) -> None:
         """Publish a retained `offline`, leave the hub, end `messages()`."""

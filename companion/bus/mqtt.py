@@ -24,7 +24,6 @@ import time
 import uuid
 from collections.abc import Callable, Collection, Iterable
 from dataclasses import dataclass
-from types import TracebackType
 
 import aiomqtt
 import numpy as np
@@ -125,14 +124,6 @@ class MqttBus(BusCore):
                 raise BusError(f"{self.settings.url}: no connection within {t} s "
                                f"({self.last_error or 'no answer'})") from None
         return self
-
-    async def __aexit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        await self.close()
 
     async def wait_connected(self, timeout_s: float) -> bool:
         """Wait (bounded) until connected; True if it is."""
