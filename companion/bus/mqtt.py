@@ -12,6 +12,8 @@
   (`stats.publish_dropped["disconnected"]`) instead of raising or queueing: state is
   "latest value wins", so a stale queued state would only mislead, and `alive` is
   republished on reconnect anyway.
+- Writes go out in the `publish()` call itself (`_write_eagerly`), as paho does on its
+  own, instead of aiomqtt's hop through `add_writer` (measured: −0.4 ms p50 one way).
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import asyncio
 import contextlib
 import logging
 import socket
+import threading
 import time
 import uuid
 from collections.abc import Callable, Collection, Iterable
@@ -34,6 +37,36 @@ from companion.bus.topics import KINDS, Topics
 from companion.errors import BusError
 
 log = logging.getLogger("companion.bus.mqtt")
+
+
+def _write_eagerly(client: aiomqtt.Client) -> None:
+    """Send a queued packet at once from the event loop's thread.
+
+    aiomqtt registers a writer through `call_soon_threadsafe` for every packet, so a
+    publish leaves one or two loop iterations later (0.5 ms p50 after an idle 50 ms on
+    this machine, bench_bus). paho writes at once itself when no external loop is
+    registered and it is not inside a callback; this restores that: from the loop's
+    thread and outside a paho callback, `loop_write()` now; whatever is left (a full
+    socket buffer) or any other thread (aiomqtt connects in an executor) goes to
+    aiomqtt's writer as before. Uses paho's `_in_callback_mutex` (paho 2.x); when the
+    attributes are missing the client is left as it is.
+    """
+    paho = getattr(client, "_client", None)
+    in_callback = getattr(paho, "_in_callback_mutex", None)
+    fallback = getattr(paho, "on_socket_register_write", None)
+    if paho is None or in_callback is None or fallback is None:
+        return
+    loop_thread = threading.get_ident()
+
+    def register_write(c, userdata, sock) -> None:  # noqa: ANN001 - paho's signature
+        if threading.get_ident() == loop_thread and in_callback.acquire(blocking=False):
+            in_callback.release()
+            c.loop_write()
+            if not c.want_write():
+                return  # all sent; loop_write has unregistered the write interest
+        fallback(c, userdata, sock)
+
+    paho.on_socket_register_write = register_write
 
 
 def backoff(attempt: int, rng: np.random.Generator, *, base_s: float = 0.1,
@@ -213,6 +246,7 @@ class MqttBus(BusCore):
             socket_options=self._socket_options(),
             queue_type=self._direct_queue(),
         )
+        _write_eagerly(client)
         async with client:
             self._client = client
             for topic_filter, qos in self.topics.filters(self.kinds):

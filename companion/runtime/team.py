@@ -52,6 +52,7 @@ from companion.planner.params import PlannerParams
 from companion.planner.planner import Planner, TeamSnapshot
 from companion.runtime.config import RunConfig
 from companion.runtime.failsafe import FailsafeParams, bus_lost, lost_peer_obstacle
+from companion.runtime.heap import frozen_heap
 from companion.runtime.recorder import Recorder
 from companion.runtime.rolling_worker import RollingWorker
 from companion.runtime.status import VehicleStatus
@@ -244,6 +245,7 @@ class TeamRuntime:
                               for vid, link in self.links.items()]
                 try:
                     await self._bring_up_all()
+                    stack.enter_context(frozen_heap())  # no full-GC stalls in flight
                     self._start_mission_clock()
                     self._create_buses()
                     for bus in self.buses.values():
