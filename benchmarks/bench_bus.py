@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from companion.bus import CommandMsg, MqttBus, MqttSettings, StateMsg, Topics
+from companion.runtime.heap import frozen_heap
 
 ROOT = Path(__file__).resolve().parents[1]
 WARMUP_S = 0.5
@@ -99,9 +100,10 @@ async def _run(port: int, n: int, duration_s: float, rate_hz: float, nodelay: bo
     for b in buses:
         await b.__aenter__()
     try:
-        t_start = time.perf_counter() + 0.1
-        await asyncio.gather(*(_node(b, i, n, t_start, duration_s, rate_hz, latencies)
-                               for i, b in enumerate(buses)))
+        with frozen_heap():  # as the runtime flies (companion.runtime.heap)
+            t_start = time.perf_counter() + 0.1
+            await asyncio.gather(*(_node(b, i, n, t_start, duration_s, rate_hz, latencies)
+                                   for i, b in enumerate(buses)))
         rtts = await _qos1_round_trips(buses[0], qos1_count)
     finally:
         for b in buses:
@@ -160,7 +162,8 @@ async def _child(port: int, n: int, i: int, t_start: float, duration_s: float,
                  rate_hz: float, nodelay: bool, qos1_count: int) -> None:
     latencies: list[float] = []
     async with _bus(port, i, nodelay) as bus:
-        await _node(bus, i, n, t_start, duration_s, rate_hz, latencies)
+        with frozen_heap():  # as the runtime flies (companion.runtime.heap)
+            await _node(bus, i, n, t_start, duration_s, rate_hz, latencies)
         rtts = await _qos1_round_trips(bus, qos1_count) if i == 0 else []
         dropped = bus.stats.dropped.total() + bus.stats.publish_dropped.total()
     print(json.dumps({"lat": latencies, "rtt": rtts, "dropped": dropped}), flush=True)
