@@ -79,13 +79,22 @@ class BusCore:
         return self.topics.name("alive", self.node_id), encode(msg)
 
     # ---- incoming ----
+    def _decode(self, topic: str, payload: bytes) -> Message | BusMessageError:
+        """The message on `topic`, or the reason it is refused (never raises)."""
+        try:
+            return decode(topic, payload, self.topics)
+        except BusMessageError as err:
+            return err
+
     def _on_payload(self, topic: str, payload: bytes) -> None:
         """Decode, filter and queue one payload (never raises for bad input)."""
+        self._on_decoded(self._decode(topic, payload))
+
+    def _on_decoded(self, msg: Message | BusMessageError) -> None:
+        """Filter and queue a decoded message; count and log a refused one."""
         self.stats.received += 1
-        try:
-            msg = decode(topic, payload, self.topics)
-        except BusMessageError as err:
-            self.receiver.reject(err)
+        if isinstance(msg, BusMessageError):
+            self.receiver.reject(msg)
             return
         if msg.sender == self.node_id:
             self.stats.own += 1

@@ -14,7 +14,7 @@ import time
 from collections.abc import Callable, Collection, Iterable
 
 from companion.bus.core import BusCore
-from companion.bus.messages import Message
+from companion.bus.messages import BusMessageError, Message
 from companion.bus.topics import KINDS, Topics, topic_matches
 from companion.errors import BusError
 
@@ -33,9 +33,14 @@ class MemoryHub:
                 self.retained[topic] = payload
             else:
                 self.retained.pop(topic, None)
+        # decoded once per Topics, not once per node (messages are immutable): a team of
+        # ten in one process spent most of a tick decoding the same state nine times
+        decoded: dict[Topics, Message | BusMessageError] = {}
         for node in list(self._nodes):
             if node._wants(topic):
-                node._on_payload(topic, payload)
+                if node.topics not in decoded:
+                    decoded[node.topics] = node._decode(topic, payload)
+                node._on_decoded(decoded[node.topics])
 
     inject = publish
 

@@ -320,7 +320,7 @@ class TeamRuntime:
         later); with no fresh telemetry, tick anyway after 1.5 periods (a lost vehicle
         must not stop the others)."""
         period = 1.0 / self.cfg.plan_rate_hz
-        last = -math.inf
+        last = -period  # the first plan waits for fresh telemetry too (≤ half a period)
         collecting = False
         while True:
             t = self.mission_t()
