@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
@@ -142,8 +142,14 @@ def _ref(n, t: float) -> float:
     if tag == "fn":
         return _FUNCS[n[1]](_ref(n[2], t))
     if tag == "mm":
-        return (min if n[1] == "min" else max)(_ref(a, t) for a in n[2])
+        args = [_ref(a, t) for a in n[2]]
+        if any(math.isnan(a) for a in args):  # numpy's minimum/maximum propagate NaN
+            return math.nan
+        return (min if n[1] == "min" else max)(args)
     a, b = _ref(n[1], t), _ref(n[2], t)
+    if tag == "/" and not b:  # IEEE: x/0 is ±inf, 0/0 is NaN (was inf for 0/0 too)
+        return math.nan if a == 0 or math.isnan(a) else math.copysign(math.inf, a) * (
+            math.copysign(1.0, b))
     return {"+": a + b, "-": a - b, "*": a * b, "/": a / b if b else math.inf,
             "**": a ** b}[tag]
 
@@ -158,6 +164,7 @@ def _safe_ref(n, t: float) -> float | None:
 
 @settings(max_examples=100, deadline=None)
 @given(TREES, st.floats(-3, 3, allow_nan=False))
+@example(("mm", "min", [("t",), ("/", ("t",), ("num", 0.0))]), 0.0)  # 0/0 inside min
 def test_matches_reference_evaluator(tree, t: float) -> None:
     want = _safe_ref(tree, t)
     assume(want is not None)
