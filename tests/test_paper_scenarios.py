@@ -146,16 +146,7 @@ def test_63_uavs_return_to_the_standoff_circle():
 EXTRA_STARTS = [[300, 700, 1200], [0, 900, 1700], [300, 1100, 2200]]
 
 
-# Open (issue 2): with 4 and 6 UAVs a follower stalls head-on against a (moving) threat
-# and, unable to fly below v_min, is carried past d_inf or into a buffer; measured causes,
-# the fixes tried and their seed dependence are in docs/planner.md and docs/rolling.md.
-# strict: the day these pass, the marker must go.
-TEAM_SIZE_OPEN = pytest.mark.xfail(
-    strict=True, reason="6.3 with 4 / 6 UAVs breaks spacing or a buffer (open, issue 2)")
-
-
-@pytest.mark.parametrize("n_uavs", [2, pytest.param(4, marks=TEAM_SIZE_OPEN),
-                                    pytest.param(6, marks=TEAM_SIZE_OPEN)])
+@pytest.mark.parametrize("n_uavs", [2, 4, 6])
 def test_63_with_other_team_sizes(n_uavs):
     base = load_scenario(SCENARIOS / "paper-6.3.toml")
     uavs = tomllib.loads(scenario_to_toml(base))["uav"]
@@ -167,3 +158,17 @@ def test_63_with_other_team_sizes(n_uavs):
     assert list(run.uavs) == [u["id"] for u in uavs]
     assert all(math.isfinite(x) for tr in run.uavs.values() for x in tr.position_m.ravel())
     _assert_63_constraints(sc, run)
+
+
+@pytest.mark.parametrize("n_uavs", [2, 3, 4, 6])
+def test_63_team_sizes_with_rolling_disabled(n_uavs):
+    """`--set rolling.enabled=false`: the fixed ρ = σ = 1, θ = 0 alone keeps every
+    constraint for every team size (no search, so no seed: the lean rule of
+    iifds._terms_pre is what keeps a UAV from being carried along by the cone)."""
+    base = load_scenario(SCENARIOS / "paper-6.3.toml")
+    uavs = tomllib.loads(scenario_to_toml(base))["uav"]
+    uavs = (uavs + [{"id": f"uav{len(uavs) + i + 1}", "start": s, "heading_deg": 0.0}
+                    for i, s in enumerate(EXTRA_STARTS)])[:n_uavs]
+    sc = _edit(base, uav=uavs, rolling__enabled=False)
+    assert not sc.rolling.enabled and len(sc.uavs) == n_uavs
+    _assert_63_constraints(sc, simulate(sc))

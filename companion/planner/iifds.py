@@ -15,7 +15,12 @@ v = Σ ω̃_w exp(−(Γ_w − 1)/λ_m) v_w — the paper's exp(−Γ_w/λ_m) sh
 factor is exactly 1 on the surface, which makes n·(ū − v_w) = 0 there (no penetration of
 a moving obstacle), which the paper's form cannot guarantee for any finite λ_m; and the
 lee-side rule: where Γ_w < 1 (only reached by a discrete step) an outward n̂·(u − v) is
-left untouched by M_w, so an overshooting point leaves instead of sticking.
+left untouched by M_w, so an overshooting point leaves instead of sticking; and the lean
+rule: for a moving real obstacle, t̂1 is reversed where the flow relative to it leans
+along t̂1 (t̂1·(u − v) > 0). On the surface ū − v = (u − v)_tan + (−n̂·(u − v)) t̂, so with
+eq. (16)'s fixed t̂1 and θ ≈ 0 a flow leaning one way and the push the other cancel and
+ū → v: the UAV is carried along with the threat (docs/planner.md, team sizes). Static
+obstacles and virtual spheres keep eq. (16) as written.
 """
 
 from __future__ import annotations
@@ -124,6 +129,8 @@ def _modulation_terms(
     sigma: ArrayLike,
     theta_rad: ArrayLike,
     method: str = "iifds",
+    rel: NDArray[np.float64] | None = None,
+    moving: NDArray[np.bool_] | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """The per-obstacle parts of eq. (20) that do not depend on the weights or on v.
 
@@ -133,6 +140,7 @@ def _modulation_terms(
     Γ < 1 (lee-side rule: min(n̂·(u − v), cap) lets an outward flow out), +inf elsewhere,
     so that M̄(u − v) = (u − v) − Σ_w ω̃_w min(n̂_w·(u − v), cap_w) m_w. For `modulate`
     and for callers (the planner) that apply one geometry to several flows.
+    rel (..., 3) = u − v and moving (..., W): see `_terms_pre` (the lean rule).
     """
     def neg_inv(x: ArrayLike) -> NDArray[np.float64] | float:
         return -1.0 / x if isinstance(x, float | int) else -1.0 / np.asarray(x, np.float64)
@@ -143,7 +151,7 @@ def _modulation_terms(
         theta = np.asarray(theta_rad, dtype=np.float64)
         c, s = np.cos(theta), np.sin(theta)
     nis = neg_inv(sigma) if method == "iifds" else -1.0
-    cap, m, _ = _terms_pre(gam, n_hat, u, neg_inv(rho), nis, c, s, method)
+    cap, m, _ = _terms_pre(gam, n_hat, u, neg_inv(rho), nis, c, s, method, rel, moving)
     return cap, m
 
 
@@ -151,9 +159,15 @@ def _terms_pre(
     gam: NDArray[np.float64], n_hat: NDArray[np.float64], u: NDArray[np.float64],
     neg_inv_rho: NDArray[np.float64] | float, neg_inv_sigma: NDArray[np.float64] | float,
     c: NDArray[np.float64] | float, s: NDArray[np.float64] | float, method: str,
+    rel: NDArray[np.float64] | None = None, moving: NDArray[np.bool_] | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_] | None]:
     """`_modulation_terms` from −1/ρ, −1/σ, cos θ, sin θ (precomputed by a caller that
-    reuses them); also returns where t̂1 came from u (vertical normal), or None."""
+    reuses them); also returns where t̂1 came from u (vertical normal), or None.
+
+    Lean rule (moving obstacles): where `moving` (..., W) is true and the flow relative
+    to the obstacles, rel (..., 3) = u − v, leans along t̂1 (t̂1·rel > 0), t̂1 is reversed
+    (t̂2 kept), so that the push −(n̂·rel) Γ^{-1/σ} t̂ adds to the flow's own sideways part
+    instead of cancelling it (module docstring)."""
     g1 = np.maximum(gam, 1.0)  # Γ clamped ≥ 1: Γ^{-1/ρ} ∈ (0, 1], never overflows
     cap = np.where(gam < 1.0, 0.0, np.inf)
     m = n_hat * np.power(g1, neg_inv_rho)[..., None]
@@ -164,6 +178,9 @@ def _terms_pre(
     # t̂ = cos θ t̂1 + sin θ t̂2, t̂1 = (cx, cy, 0), t̂2 = n̂ × t̂1, scaled by Γ^{-1/σ}
     ps = np.power(g1, neg_inv_sigma)
     cps, sps = c * ps, s * ps
+    if moving is not None and rel is not None and np.any(moving):
+        lean = cx * rel[..., None, 0] + cy * rel[..., None, 1]      # t̂1·(u − v), (..., W)
+        cps = np.where(moving & (lean > 0.0), -cps, cps)
     snz = sps * nz
     m[..., 0] -= cps * cx - snz * cy
     m[..., 1] -= cps * cy + snz * cx
@@ -229,7 +246,8 @@ def modulate(
         rel = u - v  # (..., 3)
     else:
         v, rel = 0.0, u
-    cap, m = _modulation_terms(gam, n_hat, u, rho, sigma, theta_rad, method)
+    moving = None if virt.any() else np.abs(field.velocity_mps).sum(axis=-1) > 0.0
+    cap, m = _modulation_terms(gam, n_hat, u, rho, sigma, theta_rad, method, rel, moving)
     # inside a model (Γ < 1, a discrete step overshot) an outward flow is let out instead of
     # being made tangent: otherwise a point that lands inside on the lee side is held at
     # the rear stagnation point for ever (docs/iifds.md, "lee-side rule")

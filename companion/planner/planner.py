@@ -342,17 +342,24 @@ class Planner:
                 # UAV i's own sphere (never used: only j < i are) has n̂ = 0 there, which
                 # would send t̂1 to its vertical-normal fallback for nothing
                 n_hat[self._own, w + self._own, 0] = 1.0
-            cap, m, deg = _terms_pre(gam, n_hat, u0, *pre, pp.method)
             decay = np.exp((1.0 - np.maximum(gam, 1.0)) / pp.moving_decay)
+        moving = None        # the lean rule's mask (iifds._terms_pre), real columns only
         if w:
             om_real = weights(gam[:, :w])
             od_real = om_real * decay[:, :w]
+            v_real = od_real @ real.velocity_mps          # (N, 3) v of the real obstacles
+            rel = u0 - v_real
+            mv = real.velocity_mps.any(axis=-1)
+            if mv.any():
+                moving = np.zeros(k, dtype=bool)
+                moving[:w] = mv
+        if k:
+            cap, m, deg = _terms_pre(gam, n_hat, u0, *pre, pp.method,
+                                     (rel if w else None), moving)
         all_alone = bool(alone.all())
         if w:
             # every row at once (no gathers; the rows planned in order are overwritten)
             n_b, cap_b, m_b = n_hat[:, :w], cap[:, :w], m[:, :w]
-            v_real = od_real @ real.velocity_mps          # (N, 3) v of the real obstacles
-            rel = u0 - v_real
             n_rel = np.minimum((n_b @ rel[:, :, None])[..., 0], cap_b)
             out = saturate(rel - ((om_real * n_rel)[:, None, :] @ m_b)[:, 0] + v_real, v_max)
             if not np.isfinite(out).all():
@@ -401,11 +408,13 @@ class Planner:
                     om = om_real[i]
                     v = v_real[i]
                     n_i, cap_i, m_i = n_hat[i, :w], cap[i, :w], m[i, :w]
-                    if deg is not None and deg[i, :w].any():   # t̂1 from u_i
+                    rel = u_i - v
+                    if moving is not None or (deg is not None and deg[i, :w].any()):
+                        # t̂1 from u_i; the lean rule on this follower's own u_i − v
                         cap_i, m_i, _ = _terms_pre(gam[i, :w], n_i, u_i, pre[0][i, :w],
                                                    pre[1][i, :w], pre[2][i, :w],
-                                                   pre[3][i, :w], pp.method)
-                    rel = u_i - v
+                                                   pre[3][i, :w], pp.method, rel,
+                                                   None if moving is None else moving[:w])
                     out_i = _saturate1(rel - (om * np.minimum(n_i @ rel, cap_i)) @ m_i + v,
                                        v_max)
                 if not all(map(math.isfinite, out_i.tolist())):

@@ -392,7 +392,8 @@ def test_a_threat_crossing_the_path_is_avoided_with_the_buffer(method):
 
 
 def _reference_modulate(p, u, fld, rho, sigma, theta, method, decay):
-    """Eq. (20) and Table 1 written out with 3×3 matrices, one point at a time (slow)."""
+    """Eq. (20) and Table 1 written out with 3×3 matrices, one point at a time (slow);
+    with the lean rule for a moving obstacle (iifds module docstring)."""
     gam, grad = (np.asarray(x) for x in gamma_normal(fld, p))
     g = np.maximum(gam - 1.0, 0.0)
     w_n = fld.size
@@ -410,6 +411,8 @@ def _reference_modulate(p, u, fld, rho, sigma, theta, method, decay):
             t1 = np.array([u[1], -u[0], 0.0]) if np.hypot(u[0], u[1]) > 0 else np.array([1, 0, 0.])
         t1 /= np.linalg.norm(t1)
         t2 = np.cross(n, t1)
+        if np.any(fld.velocity_mps[w] != 0) and t1 @ (u - v) > 0:  # the lean rule
+            t1 = -t1        # t̂2 kept: θ's vertical sense is unchanged
         t = np.cos(theta[w]) * t1 + np.sin(theta[w]) * t2
         gm = max(gam[w], 1.0)
         m = np.eye(3) - np.outer(n, n) / gm ** (1.0 / rho[w])
