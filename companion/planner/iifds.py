@@ -155,6 +155,15 @@ def _modulation_terms(
     return cap, m
 
 
+def _lean_flip(n_hat: NDArray[np.float64], rel: NDArray[np.float64],
+               moving: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    """Where the lean rule reverses t̂1 (..., W): a moving obstacle and a flow relative to
+    it, rel (..., 3) = u − v, leaning along t̂1 ∝ [n̂y, −n̂x, 0], i.e. n̂y rel_x − n̂x rel_y
+    > 0 (never where the normal is vertical: t̂1 then comes from u, eq. 16 has none)."""
+    lean = n_hat[..., 1] * rel[..., None, 0] - n_hat[..., 0] * rel[..., None, 1]
+    return moving & (lean > 0.0)
+
+
 def _terms_pre(
     gam: NDArray[np.float64], n_hat: NDArray[np.float64], u: NDArray[np.float64],
     neg_inv_rho: NDArray[np.float64] | float, neg_inv_sigma: NDArray[np.float64] | float,
@@ -164,10 +173,10 @@ def _terms_pre(
     """`_modulation_terms` from −1/ρ, −1/σ, cos θ, sin θ (precomputed by a caller that
     reuses them); also returns where t̂1 came from u (vertical normal), or None.
 
-    Lean rule (moving obstacles): where `moving` (..., W) is true and the flow relative
-    to the obstacles, rel (..., 3) = u − v, leans along t̂1 (t̂1·rel > 0), t̂1 is reversed
-    (t̂2 kept), so that the push −(n̂·rel) Γ^{-1/σ} t̂ adds to the flow's own sideways part
-    instead of cancelling it (module docstring)."""
+    Lean rule (moving obstacles, `_lean_flip`): where `moving` (..., W) is true and the
+    flow relative to the obstacles, rel (..., 3) = u − v, leans along t̂1 (t̂1·rel > 0),
+    t̂1 is reversed (t̂2 kept), so that the push −(n̂·rel) Γ^{-1/σ} t̂ adds to the flow's
+    own sideways part instead of cancelling it (module docstring)."""
     g1 = np.maximum(gam, 1.0)  # Γ clamped ≥ 1: Γ^{-1/ρ} ∈ (0, 1], never overflows
     cap = np.where(gam < 1.0, 0.0, np.inf)
     m = n_hat * np.power(g1, neg_inv_rho)[..., None]
@@ -179,8 +188,7 @@ def _terms_pre(
     ps = np.power(g1, neg_inv_sigma)
     cps, sps = c * ps, s * ps
     if moving is not None and rel is not None and np.any(moving):
-        lean = cx * rel[..., None, 0] + cy * rel[..., None, 1]      # t̂1·(u − v), (..., W)
-        cps = np.where(moving & (lean > 0.0), -cps, cps)
+        cps = np.where(_lean_flip(n_hat, rel, moving), -cps, cps)
     snz = sps * nz
     m[..., 0] -= cps * cx - snz * cy
     m[..., 1] -= cps * cy + snz * cx

@@ -39,7 +39,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from companion.planner.cooperation import saturate, switch
-from companion.planner.iifds import _terms_pre, weights
+from companion.planner.iifds import _lean_flip, _terms_pre, weights
 from companion.planner.lgvf import R_EPS_M, goal_velocity
 from companion.planner.limits import _limit_finite
 from companion.planner.obstacles import (
@@ -343,19 +343,23 @@ class Planner:
                 # would send t̂1 to its vertical-normal fallback for nothing
                 n_hat[self._own, w + self._own, 0] = 1.0
             decay = np.exp((1.0 - np.maximum(gam, 1.0)) / pp.moving_decay)
-        moving = None        # the lean rule's mask (iifds._terms_pre), real columns only
+        moving = None        # the lean rule (iifds._lean_flip) on the moving real obstacles
         if w:
             om_real = weights(gam[:, :w])
             od_real = om_real * decay[:, :w]
             v_real = od_real @ real.velocity_mps          # (N, 3) v of the real obstacles
             rel = u0 - v_real
-            mv = real.velocity_mps.any(axis=-1)
-            if mv.any():
-                moving = np.zeros(k, dtype=bool)
-                moving[:w] = mv
+            moving = real.velocity_mps.any(axis=-1)
+            if moving.any() and pp.method == "iifds":
+                # reversing t̂1 = using −cos θ for that obstacle at that UAV
+                flip_b = _lean_flip(n_hat[:, :w], rel, moving)           # (N, W)
+                pre = (pre[0], pre[1], np.concatenate(
+                    [np.where(flip_b, -pre[2][:, :w], pre[2][:, :w]), pre[2][:, w:]], axis=1),
+                    pre[3])
+            else:
+                moving = None
         if k:
-            cap, m, deg = _terms_pre(gam, n_hat, u0, *pre, pp.method,
-                                     (rel if w else None), moving)
+            cap, m, deg = _terms_pre(gam, n_hat, u0, *pre, pp.method)
         all_alone = bool(alone.all())
         if w:
             # every row at once (no gathers; the rows planned in order are overwritten)
@@ -409,12 +413,17 @@ class Planner:
                     v = v_real[i]
                     n_i, cap_i, m_i = n_hat[i, :w], cap[i, :w], m[i, :w]
                     rel = u_i - v
-                    if moving is not None or (deg is not None and deg[i, :w].any()):
-                        # t̂1 from u_i; the lean rule on this follower's own u_i − v
+                    c_i = pre[2][i, :w]
+                    redo = deg is not None and deg[i, :w].any()          # t̂1 from u_i
+                    if moving is not None:   # the lean rule on this follower's own u_i − v
+                        flip_i = _lean_flip(n_i, rel, moving)
+                        if (flip_i != flip_b[i]).any():
+                            c_i = np.where(flip_i != flip_b[i], -c_i, c_i)
+                            redo = True
+                    if redo:
                         cap_i, m_i, _ = _terms_pre(gam[i, :w], n_i, u_i, pre[0][i, :w],
-                                                   pre[1][i, :w], pre[2][i, :w],
-                                                   pre[3][i, :w], pp.method, rel,
-                                                   None if moving is None else moving[:w])
+                                                   pre[1][i, :w], c_i, pre[3][i, :w],
+                                                   pp.method)
                     out_i = _saturate1(rel - (om * np.minimum(n_i @ rel, cap_i)) @ m_i + v,
                                        v_max)
                 if not all(map(math.isfinite, out_i.tolist())):

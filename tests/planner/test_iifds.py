@@ -411,7 +411,8 @@ def _reference_modulate(p, u, fld, rho, sigma, theta, method, decay):
             t1 = np.array([u[1], -u[0], 0.0]) if np.hypot(u[0], u[1]) > 0 else np.array([1, 0, 0.])
         t1 /= np.linalg.norm(t1)
         t2 = np.cross(n, t1)
-        if np.any(fld.velocity_mps[w] != 0) and t1 @ (u - v) > 0:  # the lean rule
+        lean = np.hypot(n[0], n[1]) > 0 and t1 @ (u - v) > 0  # none for a vertical normal
+        if np.any(fld.velocity_mps[w] != 0) and lean:  # the lean rule
             t1 = -t1        # t̂2 kept: θ's vertical sense is unchanged
         t = np.cos(theta[w]) * t1 + np.sin(theta[w]) * t2
         gm = max(gam[w], 1.0)
