@@ -169,6 +169,7 @@ def _terms_pre(
     neg_inv_rho: NDArray[np.float64] | float, neg_inv_sigma: NDArray[np.float64] | float,
     c: NDArray[np.float64] | float, s: NDArray[np.float64] | float, method: str,
     rel: NDArray[np.float64] | None = None, moving: NDArray[np.bool_] | None = None,
+    flip: NDArray[np.bool_] | None = None, t1_out: NDArray[np.float64] | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_] | None]:
     """`_modulation_terms` from −1/ρ, −1/σ, cos θ, sin θ (precomputed by a caller that
     reuses them); also returns where t̂1 came from u (vertical normal), or None.
@@ -176,7 +177,10 @@ def _terms_pre(
     Lean rule (moving obstacles, `_lean_flip`): where `moving` (..., W) is true and the
     flow relative to the obstacles, rel (..., 3) = u − v, leans along t̂1 (t̂1·rel > 0),
     t̂1 is reversed (t̂2 kept), so that the push −(n̂·rel) Γ^{-1/σ} t̂ adds to the flow's
-    own sideways part instead of cancelling it (module docstring)."""
+    own sideways part instead of cancelling it (module docstring). Or `flip`
+    (..., W' ≤ W): `_lean_flip` already computed for the first W' columns (the planner);
+    t1_out (..., W', 2), if given, receives the t̂1 part of m there (m[..., :2] holds its
+    negative), so that a caller can reverse t̂1 later by adding 2 t1_out."""
     g1 = np.maximum(gam, 1.0)  # Γ clamped ≥ 1: Γ^{-1/ρ} ∈ (0, 1], never overflows
     cap = np.where(gam < 1.0, 0.0, np.inf)
     m = n_hat * np.power(g1, neg_inv_rho)[..., None]
@@ -187,8 +191,15 @@ def _terms_pre(
     # t̂ = cos θ t̂1 + sin θ t̂2, t̂1 = (cx, cy, 0), t̂2 = n̂ × t̂1, scaled by Γ^{-1/σ}
     ps = np.power(g1, neg_inv_sigma)
     cps, sps = c * ps, s * ps
-    if moving is not None and rel is not None and np.any(moving):
+    if flip is not None:
+        part = cps[..., : flip.shape[-1]]
+        np.negative(part, out=part, where=flip)
+    elif moving is not None and rel is not None and np.any(moving):
         cps = np.where(_lean_flip(n_hat, rel, moving), -cps, cps)
+    if t1_out is not None:
+        wp = t1_out.shape[-2]
+        np.multiply(cps[..., :wp], cx[..., :wp], out=t1_out[..., 0])
+        np.multiply(cps[..., :wp], cy[..., :wp], out=t1_out[..., 1])
     snz = sps * nz
     m[..., 0] -= cps * cx - snz * cy
     m[..., 1] -= cps * cy + snz * cx

@@ -343,23 +343,19 @@ class Planner:
                 # would send t̂1 to its vertical-normal fallback for nothing
                 n_hat[self._own, w + self._own, 0] = 1.0
             decay = np.exp((1.0 - np.maximum(gam, 1.0)) / pp.moving_decay)
-        moving = None        # the lean rule (iifds._lean_flip) on the moving real obstacles
+        moving = flip_b = None   # the lean rule (iifds._lean_flip), moving real obstacles
         if w:
             om_real = weights(gam[:, :w])
             od_real = om_real * decay[:, :w]
             v_real = od_real @ real.velocity_mps          # (N, 3) v of the real obstacles
             rel = u0 - v_real
-            moving = real.velocity_mps.any(axis=-1)
-            if moving.any() and pp.method == "iifds":
-                # reversing t̂1 = using −cos θ for that obstacle at that UAV
+            if pp.method == "iifds" and real.velocity_mps.any():
+                moving = real.velocity_mps.any(axis=-1)
                 flip_b = _lean_flip(n_hat[:, :w], rel, moving)           # (N, W)
-                pre = (pre[0], pre[1], np.concatenate(
-                    [np.where(flip_b, -pre[2][:, :w], pre[2][:, :w]), pre[2][:, w:]], axis=1),
-                    pre[3])
-            else:
-                moving = None
+                t1_b = np.empty((n, w, 2))     # the t̂1 part of m, for the followers
         if k:
-            cap, m, deg = _terms_pre(gam, n_hat, u0, *pre, pp.method)
+            cap, m, deg = _terms_pre(gam, n_hat, u0, *pre, pp.method, flip=flip_b,
+                                     t1_out=None if flip_b is None else t1_b)
         all_alone = bool(alone.all())
         if w:
             # every row at once (no gathers; the rows planned in order are overwritten)
@@ -413,17 +409,18 @@ class Planner:
                     v = v_real[i]
                     n_i, cap_i, m_i = n_hat[i, :w], cap[i, :w], m[i, :w]
                     rel = u_i - v
-                    c_i = pre[2][i, :w]
                     redo = deg is not None and deg[i, :w].any()          # t̂1 from u_i
+                    flip_i = None
                     if moving is not None:   # the lean rule on this follower's own u_i − v
                         flip_i = _lean_flip(n_i, rel, moving)
-                        if (flip_i != flip_b[i]).any():
-                            c_i = np.where(flip_i != flip_b[i], -c_i, c_i)
-                            redo = True
+                        differ = flip_i != flip_b[i]                     # type: ignore[index]
+                        if not redo and differ.any():   # reverse t̂1 there: m −= 2 (−t̂1 term)
+                            m_i = m_i.copy()
+                            m_i[:, :2] += (2.0 * differ)[:, None] * t1_b[i]
                     if redo:
                         cap_i, m_i, _ = _terms_pre(gam[i, :w], n_i, u_i, pre[0][i, :w],
-                                                   pre[1][i, :w], c_i, pre[3][i, :w],
-                                                   pp.method)
+                                                   pre[1][i, :w], pre[2][i, :w],
+                                                   pre[3][i, :w], pp.method, flip=flip_i)
                     out_i = _saturate1(rel - (om * np.minimum(n_i @ rel, cap_i)) @ m_i + v,
                                        v_max)
                 if not all(map(math.isfinite, out_i.tolist())):
