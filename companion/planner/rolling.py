@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -88,6 +88,10 @@ class RollingConfig:
     follow_lead: bool = True
     init_std: float = 0.25
     min_std: float = 0.03
+    qmc: bool = False
+    tail_points: int = 0
+    tail_penalty: float = 30.0
+    explore: int = 8
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -122,6 +126,7 @@ class Rollout:
     gamma_real: FloatArray
     probe_m: FloatArray
     gamma_probe: FloatArray
+    gamma_tail: FloatArray = field(default_factory=lambda: np.zeros((0, 0, 0, 0)))
 
 
 def _phase_speeds(p: PlannerParams, phi: FloatArray, gains: FloatArray,
@@ -144,7 +149,7 @@ def _phase_speeds(p: PlannerParams, phi: FloatArray, gains: FloatArray,
 def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: FloatArray,
             pred: Prediction, real: ObstacleField, rho: FloatArray, sigma: FloatArray,
             theta: FloatArray, dt_s: float, substeps: int, n_uavs: int | None = None,
-            probe_steps: int = 0, probe_dt_s: float = 2.0) -> Rollout:
+            probe_steps: int = 0, probe_dt_s: float = 2.0, tail_points: int = 0) -> Rollout:
     """Fly the first `n_uavs` UAVs N = len(pred) − 1 steps for B candidate settings.
 
     positions/velocities (U, 3) now; rho/sigma/theta (B, U, W) per UAV, per real obstacle.
@@ -229,7 +234,15 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
                         path[:, :, 1:])                                      # (B, U, S, W)
     probe_m, gam_probe = probe(p, pos, vel, pred, real, rho, sigma, theta,
                                probe_steps, probe_dt_s)
-    return Rollout(path, speeds_out, gam_out, probe_m, gam_probe)
+    gam_tail = np.zeros((b, u_n, 0, w_real))
+    if tail_points and w_real:   # straight on from the end for up to one turn radius
+        spd_end = np.linalg.norm(vel, axis=-1, keepdims=True)                # (B, U, 1)
+        reach = spd_end / p.omega_max_rad_s * (np.arange(1, tail_points + 1) / tail_points)
+        unit = vel / np.maximum(spd_end, 1e-9)
+        pts = pos[:, :, None] + unit[:, :, None] * reach[..., None]          # (B, U, K, 3)
+        cen = real.center_m + (pred.obstacle_m[-1] - pred.obstacle_m[0])
+        gam_tail = gamma(real.moved(cen, real.velocity_mps), pts)           # (B, U, K, W)
+    return Rollout(path, speeds_out, gam_out, probe_m, gam_probe, gam_tail)
 
 
 def rollout_cost(params: PlannerParams, cfg: RollingConfig, ro: Rollout, pred: Prediction,
@@ -290,6 +303,10 @@ def rollout_cost(params: PlannerParams, cfg: RollingConfig, ro: Rollout, pred: P
                 + np.maximum(dd - p.d_inf_m, 0.0) / p.d_inf_m).sum(axis=-1)
         per_uav = pair @ (ju[:, None] == np.arange(u_n)[None, :])            # blame the follower
         viol = viol + per_uav
+    if ro.gamma_tail.size:   # the end state must leave room to turn away (soft)
+        out = np.maximum(1.0 - np.sqrt(np.minimum(ro.gamma_tail, 4.0)), 0.0)
+        j_i = j_i + cfg.tail_penalty * (10.0 * out.sum(axis=(-1, -2))
+                                        + (out > 0).sum(axis=(-1, -2)))
     if ro.gamma_probe.shape[-2] and ro.gamma_probe.shape[-1]:
         j_i = j_i + probe_cost(p, ro.probe_m, ro.gamma_probe, pred.target_m[-1],
                                cfg.probe_length_m, cfg.probe_penalty, cfg.w_probe_progress)
@@ -341,6 +358,26 @@ class RollingOptimizer:
         g = self.config.theta_grid
         self._theta_grid = (np.arange(g) / g if self._theta_wraps
                             else np.linspace(0.0, 1.0, g))  # z of the coarse θ grid
+        self._qmc: dict[int, Any] = {}
+
+    def _normals(self, n: int, shape: tuple[int, ...]) -> FloatArray:
+        """(n,) + shape standard normal deviates: with `qmc`, all but the last `explore`
+        come from a fixed scrambled Halton sequence (the same for every seed, advanced
+        every call), the rest from the seeded generator."""
+        cfg = self.config
+        if not cfg.qmc:
+            return self._rng.standard_normal((n,) + shape)
+        from scipy.stats import norm, qmc
+        d = int(np.prod(shape))
+        n_q = max(n - cfg.explore, 0)
+        eng = self._qmc.get(d)
+        if eng is None:
+            eng = self._qmc[d] = qmc.Halton(d, scramble=True, seed=20160101 + d)
+        u = np.clip(eng.random(n_q), 1e-6, 1.0 - 1e-6)
+        out = np.empty((n,) + shape)
+        out[:n_q] = norm.ppf(u).reshape((n_q,) + shape)
+        out[n_q:] = self._rng.standard_normal((n - n_q,) + shape)
+        return out
 
     def _to_z(self, x: FloatArray) -> FloatArray:
         y = np.array([math.log(x[0]), math.log(x[1]), x[2]])
@@ -365,8 +402,7 @@ class RollingOptimizer:
         std = std0[idx]
         best_z, best_j, n_eval = mean.copy(), math.inf, 0
         for it in range(cfg.iterations):
-            cand = mean[None] + std[None] * self._rng.standard_normal(
-                (cfg.population,) + mean.shape)
+            cand = mean[None] + std[None] * self._normals(cfg.population, mean.shape)
             if probing and self._theta_wraps:   # free to go round to the other side
                 cand[..., 2] = np.mod(cand[..., 2], 1.0)
             cand[0] = best_z
@@ -458,7 +494,7 @@ class RollingOptimizer:
             zb[:, fi, fk] = zb[:, fi, lead_c]
             r, s, t = self._from_z(zb[:, :n_uavs] if n_uavs else zb)
             ro = rollout(p, pos, vel, sub_r, field_r, r[..., rc], s[..., rc], t[..., rc],
-                         dt_s, cfg.substeps, n_uavs)
+                         dt_s, cfg.substeps, n_uavs, tail_points=cfg.tail_points)
             if n_probe:
                 end = ro.positions_m[:, :, -2:]
                 v_end = (end[:, :, 1] - end[:, :, 0]) * (cfg.substeps / dt_s)
