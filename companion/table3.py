@@ -49,9 +49,11 @@ def _target_predictor(sc: Any, estimator: Any) -> Any:
     return None
 
 
-def run_horizon(sc: Any, n: int, out_dir: Path | None, mode: str | None = None) -> dict:
+def run_horizon(sc: Any, n: int, out_dir: Path | None, mode: str | None = None,
+                seed: int | None = None) -> dict:
     """Simulate `sc` at horizon n with rolling optimisation, as `companion sim --horizon n`
-    does (same estimator, same target prediction); the row values (all UAVs)."""
+    does (same estimator, same target prediction); the row values (all UAVs). seed: the
+    rolling search's `RollingConfig.seed` (None: its default, as `companion sim`)."""
     from dataclasses import replace
 
     from companion.metrics import run_metrics
@@ -62,7 +64,11 @@ def run_horizon(sc: Any, n: int, out_dir: Path | None, mode: str | None = None) 
     sc = replace(sc, rolling=replace(sc.rolling, horizon=int(n), enabled=True))
     rng = np.random.default_rng(sc.sensing.seed)
     estimator = default_target_estimator(sc, rng)
-    cfg = RollingConfig(horizon=n) if mode is None else RollingConfig(horizon=n, mode=mode)
+    cfg = RollingConfig(horizon=n)
+    if mode is not None:
+        cfg = replace(cfg, mode=mode)
+    if seed is not None:
+        cfg = replace(cfg, seed=int(seed))
     fn = make_settings_fn(sc, horizon=n, config=cfg,
                           target_predictor=_target_predictor(sc, estimator))
     times: list[float] = []
@@ -140,6 +146,40 @@ def render_markdown(sc_name: str, uav: str, results: dict[int, dict[str, Any]]) 
     return "\n".join(lines) + "\n"
 
 
+SEED_COLS = ("seed", "N", "feasible", "GS (°)", "LS (°)", "γ (°)", "ψ̇ (°/s)", "v (m/s)",
+             "min clearance (m)", "T_p p99 (ms)")
+
+
+def seed_rows(per_seed: dict[tuple[int, int], dict[str, Any]]) -> list[list[str]]:
+    """One row per (seed, N) of the UAV's values, in SEED_COLS order."""
+    return [[str(sd), str(n), "yes" if v["feasible"] else "no", _n(v["gs"]), _n(v["ls"], 2),
+             _r(v["gamma"]), _r(v["psi_dot"]), _r(v["v"]), _n(v["min_any_m"]),
+             "–" if v["tp"] is None else f"{v['tp'][1]:.1f}"]
+            for (sd, n), v in sorted(per_seed.items(), key=lambda kv: (kv[0][1], kv[0][0]))]
+
+
+def render_seeds(uav: str, per_seed: dict[tuple[int, int], dict[str, Any]]) -> str:
+    """Markdown: the UAV's values for every rolling-search seed and N, then per N the
+    share of feasible runs and GS / LS over the seeds (the claims are judged on these)."""
+    seeds = sorted({sd for sd, _ in per_seed})
+    ns = sorted({n for _, n in per_seed})
+    lines = ["", f"## Over rolling-search seeds {', '.join(map(str, seeds))} ({uav})", "",
+             "The search is random (`RollingConfig.seed`); single runs move by several "
+             "degrees with the seed, so the claims are judged over the seeds.", "",
+             "| " + " | ".join(SEED_COLS) + " |", "|---" * len(SEED_COLS) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in seed_rows(per_seed)]
+    lines += ["", "| N | feasible | GS mean / median [min, max] (°) | LS mean [min, max] (°) |",
+              "|---|---|---|---|"]
+    for n in ns:
+        vs = [per_seed[(sd, n)] for sd in seeds if (sd, n) in per_seed]
+        gs = np.array([v["gs"] for v in vs])
+        ls = np.array([v["ls"] for v in vs])
+        lines.append(f"| {n} | {sum(v['feasible'] for v in vs)}/{len(vs)} | "
+                     f"{gs.mean():.1f} / {np.median(gs):.1f} [{gs.min():.1f}, {gs.max():.1f}] | "
+                     f"{ls.mean():.2f} [{ls.min():.2f}, {ls.max():.2f}] |")
+    return "\n".join(lines) + "\n"
+
+
 def write_csv(path: Path, uav: str, results: dict[int, dict[str, Any]]) -> None:
     with path.open("w", newline="") as fh:
         w = csv.writer(fh)
@@ -196,18 +236,35 @@ def cmd_table3(args: argparse.Namespace) -> int:
     ns = sorted({int(x) for x in args.horizons.split(",")})
     if any(n < 1 for n in ns):
         raise CompanionError(f"table3: horizons must be ≥ 1, got {args.horizons!r}")
+    try:
+        seeds = [int(x) for x in args.seeds.split(",")] if args.seeds else [None]
+    except ValueError as exc:
+        raise CompanionError(f"table3: --seeds must be comma-separated integers, "
+                             f"got {args.seeds!r}") from exc
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    results = {}
-    for n in ns:
-        if not args.quiet:
-            print(f"table3: N = {n} …", flush=True)
-        res = run_horizon(sc, n, out / f"N{n}", args.mode)
-        results[n] = row_values(res, args.uav, args.threat)
+    results: dict[int, dict[str, Any]] = {}
+    per_seed: dict[tuple[int, int], dict[str, Any]] = {}
+    for k, sd in enumerate(seeds):
+        for n in ns:
+            if not args.quiet:
+                print(f"table3: N = {n}" + ("" if sd is None else f", seed {sd}") + " …",
+                      flush=True)
+            folder = out / f"N{n}" if k == 0 else out / f"seed{sd}" / f"N{n}"
+            v = row_values(run_horizon(sc, n, folder, args.mode, sd), args.uav, args.threat)
+            if k == 0:
+                results[n] = v
+            if sd is not None:
+                per_seed[(sd, n)] = v
     pair = [n for n in (1, 5) if n in ns] if {1, 5} <= set(ns) else ns[:2]
     if len(pair) == 2:
         plot_paths(sc, {n: out / f"N{n}" for n in pair}, out / "paths_one_step_vs_rolling.png")
     text = render_markdown(sc.name, args.uav, results)
+    if per_seed:
+        text = text.replace("T_p is the", f"Main table: search seed {seeds[0]}. T_p is the")
+        text += render_seeds(args.uav, per_seed)
+        with (out / "table3_seeds.csv").open("w", newline="") as fh:
+            csv.writer(fh).writerows([list(SEED_COLS)] + seed_rows(per_seed))
     (out / "table3.md").write_text(text)
     write_csv(out / "table3.csv", args.uav, results)
     if args.doc:
@@ -232,5 +289,7 @@ def register(sub: Any) -> None:
                                                   "scenario.duration_s)")
     p.add_argument("--doc", help="also write the Markdown table here "
                                  "(e.g. docs/results/table3.md)")
+    p.add_argument("--seeds", help="comma-separated rolling-search seeds (RollingConfig.seed): "
+                                   "the main table is the first; all are tabulated after it")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_table3)

@@ -10,7 +10,16 @@ import numpy as np
 import pytest
 
 from companion.errors import CompanionError
-from companion.table3 import PAPER, ROWS, cells, register, render_markdown, row_values
+from companion.table3 import (
+    PAPER,
+    ROWS,
+    SEED_COLS,
+    cells,
+    register,
+    render_markdown,
+    render_seeds,
+    row_values,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 SC64 = ROOT / "configs" / "scenarios" / "paper-6.4.toml"
@@ -49,6 +58,24 @@ def test_missing_threat_falls_back_to_the_minimum_clearance():
     assert v["min_d_m"] == 80.0
 
 
+def test_seed_section_lists_every_run_and_the_mean_over_seeds():
+    per_seed = {(sd, n): row_values(fake_result(30.0 - n + sd), "uav2", "threat")
+                for sd in (0, 1) for n in (1, 5)}
+    per_seed[(1, 5)]["feasible"] = False
+    text = render_seeds("uav2", per_seed)
+    rows = [ln for ln in text.splitlines() if ln.startswith("| ") and "---" not in ln]
+    assert rows[0] == "| " + " | ".join(SEED_COLS) + " |"
+    assert len(rows) == 1 + 4 + 1 + 2           # header, 4 runs, summary header, 2 N
+    n5 = next(r for r in rows if r.startswith("| 5 |"))
+    assert "1/2" in n5 and "25.5 / 25.5 [25.0, 26.0]" in n5   # GS 25 and 26: mean 25.5
+
+
+def test_bad_seeds_are_a_clear_error(tmp_path):
+    args = parse(["table3", str(SC64), "--out", str(tmp_path), "--seeds", "0,x", "--quiet"])
+    with pytest.raises(CompanionError, match="--seeds"):
+        args.func(args)
+
+
 def test_unknown_uav_is_a_clear_error(tmp_path):
     args = parse(["table3", str(SC64), "--out", str(tmp_path), "--uav", "uav9", "--quiet"])
     with pytest.raises(CompanionError, match="uav9"):
@@ -59,14 +86,18 @@ def test_unknown_uav_is_a_clear_error(tmp_path):
 def test_short_run_writes_markdown_csv_and_run_folders(tmp_path):
     doc = tmp_path / "doc" / "table3.md"
     args = parse(["table3", str(SC64), "--out", str(tmp_path / "t3"), "--horizons", "1,3",
-                  "--duration", "40", "--doc", str(doc), "--quiet"])
+                  "--duration", "40", "--doc", str(doc), "--seeds", "0,1", "--quiet"])
     assert args.func(args) == 0
     out = tmp_path / "t3"
     for n in (1, 3):
         assert (out / f"N{n}" / "trajectory.csv").is_file()
         assert (out / f"N{n}" / "metrics.json").is_file()
+        assert (out / "seed1" / f"N{n}" / "metrics.json").is_file()
     assert (out / "paths_one_step_vs_rolling.png").stat().st_size > 10_000
     md = (out / "table3.md").read_text()
+    assert "Over rolling-search seeds 0, 1" in md
+    seed_rows = list(csv.reader((out / "table3_seeds.csv").open()))
+    assert [r[:2] for r in seed_rows[1:]] == [["0", "1"], ["1", "1"], ["0", "3"], ["1", "3"]]
     assert doc.read_text() == md
     rows = list(csv.reader((out / "table3.csv").open()))
     assert rows[0] == ["performance", "uav", "N=1 ours", "N=1 paper", "N=3 ours", "N=3 paper"]
