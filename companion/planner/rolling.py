@@ -72,10 +72,12 @@ class RollingConfig:
     w_gamma_abs: float = 1.0
     w_speed: float = 0.2
     w_near_limits: float = 0.0
+    w_direction: float = 0.0
     turn_soft: float = 0.65
     speed_soft_mps: float = 3.5
     penalty: float = 1e3
     gamma_margin: float = 1.05
+    margin_soft: float = 100.0
     spacing_margin_m: float = 0.0
     max_obstacles_per_uav: int = 2
     probe_length_m: float = 2500.0
@@ -88,6 +90,7 @@ class RollingConfig:
     follow_lead: bool = True
     init_std: float = 0.25
     min_std: float = 0.03
+    blockwise: bool = True
     qmc: bool = False
     tail_points: int = 0
     tail_penalty: float = 30.0
@@ -280,6 +283,12 @@ def rollout_cost(params: PlannerParams, cfg: RollingConfig, ro: Rollout, pred: P
            + cfg.w_gamma * ((dgam / g_max) ** 2 + cfg.w_gamma_abs * (gam[..., 1:] / g_max) ** 2)
            + cfg.w_speed * ((speed - v_cmd) / v_cmd) ** 2).sum(axis=-1))     # (B, U)
     lim = p.limits
+    if cfg.w_direction:   # quartic in the 3-D change of direction per ΔT (what GS measures)
+        cos_d = (seg[..., 1:, :] * seg[..., :-1, :]).sum(axis=-1) / np.maximum(
+            np.linalg.norm(seg[..., 1:, :], axis=-1) * np.linalg.norm(seg[..., :-1, :], axis=-1),
+            1e-9)
+        delta = np.arccos(np.clip(cos_d, -1.0, 1.0))
+        j_i = j_i + cfg.w_direction * ((delta / om) ** 4).sum(axis=-1)
     if cfg.w_near_limits:   # soft walls inside eq. (3)'s turn-rate and speed limits
         turn_x = np.maximum(np.abs(dpsi) / om - cfg.turn_soft, 0.0) / (1.0 - cfg.turn_soft)
         lo, hi = lim.v_min_mps + cfg.speed_soft_mps, lim.v_max_mps - cfg.speed_soft_mps
@@ -293,7 +302,14 @@ def rollout_cost(params: PlannerParams, cfg: RollingConfig, ro: Rollout, pred: P
     if ro.gamma_real.shape[-1]:
         # Γ < 1 inside the planner's buffered model: sqrt(Γ) ~ distance ratio
         # the rollout is coarser than the flown path: keep a margin (√Γ ~ distance ratio)
-        inside = np.maximum(cfg.gamma_margin - np.sqrt(np.minimum(ro.gamma_real, 4.0)), 0.0)
+        root = np.sqrt(np.minimum(ro.gamma_real, 4.0))
+        if cfg.margin_soft:   # only the model itself is hard; the margin band is soft
+            band = np.clip(cfg.gamma_margin - root, 0.0, cfg.gamma_margin - 1.0)
+            j_i = j_i + cfg.margin_soft * (10.0 * band.sum(axis=(-1, -2))
+                                           + (band > 0).sum(axis=(-1, -2)))
+            inside = np.maximum(1.0 - root, 0.0)
+        else:
+            inside = np.maximum(cfg.gamma_margin - root, 0.0)
         viol = viol + 10.0 * inside.sum(axis=(-1, -2)) + (inside > 0).sum(axis=(-1, -2))
     if u_n > 1:
         dij = np.linalg.norm(samp[:, :, None, 1:] - samp[:, None, :, 1:], axis=-1)
@@ -401,8 +417,15 @@ class RollingOptimizer:
         mean = z0[idx]                                                       # (D, 3)
         std = std0[idx]
         best_z, best_j, n_eval = mean.copy(), math.inf, 0
+        owner = idx[0]                                                       # (D,) UAV
+        blocks = np.unique(owner)
+        # blockwise: sampled candidate k moves only UAV blocks[k % U]'s entries, so its
+        # cost difference is that UAV's (and its followers') doing, not another's noise
+        moved = (owner[None, :] == blocks[np.arange(cfg.population) % blocks.size][:, None]
+                 if cfg.blockwise else np.ones((cfg.population, owner.size), dtype=bool))
         for it in range(cfg.iterations):
             cand = mean[None] + std[None] * self._normals(cfg.population, mean.shape)
+            cand = np.where(moved[..., None], cand, mean[None])
             if probing and self._theta_wraps:   # free to go round to the other side
                 cand[..., 2] = np.mod(cand[..., 2], 1.0)
             cand[0] = best_z
@@ -427,9 +450,17 @@ class RollingOptimizer:
             order = np.argsort(rank, kind="stable")
             if cost[order[0]] < best_j or it == 0:
                 best_j, best_z = float(cost[order[0]]), cand[order[0]].copy()
-            elite = cand[order[: cfg.elite]]
+            top = order[: cfg.elite]
+            elite = cand[top]
             mean = elite.mean(axis=0)
-            std = np.clip(elite.std(axis=0), cfg.min_std, cfg.init_std)
+            new_std = elite.std(axis=0)
+            if cfg.blockwise:   # an entry's spread from the elite members that moved it
+                m = moved[top][..., None]                                    # (E, D, 1)
+                cnt = m.sum(axis=0)
+                mu = np.where(m, elite, 0.0).sum(axis=0) / np.maximum(cnt, 1)
+                var = np.where(m, (elite - mu) ** 2, 0.0).sum(axis=0) / np.maximum(cnt, 1)
+                new_std = np.where(cnt >= 2, np.sqrt(var), std)
+            std = np.clip(new_std, cfg.min_std, cfg.init_std)
         out_z, out_s = z0.copy(), std0.copy()
         out_z[idx], out_s[idx] = best_z, std
         return out_z, out_s, best_j, n_eval
