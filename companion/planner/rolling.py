@@ -20,14 +20,17 @@ Decisions (docs/rolling.md):
   ln σ, θ) scaled to [0, 1]; other obstacles in reach follow the UAV's nearest one
   (`follow_lead`). One batch of `population` candidates per ΔT: 0 the warm start, 1 the
   defaults (never worse than either), while probing a coarse θ grid, the rest Gaussian
-  with a spread carried between steps. No obstacle in reach: no search.
+  with a spread carried between steps; each Gaussian candidate moves one UAV's entries
+  (`blockwise`), so its cost change is that UAV's doing. No obstacle in reach: no search.
+- Hard constraints: the buffered model (√Γ < 1), eq. (3), spacing; the rollout's 5 %
+  margin band above the model is soft (`margin_soft`).
 - `mode = "joint"` (default) on J = Σ J_i; `"leader_first"` UAV by UAV.
 """
 from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -72,7 +75,6 @@ class RollingConfig:
     w_gamma_abs: float = 1.0
     w_speed: float = 0.2
     w_near_limits: float = 0.0
-    w_direction: float = 0.0
     turn_soft: float = 0.65
     speed_soft_mps: float = 3.5
     penalty: float = 1e3
@@ -91,10 +93,6 @@ class RollingConfig:
     init_std: float = 0.25
     min_std: float = 0.03
     blockwise: bool = True
-    qmc: bool = False
-    tail_points: int = 0
-    tail_penalty: float = 30.0
-    explore: int = 8
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -129,7 +127,6 @@ class Rollout:
     gamma_real: FloatArray
     probe_m: FloatArray
     gamma_probe: FloatArray
-    gamma_tail: FloatArray = field(default_factory=lambda: np.zeros((0, 0, 0, 0)))
 
 
 def _phase_speeds(p: PlannerParams, phi: FloatArray, gains: FloatArray,
@@ -152,7 +149,7 @@ def _phase_speeds(p: PlannerParams, phi: FloatArray, gains: FloatArray,
 def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: FloatArray,
             pred: Prediction, real: ObstacleField, rho: FloatArray, sigma: FloatArray,
             theta: FloatArray, dt_s: float, substeps: int, n_uavs: int | None = None,
-            probe_steps: int = 0, probe_dt_s: float = 2.0, tail_points: int = 0) -> Rollout:
+            probe_steps: int = 0, probe_dt_s: float = 2.0) -> Rollout:
     """Fly the first `n_uavs` UAVs N = len(pred) − 1 steps for B candidate settings.
 
     positions/velocities (U, 3) now; rho/sigma/theta (B, U, W) per UAV, per real obstacle.
@@ -237,15 +234,7 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
                         path[:, :, 1:])                                      # (B, U, S, W)
     probe_m, gam_probe = probe(p, pos, vel, pred, real, rho, sigma, theta,
                                probe_steps, probe_dt_s)
-    gam_tail = np.zeros((b, u_n, 0, w_real))
-    if tail_points and w_real:   # straight on from the end for up to one turn radius
-        spd_end = np.linalg.norm(vel, axis=-1, keepdims=True)                # (B, U, 1)
-        reach = spd_end / p.omega_max_rad_s * (np.arange(1, tail_points + 1) / tail_points)
-        unit = vel / np.maximum(spd_end, 1e-9)
-        pts = pos[:, :, None] + unit[:, :, None] * reach[..., None]          # (B, U, K, 3)
-        cen = real.center_m + (pred.obstacle_m[-1] - pred.obstacle_m[0])
-        gam_tail = gamma(real.moved(cen, real.velocity_mps), pts)           # (B, U, K, W)
-    return Rollout(path, speeds_out, gam_out, probe_m, gam_probe, gam_tail)
+    return Rollout(path, speeds_out, gam_out, probe_m, gam_probe)
 
 
 def rollout_cost(params: PlannerParams, cfg: RollingConfig, ro: Rollout, pred: Prediction,
@@ -283,12 +272,6 @@ def rollout_cost(params: PlannerParams, cfg: RollingConfig, ro: Rollout, pred: P
            + cfg.w_gamma * ((dgam / g_max) ** 2 + cfg.w_gamma_abs * (gam[..., 1:] / g_max) ** 2)
            + cfg.w_speed * ((speed - v_cmd) / v_cmd) ** 2).sum(axis=-1))     # (B, U)
     lim = p.limits
-    if cfg.w_direction:   # quartic in the 3-D change of direction per ΔT (what GS measures)
-        cos_d = (seg[..., 1:, :] * seg[..., :-1, :]).sum(axis=-1) / np.maximum(
-            np.linalg.norm(seg[..., 1:, :], axis=-1) * np.linalg.norm(seg[..., :-1, :], axis=-1),
-            1e-9)
-        delta = np.arccos(np.clip(cos_d, -1.0, 1.0))
-        j_i = j_i + cfg.w_direction * ((delta / om) ** 4).sum(axis=-1)
     if cfg.w_near_limits:   # soft walls inside eq. (3)'s turn-rate and speed limits
         turn_x = np.maximum(np.abs(dpsi) / om - cfg.turn_soft, 0.0) / (1.0 - cfg.turn_soft)
         lo, hi = lim.v_min_mps + cfg.speed_soft_mps, lim.v_max_mps - cfg.speed_soft_mps
@@ -319,10 +302,6 @@ def rollout_cost(params: PlannerParams, cfg: RollingConfig, ro: Rollout, pred: P
                 + np.maximum(dd - p.d_inf_m, 0.0) / p.d_inf_m).sum(axis=-1)
         per_uav = pair @ (ju[:, None] == np.arange(u_n)[None, :])            # blame the follower
         viol = viol + per_uav
-    if ro.gamma_tail.size:   # the end state must leave room to turn away (soft)
-        out = np.maximum(1.0 - np.sqrt(np.minimum(ro.gamma_tail, 4.0)), 0.0)
-        j_i = j_i + cfg.tail_penalty * (10.0 * out.sum(axis=(-1, -2))
-                                        + (out > 0).sum(axis=(-1, -2)))
     if ro.gamma_probe.shape[-2] and ro.gamma_probe.shape[-1]:
         j_i = j_i + probe_cost(p, ro.probe_m, ro.gamma_probe, pred.target_m[-1],
                                cfg.probe_length_m, cfg.probe_penalty, cfg.w_probe_progress)
@@ -374,26 +353,6 @@ class RollingOptimizer:
         g = self.config.theta_grid
         self._theta_grid = (np.arange(g) / g if self._theta_wraps
                             else np.linspace(0.0, 1.0, g))  # z of the coarse θ grid
-        self._qmc: dict[int, Any] = {}
-
-    def _normals(self, n: int, shape: tuple[int, ...]) -> FloatArray:
-        """(n,) + shape standard normal deviates: with `qmc`, all but the last `explore`
-        come from a fixed scrambled Halton sequence (the same for every seed, advanced
-        every call), the rest from the seeded generator."""
-        cfg = self.config
-        if not cfg.qmc:
-            return self._rng.standard_normal((n,) + shape)
-        from scipy.stats import norm, qmc
-        d = int(np.prod(shape))
-        n_q = max(n - cfg.explore, 0)
-        eng = self._qmc.get(d)
-        if eng is None:
-            eng = self._qmc[d] = qmc.Halton(d, scramble=True, seed=20160101 + d)
-        u = np.clip(eng.random(n_q), 1e-6, 1.0 - 1e-6)
-        out = np.empty((n,) + shape)
-        out[:n_q] = norm.ppf(u).reshape((n_q,) + shape)
-        out[n_q:] = self._rng.standard_normal((n - n_q,) + shape)
-        return out
 
     def _to_z(self, x: FloatArray) -> FloatArray:
         y = np.array([math.log(x[0]), math.log(x[1]), x[2]])
@@ -424,7 +383,8 @@ class RollingOptimizer:
         moved = (owner[None, :] == blocks[np.arange(cfg.population) % blocks.size][:, None]
                  if cfg.blockwise else np.ones((cfg.population, owner.size), dtype=bool))
         for it in range(cfg.iterations):
-            cand = mean[None] + std[None] * self._normals(cfg.population, mean.shape)
+            cand = mean[None] + std[None] * self._rng.standard_normal(
+                (cfg.population,) + mean.shape)
             cand = np.where(moved[..., None], cand, mean[None])
             if probing and self._theta_wraps:   # free to go round to the other side
                 cand[..., 2] = np.mod(cand[..., 2], 1.0)
@@ -525,7 +485,7 @@ class RollingOptimizer:
             zb[:, fi, fk] = zb[:, fi, lead_c]
             r, s, t = self._from_z(zb[:, :n_uavs] if n_uavs else zb)
             ro = rollout(p, pos, vel, sub_r, field_r, r[..., rc], s[..., rc], t[..., rc],
-                         dt_s, cfg.substeps, n_uavs, tail_points=cfg.tail_points)
+                         dt_s, cfg.substeps, n_uavs)
             if n_probe:
                 end = ro.positions_m[:, :, -2:]
                 v_end = (end[:, :, 1] - end[:, :, 0]) * (cfg.substeps / dt_s)
