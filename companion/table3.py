@@ -9,6 +9,9 @@ clock), min distance to the threat's true surface, GS, LS and the γ, ψ̇, v ra
 to the paper's figures. The table is printed and written as OUT/table3.md and
 OUT/table3.csv (and to `--doc PATH`, e.g. docs/results/table3.md), with the top views
 of N = 1 and N = 5 side by side in OUT/paths_one_step_vs_rolling.png (Figs. 20–21).
+`--seeds S0,S1,…` repeats the runs for each rolling-search seed (`RollingConfig.seed`):
+the table is the first seed's, followed by every (seed, N) row and per N the feasible
+share and GS / LS over the seeds (OUT/table3_seeds.csv; runs in OUT/seed{S}/N{n}/).
 """
 
 from __future__ import annotations
