@@ -127,6 +127,27 @@ def test_search_is_never_worse_than_warm_start_or_defaults(mode):
         prev = got
 
 
+def test_margin_band_is_soft_and_the_buffered_model_hard():
+    """√Γ in [1, 1.05) (the rollout's margin above the planner's buffered model) costs,
+    but is no violation; √Γ < 1 is one."""
+    snap = close_snapshot()
+    pred = constant_velocity_prediction(snap, 3, 1.0)
+    field = build_field(snap.obstacles, PARAMS.expansion, PARAMS.buffer_m)
+    ones = np.ones((3, 3, field.size))
+    ro = rollout(PARAMS, snap.positions_m, snap.velocities_mps, pred, field, ones, ones,
+                 0.0 * ones, 1.0, 2)
+    ro.gamma_real = np.full_like(ro.gamma_real, 4.0)         # far from everything
+    ro.gamma_real[1, 0, 2, 0] = 1.02 ** 2                    # in the band
+    ro.gamma_real[2, 0, 2, 0] = 0.98 ** 2                    # inside the model
+    cfg = RollingConfig(horizon=3)
+    j, viol = rollout_cost(PARAMS, cfg, ro, pred, snap.velocities_mps, 1.0, split=True)
+    assert viol[0] == viol[1] < viol[2]
+    assert j[0] < j[1] < j[0] + cfg.penalty <= j[2]
+    hard = rollout_cost(PARAMS, RollingConfig(horizon=3, margin_soft=0.0), ro, pred,
+                        snap.velocities_mps, 1.0, split=True)[1]
+    assert hard[1] > hard[0]                                 # the old rule: band is hard
+
+
 def test_no_obstacle_in_range_skips_the_search():
     far = (ObstacleState("far", "sphere", np.array([40e3, 40e3, 1000.0]), np.zeros(3),
                          radius_m=300.0),)
