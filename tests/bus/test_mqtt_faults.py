@@ -176,3 +176,57 @@ async def test_started_without_broker_connects_when_it_appears(tmp_path):
         finally:
             stop()
     assert bus.stats.connects == 1 and bus.stats.publish_dropped["disconnected"] == 1
+
+
+
+def _broker_pid(port: int) -> int:
+    """The mosquitto serving `port` (tests/brokers.py names its config after the port)."""
+    for proc in Path("/proc").iterdir():
+        if proc.name.isdigit():
+            try:
+                cmd = (proc / "cmdline").read_bytes()
+            except OSError:
+                continue
+            if f"mosquitto-{port}.conf".encode() in cmd:
+                return int(proc.name)
+    raise AssertionError(f"no mosquitto process for port {port}")
+
+
+async def test_publish_leaves_in_the_call_and_a_backlog_behind_a_stalled_broker_arrives_whole(
+        mosquitto_broker):
+    """`_write_eagerly`: the packet is on the socket when `publish()` returns (no hop
+    through the event loop's writer). With the broker stopped (SIGSTOP) the socket fills,
+    the rest queues in paho and goes out through aiomqtt's writer once the broker runs
+    again: nothing lost, nothing reordered."""
+    import socket
+
+    settings = MqttSettings(port=mosquitto_broker.port, op_timeout_s=30.0)
+    async with MqttBus("uav1", TOPICS, settings, kinds=("state",)) as tx, \
+            MqttBus("uav2", TOPICS, settings, kinds=("state",), max_queue=100_000) as rx:
+        paho = tx._client._client  # aiomqtt's paho client: no public accessor
+        assert await tx.publish(state("uav1", 1.0))
+        assert not paho.want_write()
+        paho.socket().setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4096)
+        count = 4000
+        pid = _broker_pid(mosquitto_broker.port)
+        os.kill(pid, signal.SIGSTOP)
+        try:
+            sends = [asyncio.create_task(tx.publish(state("uav1", 2.0 + k)))
+                     for k in range(count)]
+            await wait_for(lambda: len(paho._out_packet) > 100, 10.0, "a backlog in paho")
+        finally:
+            os.kill(pid, signal.SIGCONT)
+        got: list[float] = []
+
+        async def collect() -> None:
+            async for msg in rx.messages():
+                if msg.t_s >= 2.0:
+                    got.append(msg.t_s)
+                if len(got) == count:
+                    return
+
+        async with asyncio.timeout(30.0):
+            await collect()
+            assert all(await asyncio.gather(*sends))
+        assert got == [2.0 + k for k in range(count)]
+        assert not paho.want_write()
