@@ -53,10 +53,11 @@ def _target_predictor(sc: Any, estimator: Any) -> Any:
 
 
 def run_horizon(sc: Any, n: int, out_dir: Path | None, mode: str | None = None,
-                seed: int | None = None) -> dict:
+                seed: int | None = None, rolling: dict[str, Any] | None = None) -> dict:
     """Simulate `sc` at horizon n with rolling optimisation, as `companion sim --horizon n`
     does (same estimator, same target prediction); the row values (all UAVs). seed: the
-    rolling search's `RollingConfig.seed` (None: its default, as `companion sim`)."""
+    rolling search's `RollingConfig.seed` (None: its default, as `companion sim`);
+    rolling: other `RollingConfig` fields to override (`--rolling KEY=VALUE`)."""
     from dataclasses import replace
 
     from companion.metrics import run_metrics
@@ -72,6 +73,8 @@ def run_horizon(sc: Any, n: int, out_dir: Path | None, mode: str | None = None,
         cfg = replace(cfg, mode=mode)
     if seed is not None:
         cfg = replace(cfg, seed=int(seed))
+    if rolling:
+        cfg = replace(cfg, **rolling)
     fn = make_settings_fn(sc, horizon=n, config=cfg,
                           target_predictor=_target_predictor(sc, estimator))
     times: list[float] = []
@@ -226,6 +229,33 @@ def plot_paths(sc: Any, runs: dict[int, Path], out_png: Path) -> Path:
     return out_png
 
 
+def parse_rolling(items: list[str] | None) -> dict[str, Any]:
+    """`--rolling KEY=VALUE` items → RollingConfig overrides: "a,b" a tuple of floats,
+    true/false a bool, else an int or a float."""
+    from dataclasses import fields
+
+    from companion.errors import CompanionError
+    from companion.planner.rolling import RollingConfig
+
+    known = {f.name for f in fields(RollingConfig)} - {"horizon", "seed", "mode"}
+    out: dict[str, Any] = {}
+    for item in items or []:
+        key, sep, val = item.partition("=")
+        if not sep or key not in known:
+            raise CompanionError(f"table3: --rolling {item!r}: expected KEY=VALUE with KEY "
+                                 f"one of {sorted(known)}")
+        try:
+            if "," in val:
+                out[key] = tuple(float(x) for x in val.split(","))
+            elif val.lower() in ("true", "false"):
+                out[key] = val.lower() == "true"
+            else:
+                out[key] = int(val) if val.lstrip("-").isdigit() else float(val)
+        except ValueError as exc:
+            raise CompanionError(f"table3: --rolling {item!r}: not a number") from exc
+    return out
+
+
 def cmd_table3(args: argparse.Namespace) -> int:
     from companion.errors import CompanionError
     from companion.scenario import load_scenario
@@ -244,6 +274,12 @@ def cmd_table3(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise CompanionError(f"table3: --seeds must be comma-separated integers, "
                              f"got {args.seeds!r}") from exc
+    rolling = parse_rolling(args.rolling)
+    try:
+        from companion.planner.rolling import RollingConfig
+        RollingConfig(**rolling)
+    except (TypeError, ValueError) as exc:
+        raise CompanionError(f"table3: --rolling: {exc}") from exc
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     results: dict[int, dict[str, Any]] = {}
@@ -254,7 +290,8 @@ def cmd_table3(args: argparse.Namespace) -> int:
                 print(f"table3: N = {n}" + ("" if sd is None else f", seed {sd}") + " …",
                       flush=True)
             folder = out / f"N{n}" if k == 0 else out / f"seed{sd}" / f"N{n}"
-            v = row_values(run_horizon(sc, n, folder, args.mode, sd), args.uav, args.threat)
+            v = row_values(run_horizon(sc, n, folder, args.mode, sd, rolling), args.uav,
+                           args.threat)
             if k == 0:
                 results[n] = v
             if sd is not None:
@@ -294,5 +331,8 @@ def register(sub: Any) -> None:
                                  "(e.g. docs/results/table3.md)")
     p.add_argument("--seeds", help="comma-separated rolling-search seeds (RollingConfig.seed): "
                                    "the main table is the first; all are tabulated after it")
+    p.add_argument("--rolling", action="append", metavar="KEY=VALUE",
+                   help="override a RollingConfig field, e.g. speed_scale_range=0.8,1.2 "
+                        "or w_near_limits=1 (repeatable)")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_table3)

@@ -113,11 +113,16 @@ class TeamSnapshot:
 class AvoidanceSettings:
     """IIFDS parameters per UAV and per real obstacle: rho, sigma > 0 and theta_rad, each
     (N, W) with W = len(snapshot.obstacles) in the snapshot's order. The virtual spheres
-    of the earlier UAVs always use the scenario's rho/sigma/theta."""
+    of the earlier UAVs always use the scenario's rho/sigma/theta.
+
+    speed_scale (N,) > 0 or None: UAV i's LGVF speed is clip(s_i · v_i, v_min, v_max)
+    with v_i the phase law (eqs. 14/15, already clipped); None (or all 1) is the phase
+    law itself. The rolling search bounds it (RollingConfig.speed_scale_range)."""
 
     rho: FloatArray
     sigma: FloatArray
     theta_rad: FloatArray
+    speed_scale: FloatArray | None = None
 
     def __post_init__(self) -> None:
         rho = np.asarray(self.rho, dtype=np.float64)
@@ -130,6 +135,12 @@ class AvoidanceSettings:
                                                      "AvoidanceSettings.theta_rad"))
         if (self.rho <= 0).any() or (self.sigma <= 0).any():
             raise ValueError("AvoidanceSettings: rho and sigma must be > 0")
+        if self.speed_scale is not None:
+            scale = _array(self.speed_scale, (rho.shape[0],), "AvoidanceSettings.speed_scale")
+            if (scale <= 0).any():
+                raise ValueError(f"AvoidanceSettings.speed_scale must be > 0, got "
+                                 f"{scale.tolist()}")
+            object.__setattr__(self, "speed_scale", scale)
 
     @classmethod
     def uniform(cls, n_uavs: int, n_obstacles: int, rho: float, sigma: float,
@@ -209,8 +220,10 @@ class Planner:
 
     # -- internals ---------------------------------------------------------------
 
-    def _guidance(self, snap: TeamSnapshot) -> tuple[FloatArray, dict[str, Any]]:
-        """u_b of every UAV (N, 3): LGVF at the phase speeds, moving-target corrected."""
+    def _guidance(self, snap: TeamSnapshot, speed_scale: FloatArray | None = None
+                  ) -> tuple[FloatArray, dict[str, Any]]:
+        """u_b of every UAV (N, 3): LGVF at the phase speeds (times speed_scale, clipped
+        again), moving-target corrected."""
         pp = self.params
         rel = snap.positions_m - snap.target_position_m
         n = rel.shape[0]
@@ -232,6 +245,8 @@ class Planner:
         else:
             err = np.zeros(0)
         speeds = np.minimum(np.maximum(speeds, pp.v_min_mps), pp.v_max_mps)
+        if speed_scale is not None:
+            speeds = np.minimum(np.maximum(speeds * speed_scale, pp.v_min_mps), pp.v_max_mps)
         utx, uty = snap.target_velocity_mps[:2].tolist()
         target_speed = math.hypot(utx, uty)
         if target_speed > 0.0:
@@ -311,7 +326,7 @@ class Planner:
                              f"{pp.n_uavs}")
         p = snap.positions_m
         v_max = pp.v_max_mps
-        u_b, info = self._guidance(snap)
+        u_b, info = self._guidance(snap, None if settings is None else settings.speed_scale)
         real, full = self._real_field(snap.obstacles)
         w = real.size
         k = w + n - 1                                    # real + virtual spheres

@@ -93,6 +93,7 @@ class RollingConfig:
     init_std: float = 0.25
     min_std: float = 0.03
     blockwise: bool = True
+    speed_scale_range: tuple[float, float] = (1.0, 1.0)
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -108,6 +109,10 @@ class RollingConfig:
         if self.probe_length_m < 0 or not self.probe_step_m > 0 or self.theta_grid < 0:
             raise ValueError("RollingConfig: need probe_length_m ≥ 0, probe_step_m > 0, "
                              "theta_grid ≥ 0")
+        lo_v, hi_v = self.speed_scale_range
+        if not 0.0 < lo_v <= 1.0 <= hi_v:
+            raise ValueError(f"RollingConfig.speed_scale_range must be (lo, hi) with "
+                             f"0 < lo ≤ 1 ≤ hi, got {self.speed_scale_range!r}")
         if self.hold_margin < 0:
             raise ValueError(f"RollingConfig.hold_margin must be ≥ 0, got {self.hold_margin}")
 
@@ -116,8 +121,9 @@ class RollingConfig:
 class Rollout:
     """Result of `rollout` for B candidates, U UAVs, S = N·substeps sub-steps.
 
-    positions_m (B, U, S+1, 3) (index 0 = now), speeds_cmd_mps (B, U, S) the phase
-    speeds v_i, gamma_real (B, U, S, W) Γ of the real obstacles' model at each sub-step;
+    positions_m (B, U, S+1, 3) (index 0 = now), speeds_cmd_mps (B, U, S) the
+    commanded speeds, speeds_law_mps the phase law v_i (None: no speed scale, equal to
+    speeds_cmd_mps), gamma_real (B, U, S, W) Γ of the real obstacles' model at each sub-step;
     probe_m (B, U, L+1, 3) the cost-to-go probe from the plan's end (index 0 = the end)
     and gamma_probe (B, U, L, W) Γ along it (L = 0: no probe).
     """
@@ -127,6 +133,7 @@ class Rollout:
     gamma_real: FloatArray
     probe_m: FloatArray
     gamma_probe: FloatArray
+    speeds_law_mps: FloatArray | None = None
 
 
 def _phase_speeds(p: PlannerParams, phi: FloatArray, gains: FloatArray,
@@ -149,12 +156,14 @@ def _phase_speeds(p: PlannerParams, phi: FloatArray, gains: FloatArray,
 def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: FloatArray,
             pred: Prediction, real: ObstacleField, rho: FloatArray, sigma: FloatArray,
             theta: FloatArray, dt_s: float, substeps: int, n_uavs: int | None = None,
-            probe_steps: int = 0, probe_dt_s: float = 2.0) -> Rollout:
+            probe_steps: int = 0, probe_dt_s: float = 2.0,
+            speed_scale: FloatArray | None = None) -> Rollout:
     """Fly the first `n_uavs` UAVs N = len(pred) − 1 steps for B candidate settings.
 
     positions/velocities (U, 3) now; rho/sigma/theta (B, U, W) per UAV, per real obstacle.
     probe_steps > 0: then follow each UAV's own guided, modulated streamline from the
-    plan's end (`probe`) as the cost-to-go's evidence.
+    plan's end (`probe`) as the cost-to-go's evidence. speed_scale (B, U) or None: the
+    LGVF speed is clip(s · v_i) as in `Planner` (AvoidanceSettings.speed_scale).
     """
     p = params
     u_n = positions_m.shape[0] if n_uavs is None else n_uavs
@@ -168,6 +177,8 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
     path = np.empty((b, u_n, n_sub + 1, 3))
     path[:, :, 0] = pos
     speeds_out = np.empty((b, u_n, n_sub))
+    scale = None if speed_scale is None else speed_scale[:, :u_n]
+    law_out = None if scale is None else np.empty((b, u_n, n_sub))
     w_real = real.size
     gam_out = np.zeros((b, u_n, n_sub, w_real))
     gains = np.asarray(p.phase_gains[: max(u_n - 1, 0)], dtype=np.float64)
@@ -187,6 +198,9 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
         ovel = pred.obstacle_vel_mps[j]
         rel = pos - tgt
         spd = _phase_speeds(p, phase_angles(rel), gains, n_team)
+        law = spd
+        if scale is not None and p.guidance != "goal":
+            spd = np.clip(spd * scale, p.v_min_mps, p.v_max_mps)
         if p.guidance == "goal":
             spd = np.full((b, u_n), p.v0_mps)
             ub = goal_velocity(rel, spd)
@@ -196,6 +210,7 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
             t_speed = math.hypot(tvel[0], tvel[1])
             if t_speed > 0.0:
                 spd = np.where(spd <= t_speed, p.v_max_mps, spd)
+                law = np.where(law <= t_speed, p.v_max_mps, law)
             heading = np.arctan2(vel[..., 1], vel[..., 0])
             ub = lgvf_velocity(rel, spd, p.standoff_radius_m, p.height_m, p.height_gain,
                                heading)
@@ -224,6 +239,8 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
         pos = pos + vel * h
         path[:, :, s + 1] = pos
         speeds_out[:, :, s] = spd
+        if law_out is not None:
+            law_out[:, :, s] = spd if p.guidance == "goal" else law
     if w_real:  # clearance at the end of every sub-step, obstacles moved on: one call
         f = np.arange(1, n_sub + 1, dtype=np.float64) / k_sub               # (S,) in ΔT
         j2 = np.minimum(np.floor(f).astype(int), steps - 1)
@@ -234,7 +251,7 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
                         path[:, :, 1:])                                      # (B, U, S, W)
     probe_m, gam_probe = probe(p, pos, vel, pred, real, rho, sigma, theta,
                                probe_steps, probe_dt_s)
-    return Rollout(path, speeds_out, gam_out, probe_m, gam_probe)
+    return Rollout(path, speeds_out, gam_out, probe_m, gam_probe, law_out)
 
 
 def rollout_cost(params: PlannerParams, cfg: RollingConfig, ro: Rollout, pred: Prediction,
@@ -258,7 +275,9 @@ def rollout_cost(params: PlannerParams, cfg: RollingConfig, ro: Rollout, pred: P
     dpsi = wrap_angle(np.diff(psi, axis=2))                                  # (B, U, N)
     dgam = np.diff(gam, axis=2)
     speed = dxy[..., 1:] / dt_s
-    v_cmd = np.maximum(ro.speeds_cmd_mps[:, :, ::k][:, :, :n_c], 1e-3)
+    # w4 compares with the phase law v_i, not the scaled command: the scale is not free
+    v_law = ro.speeds_cmd_mps if ro.speeds_law_mps is None else ro.speeds_law_mps
+    v_cmd = np.maximum(v_law[:, :, ::k][:, :, :n_c], 1e-3)
     rel = samp[:, :, 1:] - pred.target_m[None, None, 1:n_c + 1]
     r2 = rel[..., 0] ** 2 + rel[..., 1] ** 2
     big_r2 = p.standoff_radius_m ** 2
@@ -341,6 +360,12 @@ class RollingOptimizer:
         self.config = config or RollingConfig()
         self._rng = np.random.default_rng(self.config.seed)
         self._warm: dict[tuple[int, str], tuple[FloatArray, FloatArray]] = {}
+        self._warm_speed: dict[int, tuple[FloatArray, FloatArray]] = {}
+        # AvoidanceSettings.speed_scale of the last `settings` call (None: the phase law)
+        self.last_speed_scale: FloatArray | None = None
+        lo_v, hi_v = self.config.speed_scale_range
+        self._tune_speed = hi_v > lo_v and params.guidance != "goal"
+        self._speed_z0 = (1.0 - lo_v) / (hi_v - lo_v) if self._tune_speed else 0.0
         self.last_info: dict[str, Any] = {}
         lo_r, hi_r = params.rho_range
         lo_s, hi_s = params.sigma_range
@@ -364,11 +389,12 @@ class RollingOptimizer:
 
     def _search(self, z0: FloatArray, std0: FloatArray, mask: NDArray[np.bool_],
                 evaluate: Callable[[FloatArray], tuple[FloatArray, FloatArray]],
-                probing: bool = False
+                probing: bool = False, z_default: FloatArray | None = None
                 ) -> tuple[FloatArray, FloatArray, float, int]:
         """Cross-entropy search over the entries of z (U, W, 3) where mask (U, W).
 
-        Candidate 0 is z0 (the warm start), candidate 1 the scenario defaults, the rest
+        Candidate 0 is z0 (the warm start), candidate 1 the scenario defaults (z_default
+        (U, W, 3), else `_default_z` everywhere), the rest
         Gaussian around the running mean; returns (best z, next std, best J, #evals).
         """
         cfg = self.config
@@ -391,7 +417,8 @@ class RollingOptimizer:
             cand[0] = best_z
             n_fix = 1
             if it == 0:   # the defaults, then (probing) the warm start on a coarse θ grid
-                fixed = [np.broadcast_to(self._default_z, mean.shape)]
+                fixed = [np.broadcast_to(self._default_z, mean.shape) if z_default is None
+                         else z_default[idx]]
                 for zt in (self._theta_grid if probing else ()):
                     c = best_z.copy()
                     c[:, 2] = zt
@@ -456,8 +483,10 @@ class RollingOptimizer:
                     z_full[i, k] = np.mean(mine, axis=0)
         self.last_info = {"searched": bool(tune.any()), "in_range": int(near.sum()),
                           "tuned": int(tune.sum()), "evaluations": 0, "best_cost": math.nan}
+        self.last_speed_scale = None
         if not tune.any():
             self._warm.clear()
+            self._warm_speed.clear()
             return self._from_z(z_full)
         # the probe sees the obstacles within its reach of some UAV, the N-step rollout
         # those within the rollout's own reach (the others' influence there is nil)
@@ -478,14 +507,32 @@ class RollingOptimizer:
         # as one obstacle), instead of the defaults pushing into it
         fi, fk = np.nonzero(near[:, cols] & ~mask & cfg.follow_lead)
         lead_c = np.searchsorted(cols, lead)[fi]
+        nc = cols.size
+        z_def = np.broadcast_to(self._default_z, z0.shape)
+        if self._tune_speed:
+            # one more column per UAV: its speed scale in z[..., nc, 0] (1, 2 unused)
+            zs = np.full((u_n, 1, 3), 0.5)
+            zs[:, 0, 0] = self._speed_z0
+            ss = np.full((u_n, 1, 3), cfg.init_std)
+            for i, (zw, sw) in self._warm_speed.items():
+                zs[i, 0], ss[i, 0] = zw, sw
+            z_def = np.concatenate([z_def, np.full((u_n, 1, 3), self._speed_z0)],
+                                   axis=1)
+            z0 = np.concatenate([z0, zs], axis=1)
+            std0 = np.concatenate([std0, ss], axis=1)
+            mask = np.concatenate([mask, np.ones((u_n, 1), dtype=bool)], axis=1)
+        lo_v, hi_v = cfg.speed_scale_range
 
         def evaluate(zb: FloatArray, n_uavs: int | None = None,
                      only: int | None = None) -> tuple[FloatArray, FloatArray]:
             zb = zb.copy()
             zb[:, fi, fk] = zb[:, fi, lead_c]
+            scale = (lo_v + np.clip(zb[:, :, nc, 0], 0.0, 1.0) * (hi_v - lo_v)
+                     if self._tune_speed else None)
+            zb = zb[:, :, :nc]
             r, s, t = self._from_z(zb[:, :n_uavs] if n_uavs else zb)
             ro = rollout(p, pos, vel, sub_r, field_r, r[..., rc], s[..., rc], t[..., rc],
-                         dt_s, cfg.substeps, n_uavs)
+                         dt_s, cfg.substeps, n_uavs, speed_scale=scale)
             if n_probe:
                 end = ro.positions_m[:, :, -2:]
                 v_end = (end[:, :, 1] - end[:, :, 0]) * (cfg.substeps / dt_s)
@@ -496,7 +543,7 @@ class RollingOptimizer:
         z, std = z0, std0
         evals = 0
         if cfg.mode == "joint":
-            z, std, best, evals = self._search(z, std, mask, evaluate, n_probe > 0)
+            z, std, best, evals = self._search(z, std, mask, evaluate, n_probe > 0, z_def)
         else:
             best = 0.0
             for i in range(u_n):
@@ -507,10 +554,14 @@ class RollingOptimizer:
                 def stage(zb: FloatArray, i: int = i) -> tuple[FloatArray, FloatArray]:
                     return evaluate(zb, i + 1, i)
 
-                z, std, b_i, n = self._search(z, std, m_i, stage, n_probe > 0)
+                z, std, b_i, n = self._search(z, std, m_i, stage, n_probe > 0, z_def)
                 best += b_i
                 evals += n
         z = z.copy()
+        if self._tune_speed:
+            self._warm_speed = {i: (z[i, nc].copy(), std[i, nc].copy()) for i in range(u_n)}
+            self.last_speed_scale = lo_v + np.clip(z[:, nc, 0], 0.0, 1.0) * (hi_v - lo_v)
+            z, std = z[:, :nc], std[:, :nc]
         z[fi, fk] = z[fi, lead_c]
         z_full[:, cols], std_full[:, cols] = z, std
         self.last_info.update(evaluations=evals, best_cost=best)
@@ -545,7 +596,7 @@ def make_settings_fn(sc: Any, *, horizon: int | None = None,
         tp = target_predictor(float(snap.t_s), n, dt) if target_predictor else None
         pred = predict_world(snap, n, dt, known, tp)
         rho, sigma, theta = opt.settings(snap, pred, dt)
-        return AvoidanceSettings(rho, sigma, theta)
+        return AvoidanceSettings(rho, sigma, theta, opt.last_speed_scale)
 
     settings_fn.optimizer = opt  # type: ignore[attr-defined]
     return settings_fn

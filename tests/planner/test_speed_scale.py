@@ -1,0 +1,142 @@
+"""The per-UAV speed scale on the phase-law speed (AvoidanceSettings.speed_scale,
+RollingConfig.speed_scale_range): the rollout flies it as Planner.step does, the search
+keeps it inside its range, and the default (off / None / all ones) is the phase law."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from companion.estimation.prediction import constant_velocity_prediction
+from companion.planner.obstacles import ObstacleState, build_field
+from companion.planner.params import PlannerParams
+from companion.planner.planner import AvoidanceSettings, Planner, TeamSnapshot
+from companion.planner.rolling import RollingConfig, RollingOptimizer, rollout, rollout_cost
+
+# the scene of test_rolling.py: a moving threat cylinder and a sphere, target at 20 m/s
+PARAMS = PlannerParams(buffer_m=60.0)
+START = np.array([[0.0, 0.0, 1200.0], [0.0, 250.0, 1000.0], [0.0, 500.0, 800.0]])
+
+
+def snapshot(t_s: float, pos: np.ndarray, vel: np.ndarray) -> TeamSnapshot:
+    tv = np.array([0.0, 20.0, 0.0])
+    threat = np.array([1500.0, 900.0, 0.0]) + np.array([15.0, -15.0, 0.0]) * t_s
+    obstacles = (
+        ObstacleState("threat", "cylinder", threat, np.array([15.0, -15.0, 0.0]),
+                      radius_m=500.0, height_m=3000.0),
+        ObstacleState("sphere", "sphere", np.array([900.0, -300.0, 1000.0]), np.zeros(3),
+                      radius_m=300.0))
+    return TeamSnapshot(t_s=t_s, positions_m=pos, velocities_mps=vel,
+                        target_position_m=np.array([3000.0, 0.0, 0.0]) + tv * t_s,
+                        target_velocity_mps=tv, obstacles=obstacles)
+
+
+def close_snapshot() -> TeamSnapshot:
+    """UAVs flying straight at the threat 600 m ahead: the search has work to do."""
+    pos = np.array([[900.0, 900.0, 1200.0], [900.0, 1150.0, 1000.0], [900.0, 1400.0, 800.0]])
+    return snapshot(0.0, pos, np.array([[50.0, 0.0, 0.0]] * 3))
+
+
+VEL0 = np.array([[50.0, 0.0, 0.0], [30.0, -40.0, 0.0], [50.0, 0.0, 0.0]])  # 2 closes on 1
+START3 = START + np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 900.0, 0.0]])
+
+
+def random_settings(seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    return (rng.uniform(0.2, 4.0, (3, 2)), rng.uniform(0.2, 4.0, (3, 2)),
+            rng.uniform(-3.0, 3.0, (3, 2)))
+
+
+def planner_path(settings: AvoidanceSettings, k_sub: int, steps: int) -> np.ndarray:
+    planner = Planner(PARAMS)
+    h = 1.0 / k_sub
+    pos, vel = START3.copy(), VEL0.copy()
+    out = [pos.copy()]
+    for s in range(steps * k_sub):
+        vel = planner.step(snapshot(s * h, pos, vel), h, settings).velocity_mps
+        pos = pos + vel * h
+        out.append(pos.copy())
+    return np.array(out)
+
+
+def test_rollout_with_a_speed_scale_reproduces_the_planner():
+    k_sub, steps = 7, 4
+    rho, sigma, theta = random_settings(0)
+    scale = np.array([0.85, 1.15, 0.9])
+    expect = planner_path(AvoidanceSettings(rho, sigma, theta, scale), k_sub, steps)
+    snap0 = snapshot(0.0, START3, VEL0)
+    pred = constant_velocity_prediction(snap0, steps, 1.0)
+    field = build_field(snap0.obstacles, PARAMS.expansion, PARAMS.buffer_m)
+    ro = rollout(PARAMS, START3, VEL0, pred, field, rho[None], sigma[None], theta[None],
+                 1.0, k_sub, speed_scale=scale[None])
+    np.testing.assert_allclose(np.moveaxis(ro.positions_m[0], 1, 0), expect, rtol=0,
+                               atol=1e-6)
+    plain = planner_path(AvoidanceSettings(rho, sigma, theta), k_sub, steps)
+    assert np.abs(plain - expect).max() > 10.0          # the scale does move the team
+    # the cost's w4 term is against the phase law, the command is the scaled one
+    assert ro.speeds_law_mps is not None
+    lim = PARAMS.limits
+    np.testing.assert_allclose(
+        ro.speeds_cmd_mps[0], np.clip(ro.speeds_law_mps[0] * scale[:, None], lim.v_min_mps,
+                                      lim.v_max_mps), atol=1e-12)
+
+
+def test_unit_scale_is_the_phase_law_exactly():
+    rho, sigma, theta = random_settings(1)
+    planner = Planner(PARAMS)
+    snap = snapshot(0.0, START3, VEL0)
+    a = planner.step(snap, 0.5, AvoidanceSettings(rho, sigma, theta))
+    b = planner.step(snap, 0.5, AvoidanceSettings(rho, sigma, theta, np.ones(3)))
+    np.testing.assert_array_equal(a.velocity_mps, b.velocity_mps)
+    np.testing.assert_array_equal(a.info["speeds_mps"], b.info["speeds_mps"])
+    c = planner.step(snap, 0.5, AvoidanceSettings(rho, sigma, theta, np.full(3, 0.8)))
+    lim = PARAMS.limits
+    np.testing.assert_allclose(c.info["speeds_mps"], np.clip(
+        0.8 * a.info["speeds_mps"], lim.v_min_mps, lim.v_max_mps))
+
+
+def test_default_config_does_not_search_the_speed():
+    opt = RollingOptimizer(PARAMS, RollingConfig(horizon=3, population=16))
+    snap = close_snapshot()
+    pred = constant_velocity_prediction(snap, 3, 1.0)
+    opt.settings(snap, pred, 1.0)
+    assert opt.last_info["searched"] and opt.last_speed_scale is None
+
+
+@pytest.mark.parametrize("mode", ["joint", "leader_first"])
+def test_searched_scale_stays_in_range_and_is_never_worse_than_the_defaults(mode):
+    cfg = RollingConfig(horizon=5, population=16, mode=mode, speed_scale_range=(0.8, 1.2))
+    opt = RollingOptimizer(PARAMS, cfg)
+    snap = close_snapshot()
+    pred = constant_velocity_prediction(snap, 5, 1.0)
+    field = build_field(snap.obstacles, PARAMS.expansion, PARAMS.buffer_m)
+
+    def cost(r, s, t, scale):
+        ro = rollout(PARAMS, snap.positions_m, snap.velocities_mps, pred, field, r[None],
+                     s[None], t[None], 1.0, cfg.substeps,
+                     speed_scale=None if scale is None else scale[None])
+        return float(rollout_cost(PARAMS, cfg, ro, pred, snap.velocities_mps, 1.0)[0])
+
+    default = cost(np.full((3, 2), PARAMS.rho), np.full((3, 2), PARAMS.sigma),
+                   np.full((3, 2), PARAMS.theta_rad), None)
+    scales = []
+    for _ in range(4):
+        r, s, t = opt.settings(snap, pred, 1.0)
+        scale = opt.last_speed_scale
+        assert scale is not None and scale.shape == (3,)
+        assert np.all((scale >= 0.8 - 1e-12) & (scale <= 1.2 + 1e-12))
+        assert cost(r, s, t, scale) <= default + 1e-9
+        scales.append(scale)
+    assert not np.allclose(np.array(scales), 1.0)      # the search does use the scale
+
+
+def test_bad_speed_scale_is_rejected():
+    with pytest.raises(ValueError, match="speed_scale_range"):
+        RollingConfig(speed_scale_range=(1.1, 1.2))
+    with pytest.raises(ValueError, match="speed_scale_range"):
+        RollingConfig(speed_scale_range=(0.0, 1.2))
+    rho, sigma, theta = random_settings(2)
+    with pytest.raises(ValueError, match="speed_scale"):
+        AvoidanceSettings(rho, sigma, theta, np.array([1.0, -0.5, 1.0]))
+    with pytest.raises(ValueError, match="speed_scale"):
+        AvoidanceSettings(rho, sigma, theta, np.ones(2))
