@@ -112,8 +112,10 @@ class TeamSnapshot:
 @dataclass(frozen=True, eq=False)
 class AvoidanceSettings:
     """IIFDS parameters per UAV and per real obstacle: rho, sigma > 0 and theta_rad, each
-    (N, W) with W = len(snapshot.obstacles) in the snapshot's order. The virtual spheres
-    of the earlier UAVs always use the scenario's rho/sigma/theta.
+    (N, W) with W = len(snapshot.obstacles) in the snapshot's order.
+
+    virtual (3, N, N − 1) or None: (ρ, σ, θ) UAV i uses for the virtual sphere of UAV j
+    (column j, used only where j < i); None: the scenario's rho/sigma/theta.
 
     speed_scale (N,) > 0 or None: UAV i's LGVF speed is clip(s_i · v_i, v_min, v_max)
     with v_i the phase law (eqs. 14/15, already clipped); None (or all 1) is the phase
@@ -123,6 +125,7 @@ class AvoidanceSettings:
     sigma: FloatArray
     theta_rad: FloatArray
     speed_scale: FloatArray | None = None
+    virtual: FloatArray | None = None
 
     def __post_init__(self) -> None:
         rho = np.asarray(self.rho, dtype=np.float64)
@@ -141,6 +144,12 @@ class AvoidanceSettings:
                 raise ValueError(f"AvoidanceSettings.speed_scale must be > 0, got "
                                  f"{scale.tolist()}")
             object.__setattr__(self, "speed_scale", scale)
+        if self.virtual is not None:
+            n = rho.shape[0]
+            virt = _array(self.virtual, (3, n, max(n - 1, 0)), "AvoidanceSettings.virtual")
+            if (virt[:2] <= 0).any():
+                raise ValueError("AvoidanceSettings.virtual: rho and sigma must be > 0")
+            object.__setattr__(self, "virtual", virt)
 
     @classmethod
     def uniform(cls, n_uavs: int, n_obstacles: int, rho: float, sigma: float,
@@ -297,7 +306,7 @@ class Planner:
     def _settings_rows(self, settings: AvoidanceSettings | None, n: int, w: int
                        ) -> FloatArray:
         """(ρ, σ, θ) as one (3, N, W + N − 1) array: the settings for the W real
-        obstacles, then the scenario's values for the virtual spheres."""
+        obstacles, then the virtual spheres' (settings.virtual, else the scenario's)."""
         pp = self.params
         cols = w + max(n - 1, 0)
         default = np.array([pp.rho, pp.sigma, pp.theta_rad])[:, None, None]
@@ -315,6 +324,8 @@ class Planner:
         rows[0, :, :w] = settings.rho
         rows[1, :, :w] = settings.sigma
         rows[2, :, :w] = settings.theta_rad
+        if settings.virtual is not None:
+            rows[:, :, w:] = settings.virtual
         return rows
 
     def _plan(self, snap: TeamSnapshot, settings: AvoidanceSettings | None,

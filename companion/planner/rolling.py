@@ -1,9 +1,10 @@
 """Rolling (receding-horizon) optimisation of section 5.2: tune ρ_w, σ_w, θ_w every ΔT.
 
-Owns `RollingConfig`, `rollout` (the N-step LGVF + IIFDS + cooperation rollout of a
-batch of candidate parameter sets, eq. (3) at every sub-step), `rollout_cost` (J),
-`RollingOptimizer` (the warm-started batched search) and `make_settings_fn` (the
-`settings_fn(snapshot) -> AvoidanceSettings` hook of the simulation and the runtime).
+Owns `RollingConfig`, `RollingOptimizer` (the warm-started batched search) and
+`make_settings_fn` (the `settings_fn(snapshot) -> AvoidanceSettings` hook of the
+simulation and the runtime); re-exports `rollout` (the N-step LGVF + IIFDS + cooperation
+rollout of a batch of candidate settings, eq. (3) at every sub-step:
+`companion.planner.rolling_rollout`) and `rollout_cost` (J: `rolling_cost`).
 World prediction: `companion.estimation.prediction`; the cost-to-go probe:
 `companion.planner.rolling_probe`.
 
@@ -22,6 +23,11 @@ Decisions (docs/rolling.md):
   defaults (never worse than either), while probing a coarse θ grid, the rest Gaussian
   with a spread carried between steps; each Gaussian candidate moves one UAV's entries
   (`blockwise`), so its cost change is that UAV's doing. No obstacle in reach: no search.
+- Optional variables (off by default, docs/rolling.md "Speed scale and virtual
+  spheres"): a per-UAV scale on the phase-law speed in `speed_scale_range`
+  (AvoidanceSettings.speed_scale; J's w4 term still compares with the phase law, plus
+  `w_speed_scale` · N · ((s − 1)/half range)²), and `tune_virtual`: ρ, σ, θ of each
+  virtual sphere a follower can meet within the horizon (AvoidanceSettings.virtual).
 - Hard constraints: the buffered model (√Γ < 1), eq. (3), spacing; the rollout's 5 %
   margin band above the model is soft (`margin_soft`).
 - `mode = "joint"` (default) on J = Σ J_i; `"leader_first"` UAV by UAV.
@@ -40,23 +46,21 @@ from companion.estimation.prediction import (
     Prediction,
     predict_world,
 )
-from companion.planner.cooperation import cluster_velocity, saturate, virtual_centers
-from companion.planner.iifds import modulate
-from companion.planner.lgvf import goal_velocity, lgvf_velocity, moving_target_velocity
-from companion.planner.limits import limit_velocity, wrap_angle
 from companion.planner.obstacles import (
     ObstacleField,
     ObstacleState,
     build_field,
     gamma,
-    virtual_spheres,
 )
 from companion.planner.params import PlannerParams
-from companion.planner.phase import phase_angles, phase_speeds
-from companion.planner.rolling_probe import probe, probe_cost
+from companion.planner.rolling_cost import rollout_cost
+from companion.planner.rolling_probe import probe
+from companion.planner.rolling_rollout import Rollout, rollout
 
 FloatArray = NDArray[np.float64]
 MODES = ("leader_first", "joint")
+__all__ = ["MODES", "RollingConfig", "Rollout", "RollingOptimizer", "make_settings_fn",
+           "rolling_settings_fn", "rollout", "rollout_cost"]
 
 
 @dataclass(frozen=True)
@@ -94,6 +98,8 @@ class RollingConfig:
     min_std: float = 0.03
     blockwise: bool = True
     speed_scale_range: tuple[float, float] = (1.0, 1.0)
+    w_speed_scale: float = 0.0
+    tune_virtual: bool = False
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -115,221 +121,6 @@ class RollingConfig:
                              f"0 < lo ≤ 1 ≤ hi, got {self.speed_scale_range!r}")
         if self.hold_margin < 0:
             raise ValueError(f"RollingConfig.hold_margin must be ≥ 0, got {self.hold_margin}")
-
-
-@dataclass
-class Rollout:
-    """Result of `rollout` for B candidates, U UAVs, S = N·substeps sub-steps.
-
-    positions_m (B, U, S+1, 3) (index 0 = now), speeds_cmd_mps (B, U, S) the
-    commanded speeds, speeds_law_mps the phase law v_i (None: no speed scale, equal to
-    speeds_cmd_mps), gamma_real (B, U, S, W) Γ of the real obstacles' model at each sub-step;
-    probe_m (B, U, L+1, 3) the cost-to-go probe from the plan's end (index 0 = the end)
-    and gamma_probe (B, U, L, W) Γ along it (L = 0: no probe).
-    """
-
-    positions_m: FloatArray
-    speeds_cmd_mps: FloatArray
-    gamma_real: FloatArray
-    probe_m: FloatArray
-    gamma_probe: FloatArray
-    speeds_law_mps: FloatArray | None = None
-
-
-def _phase_speeds(p: PlannerParams, phi: FloatArray, gains: FloatArray,
-                  n_team: int) -> FloatArray:
-    """Eqs. (14)/(15) for the first U ≤ n_team UAVs of a team of n_team (φ_D = 2π/n_team).
-
-    The chain only looks backwards, so the first U speeds equal `phase_speeds` of the
-    whole team; this form lets leader-first stages roll out a prefix of the team.
-    """
-    if phi.shape[-1] == n_team:
-        return phase_speeds(phi, gains, p.v0_mps, p.standoff_radius_m, p.v_min_mps,
-                            p.v_max_mps)
-    e = np.mod(np.diff(phi, axis=-1) - 2.0 * np.pi / n_team + np.pi, 2.0 * np.pi) - np.pi
-    drop = np.cumsum(gains * e, axis=-1)
-    rates = p.v0_mps / p.standoff_radius_m - np.concatenate(
-        [np.zeros(phi.shape[:-1] + (1,)), drop], axis=-1)
-    return np.clip(p.standoff_radius_m * rates, p.v_min_mps, p.v_max_mps)
-
-
-def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: FloatArray,
-            pred: Prediction, real: ObstacleField, rho: FloatArray, sigma: FloatArray,
-            theta: FloatArray, dt_s: float, substeps: int, n_uavs: int | None = None,
-            probe_steps: int = 0, probe_dt_s: float = 2.0,
-            speed_scale: FloatArray | None = None) -> Rollout:
-    """Fly the first `n_uavs` UAVs N = len(pred) − 1 steps for B candidate settings.
-
-    positions/velocities (U, 3) now; rho/sigma/theta (B, U, W) per UAV, per real obstacle.
-    probe_steps > 0: then follow each UAV's own guided, modulated streamline from the
-    plan's end (`probe`) as the cost-to-go's evidence. speed_scale (B, U) or None: the
-    LGVF speed is clip(s · v_i) as in `Planner` (AvoidanceSettings.speed_scale).
-    """
-    p = params
-    u_n = positions_m.shape[0] if n_uavs is None else n_uavs
-    b = rho.shape[0]
-    steps = pred.target_m.shape[0] - 1
-    k_sub = int(substeps)
-    h = dt_s / k_sub
-    n_sub = steps * k_sub
-    pos = np.broadcast_to(positions_m[:u_n], (b, u_n, 3)).copy()
-    vel = np.broadcast_to(velocities_mps[:u_n], (b, u_n, 3)).copy()
-    path = np.empty((b, u_n, n_sub + 1, 3))
-    path[:, :, 0] = pos
-    speeds_out = np.empty((b, u_n, n_sub))
-    scale = None if speed_scale is None else speed_scale[:, :u_n]
-    law_out = None if scale is None else np.empty((b, u_n, n_sub))
-    w_real = real.size
-    gam_out = np.zeros((b, u_n, n_sub, w_real))
-    gains = np.asarray(p.phase_gains[: max(u_n - 1, 0)], dtype=np.float64)
-    n_team = positions_m.shape[0]
-    v_range = p.virtual_range_factor * p.d_safe_m
-    tmpl = [real.concat(virtual_spheres(np.zeros((i, 3)), np.zeros((i, 3)), p.d_safe_m,
-                                        [f"uav{j}" for j in range(i)])) for i in range(u_n)]
-    d_rho = np.full((b, u_n - 1), p.rho) if u_n > 1 else None
-    d_sig = np.full((b, u_n - 1), p.sigma) if u_n > 1 else None
-    d_th = np.full((b, u_n - 1), p.theta_rad) if u_n > 1 else None
-    for s in range(n_sub):
-        j, frac = divmod(s, k_sub)
-        a = frac / k_sub
-        tgt = (1 - a) * pred.target_m[j] + a * pred.target_m[j + 1]
-        tvel = pred.target_vel_mps[j]
-        ocen = (1 - a) * pred.obstacle_m[j] + a * pred.obstacle_m[j + 1]     # (W, 3)
-        ovel = pred.obstacle_vel_mps[j]
-        rel = pos - tgt
-        spd = _phase_speeds(p, phase_angles(rel), gains, n_team)
-        law = spd
-        if scale is not None and p.guidance != "goal":
-            spd = np.clip(spd * scale, p.v_min_mps, p.v_max_mps)
-        if p.guidance == "goal":
-            spd = np.full((b, u_n), p.v0_mps)
-            ub = goal_velocity(rel, spd)
-        else:
-            # as Planner._guidance: no positive root of eq. (10) at or below the target's
-            # speed → command v_max
-            t_speed = math.hypot(tvel[0], tvel[1])
-            if t_speed > 0.0:
-                spd = np.where(spd <= t_speed, p.v_max_mps, spd)
-                law = np.where(law <= t_speed, p.v_max_mps, law)
-            heading = np.arctan2(vel[..., 1], vel[..., 0])
-            ub = lgvf_velocity(rel, spd, p.standoff_radius_m, p.height_m, p.height_gain,
-                               heading)
-            if t_speed > 0.0:
-                ub = moving_target_velocity(ub, tvel, spd)
-        ubar = np.zeros((b, u_n, 3))
-        center_real = real.center_m + (ocen - pred.obstacle_m[0])            # (W, 3)
-        for i in range(u_n):
-            u_i = cluster_velocity(i, pos, ubar, ub[:, i], p.d_inf_m, p.delta_d_m,
-                                   p.v0_mps, p.v_max_mps)
-            virt = pos[:, :i]
-            if i:   # the planner's rule: inactive spheres are parked out of reach
-                virt, _ = virtual_centers(pos[:, i], u_i, pos[:, :i], ubar[:, :i], v_range)
-            cen = np.concatenate([np.broadcast_to(center_real, (b, w_real, 3)), virt], axis=1)
-            vv = np.concatenate([np.broadcast_to(ovel, (b, w_real, 3)), ubar[:, :i]], axis=1)
-            fld = tmpl[i].moved(cen, vv)             # (B, W+i, 3) batched
-            if i:
-                r_i = np.concatenate([rho[:, i], d_rho[:, :i]], axis=1)      # type: ignore[index]
-                s_i = np.concatenate([sigma[:, i], d_sig[:, :i]], axis=1)    # type: ignore[index]
-                t_i = np.concatenate([theta[:, i], d_th[:, :i]], axis=1)     # type: ignore[index]
-            else:
-                r_i, s_i, t_i = rho[:, 0], sigma[:, 0], theta[:, 0]
-            ubar[:, i] = saturate(modulate(pos[:, i], u_i, fld, r_i, s_i, t_i,  # type: ignore[arg-type]
-                                           p.method, p.moving_decay), p.v_max_mps)
-        vel = limit_velocity(vel, ubar, h, p.limits, pos[..., 2])
-        pos = pos + vel * h
-        path[:, :, s + 1] = pos
-        speeds_out[:, :, s] = spd
-        if law_out is not None:
-            law_out[:, :, s] = spd if p.guidance == "goal" else law
-    if w_real:  # clearance at the end of every sub-step, obstacles moved on: one call
-        f = np.arange(1, n_sub + 1, dtype=np.float64) / k_sub               # (S,) in ΔT
-        j2 = np.minimum(np.floor(f).astype(int), steps - 1)
-        a2 = (f - j2)[:, None, None]
-        c2 = (1 - a2) * pred.obstacle_m[j2] + a2 * pred.obstacle_m[j2 + 1]  # (S, W, 3)
-        cen = real.center_m + (c2 - pred.obstacle_m[0])
-        gam_out = gamma(real.moved(cen, np.broadcast_to(real.velocity_mps, cen.shape)),
-                        path[:, :, 1:])                                      # (B, U, S, W)
-    probe_m, gam_probe = probe(p, pos, vel, pred, real, rho, sigma, theta,
-                               probe_steps, probe_dt_s)
-    return Rollout(path, speeds_out, gam_out, probe_m, gam_probe, law_out)
-
-
-def rollout_cost(params: PlannerParams, cfg: RollingConfig, ro: Rollout, pred: Prediction,
-                 velocities_mps: FloatArray, dt_s: float, only: int | None = None,
-                 split: bool = False) -> Any:
-    """J per candidate (B,): Σ over UAVs (or UAV `only`) of J_i, plus penalties, plus
-    the cost-to-go of the probe when the rollout has one (`probe_cost`). split: return
-    (J, violations (B,)) — the hard-constraint part before its penalty factor."""
-    p = params
-    k = cfg.substeps
-    samp = ro.positions_m[:, :, ::k]                                         # (B, U, N+1, 3)
-    n_c = samp.shape[2] - 1
-    b, u_n = samp.shape[:2]
-    v0 = np.asarray(velocities_mps[:u_n], dtype=np.float64)
-    prev = samp[:, :, :1] - v0[None, :, None, :] * dt_s
-    pts = np.concatenate([prev, samp], axis=2)                               # (B, U, N+2, 3)
-    seg = np.diff(pts, axis=2)                                               # (B, U, N+1, 3)
-    dxy = np.hypot(seg[..., 0], seg[..., 1])
-    psi = np.arctan2(seg[..., 1], seg[..., 0])
-    gam = np.arctan2(seg[..., 2], dxy)
-    dpsi = wrap_angle(np.diff(psi, axis=2))                                  # (B, U, N)
-    dgam = np.diff(gam, axis=2)
-    speed = dxy[..., 1:] / dt_s
-    # w4 compares with the phase law v_i, not the scaled command: the scale is not free
-    v_law = ro.speeds_cmd_mps if ro.speeds_law_mps is None else ro.speeds_law_mps
-    v_cmd = np.maximum(v_law[:, :, ::k][:, :, :n_c], 1e-3)
-    rel = samp[:, :, 1:] - pred.target_m[None, None, 1:n_c + 1]
-    r2 = rel[..., 0] ** 2 + rel[..., 1] ** 2
-    big_r2 = p.standoff_radius_m ** 2
-    vd = 0.5 * (r2 - big_r2) ** 2 + 0.5 * (rel[..., 2] ** 2 - p.height_m ** 2) ** 2
-    om = p.omega_max_rad_s * dt_s
-    g_max = max(abs(p.limits.gamma_min_rad), abs(p.limits.gamma_max_rad))
-    if p.guidance == "goal":   # sink flow to a point: the distance to it replaces V_d
-        vd = (r2 + rel[..., 2] ** 2) ** 2
-    j_i = (cfg.w_lyapunov * np.log1p(vd / big_r2 ** 2).sum(axis=-1)
-           + (cfg.w_turn * (dpsi / om) ** 2
-           + cfg.w_gamma * ((dgam / g_max) ** 2 + cfg.w_gamma_abs * (gam[..., 1:] / g_max) ** 2)
-           + cfg.w_speed * ((speed - v_cmd) / v_cmd) ** 2).sum(axis=-1))     # (B, U)
-    lim = p.limits
-    if cfg.w_near_limits:   # soft walls inside eq. (3)'s turn-rate and speed limits
-        turn_x = np.maximum(np.abs(dpsi) / om - cfg.turn_soft, 0.0) / (1.0 - cfg.turn_soft)
-        lo, hi = lim.v_min_mps + cfg.speed_soft_mps, lim.v_max_mps - cfg.speed_soft_mps
-        v_x = np.maximum(np.maximum(lo - speed, speed - hi), 0.0) / cfg.speed_soft_mps
-        j_i = j_i + cfg.w_near_limits * (turn_x ** 2 + v_x ** 2).sum(axis=-1)
-    viol = (np.maximum(np.abs(dpsi) - om, 0.0) / om
-            + np.maximum(np.maximum(gam[..., 1:] - lim.gamma_max_rad,
-                                    lim.gamma_min_rad - gam[..., 1:]), 0.0) / g_max
-            + np.maximum(np.maximum(speed - lim.v_max_mps, lim.v_min_mps - speed), 0.0)
-            / lim.v_max_mps).sum(axis=-1)
-    if ro.gamma_real.shape[-1]:
-        # Γ < 1 inside the planner's buffered model: sqrt(Γ) ~ distance ratio
-        # the rollout is coarser than the flown path: keep a margin (√Γ ~ distance ratio)
-        root = np.sqrt(np.minimum(ro.gamma_real, 4.0))
-        if cfg.margin_soft:   # only the model itself is hard; the margin band is soft
-            band = np.clip(cfg.gamma_margin - root, 0.0, cfg.gamma_margin - 1.0)
-            j_i = j_i + cfg.margin_soft * (10.0 * band.sum(axis=(-1, -2))
-                                           + (band > 0).sum(axis=(-1, -2)))
-            inside = np.maximum(1.0 - root, 0.0)
-        else:
-            inside = np.maximum(cfg.gamma_margin - root, 0.0)
-        viol = viol + 10.0 * inside.sum(axis=(-1, -2)) + (inside > 0).sum(axis=(-1, -2))
-    if u_n > 1:
-        dij = np.linalg.norm(samp[:, :, None, 1:] - samp[:, None, :, 1:], axis=-1)
-        iu, ju = np.triu_indices(u_n, 1)
-        dd = dij[:, iu, ju]                                                  # (B, P, N)
-        pair = (np.maximum(p.d_safe_m + cfg.spacing_margin_m - dd, 0.0) / p.d_safe_m
-                + np.maximum(dd - p.d_inf_m, 0.0) / p.d_inf_m).sum(axis=-1)
-        per_uav = pair @ (ju[:, None] == np.arange(u_n)[None, :])            # blame the follower
-        viol = viol + per_uav
-    if ro.gamma_probe.shape[-2] and ro.gamma_probe.shape[-1]:
-        j_i = j_i + probe_cost(p, ro.probe_m, ro.gamma_probe, pred.target_m[-1],
-                               cfg.probe_length_m, cfg.probe_penalty, cfg.w_probe_progress)
-    total = j_i + cfg.penalty * viol
-    if only is not None:
-        total, viol = total[:, only], viol[:, only]
-    else:
-        total, viol = total.sum(axis=1), viol.sum(axis=1)
-    return (total, viol) if split else total
 
 
 def _relevance(pos: FloatArray, field: ObstacleField, pred: Prediction, reach_m: float,
@@ -366,6 +157,9 @@ class RollingOptimizer:
         lo_v, hi_v = self.config.speed_scale_range
         self._tune_speed = hi_v > lo_v and params.guidance != "goal"
         self._speed_z0 = (1.0 - lo_v) / (hi_v - lo_v) if self._tune_speed else 0.0
+        self._warm_virtual: dict[tuple[int, int], tuple[FloatArray, FloatArray]] = {}
+        # AvoidanceSettings.virtual of the last `settings` call (None: the scenario's)
+        self.last_virtual: FloatArray | None = None
         self.last_info: dict[str, Any] = {}
         lo_r, hi_r = params.rho_range
         lo_s, hi_s = params.sigma_range
@@ -484,9 +278,11 @@ class RollingOptimizer:
         self.last_info = {"searched": bool(tune.any()), "in_range": int(near.sum()),
                           "tuned": int(tune.sum()), "evaluations": 0, "best_cost": math.nan}
         self.last_speed_scale = None
+        self.last_virtual = None
         if not tune.any():
             self._warm.clear()
             self._warm_speed.clear()
+            self._warm_virtual.clear()
             return self._from_z(z_full)
         # the probe sees the obstacles within its reach of some UAV, the N-step rollout
         # those within the rollout's own reach (the others' influence there is nil)
@@ -522,6 +318,30 @@ class RollingOptimizer:
             std0 = np.concatenate([std0, ss], axis=1)
             mask = np.concatenate([mask, np.ones((u_n, 1), dtype=bool)], axis=1)
         lo_v, hi_v = cfg.speed_scale_range
+        vc0 = nc + int(self._tune_speed)
+        n_v = u_n - 1 if cfg.tune_virtual else 0
+        if n_v > 0:
+            # columns vc0 + j: ρ, σ, θ of UAV j's virtual sphere at UAV i (j < i), searched
+            # where the pair can come within the virtual range over the horizon
+            d_ij = np.linalg.norm(pos[:, None, :] - pos[None, :n_v, :], axis=-1)
+            v_mask = (np.tri(u_n, n_v, -1, dtype=bool)
+                      & (d_ij <= p.virtual_range_factor * p.d_safe_m
+                         + 2.0 * p.v_max_mps * dt_s * steps))
+            zv = np.broadcast_to(self._default_z, (u_n, n_v, 3)).copy()
+            sv = np.full((u_n, n_v, 3), cfg.init_std)
+            for (i, j), (zw, sw) in self._warm_virtual.items():
+                zv[i, j], sv[i, j] = zw, sw
+            z_def = np.concatenate([z_def, np.broadcast_to(self._default_z, zv.shape)], axis=1)
+            z0 = np.concatenate([z0, zv], axis=1)
+            std0 = np.concatenate([std0, sv], axis=1)
+            mask = np.concatenate([mask, v_mask], axis=1)
+            n_v = n_v if v_mask.any() else 0
+
+        def virtual_of(zb: FloatArray) -> FloatArray | None:
+            """(3, B, U, U − 1) from the virtual columns of zb (B, U, C, 3), or None."""
+            if not n_v:
+                return None
+            return np.stack(self._from_z(zb[:, :, vc0:vc0 + n_v]))
 
         def evaluate(zb: FloatArray, n_uavs: int | None = None,
                      only: int | None = None) -> tuple[FloatArray, FloatArray]:
@@ -529,16 +349,23 @@ class RollingOptimizer:
             zb[:, fi, fk] = zb[:, fi, lead_c]
             scale = (lo_v + np.clip(zb[:, :, nc, 0], 0.0, 1.0) * (hi_v - lo_v)
                      if self._tune_speed else None)
+            virt = virtual_of(zb)
             zb = zb[:, :, :nc]
             r, s, t = self._from_z(zb[:, :n_uavs] if n_uavs else zb)
             ro = rollout(p, pos, vel, sub_r, field_r, r[..., rc], s[..., rc], t[..., rc],
-                         dt_s, cfg.substeps, n_uavs, speed_scale=scale)
+                         dt_s, cfg.substeps, n_uavs, speed_scale=scale, virtual=virt)
             if n_probe:
                 end = ro.positions_m[:, :, -2:]
                 v_end = (end[:, :, 1] - end[:, :, 0]) * (cfg.substeps / dt_s)
                 ro.probe_m, ro.gamma_probe = probe(p, end[:, :, 1], v_end, sub, field, r, s,
                                                    t, n_probe, cfg.probe_step_m / p.v0_mps)
-            return rollout_cost(p, cfg, ro, sub_r, vel, dt_s, only, split=True)
+            cost, viol = rollout_cost(p, cfg, ro, sub_r, vel, dt_s, only, split=True)
+            if scale is not None and cfg.w_speed_scale:
+                # the phase law is the default: a scale pays N·w·((s − 1)/half range)²
+                dev = ((scale - 1.0) / (0.5 * (hi_v - lo_v))) ** 2 * (steps * cfg.w_speed_scale)
+                cost = cost + (dev[:, only] if only is not None
+                               else dev[:, :n_uavs].sum(axis=1) if n_uavs else dev.sum(axis=1))
+            return cost, viol
 
         z, std = z0, std0
         evals = 0
@@ -558,10 +385,18 @@ class RollingOptimizer:
                 best += b_i
                 evals += n
         z = z.copy()
+        if n_v:
+            self._warm_virtual = {(i, j): (z[i, vc0 + j].copy(), std[i, vc0 + j].copy())
+                                  for i, j in zip(*np.nonzero(v_mask), strict=True)}
+            vals = np.stack(self._from_z(z[:, vc0:vc0 + n_v]))               # (3, U, U − 1)
+            dflt = np.array([p.rho, p.sigma, p.theta_rad])[:, None, None]
+            self.last_virtual = np.where(v_mask[None], vals, dflt)
+        else:
+            self._warm_virtual = {}
         if self._tune_speed:
             self._warm_speed = {i: (z[i, nc].copy(), std[i, nc].copy()) for i in range(u_n)}
             self.last_speed_scale = lo_v + np.clip(z[:, nc, 0], 0.0, 1.0) * (hi_v - lo_v)
-            z, std = z[:, :nc], std[:, :nc]
+        z, std = z[:, :nc], std[:, :nc]       # the real obstacles' columns
         z[fi, fk] = z[fi, lead_c]
         z_full[:, cols], std_full[:, cols] = z, std
         self.last_info.update(evaluations=evals, best_cost=best)
@@ -596,7 +431,7 @@ def make_settings_fn(sc: Any, *, horizon: int | None = None,
         tp = target_predictor(float(snap.t_s), n, dt) if target_predictor else None
         pred = predict_world(snap, n, dt, known, tp)
         rho, sigma, theta = opt.settings(snap, pred, dt)
-        return AvoidanceSettings(rho, sigma, theta, opt.last_speed_scale)
+        return AvoidanceSettings(rho, sigma, theta, opt.last_speed_scale, opt.last_virtual)
 
     settings_fn.optimizer = opt  # type: ignore[attr-defined]
     return settings_fn

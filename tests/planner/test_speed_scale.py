@@ -1,6 +1,8 @@
-"""The per-UAV speed scale on the phase-law speed (AvoidanceSettings.speed_scale,
-RollingConfig.speed_scale_range): the rollout flies it as Planner.step does, the search
-keeps it inside its range, and the default (off / None / all ones) is the phase law."""
+"""The optional search variables: the per-UAV speed scale on the phase-law speed
+(AvoidanceSettings.speed_scale, RollingConfig.speed_scale_range) and ρ, σ, θ of the
+virtual spheres (AvoidanceSettings.virtual, RollingConfig.tune_virtual). The rollout
+flies them as Planner.step does, the search keeps them inside their ranges and never
+worse than the defaults, and the defaults (off / None / all ones) are the old planner."""
 
 from __future__ import annotations
 
@@ -12,6 +14,7 @@ from companion.planner.obstacles import ObstacleState, build_field
 from companion.planner.params import PlannerParams
 from companion.planner.planner import AvoidanceSettings, Planner, TeamSnapshot
 from companion.planner.rolling import RollingConfig, RollingOptimizer, rollout, rollout_cost
+from companion.planner.rolling_rollout import rollout as rollout_direct
 
 # the scene of test_rolling.py: a moving threat cylinder and a sphere, target at 20 m/s
 PARAMS = PlannerParams(buffer_m=60.0)
@@ -95,12 +98,17 @@ def test_unit_scale_is_the_phase_law_exactly():
         0.8 * a.info["speeds_mps"], lim.v_min_mps, lim.v_max_mps))
 
 
-def test_default_config_does_not_search_the_speed():
-    opt = RollingOptimizer(PARAMS, RollingConfig(horizon=3, population=16))
+def test_the_defaults_search_neither_speed_nor_virtual_spheres():
+    """RollingConfig() is the old search: settings carry no speed scale and no virtual
+    sphere parameters (the planner flies the phase law and the scenario's ρ, σ, θ)."""
     snap = close_snapshot()
     pred = constant_velocity_prediction(snap, 3, 1.0)
+    cfg = RollingConfig(horizon=3, population=16)
+    assert cfg.speed_scale_range == (1.0, 1.0) and not cfg.tune_virtual
+    opt = RollingOptimizer(PARAMS, cfg)
     opt.settings(snap, pred, 1.0)
-    assert opt.last_info["searched"] and opt.last_speed_scale is None
+    assert opt.last_info["searched"]
+    assert opt.last_speed_scale is None and opt.last_virtual is None
 
 
 @pytest.mark.parametrize("mode", ["joint", "leader_first"])
@@ -140,3 +148,72 @@ def test_bad_speed_scale_is_rejected():
         AvoidanceSettings(rho, sigma, theta, np.array([1.0, -0.5, 1.0]))
     with pytest.raises(ValueError, match="speed_scale"):
         AvoidanceSettings(rho, sigma, theta, np.ones(2))
+
+
+def random_virtual(seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return np.stack([rng.uniform(0.2, 4.0, (3, 2)), rng.uniform(0.2, 4.0, (3, 2)),
+                     rng.uniform(-3.0, 3.0, (3, 2))])
+
+
+def test_rollout_with_virtual_sphere_settings_reproduces_the_planner():
+    k_sub, steps = 7, 4
+    rho, sigma, theta = random_settings(0)
+    virt = random_virtual(5)
+    expect = planner_path(AvoidanceSettings(rho, sigma, theta, virtual=virt), k_sub, steps)
+    snap0 = snapshot(0.0, START3, VEL0)
+    pred = constant_velocity_prediction(snap0, steps, 1.0)
+    field = build_field(snap0.obstacles, PARAMS.expansion, PARAMS.buffer_m)
+    ro = rollout_direct(PARAMS, START3, VEL0, pred, field, rho[None], sigma[None],
+                        theta[None], 1.0, k_sub, virtual=virt[:, None])
+    np.testing.assert_allclose(np.moveaxis(ro.positions_m[0], 1, 0), expect, rtol=0,
+                               atol=1e-6)
+    plain = planner_path(AvoidanceSettings(rho, sigma, theta), k_sub, steps)
+    assert np.abs(plain - expect).max() > 0.1        # uav2 did meet uav1's sphere
+    # the scenario's values given explicitly are the default exactly
+    dflt = np.broadcast_to(np.array([PARAMS.rho, PARAMS.sigma, PARAMS.theta_rad])[:, None,
+                                                                                  None],
+                           (3, 3, 2))
+    same = planner_path(AvoidanceSettings(rho, sigma, theta, virtual=dflt), k_sub, 1)
+    np.testing.assert_array_equal(same, plain[:k_sub + 1])
+
+
+def test_searched_virtual_spheres_stay_in_range_and_are_never_worse_than_the_defaults():
+    cfg = RollingConfig(horizon=5, population=16, tune_virtual=True)
+    opt = RollingOptimizer(PARAMS, cfg)
+    snap = close_snapshot()
+    pred = constant_velocity_prediction(snap, 5, 1.0)
+    field = build_field(snap.obstacles, PARAMS.expansion, PARAMS.buffer_m)
+
+    def cost(r, s, t, virt):
+        ro = rollout(PARAMS, snap.positions_m, snap.velocities_mps, pred, field, r[None],
+                     s[None], t[None], 1.0, cfg.substeps,
+                     virtual=None if virt is None else virt[:, None])
+        return float(rollout_cost(PARAMS, cfg, ro, pred, snap.velocities_mps, 1.0)[0])
+
+    default = cost(np.full((3, 2), PARAMS.rho), np.full((3, 2), PARAMS.sigma),
+                   np.full((3, 2), PARAMS.theta_rad), None)
+    for _ in range(3):
+        r, s, t = opt.settings(snap, pred, 1.0)
+        virt = opt.last_virtual
+        assert virt is not None and virt.shape == (3, 3, 2)
+        (lo_r, hi_r), (lo_s, hi_s) = PARAMS.rho_range, PARAMS.sigma_range
+        assert np.all((virt[0] >= lo_r - 1e-9) & (virt[0] <= hi_r + 1e-9))
+        assert np.all((virt[1] >= lo_s - 1e-9) & (virt[1] <= hi_s + 1e-9))
+        # column j is used only by UAVs i > j: the others keep the scenario's values
+        unused = ~np.tri(3, 2, -1, dtype=bool)
+        np.testing.assert_array_equal(virt[0][unused], PARAMS.rho)
+        np.testing.assert_array_equal(virt[2][unused], PARAMS.theta_rad)
+        assert cost(r, s, t, virt) <= default + 1e-9
+    used = np.tri(3, 2, -1, dtype=bool)
+    assert not np.allclose(virt[2][used], PARAMS.theta_rad)   # the search did move them
+
+
+def test_bad_virtual_settings_are_rejected():
+    rho, sigma, theta = random_settings(3)
+    with pytest.raises(ValueError, match="virtual"):
+        AvoidanceSettings(rho, sigma, theta, virtual=np.ones((3, 3, 3)))
+    bad = random_virtual(1)
+    bad[1, 2, 0] = 0.0
+    with pytest.raises(ValueError, match="virtual"):
+        AvoidanceSettings(rho, sigma, theta, virtual=bad)
