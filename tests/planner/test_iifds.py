@@ -405,13 +405,16 @@ def _reference_modulate(p, u, fld, rho, sigma, theta, method, decay):
     m_bar = np.zeros((3, 3))
     for w in range(w_n):
         n = grad[w]
-        if np.hypot(n[0], n[1]) > 0:
+        # vertical below n̂x² + n̂y² < 1e-200 as iifds._DEGENERATE (a normal 1e-273 off
+        # the vertical is vertical: its t̂1 would be the rounding error's direction)
+        horizontal = n[0] ** 2 + n[1] ** 2 >= 1e-200
+        if horizontal:
             t1 = np.array([n[1], -n[0], 0.0])
         else:
             t1 = np.array([u[1], -u[0], 0.0]) if np.hypot(u[0], u[1]) > 0 else np.array([1, 0, 0.])
         t1 /= np.linalg.norm(t1)
         t2 = np.cross(n, t1)
-        lean = np.hypot(n[0], n[1]) > 0 and t1 @ (u - v) > 0  # none for a vertical normal
+        lean = horizontal and t1 @ (u - v) > 0  # none for a vertical normal
         if np.any(fld.velocity_mps[w] != 0) and lean:  # the lean rule
             t1 = -t1        # t̂2 kept: θ's vertical sense is unchanged
         t = np.cos(theta[w]) * t1 + np.sin(theta[w]) * t2
