@@ -15,10 +15,12 @@ code (the drop counters use it), the message says what, where and why.
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import json
 import math
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 from companion.bus.topics import PER_VEHICLE_KINDS, Topics, check_name
@@ -280,12 +282,19 @@ def _reject_constant(name: str) -> float:
     raise _Invalid("non_finite", f"JSON constant {name} is not allowed")
 
 
+@functools.cache
+def _field_names(cls: type) -> tuple[str, ...]:
+    """A message class's field names (dataclasses.asdict deep-copies every tuple and
+    dict only for json.dumps to read them: half of encode's time, measured)."""
+    return tuple(f.name for f in dataclasses.fields(cls))
+
+
 def encode(msg: Message) -> bytes:
     """Compact JSON bytes of `msg`; raises BusMessageError if `msg` breaks the schema."""
     kind = getattr(type(msg), "kind", None)
     if kind not in _SCHEMAS:
         raise BusMessageError("<encode>", "wrong_type", f"{type(msg).__name__} is not a message")
-    fields = asdict(msg)  # type: ignore[call-overload]
+    fields = {name: getattr(msg, name) for name in _field_names(type(msg))}
     try:
         _validate(kind, fields)
     except _Invalid as err:
