@@ -102,3 +102,17 @@ def test_short_run_writes_markdown_csv_and_run_folders(tmp_path):
     rows = list(csv.reader((out / "table3.csv").open()))
     assert rows[0] == ["performance", "uav", "N=1 ours", "N=1 paper", "N=3 ours", "N=3 paper"]
     assert [r[0] for r in rows[1:]] == list(ROWS)
+
+
+def test_rolling_overrides_are_typed_and_bad_ones_are_clear_errors():
+    from companion.table3 import parse_rolling
+
+    got = parse_rolling(["speed_scale_range=0.8,1.2", "w_near_limits=1", "blockwise=false",
+                         "margin_soft=2.5"])
+    assert got == {"speed_scale_range": (0.8, 1.2), "w_near_limits": 1,
+                   "blockwise": False, "margin_soft": 2.5}
+    assert parse_rolling(None) == {}
+    for bad, why in (("no_such_field=1", "KEY=VALUE"), ("w_near_limits", "KEY=VALUE"),
+                     ("w_near_limits=abc", "not a number"), ("seed=3", "KEY=VALUE")):
+        with pytest.raises(CompanionError, match=why):
+            parse_rolling([bad])
