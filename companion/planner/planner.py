@@ -49,7 +49,7 @@ from companion.planner.obstacles import (
     gamma,
 )
 from companion.planner.params import PlannerParams
-from companion.planner.snapshot import AvoidanceSettings, PlanStep, TeamSnapshot
+from companion.planner.snapshot import AvoidanceSettings, LazyInfo, PlanStep, TeamSnapshot
 
 __all__ = ["AvoidanceSettings", "PlanStep", "Planner", "TeamSnapshot"]
 
@@ -354,8 +354,9 @@ class Planner:
         if want_info:
             info["nonfinite"] = nonfinite
             info["batched"] = alone
-            self._obstacle_info(info, real, p, dist, active,
-                                gam[:, :w] if w else None, om_real if w else None)
+            g_real, o_real = (gam[:, :w], om_real) if w else (None, None)
+            info = LazyInfo(info, lambda d: self._obstacle_info(d, real, p, dist, active,
+                                                                g_real, o_real))
         return ubar, info
 
     def _cluster_weights(self, f: FloatArray) -> tuple[FloatArray, FloatArray]:

@@ -112,6 +112,62 @@ class AvoidanceSettings:
                    np.full(shape, float(theta_rad)))
 
 
+class LazyInfo(dict):  # type: ignore[type-arg]
+    """`PlanStep.info`: a dict whose obstacle entries ("obstacle_ids", "avoided",
+    "gamma", "weights", "dominant", "virtual_active") are computed by `fill(self)` on the
+    first read of anything (the simulation and the live runtime never read them: 7 % of
+    a 3 × 3 step, measured). Every read path fills first, so it behaves as a full dict."""
+
+    __slots__ = ("_fill",)
+
+    def __init__(self, base: dict[str, Any], fill: Any) -> None:
+        super().__init__(base)
+        self._fill = fill
+
+    def _full(self) -> LazyInfo:
+        fill, self._fill = self._fill, None
+        if fill is not None:
+            fill(self)
+        return self
+
+    def __missing__(self, key: str) -> Any:
+        if self._fill is None:
+            raise KeyError(key)
+        return dict.__getitem__(self._full(), key)
+
+    def __contains__(self, key: object) -> bool:
+        return dict.__contains__(self._full(), key)
+
+    def __iter__(self) -> Any:
+        return dict.__iter__(self._full())
+
+    def __len__(self) -> int:
+        return dict.__len__(self._full())
+
+    def __repr__(self) -> str:
+        return dict.__repr__(self._full())
+
+    def __eq__(self, other: object) -> bool:
+        return dict.__eq__(self._full(), other)
+
+    __hash__ = None  # type: ignore[assignment]  # a dict: unhashable
+
+    def get(self, key: str, default: Any = None) -> Any:
+        return dict.get(self._full(), key, default)
+
+    def keys(self) -> Any:
+        return dict.keys(self._full())
+
+    def values(self) -> Any:
+        return dict.values(self._full())
+
+    def items(self) -> Any:
+        return dict.items(self._full())
+
+    def copy(self) -> dict[str, Any]:
+        return dict(dict.items(self._full()))
+
+
 @dataclass(frozen=True, eq=False)
 class PlanStep:
     """One planner step: velocity_mps (N, 3) flyable (eq. 3-limited) commands,

@@ -140,6 +140,34 @@ def test_info_names_the_dominant_obstacle_and_weights_sum_to_one():
     assert info["phase_errors_rad"].shape == (2,) and info["nonfinite"] == 0
 
 
+def test_info_reads_as_a_full_dict_whichever_way_it_is_read_first():
+    """PlanStep.info computes its obstacle entries on first use (snapshot.LazyInfo):
+    `in`, iteration, len, get, items and [] all see the same complete dict."""
+    obs = [_sphere([2500.0, 0.0, 1000.0], 300.0, id_="near", vel=(-10.0, 0.0, 0.0))]
+    snap = _snap(STARTS_61 + [1900.0, 0, 0], obstacles=obs)
+    full = {"phase_errors_rad", "speeds_mps", "alpha", "target_no_root", "nonfinite",
+            "batched", "obstacle_ids", "avoided", "gamma", "weights", "dominant",
+            "virtual_active"}
+    planner = Planner(PP)
+    reads = [lambda i: "gamma" in i, lambda i: list(i), len, lambda i: i.get("dominant"),
+             lambda i: dict(i.items()), lambda i: i["weights"], repr]
+    ref = planner.step(snap, 1.0).info
+    ref_keys = set(ref.keys())
+    assert full <= ref_keys
+    for read in reads:
+        info = planner.step(snap, 1.0).info
+        read(info)
+        assert set(info) == ref_keys and len(info) == len(ref_keys)
+        assert info["dominant"] == ref["dominant"] == ["near"] * 3
+        np.testing.assert_array_equal(info.get("gamma"), ref["gamma"])
+    assert "gamma" in planner.step(snap, 1.0).info                 # each on a fresh info
+    assert len(planner.step(snap, 1.0).info) == len(ref_keys)
+    assert planner.step(snap, 1.0).info.get("weights") is not None
+    assert set(planner.step(snap, 1.0).info.copy()) == ref_keys
+    with pytest.raises(KeyError):
+        planner.step(snap, 1.0).info["no-such-entry"]
+
+
 def test_settings_per_uav_change_the_modulation_and_bad_shapes_are_errors():
     obs = [_sphere([1500.0, 0.0, 1000.0], 400.0)]
     snap = _snap(STARTS_61 + [500.0, -100, 0], obstacles=obs)
