@@ -111,22 +111,29 @@ def test_the_defaults_search_neither_speed_nor_virtual_spheres():
     assert opt.last_speed_scale is None and opt.last_virtual is None
 
 
-@pytest.mark.parametrize("mode", ["joint", "leader_first"])
-def test_searched_scale_stays_in_range_and_is_never_worse_than_the_defaults(mode):
-    cfg = RollingConfig(horizon=5, population=16, mode=mode, speed_scale_range=(0.8, 1.2))
+def _search_case(cfg, extra):
+    """(optimizer, snapshot, prediction, cost(r, s, t, x), cost of the defaults) on the
+    close-encounter snapshot; `extra(x)` gives the rollout's keyword for the searched x."""
     opt = RollingOptimizer(PARAMS, cfg)
     snap = close_snapshot()
     pred = constant_velocity_prediction(snap, 5, 1.0)
     field = build_field(snap.obstacles, PARAMS.expansion, PARAMS.buffer_m)
 
-    def cost(r, s, t, scale):
+    def cost(r, s, t, x):
         ro = rollout(PARAMS, snap.positions_m, snap.velocities_mps, pred, field, r[None],
-                     s[None], t[None], 1.0, cfg.substeps,
-                     speed_scale=None if scale is None else scale[None])
+                     s[None], t[None], 1.0, cfg.substeps, **extra(x))
         return float(rollout_cost(PARAMS, cfg, ro, pred, snap.velocities_mps, 1.0)[0])
 
     default = cost(np.full((3, 2), PARAMS.rho), np.full((3, 2), PARAMS.sigma),
                    np.full((3, 2), PARAMS.theta_rad), None)
+    return opt, snap, pred, cost, default
+
+
+@pytest.mark.parametrize("mode", ["joint", "leader_first"])
+def test_searched_scale_stays_in_range_and_is_never_worse_than_the_defaults(mode):
+    cfg = RollingConfig(horizon=5, population=16, mode=mode, speed_scale_range=(0.8, 1.2))
+    opt, snap, pred, cost, default = _search_case(
+        cfg, lambda scale: {"speed_scale": None if scale is None else scale[None]})
     scales = []
     for _ in range(4):
         r, s, t = opt.settings(snap, pred, 1.0)
@@ -180,19 +187,8 @@ def test_rollout_with_virtual_sphere_settings_reproduces_the_planner():
 
 def test_searched_virtual_spheres_stay_in_range_and_are_never_worse_than_the_defaults():
     cfg = RollingConfig(horizon=5, population=16, tune_virtual=True)
-    opt = RollingOptimizer(PARAMS, cfg)
-    snap = close_snapshot()
-    pred = constant_velocity_prediction(snap, 5, 1.0)
-    field = build_field(snap.obstacles, PARAMS.expansion, PARAMS.buffer_m)
-
-    def cost(r, s, t, virt):
-        ro = rollout(PARAMS, snap.positions_m, snap.velocities_mps, pred, field, r[None],
-                     s[None], t[None], 1.0, cfg.substeps,
-                     virtual=None if virt is None else virt[:, None])
-        return float(rollout_cost(PARAMS, cfg, ro, pred, snap.velocities_mps, 1.0)[0])
-
-    default = cost(np.full((3, 2), PARAMS.rho), np.full((3, 2), PARAMS.sigma),
-                   np.full((3, 2), PARAMS.theta_rad), None)
+    opt, snap, pred, cost, default = _search_case(
+        cfg, lambda virt: {"virtual": None if virt is None else virt[:, None]})
     for _ in range(3):
         r, s, t = opt.settings(snap, pred, 1.0)
         virt = opt.last_virtual
