@@ -102,14 +102,18 @@ async def _run(port: int, n: int, duration_s: float, rate_hz: float, nodelay: bo
     try:
         with frozen_heap():  # as the runtime flies (companion.runtime.heap)
             t_start = time.perf_counter() + 0.1
+            cpu0 = time.process_time()
             await asyncio.gather(*(_node(b, i, n, t_start, duration_s, rate_hz, latencies)
                                    for i, b in enumerate(buses)))
+            cpu_s = time.process_time() - cpu0
         rtts = await _qos1_round_trips(buses[0], qos1_count)
     finally:
         for b in buses:
             await b.__aexit__(None, None, None)
     dropped = sum(b.stats.dropped.total() + b.stats.publish_dropped.total() for b in buses)
-    return _result(n, nodelay, rate_hz, duration_s, latencies, rtts, dropped, "one process")
+    r = _result(n, nodelay, rate_hz, duration_s, latencies, rtts, dropped, "one process")
+    r["cpu_us_per_delivery"] = 1e6 * cpu_s / max(1, sum(b.stats.delivered for b in buses))
+    return r
 
 
 async def _run_raw(port: int, n: int, duration_s: float, rate_hz: float, nodelay: bool,
@@ -129,6 +133,7 @@ async def _run_raw(port: int, n: int, duration_s: float, rate_hz: float, nodelay
     async def receive(i: int, c: aiomqtt.Client) -> None:
         async for m in c.messages:
             now = clock()
+            received[0] += m.topic.value != f"raw/{i}"
             sent = struct.unpack("d", m.payload)[0]
             if m.topic.value != f"raw/{i}" and sent - t_start > WARMUP_S:
                 latencies.append(now - sent)
@@ -145,17 +150,22 @@ async def _run_raw(port: int, n: int, duration_s: float, rate_hz: float, nodelay
     for c in clients:
         await c.__aenter__()
         await c.subscribe("raw/+")
+    received = [0]
     try:
         t_start = clock() + 0.1
         rx = [asyncio.create_task(receive(i, c)) for i, c in enumerate(clients)]
+        cpu0 = time.process_time()
         await asyncio.gather(*(publish(i, c) for i, c in enumerate(clients)))
+        cpu_s = time.process_time() - cpu0
         await asyncio.sleep(0.3)  # let the last messages arrive (not a pass/fail wait)
         for t in rx:
             t.cancel()
     finally:
         for c in clients:
             await c.__aexit__(None, None, None)
-    return _result(n, nodelay, rate_hz, duration_s, latencies, [], 0, "bare aiomqtt floor")
+    r = _result(n, nodelay, rate_hz, duration_s, latencies, [], 0, "bare aiomqtt floor")
+    r["cpu_us_per_delivery"] = 1e6 * cpu_s / max(1, received[0])
+    return r
 
 
 async def _child(port: int, n: int, i: int, t_start: float, duration_s: float,
@@ -248,7 +258,9 @@ def main(argv: list[str] | None = None) -> int:
                       f"~{r['nominal_deliveries']} msgs) | QoS1 RTT p50 "
                       f"{q.get('p50_ms', float('nan')):7.3f} ms p99 "
                       f"{q.get('p99_ms', float('nan')):7.3f} ms | drops {r['dropped']} | "
-                      f"load {r['loadavg_1min']:.2f}",
+                      f"load {r['loadavg_1min']:.2f}"
+                      + (f" | CPU {r['cpu_us_per_delivery']:.1f} µs/delivery"
+                         if "cpu_us_per_delivery" in r else ""),
                       flush=True)
     if args.json:
         args.json.write_text(json.dumps(results, indent=2))

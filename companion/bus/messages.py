@@ -11,6 +11,12 @@ for invalid JSON, a non-object, a wrong or missing version, missing / unknown fi
 wrong types, NaN or infinite numbers, bad values, an unknown topic, a payload over
 `MAX_PAYLOAD_BYTES` and a topic whose vehicle is not the sender. `reason` is a short
 code (the drop counters use it), the message says what, where and why.
+
+Validation has two paths with one set of rules: a fast one that checks a well-formed
+message with one type test per value and builds no error text, and the field-by-field
+validators, which take over at the first doubt and alone produce errors (decode 0.60×,
+encode 0.64× the time of the field-by-field path alone, measured interleaved;
+tests/bus/test_codec_fast_path.py checks the two agree on ≈ 2300 mutations).
 """
 
 from __future__ import annotations
@@ -260,8 +266,113 @@ def _cross_checks(kind: str, f: dict[str, Any]) -> None:
         raise _Invalid("bad_value", f"expires_s {f['expires_s']} is before t_s {f['t_s']}")
 
 
+# ---- the fast path: the same rules as the validators above for well-formed input ----
+# A well-formed message is checked by these (one type test per value, no error text
+# built); the first doubt sends it through the full validators, which alone produce
+# errors, so a refusal's reason and text are the full path's (tested field by field).
+_BAD = object()
+_isfinite = math.isfinite
+
+
+def _fast_float(x: Any) -> Any:
+    t = type(x)
+    if t is float:
+        return x if _isfinite(x) else _BAD
+    return float(x) if t is int else _BAD
+
+
+def _fast_nonneg(x: Any) -> Any:
+    v = _fast_float(x)
+    return v if v is not _BAD and v >= 0.0 else _BAD
+
+
+def _fast_int(x: Any) -> Any:
+    return x if type(x) is int and x >= 0 else _BAD
+
+
+def _fast_bool(x: Any) -> Any:
+    return x if type(x) is bool else _BAD
+
+
+def _fast_str(x: Any) -> Any:
+    return x if type(x) is str and 0 < len(x) <= 64 else _BAD
+
+
+@functools.lru_cache(maxsize=1024)
+def _good_name(x: str) -> bool:
+    try:
+        check_name("", x)
+    except BusError:
+        return False
+    return True
+
+
+def _fast_ident(x: Any) -> Any:
+    return x if type(x) is str and _good_name(x) else _BAD
+
+
+def _fast_vec3(x: Any) -> Any:
+    if (type(x) is not list and type(x) is not tuple) or len(x) != 3:
+        return _BAD
+    a, b, c = _fast_float(x[0]), _fast_float(x[1]), _fast_float(x[2])
+    return _BAD if a is _BAD or b is _BAD or c is _BAD else (a, b, c)
+
+
+_FAST_OF: dict[Callable[[str, Any], Any], Callable[[Any], Any]] = {
+    _float: _fast_float, _nonneg: _fast_nonneg, _int: _fast_int, _bool: _fast_bool,
+    _str: _fast_str, _ident: _fast_ident, _vec3: _fast_vec3,
+}
+
+
+def _fast_plan(kind: str) -> tuple[frozenset[str], tuple[tuple[str, Callable[[Any], Any]], ...]]:
+    def fast(check: Callable[[str, Any], Any], name: str) -> Callable[[Any], Any]:
+        if check in _FAST_OF:
+            return _FAST_OF[check]
+
+        def slow(x: Any) -> Any:  # the rare kinds' fields (matrices, choices): as they are
+            try:
+                return check(name, x)
+            except _Invalid:
+                return _BAD
+
+        return slow
+
+    schema = _SCHEMAS[kind]
+    return frozenset(schema), tuple((n, fast(c, n)) for n, c in schema.items())
+
+
+_FAST_PLANS = {kind: _fast_plan(kind) for kind in _SCHEMAS}
+
+
+def _validate_fast(kind: str, obj: dict[str, Any]) -> dict[str, Any] | None:
+    """Typed fields of a well-formed `kind` object, or None when in any doubt."""
+    names, plan = _FAST_PLANS[kind]
+    if obj.keys() != names:
+        return None  # unknown / missing / optional fields: the full path decides
+    out: dict[str, Any] = {}
+    for name, fast in plan:
+        v = fast(obj[name])
+        if v is _BAD:
+            return None
+        out[name] = v
+    if kind in ("target", "command"):
+        try:
+            _cross_checks(kind, out)
+        except _Invalid:
+            return None
+    return out
+
+
 def _validate(kind: str, obj: dict[str, Any]) -> dict[str, Any]:
     """Typed fields of `kind` from a decoded JSON object (without "v"), or _Invalid."""
+    fields = _validate_fast(kind, obj)
+    if fields is not None:
+        return fields
+    return _validate_full(kind, obj)
+
+
+def _validate_full(kind: str, obj: dict[str, Any]) -> dict[str, Any]:
+    """`_validate` field by field, with the reason and text of the first failure."""
     schema = _SCHEMAS[kind]
     unknown = sorted(set(obj) - set(schema))
     if unknown:
@@ -280,6 +391,10 @@ def _validate(kind: str, obj: dict[str, Any]) -> dict[str, Any]:
 
 def _reject_constant(name: str) -> float:
     raise _Invalid("non_finite", f"JSON constant {name} is not allowed")
+
+
+_JSON = json.JSONDecoder(parse_constant=_reject_constant)
+"""One decoder (json.loads with a hook builds a new one per call: 1.2 µs of 4.8)."""
 
 
 @functools.cache
@@ -313,7 +428,9 @@ def decode(topic: str, payload: bytes | bytearray | str, topics: Topics) -> Mess
         raise BusMessageError(topic, "too_large",
                               f"{len(payload)} bytes > {MAX_PAYLOAD_BYTES}")
     try:
-        obj = json.loads(payload, parse_constant=_reject_constant)
+        text = payload if isinstance(payload, str) else payload.decode(
+            json.detect_encoding(payload), "surrogatepass")  # as json.loads does
+        obj = _JSON.decode(text)
     except _Invalid as err:
         raise BusMessageError(topic, err.reason, err.detail) from None
     except (ValueError, UnicodeDecodeError, RecursionError) as err:

@@ -60,6 +60,11 @@ class BusStats:
             log.warning("bus: dropped %s (%s; %d so far for this reason)", what, reason, n)
 
 
+def _what(msg: Message) -> str:
+    """How a drop's log line names the message (built only when one is dropped)."""
+    return f"{msg.kind} from {msg.sender!r} seq {msg.seq}"
+
+
 class Receiver:
     """Sequence / expiry / sender filter and latest-value team state of one node."""
 
@@ -91,26 +96,27 @@ class Receiver:
 
     def accept(self, msg: Message, now_s: float) -> bool:
         """True if `msg` is new and valid now (and the team state took it in)."""
-        what = f"{msg.kind} from {msg.sender!r} seq {msg.seq}"
         if self.vehicles is not None and msg.kind in ("state", "plan", "alive") \
                 and msg.sender not in self.vehicles:
-            self.stats.count_drop("unknown_vehicle", what)
+            self.stats.count_drop("unknown_vehicle", _what(msg))
             return False
         if isinstance(msg, CommandMsg):
             if self.commanders is not None and msg.sender not in self.commanders:
-                self.stats.count_drop("unauthorised", what)
+                self.stats.count_drop("unauthorised", _what(msg))
                 return False
             if now_s > msg.expires_s:
-                self.stats.count_drop("expired", f"{what} (expired {msg.expires_s}, now {now_s})")
+                self.stats.count_drop("expired",
+                                      f"{_what(msg)} (expired {msg.expires_s}, now {now_s})")
                 return False
         key = (msg.kind, msg.sender)
         last = self._last_seq.get(key)
         if last is not None and msg.seq <= last:
-            self.stats.count_drop("repeat" if msg.seq == last else "old_seq", f"{what} <= {last}")
+            self.stats.count_drop("repeat" if msg.seq == last else "old_seq",
+                                  f"{_what(msg)} <= {last}")
             return False
         if isinstance(msg, CommandMsg):
             if msg.id in self.commands:
-                self.stats.count_drop("duplicate_command", f"{what} id {msg.id!r}")
+                self.stats.count_drop("duplicate_command", f"{_what(msg)} id {msg.id!r}")
                 return False
             self._prune_commands(now_s)
             self.commands[msg.id] = msg
