@@ -201,15 +201,37 @@ def fly_seed(sc, n: int, seed: int):
     return simulate(sc, horizon=n, settings_fn=fn)
 
 
+def orbit_loops(run, uav: str, after_s: float) -> float:
+    """Turns of `uav` round the (true) target after `after_s`: the unwrapped change of its
+    bearing from the target, in revolutions."""
+    tr, tg = run.uavs[uav], run.target
+    t = np.asarray(tr.t_s, dtype=float)
+    tgt = np.stack([np.interp(t, tg.t_s, np.asarray(tg.true_m)[:, k]) for k in (0, 1)], axis=1)
+    rel = np.asarray(tr.position_m)[:, :2] - tgt
+    bearing = np.unwrap(np.arctan2(rel[:, 1], rel[:, 0]))[t >= after_s]
+    return float(abs(bearing[-1] - bearing[0]) / (2.0 * np.pi))
+
+
 @pytest.fixture(scope="module")
-def runs_64():
-    """6.4 at N = 1, 3, 5 for search seeds 0..3 (12 runs of 400 s, ≈ 1–2 min).
+def runs_64_loops():
+    """6.4 at N = 1, 3, 5 for search seeds 0..3 (12 runs of 400 s, ≈ 1–2 min): per
+    (seed, N) the run's metrics and uav2's turns round the target after t = 100 s.
 
     Single runs move by several degrees of GS with the seed (docs/rolling.md): the
     claims below hold for every seed where they are robust (eq. (3), no contact) and on
     the share or the mean over the seeds where they are statistical (feasibility, GS)."""
     sc = load_scenario(SC64)
-    return {(s, n): run_metrics(fly_seed(sc, n, s)) for s in SEEDS for n in (1, 3, 5)}
+    out = {}
+    for s in SEEDS:
+        for n in (1, 3, 5):
+            run = fly_seed(sc, n, s)
+            out[(s, n)] = (run_metrics(run), orbit_loops(run, "uav2", 100.0))
+    return out
+
+
+@pytest.fixture(scope="module")
+def runs_64(runs_64_loops):
+    return {k: v[0] for k, v in runs_64_loops.items()}
 
 
 @pytest.mark.slow
@@ -241,12 +263,21 @@ def test_64_one_step_is_rougher_and_mean_gs_falls_with_n(runs_64):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="LS is the mean turn per ΔT over 400 s, ≈ 75 % of "
-                   "it on the standoff orbit the search does not change: it does not fall "
-                   "with N (open, issue 3; docs/rolling.md)")
+@pytest.mark.xfail(strict=True, reason="LS is the mean turn per ΔT over the 400 s run; "
+                   "a longer horizon puts uav2 on the standoff orbit (≈ 4.9° per ΔT) sooner, "
+                   "which adds turning: LS does not fall with N (issue 3; docs/rolling.md "
+                   "'LS and the horizon')")
 def test_64_mean_ls_falls_with_n(runs_64):
     ls = {n: _mean_over_seeds(runs_64, n, "local_smoothness_deg") for n in (1, 3, 5)}
     assert ls[1] > ls[3] > ls[5], ls
+
+
+@pytest.mark.slow
+def test_64_longer_horizon_reaches_the_standoff_orbit_sooner(runs_64_loops):
+    """The reason LS does not fall (docs/rolling.md "LS and the horizon"): over the seeds,
+    uav2 circles the target more often after t = 100 s the longer the horizon."""
+    loops = {n: float(np.mean([runs_64_loops[(s, n)][1] for s in SEEDS])) for n in (1, 3, 5)}
+    assert loops[1] < loops[3] < loops[5], loops
 
 
 @pytest.mark.slow
