@@ -145,6 +145,64 @@ def test_63_uavs_return_to_the_standoff_circle():
 
 EXTRA_STARTS = [[300, 700, 1200], [0, 900, 1700], [300, 1100, 2200]]
 
+# Generated team starts (tests below, scripts/sweep_team_sizes.py --starts K): the starts
+# above (the file's three UAVs, then EXTRA_STARTS) each moved by a uniform offset of
+# ±OFFSET_XY_M east/north and ±OFFSET_Z_M up, from numpy's default_rng(k).
+OFFSET_XY_M, OFFSET_Z_M = 300.0, 200.0
+MAX_DRAWS = 100
+
+
+def start_feasible(sc, starts_m) -> str:
+    """Why the starts (N, 3) break a constraint of the run at t = 0 ("" if none): a
+    pair outside [d_safe, d_inf], an altitude outside [h_min, h_max], a UAV nearer than
+    buffer_m to an obstacle's true surface. (A run could not pass from such a start.)"""
+    from companion.geometry import signed_distance_m
+
+    p = np.asarray(starts_m, dtype=np.float64)
+    d = np.linalg.norm(p[:, None] - p[None], axis=-1)[np.triu_indices(len(p), 1)]
+    c = sc.cooperation
+    if d.size and (d.min() < c.d_safe_m or d.max() > c.d_inf_m):
+        return f"spacing {d.min():.0f}–{d.max():.0f} m outside [{c.d_safe_m}, {c.d_inf_m}]"
+    if (p[:, 2] < sc.limits.h_min_m).any() or (p[:, 2] > sc.limits.h_max_m).any():
+        return "altitude outside [h_min, h_max]"
+    for o in sc.obstacles:
+        clear = signed_distance_m(o, np.asarray(o.motion.position_m(0.0)), p)
+        if clear.min() < sc.avoidance.buffer_m:
+            return f"{clear.min():.0f} m from {o.id}"
+    return ""
+
+
+def generated_starts(sc, n_uavs: int, k: int) -> tuple[np.ndarray, int]:
+    """Start set k for n_uavs UAVs of paper-6.3 and the draws it took: offsets are drawn
+    from default_rng(k) until `start_feasible` accepts them (the rule that rejects a
+    start infeasible at t = 0; outcomes are never looked at)."""
+    base = [list(u.start_m) for u in sc.uavs] + EXTRA_STARTS
+    base_m = np.asarray(base[:n_uavs], dtype=np.float64)
+    rng = np.random.default_rng(k)
+    scale = np.array([OFFSET_XY_M, OFFSET_XY_M, OFFSET_Z_M])
+    for draw in range(1, MAX_DRAWS + 1):
+        starts = base_m + rng.uniform(-1.0, 1.0, (n_uavs, 3)) * scale
+        if not start_feasible(sc, starts):
+            return starts, draw
+    raise RuntimeError(f"no feasible start set for N = {n_uavs}, k = {k} in {MAX_DRAWS} draws")
+
+
+def team_scenario(n_uavs: int, rolling: bool = True, start_set: int | None = None,
+                  duration_s: float | None = None):
+    """paper-6.3 with n_uavs UAVs: the file's UAVs then EXTRA_STARTS (heading 0), or
+    generated start set `start_set`; rolling on (the file) or off."""
+    base = load_scenario(SCENARIOS / "paper-6.3.toml")
+    uavs = tomllib.loads(scenario_to_toml(base))["uav"]
+    uavs = (uavs + [{"id": f"uav{len(uavs) + i + 1}", "start": s, "heading_deg": 0.0}
+                    for i, s in enumerate(EXTRA_STARTS)])[:n_uavs]
+    if start_set is not None:
+        starts, _ = generated_starts(base, n_uavs, start_set)
+        uavs = [dict(u, start=[float(x) for x in s]) for u, s in zip(uavs, starts, strict=True)]
+    changes = {"uav": uavs, "rolling__enabled": rolling}
+    if duration_s is not None:
+        changes["scenario__duration_s"] = duration_s
+    return _edit(base, **changes)
+
 
 @pytest.mark.parametrize("n_uavs", [2, 4, 6])
 def test_63_with_other_team_sizes(n_uavs):

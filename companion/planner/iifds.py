@@ -33,11 +33,16 @@ from numpy.typing import ArrayLike, NDArray
 
 from companion.planner.obstacles import ObstacleField, gamma_normal
 
-__all__ = ["METHODS", "modulate", "streamline", "tangent_basis", "weights"]
+__all__ = ["METHODS", "NEAR_GAMMA", "flyable", "modulate", "streamline", "tangent_basis",
+           "weights"]
 
 METHODS = ("iifds", "ifds")
 _EPS_G = 1e-300  # added to Γ − 1 in the weights, see `weights`
 _DEGENERATE = 1e-200  # n̂x² + n̂y² below this: the normal is vertical, eq. 16 undefined
+#: `flyable` acts only where the dominant real obstacle's Γ is below this (near it: for a
+#: sphere d < √2 R, for the flat-topped cylinder a few percent outside its side)
+NEAR_GAMMA = 2.0
+_NH_EPS = 1e-9  # ‖n̂_xy‖ below this: a (nearly) vertical normal has no inward heading
 
 
 def weights(gammas: ArrayLike) -> NDArray[np.float64]:
@@ -155,6 +160,105 @@ def _modulation_terms(
     return cap, m
 
 
+def flyable(
+    ubar: NDArray[np.float64], v: NDArray[np.float64] | float, gam: NDArray[np.float64],
+    n_hat: NDArray[np.float64], gamma_limits_rad: tuple[float, float],
+    heading_mps: NDArray[np.float64] | None = None, near_gamma: float = NEAR_GAMMA,
+) -> NDArray[np.float64]:
+    """ū (..., 3) of the real obstacles, bent where the eq. (3) filter would fly it inward.
+
+    gam (..., W), n_hat (..., W, 3): Γ and n̂ of the real obstacles at the point; v (..., 3)
+    or 0 their velocity term (ū − v is what eq. 20 made tangent); gamma_limits_rad
+    (γ_min, γ_max); heading_mps (..., 3) the UAV's velocity now (None: no reversal rule).
+    Acts only near the dominant obstacle — the one of least Γ, which is the one of largest
+    ω̃ (`weights` is decreasing in Γ_w) — where its Γ < near_gamma and its normal has a
+    horizontal part; elsewhere ū is returned unchanged (the same object when nothing
+    needs it). **[decision]** (docs/planner.md, "Flyable tangent"):
+
+    - *reversal*: a desired heading more than 90° off the current one whose shortest turn
+      (the filter's way, an exact reversal turning clockwise) is toward the obstacle's
+      side — a turn of up to 180° at ω_max that curves the path into it — is replaced by
+      the current heading turned 90° to the outward side (same horizontal speed, same
+      v_z): the filter then turns away from the obstacle.
+    - *flyable tangent*: where ū climbs steeper than γ_max with n̂ pointing up (or dives
+      below γ_min with n̂ pointing down), the filter would clip γ and keep ū's heading,
+      which there points into the obstacle. Instead ū − v = w_n n̂ + a t̂1 + c t̂2
+      (t̂1 ∝ [n̂y, −n̂x, 0], t̂2 = n̂ × t̂1, t̂2z = −‖n̂_xy‖) is rotated within the tangent
+      plane, a² + c² kept and the sign of a kept (+ at a = 0), until the tangent part
+      flies at the limiting γ: |c| ≤ √(a² + c²) sin γ_lim / ‖n̂_xy‖. n̂·(ū − v) is
+      unchanged, so non-penetration (eq. 20 on the surface) still holds.
+    """
+    if gam.shape[-1] == 0:
+        return ubar
+    k = np.argmin(gam, axis=-1)[..., None]
+    g = np.take_along_axis(gam, k, axis=-1)[..., 0]
+    near = g < near_gamma
+    if not near.any():
+        return ubar
+    lo, hi = gamma_limits_rad
+    ux, uy, uz = ubar[..., 0], ubar[..., 1], ubar[..., 2]
+    uh = np.sqrt(ux * ux + uy * uy)
+    up = uz > math.tan(hi) * uh
+    down = uz < math.tan(lo) * uh
+    back = None
+    if heading_mps is not None:
+        back = heading_mps[..., 0] * ux + heading_mps[..., 1] * uy < 0.0
+        if not ((up | down | back) & near).any():
+            return ubar
+    elif not ((up | down) & near).any():
+        return ubar
+    n = np.take_along_axis(n_hat, k[..., None], axis=-2)[..., 0, :]          # (..., 3)
+    nh = np.sqrt(n[..., 0] ** 2 + n[..., 1] ** 2)
+    near = near & (nh > _NH_EPS)
+    out = ubar
+    if back is not None:
+        out = _reversal(out, heading_mps, n, back & near, uh)   # type: ignore[arg-type]
+    need = ((up & (n[..., 2] > 0.0)) | (down & (n[..., 2] < 0.0))) & near
+    if not need.any():
+        return out
+    return _tangent_rotation(out, v, n, nh, need, np.where(up, math.sin(hi), -math.sin(lo)))
+
+
+def _reversal(ubar: NDArray[np.float64], heading: NDArray[np.float64],
+              n: NDArray[np.float64], cand: NDArray[np.bool_],
+              uh: NDArray[np.float64]) -> NDArray[np.float64]:
+    """`flyable`'s reversal rule where `cand` (a turn of more than 90° near the dominant
+    obstacle, unit normal n (..., 3)); uh = ‖ū_xy‖."""
+    hx, hy = heading[..., 0], heading[..., 1]
+    s_out = hx * n[..., 1] - hy * n[..., 0]   # > 0: the outward side is counter-clockwise
+    s_turn = hx * ubar[..., 1] - hy * ubar[..., 0]   # > 0: the filter turns that way
+    rev = cand & (s_out != 0.0) & ((s_turn > 0.0) != (s_out > 0.0))
+    if not rev.any():
+        return ubar
+    hn = np.sqrt(hx * hx + hy * hy)
+    f = np.where(s_out > 0.0, 1.0, -1.0) * uh / np.where(hn > 0.0, hn, np.inf)
+    out = np.array(ubar, dtype=np.float64, copy=True)
+    out[..., 0] = np.where(rev, -f * hy, ubar[..., 0])
+    out[..., 1] = np.where(rev, f * hx, ubar[..., 1])
+    return out
+
+
+def _tangent_rotation(ubar: NDArray[np.float64], v: NDArray[np.float64] | float,
+                      n: NDArray[np.float64], nh: NDArray[np.float64],
+                      need: NDArray[np.bool_], sin_lim: NDArray[np.float64]
+                      ) -> NDArray[np.float64]:
+    """`flyable`'s flyable tangent where `need`: ū − v rotated in the tangent plane of the
+    unit normal n (..., 3) (nh = ‖n_xy‖) until its tangent part's |sin γ| ≤ sin_lim."""
+    w = ubar - v
+    nh1 = np.where(nh > _NH_EPS, nh, 1.0)
+    nx, ny, nz = n[..., 0], n[..., 1], n[..., 2]
+    t1x, t1y = ny / nh1, -nx / nh1
+    t2x, t2y, t2z = nz * nx / nh1, nz * ny / nh1, -nh
+    a = t1x * w[..., 0] + t1y * w[..., 1]
+    c = t2x * w[..., 0] + t2y * w[..., 1] + t2z * w[..., 2]
+    s = np.sqrt(a * a + c * c)
+    c_new = np.where(need, np.sign(c) * np.minimum(np.abs(c), s * sin_lim / nh1), c)
+    a_new = np.where(need, np.where(a >= 0.0, 1.0, -1.0)
+                     * np.sqrt(np.maximum(s * s - c_new * c_new, 0.0)), a)
+    da, dc = a_new - a, c_new - c
+    return ubar + np.stack([da * t1x + dc * t2x, da * t1y + dc * t2y, dc * t2z], axis=-1)
+
+
 def _lean_flip(n_hat: NDArray[np.float64], rel: NDArray[np.float64],
                moving: NDArray[np.bool_]) -> NDArray[np.bool_]:
     """Where the lean rule reverses t̂1 (..., W): a moving obstacle and a flow relative to
@@ -216,12 +320,17 @@ def modulate(
     theta_rad: ArrayLike,
     method: str = "iifds",
     moving_decay: float = 10.0,
+    gamma_limits_rad: tuple[float, float] | None = None,
+    heading_mps: ArrayLike | None = None,
 ) -> NDArray[np.float64]:
     """The disturbed flow ū (..., 3) = M̄(u − v) + v at `points_m` (..., 3) for flow u (..., 3).
 
     rho, sigma, theta_rad: scalars or arrays broadcastable to (..., W) (per obstacle, per
     batch row). method "iifds" or "ifds" (tangential term off). moving_decay = λ_m > 0.
-    W = 0 returns u unchanged (broadcast to the points' shape).
+    W = 0 returns u unchanged (broadcast to the points' shape). gamma_limits_rad
+    (γ_min, γ_max) given: the real obstacles' result is passed through `flyable` (with
+    heading_mps (..., 3), the UAV's velocity now, for its reversal rule), as `Planner`
+    does; None (the default): eq. (20) alone.
 
     **[decision]** A field with both virtual obstacles (`field.virtual`, the earlier UAVs'
     spheres of section 4.2.1) and real ones is applied in two stages: the virtual ones
@@ -242,7 +351,7 @@ def modulate(
         first = modulate(points_m, u_mps, field.select(vi), part(r, vi), part(s, vi),
                          part(t, vi), method, moving_decay)
         return modulate(points_m, first, field.select(ri), part(r, ri), part(s, ri),
-                        part(t, ri), method, moving_decay)
+                        part(t, ri), method, moving_decay, gamma_limits_rad, heading_mps)
     if method not in METHODS:
         raise ValueError(f"modulate: method must be one of {METHODS}, got {method!r}")
     if not moving_decay > 0.0:
@@ -272,7 +381,11 @@ def modulate(
     # the rear stagnation point for ever (docs/iifds.md, "lee-side rule")
     n_rel = np.minimum((n_hat * rel[..., None, :]).sum(axis=-1), cap)  # n̂·(u − v)
     # Σ ω M_w (u − v) = (u − v) − Σ ω (n̂·(u−v)) [Γ^{-1/ρ} n̂ − Γ^{-1/σ} t̂]
-    return rel - ((omega * n_rel)[..., None] * m).sum(axis=-2) + v
+    out = rel - ((omega * n_rel)[..., None] * m).sum(axis=-2) + v
+    if gamma_limits_rad is not None and not virt.any():
+        hd = None if heading_mps is None else np.asarray(heading_mps, dtype=np.float64)
+        out = flyable(out, v, gam, n_hat, gamma_limits_rad, hd)
+    return out
 
 
 def streamline(

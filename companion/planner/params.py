@@ -64,8 +64,13 @@ class PlannerParams:
     # only within virtual_range_factor · d_safe_m (math.inf: the paper's unlimited range)
     virtual_range_factor: float = 5.0
     # project extension: the earlier UAVs' virtual spheres have radius
-    # virtual_radius_factor · d_safe_m (1: the paper's d_safe; docs/planner.md measures 2)
+    # virtual_radius_factor · d_safe_m + virtual_margin_s · (v_max_mps − v_min_mps)
+    # (factor 1, margin 0: the paper's d_safe; docs/planner.md, "Spacing margin")
     virtual_radius_factor: float = 1.0
+    virtual_margin_s: float = 0.5
+    # project extension: eq. (21)'s switch uses d_inf_m − attract_shift · delta_d_m, so the
+    # attraction is full (f ≈ 0.98) by d_inf − Δd/2, not at d_inf (docs/planner.md)
+    attract_shift: float = 0.5
     limits: FlightLimits = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -99,6 +104,11 @@ class PlannerParams:
             raise bad("gamma_min_deg", "need −90 < gamma_min_deg ≤ 0 ≤ gamma_max_deg < 90")
         if not 0 <= self.h_min_m < self.h_max_m:
             raise bad("h_min_m", f"need 0 ≤ h_min_m < h_max_m = {self.h_max_m}")
+        for name in ("virtual_margin_s", "attract_shift"):
+            if not (getattr(self, name) >= 0 and math.isfinite(getattr(self, name))):
+                raise bad(name, "must be a finite number ≥ 0")
+        if not self.d_attract_m > 0:
+            raise bad("attract_shift", "leaves d_inf_m − attract_shift · delta_d_m ≤ 0")
         if self.buffer_m < 0 or self.height_m < 0:
             raise bad("buffer_m" if self.buffer_m < 0 else "height_m", "must be ≥ 0")
         if self.guidance not in _GUIDANCE:
@@ -114,8 +124,19 @@ class PlannerParams:
 
     @property
     def virtual_radius_m(self) -> float:
-        """Radius of the earlier UAVs' virtual spheres (section 4.2.1)."""
-        return self.virtual_radius_factor * self.d_safe_m
+        """Radius of the earlier UAVs' virtual spheres (section 4.2.1): d_safe (times the
+        factor) plus the distance the horizontal speed band closes in virtual_margin_s,
+        (v_max − v_min) · virtual_margin_s: a follower that sits on the sphere and cannot
+        slow below v_min drifts into it by no more than that per second of lag."""
+        return (self.virtual_radius_factor * self.d_safe_m
+                + self.virtual_margin_s * (self.v_max_mps - self.v_min_mps))
+
+    @property
+    def d_attract_m(self) -> float:
+        """The d_inf of eq. (21)'s switch: d_inf_m − attract_shift · delta_d_m (the
+        attraction is full Δd/2 before d_inf with the default ½, so a follower that the
+        eq. (3) limits keep from turning at once still has that band to turn in)."""
+        return self.d_inf_m - self.attract_shift * self.delta_d_m
 
     @property
     def omega_max_rad_s(self) -> float:

@@ -37,7 +37,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.planner.cooperation import saturate, switch
-from companion.planner.iifds import _lean_flip, _terms_pre, weights
+from companion.planner.iifds import NEAR_GAMMA, _lean_flip, _terms_pre, flyable, weights
 from companion.planner.lgvf import R_EPS_M, goal_velocity
 from companion.planner.limits import _limit_finite
 from companion.planner.obstacles import (
@@ -93,6 +93,7 @@ class Planner:
         self._lower = np.tri(nu, nu, -1, dtype=bool)                  # j < i
         self._ones_mask = np.eye(nu, dtype=bool)[None] | ~self._lower[:, None, :]
         self._pre_cache: dict[int, tuple[FloatArray, FloatArray, FloatArray, FloatArray]] = {}
+        self._gamma_limits = (params.limits.gamma_min_rad, params.limits.gamma_max_rad)
 
     @property
     def params(self) -> PlannerParams:
@@ -250,7 +251,7 @@ class Planner:
             diff = p[:, None, :] - p[None, :, :]                       # (N, N, 3) P_i − P_j
             dist2 = (diff * diff).sum(axis=-1)
             dist = np.sqrt(dist2)                                      # (N, N)
-            f_sw = switch(dist, pp.d_inf_m, pp.delta_d_m)
+            f_sw = switch(dist, pp.d_attract_m, pp.delta_d_m)
             far = (f_sw == 0.0) & (dist >= self._virtual_range_m)
             alone = (far & self._lower).sum(axis=1) == self._arange
         else:
@@ -285,7 +286,12 @@ class Planner:
             # every row at once (no gathers; the rows planned in order are overwritten)
             n_b, cap_b, m_b = n_hat[:, :w], cap[:, :w], m[:, :w]
             n_rel = np.minimum((n_b @ rel[:, :, None])[..., 0], cap_b)
-            out = saturate(rel - ((om_real * n_rel)[:, None, :] @ m_b)[:, 0] + v_real, v_max)
+            out = rel - ((om_real * n_rel)[:, None, :] @ m_b)[:, 0] + v_real
+            near_rows = (gam[:, :w] < NEAR_GAMMA).any(axis=1)      # iifds.flyable's gate
+            if near_rows.any():
+                out = flyable(out, v_real, gam[:, :w], n_b, self._gamma_limits,
+                              snap.velocities_mps)
+            out = saturate(out, v_max)
             if not np.isfinite(out).all():
                 bad = ~np.isfinite(out).all(axis=-1) & alone
                 nonfinite += int(bad.sum())
@@ -294,6 +300,7 @@ class Planner:
         else:
             ubar[:] = u0
         if not all_alone:
+            near_list = near_rows.tolist() if w else []
             near = dist2 < self._virtual_range_m ** 2
             near_any = (near & self._lower).any(axis=1).tolist()
             u_ij = diff * (-pp.v0_mps / np.maximum(dist, 1e-9))[..., None]   # eq. (23)
@@ -345,8 +352,11 @@ class Planner:
                         cap_i, m_i, _ = _terms_pre(gam[i, :w], n_i, u_i, pre[0][i, :w],
                                                    pre[1][i, :w], pre[2][i, :w],
                                                    pre[3][i, :w], pp.method, flip=flip_i)
-                    out_i = _saturate1(rel - (om * np.minimum(n_i @ rel, cap_i)) @ m_i + v,
-                                       v_max)
+                    out_i = rel - (om * np.minimum(n_i @ rel, cap_i)) @ m_i + v
+                    if near_list[i]:
+                        out_i = flyable(out_i, v, gam[i, :w], n_i, self._gamma_limits,
+                                        snap.velocities_mps[i])
+                    out_i = _saturate1(out_i, v_max)
                 if not all(map(math.isfinite, out_i.tolist())):
                     nonfinite += 1
                     out_i = u_init

@@ -98,7 +98,8 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
     gains = np.asarray(p.phase_gains[: max(u_n - 1, 0)], dtype=np.float64)
     n_team = positions_m.shape[0]
     v_range = p.virtual_range_factor * p.d_safe_m
-    tmpl = [real.concat(virtual_spheres(np.zeros((i, 3)), np.zeros((i, 3)), p.d_safe_m,
+    gam_lim = (p.limits.gamma_min_rad, p.limits.gamma_max_rad)   # iifds.flyable, as Planner
+    tmpl = [real.concat(virtual_spheres(np.zeros((i, 3)), np.zeros((i, 3)), p.virtual_radius_m,
                                         [f"uav{j}" for j in range(i)])) for i in range(u_n)]
     if virtual is None:
         d_rho = np.full((b, u_n, u_n - 1), p.rho) if u_n > 1 else None
@@ -136,7 +137,7 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
         ubar = np.zeros((b, u_n, 3))
         center_real = real.center_m + (ocen - pred.obstacle_m[0])            # (W, 3)
         for i in range(u_n):
-            u_i = cluster_velocity(i, pos, ubar, ub[:, i], p.d_inf_m, p.delta_d_m,
+            u_i = cluster_velocity(i, pos, ubar, ub[:, i], p.d_attract_m, p.delta_d_m,
                                    p.v0_mps, p.v_max_mps)
             virt = pos[:, :i]
             if i:   # the planner's rule: inactive spheres are parked out of reach
@@ -151,7 +152,8 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
             else:
                 r_i, s_i, t_i = rho[:, 0], sigma[:, 0], theta[:, 0]
             ubar[:, i] = saturate(modulate(pos[:, i], u_i, fld, r_i, s_i, t_i,  # type: ignore[arg-type]
-                                           p.method, p.moving_decay), p.v_max_mps)
+                                           p.method, p.moving_decay, gam_lim, vel[:, i]),
+                                  p.v_max_mps)
         vel = limit_velocity(vel, ubar, h, p.limits, pos[..., 2])
         pos = pos + vel * h
         path[:, :, s + 1] = pos
