@@ -99,18 +99,22 @@ def saturate(v_mps: ArrayLike, v_max_mps: float) -> FloatArray:
 
 
 def virtual_centers(p_i: ArrayLike, u_i: ArrayLike, p_prev: ArrayLike, ubar_prev: ArrayLike,
-                    range_m: float) -> tuple[FloatArray, NDArray[np.bool_]]:
+                    range_m: float, radius_m: float = 0.0
+                    ) -> tuple[FloatArray, NDArray[np.bool_]]:
     """Centres of follower i's virtual spheres and which of them are active.
 
     p_i, u_i (..., 3): UAV i's position and initial flow (eq. 25); p_prev, ubar_prev
-    (..., K, 3): the K = i earlier UAVs and their planned ū_j. Returns centres (..., K, 3)
-    (P_j when active, else parked VIRTUAL_PARK_M above P_i) and active (..., K).
+    (..., K, 3): the K = i earlier UAVs and their planned ū_j. Active: closing and nearer
+    than range_m, or inside the sphere (nearer than radius_m) whatever the motion.
+    Returns centres (..., K, 3) (P_j when active, else parked VIRTUAL_PARK_M above P_i)
+    and active (..., K).
     """
     pi = np.asarray(p_i, dtype=np.float64)[..., None, :]
     pj = np.asarray(p_prev, dtype=np.float64)
     diff = pi - pj
     rel_v = np.asarray(u_i, dtype=np.float64)[..., None, :] - np.asarray(ubar_prev,
                                                                          dtype=np.float64)
-    active = ((rel_v * diff).sum(axis=-1) < 0.0) & ((diff * diff).sum(axis=-1) < range_m**2)
+    d2 = (diff * diff).sum(axis=-1)
+    active = (((rel_v * diff).sum(axis=-1) < 0.0) & (d2 < range_m**2)) | (d2 < radius_m**2)
     parked = pi + np.array([0.0, 0.0, VIRTUAL_PARK_M])
     return np.where(active[..., None], pj, parked), active

@@ -31,6 +31,7 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from companion.planner.limits import FlightLimits
 from companion.planner.obstacles import ObstacleField, gamma_normal
 
 __all__ = ["METHODS", "NEAR_GAMMA", "flyable", "modulate", "streamline", "tangent_basis",
@@ -164,6 +165,7 @@ def flyable(
     ubar: NDArray[np.float64], v: NDArray[np.float64] | float, gam: NDArray[np.float64],
     n_hat: NDArray[np.float64], gamma_limits_rad: tuple[float, float],
     heading_mps: NDArray[np.float64] | None = None, near_gamma: float = NEAR_GAMMA,
+    v_min_mps: float = 0.0,
 ) -> NDArray[np.float64]:
     """ū (..., 3) of the real obstacles, bent where the eq. (3) filter would fly it inward.
 
@@ -187,6 +189,11 @@ def flyable(
       plane, a² + c² kept and the sign of a kept (+ at a = 0), until the tangent part
       flies at the limiting γ: |c| ≤ √(a² + c²) sin γ_lim / ‖n̂_xy‖. n̂·(ū − v) is
       unchanged, so non-penetration (eq. 20 on the surface) still holds.
+    - *flyable speed*: where ‖ū_xy‖ < v_min_mps (near stagnation in front of the
+      obstacle) the filter would lift the horizontal speed to v_min along ū's heading,
+      keeping v_z, which over a curved surface leaves the tangent plane (inward above a
+      sphere's equator). Instead ū − v is scaled (k ≥ 1, so n̂·(ū − v) = 0 stays 0) until
+      ‖ū_xy‖ = v_min.
     """
     if gam.shape[-1] == 0:
         return ubar
@@ -200,12 +207,13 @@ def flyable(
     uh = np.sqrt(ux * ux + uy * uy)
     up = uz > math.tan(hi) * uh
     down = uz < math.tan(lo) * uh
+    slow = uh < v_min_mps
     back = None
     if heading_mps is not None:
         back = heading_mps[..., 0] * ux + heading_mps[..., 1] * uy < 0.0
-        if not ((up | down | back) & near).any():
+        if not ((up | down | back | slow) & near).any():
             return ubar
-    elif not ((up | down) & near).any():
+    elif not ((up | down | slow) & near).any():
         return ubar
     n = np.take_along_axis(n_hat, k[..., None], axis=-2)[..., 0, :]          # (..., 3)
     nh = np.sqrt(n[..., 0] ** 2 + n[..., 1] ** 2)
@@ -214,9 +222,28 @@ def flyable(
     if back is not None:
         out = _reversal(out, heading_mps, n, back & near, uh)   # type: ignore[arg-type]
     need = ((up & (n[..., 2] > 0.0)) | (down & (n[..., 2] < 0.0))) & near
-    if not need.any():
-        return out
-    return _tangent_rotation(out, v, n, nh, need, np.where(up, math.sin(hi), -math.sin(lo)))
+    if need.any():
+        out = _tangent_rotation(out, v, n, nh, need,
+                                np.where(up, math.sin(hi), -math.sin(lo)))
+    slow = slow & near
+    if slow.any():
+        out = _lift_speed(out, v, slow, v_min_mps)
+    return out
+
+
+def _lift_speed(ubar: NDArray[np.float64], v: NDArray[np.float64] | float,
+                slow: NDArray[np.bool_], v_min_mps: float) -> NDArray[np.float64]:
+    """`flyable`'s flyable speed where `slow`: ū = v + k (ū − v), k ≥ 1 the root of
+    ‖(v + k w)_xy‖ = v_min (w = ū − v); unchanged where w has no horizontal part."""
+    vv = np.broadcast_to(np.asarray(v, dtype=np.float64), ubar.shape)
+    w = ubar - vv
+    a = w[..., 0] ** 2 + w[..., 1] ** 2
+    b = vv[..., 0] * w[..., 0] + vv[..., 1] * w[..., 1]
+    c = vv[..., 0] ** 2 + vv[..., 1] ** 2 - v_min_mps * v_min_mps
+    ok = slow & (a > 1e-12)
+    k = (np.sqrt(np.maximum(b * b - a * c, 0.0)) - b) / np.where(ok, a, 1.0)
+    k = np.where(ok & (k > 1.0), k, 1.0)
+    return vv + k[..., None] * w
 
 
 def _reversal(ubar: NDArray[np.float64], heading: NDArray[np.float64],
@@ -320,17 +347,17 @@ def modulate(
     theta_rad: ArrayLike,
     method: str = "iifds",
     moving_decay: float = 10.0,
-    gamma_limits_rad: tuple[float, float] | None = None,
+    limits: FlightLimits | None = None,
     heading_mps: ArrayLike | None = None,
 ) -> NDArray[np.float64]:
     """The disturbed flow ū (..., 3) = M̄(u − v) + v at `points_m` (..., 3) for flow u (..., 3).
 
     rho, sigma, theta_rad: scalars or arrays broadcastable to (..., W) (per obstacle, per
     batch row). method "iifds" or "ifds" (tangential term off). moving_decay = λ_m > 0.
-    W = 0 returns u unchanged (broadcast to the points' shape). gamma_limits_rad
-    (γ_min, γ_max) given: the real obstacles' result is passed through `flyable` (with
-    heading_mps (..., 3), the UAV's velocity now, for its reversal rule), as `Planner`
-    does; None (the default): eq. (20) alone.
+    W = 0 returns u unchanged (broadcast to the points' shape). `limits` (eq. 3) given, as
+    `Planner` does: the real obstacles' result is passed through `flyable` (heading_mps
+    (..., 3), the UAV's velocity now, for its reversal rule), and inside a virtual sphere
+    the flow leaves it (`_escape`); None (the default): eq. (20) alone.
 
     **[decision]** A field with both virtual obstacles (`field.virtual`, the earlier UAVs'
     spheres of section 4.2.1) and real ones is applied in two stages: the virtual ones
@@ -349,9 +376,9 @@ def modulate(
             return np.broadcast_to(x, x.shape[:-1] + (field.size,))[..., idx] if x.ndim else x
 
         first = modulate(points_m, u_mps, field.select(vi), part(r, vi), part(s, vi),
-                         part(t, vi), method, moving_decay)
+                         part(t, vi), method, moving_decay, limits)
         return modulate(points_m, first, field.select(ri), part(r, ri), part(s, ri),
-                        part(t, ri), method, moving_decay, gamma_limits_rad, heading_mps)
+                        part(t, ri), method, moving_decay, limits, heading_mps)
     if method not in METHODS:
         raise ValueError(f"modulate: method must be one of {METHODS}, got {method!r}")
     if not moving_decay > 0.0:
@@ -382,10 +409,33 @@ def modulate(
     n_rel = np.minimum((n_hat * rel[..., None, :]).sum(axis=-1), cap)  # n̂·(u − v)
     # Σ ω M_w (u − v) = (u − v) − Σ ω (n̂·(u−v)) [Γ^{-1/ρ} n̂ − Γ^{-1/σ} t̂]
     out = rel - ((omega * n_rel)[..., None] * m).sum(axis=-2) + v
-    if gamma_limits_rad is not None and not virt.any():
-        hd = None if heading_mps is None else np.asarray(heading_mps, dtype=np.float64)
-        out = flyable(out, v, gam, n_hat, gamma_limits_rad, hd)
+    if limits is not None:
+        if virt.any():
+            out = _escape(out, gam, n_hat, omega, field.velocity_mps,
+                          limits.v_max_mps - limits.v_min_mps)
+        else:
+            hd = None if heading_mps is None else np.asarray(heading_mps, dtype=np.float64)
+            out = flyable(out, v, gam, n_hat, (limits.gamma_min_rad, limits.gamma_max_rad),
+                          hd, v_min_mps=limits.v_min_mps)
     return out
+
+
+def _escape(ubar: NDArray[np.float64], gam: NDArray[np.float64], n_hat: NDArray[np.float64],
+            omega: NDArray[np.float64], vel_mps: NDArray[np.float64],
+            escape_mps: float) -> NDArray[np.float64]:
+    """Inside a virtual sphere (Γ_w < 1, an earlier UAV nearer than the sphere's radius):
+    **[decision]** ū gains Σ_w ω̃_w max(0, e_w − n̂_w·(ū − v_w)) n̂_w with
+    e_w = escape_mps (1 − √Γ_w) (√Γ = d / radius for a sphere), so that it leaves the
+    sphere at a speed growing with the depth, `escape_mps` (v_max − v_min) at the centre.
+    Eq. (20) only cancels an inward motion there (lee-side rule); a follower flying
+    alongside inside the sphere would stay inside for ever (docs/planner.md)."""
+    inside = gam < 1.0
+    if not inside.any():
+        return ubar
+    e = escape_mps * (1.0 - np.clip(gam, 0.0, 1.0))
+    nr = (n_hat * (ubar[..., None, :] - vel_mps)).sum(axis=-1)
+    add = np.where(inside, omega * np.maximum(e - nr, 0.0), 0.0)
+    return ubar + (add[..., None] * n_hat).sum(axis=-2)
 
 
 def streamline(

@@ -37,7 +37,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.planner.cooperation import saturate, switch
-from companion.planner.iifds import NEAR_GAMMA, _lean_flip, _terms_pre, flyable, weights
+from companion.planner.iifds import (
+    NEAR_GAMMA,
+    _escape,
+    _lean_flip,
+    _terms_pre,
+    flyable,
+    weights,
+)
 from companion.planner.lgvf import R_EPS_M, goal_velocity
 from companion.planner.limits import _limit_finite
 from companion.planner.obstacles import (
@@ -94,6 +101,8 @@ class Planner:
         self._ones_mask = np.eye(nu, dtype=bool)[None] | ~self._lower[:, None, :]
         self._pre_cache: dict[int, tuple[FloatArray, FloatArray, FloatArray, FloatArray]] = {}
         self._gamma_limits = (params.limits.gamma_min_rad, params.limits.gamma_max_rad)
+        self._radius2 = params.virtual_radius_m ** 2          # inside a virtual sphere
+        self._escape_mps = params.v_max_mps - params.v_min_mps    # iifds._escape
 
     @property
     def params(self) -> PlannerParams:
@@ -235,7 +244,7 @@ class Planner:
             raise ValueError(f"TeamSnapshot has {n} UAVs, the planner was built for "
                              f"{pp.n_uavs}")
         p = snap.positions_m
-        v_max = pp.v_max_mps
+        v_max, v_min = pp.v_max_mps, pp.v_min_mps
         u_b, info = self._guidance(snap, None if settings is None else settings.speed_scale)
         real, full = self._real_field(snap.obstacles)
         w = real.size
@@ -290,7 +299,7 @@ class Planner:
             near_rows = (gam[:, :w] < NEAR_GAMMA).any(axis=1)      # iifds.flyable's gate
             if near_rows.any():
                 out = flyable(out, v_real, gam[:, :w], n_b, self._gamma_limits,
-                              snap.velocities_mps)
+                              snap.velocities_mps, v_min_mps=pp.v_min_mps)
             out = saturate(out, v_max)
             if not np.isfinite(out).all():
                 bad = ~np.isfinite(out).all(axis=-1) & alone
@@ -311,7 +320,8 @@ class Planner:
                                  v_max)
                 u_init = u_i
                 if near_any[i]:     # an earlier UAV within the virtual range: closing?
-                    act = (((u_i - ubar[:i]) * diff[i, :i]).sum(axis=-1) < 0.0) & near[i, :i]
+                    act = ((((u_i - ubar[:i]) * diff[i, :i]).sum(axis=-1) < 0.0) & near[i, :i]
+                           | (dist2[i, :i] < self._radius2))      # closing, or inside
                     any_act = bool(act.any())
                 else:
                     any_act = False
@@ -333,6 +343,7 @@ class Planner:
                                                    pre[3][i, vs], pp.method)
                     rel = u_i - v1
                     u_i = rel - (om_v * np.minimum(n_v @ rel, cap_v)) @ m_v + v1
+                    u_i = _escape(u_i, gam[i, vs], n_v, om_v, ubar[:i], self._escape_mps)
                 if not w:
                     out_i = _saturate1(u_i, v_max)
                 else:
@@ -355,7 +366,7 @@ class Planner:
                     out_i = rel - (om * np.minimum(n_i @ rel, cap_i)) @ m_i + v
                     if near_list[i]:
                         out_i = flyable(out_i, v, gam[i, :w], n_i, self._gamma_limits,
-                                        snap.velocities_mps[i])
+                                        snap.velocities_mps[i], v_min_mps=v_min)
                     out_i = _saturate1(out_i, v_max)
                 if not all(map(math.isfinite, out_i.tolist())):
                     nonfinite += 1

@@ -98,7 +98,6 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
     gains = np.asarray(p.phase_gains[: max(u_n - 1, 0)], dtype=np.float64)
     n_team = positions_m.shape[0]
     v_range = p.virtual_range_factor * p.d_safe_m
-    gam_lim = (p.limits.gamma_min_rad, p.limits.gamma_max_rad)   # iifds.flyable, as Planner
     tmpl = [real.concat(virtual_spheres(np.zeros((i, 3)), np.zeros((i, 3)), p.virtual_radius_m,
                                         [f"uav{j}" for j in range(i)])) for i in range(u_n)]
     if virtual is None:
@@ -141,7 +140,8 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
                                    p.v0_mps, p.v_max_mps)
             virt = pos[:, :i]
             if i:   # the planner's rule: inactive spheres are parked out of reach
-                virt, _ = virtual_centers(pos[:, i], u_i, pos[:, :i], ubar[:, :i], v_range)
+                virt, _ = virtual_centers(pos[:, i], u_i, pos[:, :i], ubar[:, :i], v_range,
+                                          p.virtual_radius_m)
             cen = np.concatenate([np.broadcast_to(center_real, (b, w_real, 3)), virt], axis=1)
             vv = np.concatenate([np.broadcast_to(ovel, (b, w_real, 3)), ubar[:, :i]], axis=1)
             fld = tmpl[i].moved(cen, vv)             # (B, W+i, 3) batched
@@ -152,7 +152,7 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
             else:
                 r_i, s_i, t_i = rho[:, 0], sigma[:, 0], theta[:, 0]
             ubar[:, i] = saturate(modulate(pos[:, i], u_i, fld, r_i, s_i, t_i,  # type: ignore[arg-type]
-                                           p.method, p.moving_decay, gam_lim, vel[:, i]),
+                                           p.method, p.moving_decay, p.limits, vel[:, i]),
                                   p.v_max_mps)
         vel = limit_velocity(vel, ubar, h, p.limits, pos[..., 2])
         pos = pos + vel * h
