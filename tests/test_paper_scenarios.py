@@ -230,3 +230,56 @@ def test_63_team_sizes_with_rolling_disabled(n_uavs):
     sc = _edit(base, uav=uavs, rolling__enabled=False)
     assert not sc.rolling.enabled and len(sc.uavs) == n_uavs
     _assert_63_constraints(sc, simulate(sc))
+
+
+# Generated team starts, rolling off (the planner alone: no search seed to pick), every
+# size × start sets 0 … 5 (not chosen: all of them). The ones that fail today are listed
+# with what fails and are strict xfails, so a fix shows up as XPASS (docs/planner.md,
+# "Team sizes"); none of them starts infeasible (the generator's rule, checked below).
+GENERATED_SIZES, GENERATED_SETS = (2, 3, 4, 6), range(6)
+GENERATED_FAILING = {
+    (3, 0): "back on the circle: radius error 60 m over the last 10 % of 400 s (limit 50 m)",
+    (4, 0): "uav1–uav4 1.4 m under d_safe at t ≈ 264 s (uav4 inside uav1's virtual sphere, "
+            "the escape too slow)",
+    (4, 4): "uav1–uav4 85 m beyond d_inf at t ≈ 249 s",
+    (6, 0): "uav3–uav6 2.1 m under d_safe at t ≈ 265 s",
+    (6, 5): "uav3–uav5 10.8 m under d_safe at t ≈ 123 s",
+}
+
+
+def _generated_cases():
+    for n in GENERATED_SIZES:
+        for k in GENERATED_SETS:
+            why = GENERATED_FAILING.get((n, k))
+            marks = [pytest.mark.xfail(strict=True, reason=why)] if why else []
+            yield pytest.param(n, k, marks=marks, id=f"N{n}-starts{k}")
+
+
+def test_generated_starts_follow_the_stated_rule():
+    """Deterministic per (N, k); every set passes `start_feasible`; the rule rejects a
+    start beyond d_inf and one inside a buffer."""
+    sc = load_scenario(SCENARIOS / "paper-6.3.toml")
+    for n in GENERATED_SIZES:
+        for k in GENERATED_SETS:
+            starts, draws = generated_starts(sc, n, k)
+            again, _ = generated_starts(sc, n, k)
+            assert np.array_equal(starts, again) and 1 <= draws <= MAX_DRAWS
+            assert start_feasible(sc, starts) == "", (n, k)
+    far = np.array([[0.0, 0.0, 1000.0], [sc.cooperation.d_inf_m + 1.0, 0.0, 1000.0]])
+    assert "spacing" in start_feasible(sc, far)
+    sphere = next(o for o in sc.obstacles if o.id == "sphere")
+    c = np.asarray(sphere.motion.position_m(0.0))
+    inside = (c + [0.0, 0.0, sphere.radius_m + 50.0])[None]      # one UAV, 50 m above it
+    assert "sphere" in start_feasible(sc, inside)
+
+
+@pytest.mark.parametrize("n_uavs, start_set", list(_generated_cases()))
+def test_63_generated_team_starts_keep_every_constraint(n_uavs, start_set):
+    """paper-6.3 (rolling off, 400 s) from generated start set `start_set`: buffer from
+    every true surface at every sample, spacing in [d_safe, d_inf], eq. (3), and for the
+    3-UAV team (as test_63_uavs_return_to_the_standoff_circle) back on the circle."""
+    sc = team_scenario(n_uavs, rolling=False, start_set=start_set, duration_s=RUN_63_S)
+    run = simulate(sc)
+    _assert_63_constraints(sc, run)
+    if n_uavs == 3:
+        _assert_back_on_the_circle(sc, run)
