@@ -1,8 +1,10 @@
 """IIFDS (section 4.1, eqs. 16–20, Table 1): the modulation of an initial flow by obstacles.
 
 Owns `modulate` (ū = M̄(u − v) + v), `weights` (normalised ω̃), `tangent_basis`
-(t̂1, t̂2 of eqs. 16–17 for the unit normals of `gamma_normal`) and `streamline` (RK4
-integration of the modulated field, for tests and the section 6.2 comparison). Pure
+(t̂1, t̂2 of eqs. 16–17 for the unit normals of `gamma_normal`), `streamline` (RK4
+integration of the modulated field, for tests and the section 6.2 comparison), and the
+planner's departures near obstacles: `flyable` (flyable tangent, reversal, flyable speed)
+and `_escape` (leaving a virtual sphere), applied by `modulate` only when given limits. Pure
 numpy, broadcast over any leading batch shape; no Python loop over points or obstacles.
 
 Per obstacle w (n = ∇Γ_w, unit vectors throughout):

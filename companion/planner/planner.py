@@ -12,12 +12,15 @@ runs in the headless simulation and in a live run.
    tracking.guidance = "goal" replaces both by the sink fluid of Table 1 at v0;
 3. follower i blends in the extra-attraction fluid of the earlier UAVs (21)–(25);
 4. IIFDS (16)–(20) over the real obstacles (expanded by λ_d and the buffer) plus the
-   earlier UAVs as spheres of radius d_safe moving with their ū_j (section 4.2.1) —
-   **[decision]** only those UAV i is closing on ((u_i − ū_j)·(P_i − P_j) < 0) and that
-   are nearer than virtual_range_factor · d_safe (default 5): IFDS damps the separating
-   relative motion as much as the approaching one and its influence decays only as
-   (d_safe/d)^{2/ρ}, which otherwise holds the phase spacing ~10° off 2π/3 and can lock
-   a follower just ahead of the leader (docs/planner.md);
+   earlier UAVs as spheres moving with their ū_j (section 4.2.1), of radius
+   params.virtual_radius_m (d_safe plus a margin) — **[decision]** only those UAV i is
+   closing on ((u_i − ū_j)·(P_i − P_j) < 0) and that are nearer than
+   virtual_range_factor · d_safe (default 5), or that it is inside: IFDS damps the
+   separating relative motion as much as the approaching one and its influence decays
+   only as (d_safe/d)^{2/ρ}, which otherwise holds the phase spacing ~10° off 2π/3 and
+   can lock a follower just ahead of the leader; inside a sphere the flow is made to
+   leave it (iifds._escape); the real obstacles' result goes through iifds.flyable
+   (docs/planner.md, "Flyable tangent and spacing margins");
 5. ‖ū_i‖ ≤ v_max; a non-finite result (never expected) falls back to the unmodulated
    flow and is counted in info["nonfinite"].
 UAVs that no earlier UAV can affect (f(d_ij) exactly 0 and every earlier UAV beyond the
