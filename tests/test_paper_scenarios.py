@@ -145,6 +145,64 @@ def test_63_uavs_return_to_the_standoff_circle():
 
 EXTRA_STARTS = [[300, 700, 1200], [0, 900, 1700], [300, 1100, 2200]]
 
+# Generated team starts (tests below, scripts/sweep_team_sizes.py --starts K): the starts
+# above (the file's three UAVs, then EXTRA_STARTS) each moved by a uniform offset of
+# ±OFFSET_XY_M east/north and ±OFFSET_Z_M up, from numpy's default_rng(k).
+OFFSET_XY_M, OFFSET_Z_M = 300.0, 200.0
+MAX_DRAWS = 100
+
+
+def start_feasible(sc, starts_m) -> str:
+    """Why the starts (N, 3) break a constraint of the run at t = 0 ("" if none): a
+    pair outside [d_safe, d_inf], an altitude outside [h_min, h_max], a UAV nearer than
+    buffer_m to an obstacle's true surface. (A run could not pass from such a start.)"""
+    from companion.geometry import signed_distance_m
+
+    p = np.asarray(starts_m, dtype=np.float64)
+    d = np.linalg.norm(p[:, None] - p[None], axis=-1)[np.triu_indices(len(p), 1)]
+    c = sc.cooperation
+    if d.size and (d.min() < c.d_safe_m or d.max() > c.d_inf_m):
+        return f"spacing {d.min():.0f}–{d.max():.0f} m outside [{c.d_safe_m}, {c.d_inf_m}]"
+    if (p[:, 2] < sc.limits.h_min_m).any() or (p[:, 2] > sc.limits.h_max_m).any():
+        return "altitude outside [h_min, h_max]"
+    for o in sc.obstacles:
+        clear = signed_distance_m(o, np.asarray(o.motion.position_m(0.0)), p)
+        if clear.min() < sc.avoidance.buffer_m:
+            return f"{clear.min():.0f} m from {o.id}"
+    return ""
+
+
+def generated_starts(sc, n_uavs: int, k: int) -> tuple[np.ndarray, int]:
+    """Start set k for n_uavs UAVs of paper-6.3 and the draws it took: offsets are drawn
+    from default_rng(k) until `start_feasible` accepts them (the rule that rejects a
+    start infeasible at t = 0; outcomes are never looked at)."""
+    base = [list(u.start_m) for u in sc.uavs] + EXTRA_STARTS
+    base_m = np.asarray(base[:n_uavs], dtype=np.float64)
+    rng = np.random.default_rng(k)
+    scale = np.array([OFFSET_XY_M, OFFSET_XY_M, OFFSET_Z_M])
+    for draw in range(1, MAX_DRAWS + 1):
+        starts = base_m + rng.uniform(-1.0, 1.0, (n_uavs, 3)) * scale
+        if not start_feasible(sc, starts):
+            return starts, draw
+    raise RuntimeError(f"no feasible start set for N = {n_uavs}, k = {k} in {MAX_DRAWS} draws")
+
+
+def team_scenario(n_uavs: int, rolling: bool = True, start_set: int | None = None,
+                  duration_s: float | None = None):
+    """paper-6.3 with n_uavs UAVs: the file's UAVs then EXTRA_STARTS (heading 0), or
+    generated start set `start_set`; rolling on (the file) or off."""
+    base = load_scenario(SCENARIOS / "paper-6.3.toml")
+    uavs = tomllib.loads(scenario_to_toml(base))["uav"]
+    uavs = (uavs + [{"id": f"uav{len(uavs) + i + 1}", "start": s, "heading_deg": 0.0}
+                    for i, s in enumerate(EXTRA_STARTS)])[:n_uavs]
+    if start_set is not None:
+        starts, _ = generated_starts(base, n_uavs, start_set)
+        uavs = [dict(u, start=[float(x) for x in s]) for u, s in zip(uavs, starts, strict=True)]
+    changes = {"uav": uavs, "rolling__enabled": rolling}
+    if duration_s is not None:
+        changes["scenario__duration_s"] = duration_s
+    return _edit(base, **changes)
+
 
 @pytest.mark.parametrize("n_uavs", [2, 4, 6])
 def test_63_with_other_team_sizes(n_uavs):
@@ -172,3 +230,56 @@ def test_63_team_sizes_with_rolling_disabled(n_uavs):
     sc = _edit(base, uav=uavs, rolling__enabled=False)
     assert not sc.rolling.enabled and len(sc.uavs) == n_uavs
     _assert_63_constraints(sc, simulate(sc))
+
+
+# Generated team starts, rolling off (the planner alone: no search seed to pick), every
+# size × start sets 0 … 5 (not chosen: all of them). The ones that fail today are listed
+# with what fails and are strict xfails, so a fix shows up as XPASS (docs/planner.md,
+# "Team sizes"); none of them starts infeasible (the generator's rule, checked below).
+GENERATED_SIZES, GENERATED_SETS = (2, 3, 4, 6), range(6)
+GENERATED_FAILING = {
+    (3, 0): "back on the circle: radius error 60 m over the last 10 % of 400 s (limit 50 m)",
+    (4, 0): "uav1–uav4 1.4 m under d_safe at t ≈ 264 s (uav4 inside uav1's virtual sphere, "
+            "the escape too slow)",
+    (4, 4): "uav1–uav4 85 m beyond d_inf at t ≈ 249 s",
+    (6, 0): "uav3–uav6 2.1 m under d_safe at t ≈ 265 s",
+    (6, 5): "uav3–uav5 10.8 m under d_safe at t ≈ 123 s",
+}
+
+
+def _generated_cases():
+    for n in GENERATED_SIZES:
+        for k in GENERATED_SETS:
+            why = GENERATED_FAILING.get((n, k))
+            marks = [pytest.mark.xfail(strict=True, reason=why)] if why else []
+            yield pytest.param(n, k, marks=marks, id=f"N{n}-starts{k}")
+
+
+def test_generated_starts_follow_the_stated_rule():
+    """Deterministic per (N, k); every set passes `start_feasible`; the rule rejects a
+    start beyond d_inf and one inside a buffer."""
+    sc = load_scenario(SCENARIOS / "paper-6.3.toml")
+    for n in GENERATED_SIZES:
+        for k in GENERATED_SETS:
+            starts, draws = generated_starts(sc, n, k)
+            again, _ = generated_starts(sc, n, k)
+            assert np.array_equal(starts, again) and 1 <= draws <= MAX_DRAWS
+            assert start_feasible(sc, starts) == "", (n, k)
+    far = np.array([[0.0, 0.0, 1000.0], [sc.cooperation.d_inf_m + 1.0, 0.0, 1000.0]])
+    assert "spacing" in start_feasible(sc, far)
+    sphere = next(o for o in sc.obstacles if o.id == "sphere")
+    c = np.asarray(sphere.motion.position_m(0.0))
+    inside = (c + [0.0, 0.0, sphere.radius_m + 50.0])[None]      # one UAV, 50 m above it
+    assert "sphere" in start_feasible(sc, inside)
+
+
+@pytest.mark.parametrize("n_uavs, start_set", list(_generated_cases()))
+def test_63_generated_team_starts_keep_every_constraint(n_uavs, start_set):
+    """paper-6.3 (rolling off, 400 s) from generated start set `start_set`: buffer from
+    every true surface at every sample, spacing in [d_safe, d_inf], eq. (3), and for the
+    3-UAV team (as test_63_uavs_return_to_the_standoff_circle) back on the circle."""
+    sc = team_scenario(n_uavs, rolling=False, start_set=start_set, duration_s=RUN_63_S)
+    run = simulate(sc)
+    _assert_63_constraints(sc, run)
+    if n_uavs == 3:
+        _assert_back_on_the_circle(sc, run)

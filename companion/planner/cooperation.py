@@ -9,7 +9,8 @@ to IIFDS as virtual spheres.
 `virtual_centers` places the earlier UAVs' virtual spheres (section 4.2.1) for IIFDS:
 **[decision]** UAV j < i is a virtual obstacle of follower i only while i is closing on
 it, (u_i − ū_j)·(P_i − P_j) < 0, and nearer than a range (the planner's
-virtual_range_factor · d_safe). IFDS damps separating relative motion as much as
+virtual_range_factor · d_safe), or while i is inside the sphere (then IIFDS makes it
+leave, iifds._escape). IFDS damps separating relative motion as much as
 approaching motion, and a sphere's influence decays only as (d_safe/d)^{2/ρ}: without
 this rule a follower can lock just ahead of the leader and the phase spacing settles
 ~10° off 2π/n (docs/planner.md). An inactive sphere is parked VIRTUAL_PARK_M away,
@@ -99,18 +100,22 @@ def saturate(v_mps: ArrayLike, v_max_mps: float) -> FloatArray:
 
 
 def virtual_centers(p_i: ArrayLike, u_i: ArrayLike, p_prev: ArrayLike, ubar_prev: ArrayLike,
-                    range_m: float) -> tuple[FloatArray, NDArray[np.bool_]]:
+                    range_m: float, radius_m: float = 0.0
+                    ) -> tuple[FloatArray, NDArray[np.bool_]]:
     """Centres of follower i's virtual spheres and which of them are active.
 
     p_i, u_i (..., 3): UAV i's position and initial flow (eq. 25); p_prev, ubar_prev
-    (..., K, 3): the K = i earlier UAVs and their planned ū_j. Returns centres (..., K, 3)
-    (P_j when active, else parked VIRTUAL_PARK_M above P_i) and active (..., K).
+    (..., K, 3): the K = i earlier UAVs and their planned ū_j. Active: closing and nearer
+    than range_m, or inside the sphere (nearer than radius_m) whatever the motion.
+    Returns centres (..., K, 3) (P_j when active, else parked VIRTUAL_PARK_M above P_i)
+    and active (..., K).
     """
     pi = np.asarray(p_i, dtype=np.float64)[..., None, :]
     pj = np.asarray(p_prev, dtype=np.float64)
     diff = pi - pj
     rel_v = np.asarray(u_i, dtype=np.float64)[..., None, :] - np.asarray(ubar_prev,
                                                                          dtype=np.float64)
-    active = ((rel_v * diff).sum(axis=-1) < 0.0) & ((diff * diff).sum(axis=-1) < range_m**2)
+    d2 = (diff * diff).sum(axis=-1)
+    active = (((rel_v * diff).sum(axis=-1) < 0.0) & (d2 < range_m**2)) | (d2 < radius_m**2)
     parked = pi + np.array([0.0, 0.0, VIRTUAL_PARK_M])
     return np.where(active[..., None], pj, parked), active

@@ -1,8 +1,10 @@
 """IIFDS (section 4.1, eqs. 16–20, Table 1): the modulation of an initial flow by obstacles.
 
 Owns `modulate` (ū = M̄(u − v) + v), `weights` (normalised ω̃), `tangent_basis`
-(t̂1, t̂2 of eqs. 16–17 for the unit normals of `gamma_normal`) and `streamline` (RK4
-integration of the modulated field, for tests and the section 6.2 comparison). Pure
+(t̂1, t̂2 of eqs. 16–17 for the unit normals of `gamma_normal`), `streamline` (RK4
+integration of the modulated field, for tests and the section 6.2 comparison), and the
+planner's departures near obstacles: `flyable` (flyable tangent, reversal, flyable speed)
+and `_escape` (leaving a virtual sphere), applied by `modulate` only when given limits. Pure
 numpy, broadcast over any leading batch shape; no Python loop over points or obstacles.
 
 Per obstacle w (n = ∇Γ_w, unit vectors throughout):
@@ -31,13 +33,19 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from companion.planner.limits import FlightLimits
 from companion.planner.obstacles import ObstacleField, gamma_normal
 
-__all__ = ["METHODS", "modulate", "streamline", "tangent_basis", "weights"]
+__all__ = ["METHODS", "NEAR_GAMMA", "flyable", "modulate", "streamline", "tangent_basis",
+           "weights"]
 
 METHODS = ("iifds", "ifds")
 _EPS_G = 1e-300  # added to Γ − 1 in the weights, see `weights`
 _DEGENERATE = 1e-200  # n̂x² + n̂y² below this: the normal is vertical, eq. 16 undefined
+#: `flyable` acts only where the dominant real obstacle's Γ is below this (near it: for a
+#: sphere d < √2 R, for the flat-topped cylinder a few percent outside its side)
+NEAR_GAMMA = 2.0
+_NH_EPS = 1e-9  # ‖n̂_xy‖ below this: a (nearly) vertical normal has no inward heading
 
 
 def weights(gammas: ArrayLike) -> NDArray[np.float64]:
@@ -155,6 +163,131 @@ def _modulation_terms(
     return cap, m
 
 
+def flyable(
+    ubar: NDArray[np.float64], v: NDArray[np.float64] | float, gam: NDArray[np.float64],
+    n_hat: NDArray[np.float64], gamma_limits_rad: tuple[float, float],
+    heading_mps: NDArray[np.float64] | None = None, near_gamma: float = NEAR_GAMMA,
+    v_min_mps: float = 0.0,
+) -> NDArray[np.float64]:
+    """ū (..., 3) of the real obstacles, bent where the eq. (3) filter would fly it inward.
+
+    gam (..., W), n_hat (..., W, 3): Γ and n̂ of the real obstacles at the point; v (..., 3)
+    or 0 their velocity term (ū − v is what eq. 20 made tangent); gamma_limits_rad
+    (γ_min, γ_max); heading_mps (..., 3) the UAV's velocity now (None: no reversal rule).
+    Acts only near the dominant obstacle — the one of least Γ, which is the one of largest
+    ω̃ (`weights` is decreasing in Γ_w) — where its Γ < near_gamma and its normal has a
+    horizontal part; elsewhere ū is returned unchanged (the same object when nothing
+    needs it). **[decision]** (docs/planner.md, "Flyable tangent"):
+
+    - *reversal*: a desired heading more than 90° off the current one whose shortest turn
+      (the filter's way, an exact reversal turning clockwise) is toward the obstacle's
+      side — a turn of up to 180° at ω_max that curves the path into it — is replaced by
+      the current heading turned 90° to the outward side (same horizontal speed, same
+      v_z): the filter then turns away from the obstacle.
+    - *flyable tangent*: where ū climbs steeper than γ_max with n̂ pointing up (or dives
+      below γ_min with n̂ pointing down), the filter would clip γ and keep ū's heading,
+      which there points into the obstacle. Instead ū − v = w_n n̂ + a t̂1 + c t̂2
+      (t̂1 ∝ [n̂y, −n̂x, 0], t̂2 = n̂ × t̂1, t̂2z = −‖n̂_xy‖) is rotated within the tangent
+      plane, a² + c² kept and the sign of a kept (+ at a = 0), until the tangent part
+      flies at the limiting γ: |c| ≤ √(a² + c²) sin γ_lim / ‖n̂_xy‖. n̂·(ū − v) is
+      unchanged, so non-penetration (eq. 20 on the surface) still holds.
+    - *flyable speed*: where ‖ū_xy‖ < v_min_mps (near stagnation in front of the
+      obstacle) the filter would lift the horizontal speed to v_min along ū's heading,
+      keeping v_z, which over a curved surface leaves the tangent plane (inward above a
+      sphere's equator). Instead ū − v is scaled (k ≥ 1, so n̂·(ū − v) = 0 stays 0) until
+      ‖ū_xy‖ = v_min.
+    """
+    if gam.shape[-1] == 0:
+        return ubar
+    k = np.argmin(gam, axis=-1)[..., None]
+    g = np.take_along_axis(gam, k, axis=-1)[..., 0]
+    near = g < near_gamma
+    if not near.any():
+        return ubar
+    lo, hi = gamma_limits_rad
+    ux, uy, uz = ubar[..., 0], ubar[..., 1], ubar[..., 2]
+    uh = np.sqrt(ux * ux + uy * uy)
+    up = uz > math.tan(hi) * uh
+    down = uz < math.tan(lo) * uh
+    slow = uh < v_min_mps
+    back = None
+    if heading_mps is not None:
+        back = heading_mps[..., 0] * ux + heading_mps[..., 1] * uy < 0.0
+        if not ((up | down | back | slow) & near).any():
+            return ubar
+    elif not ((up | down | slow) & near).any():
+        return ubar
+    n = np.take_along_axis(n_hat, k[..., None], axis=-2)[..., 0, :]          # (..., 3)
+    nh = np.sqrt(n[..., 0] ** 2 + n[..., 1] ** 2)
+    near = near & (nh > _NH_EPS)
+    out = ubar
+    if back is not None:
+        out = _reversal(out, heading_mps, n, back & near, uh)   # type: ignore[arg-type]
+    need = ((up & (n[..., 2] > 0.0)) | (down & (n[..., 2] < 0.0))) & near
+    if need.any():
+        out = _tangent_rotation(out, v, n, nh, need,
+                                np.where(up, math.sin(hi), -math.sin(lo)))
+    slow = slow & near
+    if slow.any():
+        out = _lift_speed(out, v, slow, v_min_mps)
+    return out
+
+
+def _lift_speed(ubar: NDArray[np.float64], v: NDArray[np.float64] | float,
+                slow: NDArray[np.bool_], v_min_mps: float) -> NDArray[np.float64]:
+    """`flyable`'s flyable speed where `slow`: ū = v + k (ū − v), k ≥ 1 the root of
+    ‖(v + k w)_xy‖ = v_min (w = ū − v); unchanged where w has no horizontal part."""
+    vv = np.broadcast_to(np.asarray(v, dtype=np.float64), ubar.shape)
+    w = ubar - vv
+    a = w[..., 0] ** 2 + w[..., 1] ** 2
+    b = vv[..., 0] * w[..., 0] + vv[..., 1] * w[..., 1]
+    c = vv[..., 0] ** 2 + vv[..., 1] ** 2 - v_min_mps * v_min_mps
+    ok = slow & (a > 1e-12)
+    k = (np.sqrt(np.maximum(b * b - a * c, 0.0)) - b) / np.where(ok, a, 1.0)
+    k = np.where(ok & (k > 1.0), k, 1.0)
+    return vv + k[..., None] * w
+
+
+def _reversal(ubar: NDArray[np.float64], heading: NDArray[np.float64],
+              n: NDArray[np.float64], cand: NDArray[np.bool_],
+              uh: NDArray[np.float64]) -> NDArray[np.float64]:
+    """`flyable`'s reversal rule where `cand` (a turn of more than 90° near the dominant
+    obstacle, unit normal n (..., 3)); uh = ‖ū_xy‖."""
+    hx, hy = heading[..., 0], heading[..., 1]
+    s_out = hx * n[..., 1] - hy * n[..., 0]   # > 0: the outward side is counter-clockwise
+    s_turn = hx * ubar[..., 1] - hy * ubar[..., 0]   # > 0: the filter turns that way
+    rev = cand & (s_out != 0.0) & ((s_turn > 0.0) != (s_out > 0.0))
+    if not rev.any():
+        return ubar
+    hn = np.sqrt(hx * hx + hy * hy)
+    f = np.where(s_out > 0.0, 1.0, -1.0) * uh / np.where(hn > 0.0, hn, np.inf)
+    out = np.array(ubar, dtype=np.float64, copy=True)
+    out[..., 0] = np.where(rev, -f * hy, ubar[..., 0])
+    out[..., 1] = np.where(rev, f * hx, ubar[..., 1])
+    return out
+
+
+def _tangent_rotation(ubar: NDArray[np.float64], v: NDArray[np.float64] | float,
+                      n: NDArray[np.float64], nh: NDArray[np.float64],
+                      need: NDArray[np.bool_], sin_lim: NDArray[np.float64]
+                      ) -> NDArray[np.float64]:
+    """`flyable`'s flyable tangent where `need`: ū − v rotated in the tangent plane of the
+    unit normal n (..., 3) (nh = ‖n_xy‖) until its tangent part's |sin γ| ≤ sin_lim."""
+    w = ubar - v
+    nh1 = np.where(nh > _NH_EPS, nh, 1.0)
+    nx, ny, nz = n[..., 0], n[..., 1], n[..., 2]
+    t1x, t1y = ny / nh1, -nx / nh1
+    t2x, t2y, t2z = nz * nx / nh1, nz * ny / nh1, -nh
+    a = t1x * w[..., 0] + t1y * w[..., 1]
+    c = t2x * w[..., 0] + t2y * w[..., 1] + t2z * w[..., 2]
+    s = np.sqrt(a * a + c * c)
+    c_new = np.where(need, np.sign(c) * np.minimum(np.abs(c), s * sin_lim / nh1), c)
+    a_new = np.where(need, np.where(a >= 0.0, 1.0, -1.0)
+                     * np.sqrt(np.maximum(s * s - c_new * c_new, 0.0)), a)
+    da, dc = a_new - a, c_new - c
+    return ubar + np.stack([da * t1x + dc * t2x, da * t1y + dc * t2y, dc * t2z], axis=-1)
+
+
 def _lean_flip(n_hat: NDArray[np.float64], rel: NDArray[np.float64],
                moving: NDArray[np.bool_]) -> NDArray[np.bool_]:
     """Where the lean rule reverses t̂1 (..., W): a moving obstacle and a flow relative to
@@ -216,12 +349,17 @@ def modulate(
     theta_rad: ArrayLike,
     method: str = "iifds",
     moving_decay: float = 10.0,
+    limits: FlightLimits | None = None,
+    heading_mps: ArrayLike | None = None,
 ) -> NDArray[np.float64]:
     """The disturbed flow ū (..., 3) = M̄(u − v) + v at `points_m` (..., 3) for flow u (..., 3).
 
     rho, sigma, theta_rad: scalars or arrays broadcastable to (..., W) (per obstacle, per
     batch row). method "iifds" or "ifds" (tangential term off). moving_decay = λ_m > 0.
-    W = 0 returns u unchanged (broadcast to the points' shape).
+    W = 0 returns u unchanged (broadcast to the points' shape). `limits` (eq. 3) given, as
+    `Planner` does: the real obstacles' result is passed through `flyable` (heading_mps
+    (..., 3), the UAV's velocity now, for its reversal rule), and inside a virtual sphere
+    the flow leaves it (`_escape`); None (the default): eq. (20) alone.
 
     **[decision]** A field with both virtual obstacles (`field.virtual`, the earlier UAVs'
     spheres of section 4.2.1) and real ones is applied in two stages: the virtual ones
@@ -240,9 +378,9 @@ def modulate(
             return np.broadcast_to(x, x.shape[:-1] + (field.size,))[..., idx] if x.ndim else x
 
         first = modulate(points_m, u_mps, field.select(vi), part(r, vi), part(s, vi),
-                         part(t, vi), method, moving_decay)
+                         part(t, vi), method, moving_decay, limits)
         return modulate(points_m, first, field.select(ri), part(r, ri), part(s, ri),
-                        part(t, ri), method, moving_decay)
+                        part(t, ri), method, moving_decay, limits, heading_mps)
     if method not in METHODS:
         raise ValueError(f"modulate: method must be one of {METHODS}, got {method!r}")
     if not moving_decay > 0.0:
@@ -272,7 +410,34 @@ def modulate(
     # the rear stagnation point for ever (docs/iifds.md, "lee-side rule")
     n_rel = np.minimum((n_hat * rel[..., None, :]).sum(axis=-1), cap)  # n̂·(u − v)
     # Σ ω M_w (u − v) = (u − v) − Σ ω (n̂·(u−v)) [Γ^{-1/ρ} n̂ − Γ^{-1/σ} t̂]
-    return rel - ((omega * n_rel)[..., None] * m).sum(axis=-2) + v
+    out = rel - ((omega * n_rel)[..., None] * m).sum(axis=-2) + v
+    if limits is not None:
+        if virt.any():
+            out = _escape(out, gam, n_hat, omega, field.velocity_mps,
+                          limits.v_max_mps - limits.v_min_mps)
+        else:
+            hd = None if heading_mps is None else np.asarray(heading_mps, dtype=np.float64)
+            out = flyable(out, v, gam, n_hat, (limits.gamma_min_rad, limits.gamma_max_rad),
+                          hd, v_min_mps=limits.v_min_mps)
+    return out
+
+
+def _escape(ubar: NDArray[np.float64], gam: NDArray[np.float64], n_hat: NDArray[np.float64],
+            omega: NDArray[np.float64], vel_mps: NDArray[np.float64],
+            escape_mps: float) -> NDArray[np.float64]:
+    """Inside a virtual sphere (Γ_w < 1, an earlier UAV nearer than the sphere's radius):
+    **[decision]** ū gains Σ_w ω̃_w max(0, e_w − n̂_w·(ū − v_w)) n̂_w with
+    e_w = escape_mps (1 − √Γ_w) (√Γ = d / radius for a sphere), so that it leaves the
+    sphere at a speed growing with the depth, `escape_mps` (v_max − v_min) at the centre.
+    Eq. (20) only cancels an inward motion there (lee-side rule); a follower flying
+    alongside inside the sphere would stay inside for ever (docs/planner.md)."""
+    inside = gam < 1.0
+    if not inside.any():
+        return ubar
+    e = escape_mps * (1.0 - np.clip(gam, 0.0, 1.0))
+    nr = (n_hat * (ubar[..., None, :] - vel_mps)).sum(axis=-1)
+    add = np.where(inside, omega * np.maximum(e - nr, 0.0), 0.0)
+    return ubar + (add[..., None] * n_hat).sum(axis=-2)
 
 
 def streamline(

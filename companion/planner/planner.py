@@ -12,12 +12,15 @@ runs in the headless simulation and in a live run.
    tracking.guidance = "goal" replaces both by the sink fluid of Table 1 at v0;
 3. follower i blends in the extra-attraction fluid of the earlier UAVs (21)–(25);
 4. IIFDS (16)–(20) over the real obstacles (expanded by λ_d and the buffer) plus the
-   earlier UAVs as spheres of radius d_safe moving with their ū_j (section 4.2.1) —
-   **[decision]** only those UAV i is closing on ((u_i − ū_j)·(P_i − P_j) < 0) and that
-   are nearer than virtual_range_factor · d_safe (default 5): IFDS damps the separating
-   relative motion as much as the approaching one and its influence decays only as
-   (d_safe/d)^{2/ρ}, which otherwise holds the phase spacing ~10° off 2π/3 and can lock
-   a follower just ahead of the leader (docs/planner.md);
+   earlier UAVs as spheres moving with their ū_j (section 4.2.1), of radius
+   params.virtual_radius_m (d_safe plus a margin) — **[decision]** only those UAV i is
+   closing on ((u_i − ū_j)·(P_i − P_j) < 0) and that are nearer than
+   virtual_range_factor · d_safe (default 5), or that it is inside: IFDS damps the
+   separating relative motion as much as the approaching one and its influence decays
+   only as (d_safe/d)^{2/ρ}, which otherwise holds the phase spacing ~10° off 2π/3 and
+   can lock a follower just ahead of the leader; inside a sphere the flow is made to
+   leave it (iifds._escape); the real obstacles' result goes through iifds.flyable
+   (docs/planner.md, "Flyable tangent and spacing margins");
 5. ‖ū_i‖ ≤ v_max; a non-finite result (never expected) falls back to the unmodulated
    flow and is counted in info["nonfinite"].
 UAVs that no earlier UAV can affect (f(d_ij) exactly 0 and every earlier UAV beyond the
@@ -37,7 +40,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.planner.cooperation import saturate, switch
-from companion.planner.iifds import _lean_flip, _terms_pre, weights
+from companion.planner.iifds import (
+    NEAR_GAMMA,
+    _escape,
+    _lean_flip,
+    _terms_pre,
+    flyable,
+    weights,
+)
 from companion.planner.lgvf import R_EPS_M, goal_velocity
 from companion.planner.limits import _limit_finite
 from companion.planner.obstacles import (
@@ -93,6 +103,9 @@ class Planner:
         self._lower = np.tri(nu, nu, -1, dtype=bool)                  # j < i
         self._ones_mask = np.eye(nu, dtype=bool)[None] | ~self._lower[:, None, :]
         self._pre_cache: dict[int, tuple[FloatArray, FloatArray, FloatArray, FloatArray]] = {}
+        self._gamma_limits = (params.limits.gamma_min_rad, params.limits.gamma_max_rad)
+        self._radius2 = params.virtual_radius_m ** 2          # inside a virtual sphere
+        self._escape_mps = params.v_max_mps - params.v_min_mps    # iifds._escape
 
     @property
     def params(self) -> PlannerParams:
@@ -234,7 +247,7 @@ class Planner:
             raise ValueError(f"TeamSnapshot has {n} UAVs, the planner was built for "
                              f"{pp.n_uavs}")
         p = snap.positions_m
-        v_max = pp.v_max_mps
+        v_max, v_min = pp.v_max_mps, pp.v_min_mps
         u_b, info = self._guidance(snap, None if settings is None else settings.speed_scale)
         real, full = self._real_field(snap.obstacles)
         w = real.size
@@ -250,7 +263,7 @@ class Planner:
             diff = p[:, None, :] - p[None, :, :]                       # (N, N, 3) P_i − P_j
             dist2 = (diff * diff).sum(axis=-1)
             dist = np.sqrt(dist2)                                      # (N, N)
-            f_sw = switch(dist, pp.d_inf_m, pp.delta_d_m)
+            f_sw = switch(dist, pp.d_attract_m, pp.delta_d_m)
             far = (f_sw == 0.0) & (dist >= self._virtual_range_m)
             alone = (far & self._lower).sum(axis=1) == self._arange
         else:
@@ -285,7 +298,12 @@ class Planner:
             # every row at once (no gathers; the rows planned in order are overwritten)
             n_b, cap_b, m_b = n_hat[:, :w], cap[:, :w], m[:, :w]
             n_rel = np.minimum((n_b @ rel[:, :, None])[..., 0], cap_b)
-            out = saturate(rel - ((om_real * n_rel)[:, None, :] @ m_b)[:, 0] + v_real, v_max)
+            out = rel - ((om_real * n_rel)[:, None, :] @ m_b)[:, 0] + v_real
+            near_rows = (gam[:, :w] < NEAR_GAMMA).any(axis=1)      # iifds.flyable's gate
+            if near_rows.any():
+                out = flyable(out, v_real, gam[:, :w], n_b, self._gamma_limits,
+                              snap.velocities_mps, v_min_mps=pp.v_min_mps)
+            out = saturate(out, v_max)
             if not np.isfinite(out).all():
                 bad = ~np.isfinite(out).all(axis=-1) & alone
                 nonfinite += int(bad.sum())
@@ -294,6 +312,7 @@ class Planner:
         else:
             ubar[:] = u0
         if not all_alone:
+            near_list = near_rows.tolist() if w else []
             near = dist2 < self._virtual_range_m ** 2
             near_any = (near & self._lower).any(axis=1).tolist()
             u_ij = diff * (-pp.v0_mps / np.maximum(dist, 1e-9))[..., None]   # eq. (23)
@@ -304,7 +323,8 @@ class Planner:
                                  v_max)
                 u_init = u_i
                 if near_any[i]:     # an earlier UAV within the virtual range: closing?
-                    act = (((u_i - ubar[:i]) * diff[i, :i]).sum(axis=-1) < 0.0) & near[i, :i]
+                    act = ((((u_i - ubar[:i]) * diff[i, :i]).sum(axis=-1) < 0.0) & near[i, :i]
+                           | (dist2[i, :i] < self._radius2))      # closing, or inside
                     any_act = bool(act.any())
                 else:
                     any_act = False
@@ -326,6 +346,7 @@ class Planner:
                                                    pre[3][i, vs], pp.method)
                     rel = u_i - v1
                     u_i = rel - (om_v * np.minimum(n_v @ rel, cap_v)) @ m_v + v1
+                    u_i = _escape(u_i, gam[i, vs], n_v, om_v, ubar[:i], self._escape_mps)
                 if not w:
                     out_i = _saturate1(u_i, v_max)
                 else:
@@ -345,8 +366,11 @@ class Planner:
                         cap_i, m_i, _ = _terms_pre(gam[i, :w], n_i, u_i, pre[0][i, :w],
                                                    pre[1][i, :w], pre[2][i, :w],
                                                    pre[3][i, :w], pp.method, flip=flip_i)
-                    out_i = _saturate1(rel - (om * np.minimum(n_i @ rel, cap_i)) @ m_i + v,
-                                       v_max)
+                    out_i = rel - (om * np.minimum(n_i @ rel, cap_i)) @ m_i + v
+                    if near_list[i]:
+                        out_i = flyable(out_i, v, gam[i, :w], n_i, self._gamma_limits,
+                                        snap.velocities_mps[i], v_min_mps=v_min)
+                    out_i = _saturate1(out_i, v_max)
                 if not all(map(math.isfinite, out_i.tolist())):
                     nonfinite += 1
                     out_i = u_init
