@@ -2,6 +2,7 @@
 
     .venv/bin/python benchmarks/bench_bus.py                 # 3 and 10 vehicles, 5 s each
     .venv/bin/python benchmarks/bench_bus.py --vehicles 10 --duration 10 --json out.json
+    .venv/bin/python benchmarks/bench_bus.py --nodelay on --cpu-latency-us 0  # PM QoS held (root)
 
 For each team size N and each TCP_NODELAY setting (client sockets and the broker's
 `set_tcp_nodelay` together), N `MqttBus` nodes in this process each publish their state
@@ -31,6 +32,7 @@ import numpy as np
 
 from companion.bus import CommandMsg, MqttBus, MqttSettings, StateMsg, Topics
 from companion.runtime.heap import frozen_heap
+from companion.runtime.latency import cpu_latency_request
 
 ROOT = Path(__file__).resolve().parents[1]
 WARMUP_S = 0.5
@@ -222,6 +224,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="one process per vehicle instead of all in one event loop")
     ap.add_argument("--floor", action="store_true",
                     help="bare aiomqtt clients (no codec, no bus): the machine's floor")
+    ap.add_argument("--cpu-latency-us", type=int, default=None,
+                    help="hold a PM QoS CPU latency request (µs, 0 = no idle sleep) during "
+                         "the runs, as `[companion] cpu_latency_us` does in flight")
     ap.add_argument("--child", nargs=8, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:
@@ -232,7 +237,9 @@ def main(argv: list[str] | None = None) -> int:
     brokers = _load_brokers()
     settings = {"both": [True, False], "on": [True], "off": [False]}[args.nodelay]
     results = []
-    with tempfile.TemporaryDirectory(prefix="bench-bus-") as tmp:
+    with tempfile.TemporaryDirectory(prefix="bench-bus-") as tmp, \
+            cpu_latency_request(args.cpu_latency_us) as pm_qos:
+        tag = f", PM QoS {args.cpu_latency_us} µs" if pm_qos else ""
         for nodelay in settings:
             for n in args.vehicles:
                 port, stop = brokers.start_mosquitto(Path(tmp) / f"{n}-{nodelay}",
@@ -251,7 +258,9 @@ def main(argv: list[str] | None = None) -> int:
                     stop()
                 results.append(r)
                 f, q = r["fanout"], r["qos1_round_trip"]
-                print(f"[{r['mode']}] N={n:2d} TCP_NODELAY={'on ' if nodelay else 'off'} fan-out "
+                r["cpu_latency_us"] = args.cpu_latency_us if pm_qos else None
+                nd = "on " if nodelay else "off"
+                print(f"[{r['mode']}{tag}] N={n:2d} TCP_NODELAY={nd} fan-out "
                       f"p50 {f.get('p50_ms', float('nan')):7.3f} ms  p99 "
                       f"{f.get('p99_ms', float('nan')):7.3f} ms  max "
                       f"{f.get('max_ms', float('nan')):7.2f} ms  ({f['n']}/"

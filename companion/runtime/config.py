@@ -88,6 +88,7 @@ class RunConfig:
     speed_factor: float = 1.0
     duration_s: float | None = None
     out: str | None = None
+    cpu_latency_us: int | None = None  # PM QoS request while flying (runtime/latency.py)
 
     def vehicle(self, vehicle_id: str) -> VehicleConfig:
         for v in self.vehicles:
@@ -191,6 +192,10 @@ def run_config_from_dict(data: Mapping[str, Any], *, source: str = "<string>",
     if plan_rate > rate:
         raise comp.error("plan_rate_hz", f"must not exceed setpoint_rate_hz ({rate:g} Hz): "
                          f"got {plan_rate:g}")
+    cpu_latency_us = comp.get("cpu_latency_us", int, None)
+    if cpu_latency_us is not None and not 0 <= cpu_latency_us <= 2_000_000_000:
+        raise comp.error("cpu_latency_us", f"must be within 0..2000000000 µs, got "
+                         f"{cpu_latency_us}")
     comp.finish()
 
     bus_r = _Reader(source, top.get("bus", dict, {}), "bus")
@@ -254,5 +259,5 @@ def run_config_from_dict(data: Mapping[str, Any], *, source: str = "<string>",
     return RunConfig(source=source, scenario_path=scenario_path, mission=mission_name,
                      vehicles=tuple(vehicles), bus=bus, failsafe=failsafe,
                      companion_sysid=sysid, companion_compid=compid, setpoint_rate_hz=rate,
-                     plan_rate_hz=plan_rate,
-                     speed_factor=speed_factor, duration_s=duration, out=out)
+                     plan_rate_hz=plan_rate, speed_factor=speed_factor, duration_s=duration,
+                     out=out, cpu_latency_us=cpu_latency_us)

@@ -53,6 +53,7 @@ from companion.planner.planner import Planner, TeamSnapshot
 from companion.runtime.config import RunConfig
 from companion.runtime.failsafe import FailsafeParams, bus_lost, lost_peer_obstacle
 from companion.runtime.heap import frozen_heap
+from companion.runtime.latency import cpu_latency_request
 from companion.runtime.recorder import Recorder
 from companion.runtime.rolling_worker import RollingWorker
 from companion.runtime.status import VehicleStatus
@@ -246,6 +247,7 @@ class TeamRuntime:
                 try:
                     await self._bring_up_all()
                     stack.enter_context(frozen_heap())  # no full-GC stalls in flight
+                    stack.enter_context(cpu_latency_request(self.cfg.cpu_latency_us))
                     self._start_mission_clock()
                     self._create_buses()
                     for bus in self.buses.values():

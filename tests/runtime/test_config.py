@@ -36,6 +36,12 @@ def test_defaults(tmp_path: Path) -> None:
     assert cfg.companion_sysid == 245 and cfg.companion_compid == 191
     assert cfg.vehicles[0].autopilot == "px4"
     assert cfg.vehicle("uav1").sysid == 1
+    assert cfg.cpu_latency_us is None  # no PM QoS request unless asked for
+
+
+def test_cpu_latency_request(tmp_path: Path) -> None:
+    data = _base(tmp_path) | {"companion": {"cpu_latency_us": 0}}
+    assert run_config_from_dict(data, base_dir=tmp_path).cpu_latency_us == 0
 
 
 def test_mqtt_host_port(tmp_path: Path) -> None:
@@ -58,6 +64,10 @@ def test_mqtt_host_port(tmp_path: Path) -> None:
         (lambda d: d.update(bus={"url": "amqp://h"}), "bus.url", "mqtt://"),
         (lambda d: d.update(companion={"setpoint_rate_hz": 2}), "companion.setpoint_rate_hz",
          "10 Hz"),
+        (lambda d: d.update(companion={"cpu_latency_us": -1}), "companion.cpu_latency_us",
+         "0..2000000000"),
+        (lambda d: d.update(companion={"cpu_latency_us": 0.5}), "companion.cpu_latency_us",
+         "integer"),
         (lambda d: d.update(failsafe={"link_timeout_s": "3"}), "failsafe.link_timeout_s",
          "number"),
         (lambda d: d.pop("vehicle"), "vehicle", "missing"),

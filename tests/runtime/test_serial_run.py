@@ -131,6 +131,9 @@ def _config(path: Path, scenario: Path, device: str) -> Path:
 scenario = "{scenario}"
 speed_factor = {SPEED}
 
+[companion]
+cpu_latency_us = 0  # the PM QoS request in a live run: held (root) or warned about
+
 [[vehicle]]
 id = "uav1"
 url = "serial://{device}:{BAUD}"
@@ -196,6 +199,7 @@ def test_a_run_over_a_serial_pseudo_terminal_pair(tmp_path: Path) -> None:
     log = tail(tmp_path / "companion.log")
     assert rc == 0, log + "\n" + tail(tmp_path / "sim-vehicle.out")
     assert "uav1: up by" in (tmp_path / "companion.log").read_text(), log
+    assert "cpu latency request of 0 µs" in (tmp_path / "companion.log").read_text(), log
     assert (tmp_path / "companion.log").read_text().count("mode OFFBOARD") >= 1, log
 
     live = json.loads((out / "metrics.json").read_text())["live"]["uav1"]
