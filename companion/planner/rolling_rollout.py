@@ -139,18 +139,22 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
             u_i = cluster_velocity(i, pos, ubar, ub[:, i], p.d_attract_m, p.delta_d_m,
                                    p.v0_mps, p.v_max_mps)
             virt = pos[:, :i]
+            k = i
             if i:   # the planner's rule: inactive spheres are parked out of reach
-                virt, _ = virtual_centers(pos[:, i], u_i, pos[:, :i], ubar[:, :i], v_range,
-                                          p.virtual_radius_m)
-            cen = np.concatenate([np.broadcast_to(center_real, (b, w_real, 3)), virt], axis=1)
-            vv = np.concatenate([np.broadcast_to(ovel, (b, w_real, 3)), ubar[:, :i]], axis=1)
-            fld = tmpl[i].moved(cen, vv)             # (B, W+i, 3) batched
-            if i:
+                virt, act = virtual_centers(pos[:, i], u_i, pos[:, :i], ubar[:, :i], v_range,
+                                            p.virtual_radius_m)
+                if not act.any():  # all parked, in every row: the virtual pass is the
+                    k = 0          # identity (to ~1e-38 m/s), so the real field alone
+            cen = np.concatenate([np.broadcast_to(center_real, (b, w_real, 3)), virt[:, :k]],
+                                 axis=1)
+            vv = np.concatenate([np.broadcast_to(ovel, (b, w_real, 3)), ubar[:, :k]], axis=1)
+            fld = tmpl[k].moved(cen, vv)             # (B, W+k, 3) batched
+            if k:
                 r_i = np.concatenate([rho[:, i], d_rho[:, i, :i]], axis=1)   # type: ignore[index]
                 s_i = np.concatenate([sigma[:, i], d_sig[:, i, :i]], axis=1)  # type: ignore[index]
                 t_i = np.concatenate([theta[:, i], d_th[:, i, :i]], axis=1)  # type: ignore[index]
             else:
-                r_i, s_i, t_i = rho[:, 0], sigma[:, 0], theta[:, 0]
+                r_i, s_i, t_i = rho[:, i], sigma[:, i], theta[:, i]
             ubar[:, i] = saturate(modulate(pos[:, i], u_i, fld, r_i, s_i, t_i,  # type: ignore[arg-type]
                                            p.method, p.moving_decay, p.limits, vel[:, i]),
                                   p.v_max_mps)
