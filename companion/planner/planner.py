@@ -302,7 +302,7 @@ class Planner:
             near_rows = (gam[:, :w] < NEAR_GAMMA).any(axis=1)      # iifds.flyable's gate
             if near_rows.any():
                 out = flyable(out, v_real, gam[:, :w], n_b, self._gamma_limits,
-                              snap.velocities_mps, v_min_mps=pp.v_min_mps)
+                              snap.velocities_mps, v_min_mps=v_min)
             out = saturate(out, v_max)
             if not np.isfinite(out).all():
                 bad = ~np.isfinite(out).all(axis=-1) & alone
