@@ -239,11 +239,7 @@ def test_63_team_sizes_with_rolling_disabled(n_uavs):
 GENERATED_SIZES, GENERATED_SETS = (2, 3, 4, 6), range(6)
 GENERATED_FAILING = {
     (3, 0): "back on the circle: radius error 60 m over the last 10 % of 400 s (limit 50 m)",
-    (4, 0): "uav1–uav4 1.4 m under d_safe at t ≈ 264 s (uav4 inside uav1's virtual sphere, "
-            "the escape too slow)",
-    (4, 4): "uav1–uav4 85 m beyond d_inf at t ≈ 249 s",
-    (6, 0): "uav3–uav6 2.1 m under d_safe at t ≈ 265 s",
-    (6, 5): "uav3–uav5 10.8 m under d_safe at t ≈ 123 s",
+    (4, 4): "uav1–uav4 79 m beyond d_inf at t ≈ 249 s",
 }
 
 

@@ -377,10 +377,19 @@ def modulate(
         def part(x: NDArray[np.float64], idx: NDArray[np.intp]) -> NDArray[np.float64]:
             return np.broadcast_to(x, x.shape[:-1] + (field.size,))[..., idx] if x.ndim else x
 
-        first = modulate(points_m, u_mps, field.select(vi), part(r, vi), part(s, vi),
+        fv, fr = field.select(vi), field.select(ri)
+        first = modulate(points_m, u_mps, fv, part(r, vi), part(s, vi),
                          part(t, vi), method, moving_decay, limits)
-        return modulate(points_m, first, field.select(ri), part(r, ri), part(s, ri),
-                        part(t, ri), method, moving_decay, limits, heading_mps)
+        out = modulate(points_m, first, fr, part(r, ri), part(s, ri),
+                       part(t, ri), method, moving_decay, limits, heading_mps)
+        if limits is None:
+            return out
+        # the spacing guard (`_keep_clear`): the same Γ, n̂, ω̃ and Γ^{-1/ρ} as the stages
+        p = np.asarray(points_m, dtype=np.float64)
+        gv, nv = gamma_normal(fv, p)
+        coef = weights(gv) * np.power(np.maximum(gv, 1.0), -1.0 / part(r, vi))
+        gr, nr = gamma_normal(fr, p)
+        return _keep_clear(out, first, nv, coef, gr, nr)
     if method not in METHODS:
         raise ValueError(f"modulate: method must be one of {METHODS}, got {method!r}")
     if not moving_decay > 0.0:
@@ -438,6 +447,37 @@ def _escape(ubar: NDArray[np.float64], gam: NDArray[np.float64], n_hat: NDArray[
     nr = (n_hat * (ubar[..., None, :] - vel_mps)).sum(axis=-1)
     add = np.where(inside, omega * np.maximum(e - nr, 0.0), 0.0)
     return ubar + (add[..., None] * n_hat).sum(axis=-2)
+
+
+def _keep_clear(ubar: NDArray[np.float64], first: NDArray[np.float64],
+                n_v: NDArray[np.float64], coef_v: NDArray[np.float64],
+                gam_r: NDArray[np.float64],
+                n_r: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The spacing guard after the real-obstacle stage (**[decision]**, docs/planner.md,
+    "Spacing guard"): ū (..., 3) the real stage's result (after `flyable`), first (..., 3)
+    the virtual stage's (after `_escape`); n_v (..., K, 3), coef_v (..., K) = ω̃_j Γ_j^{-1/ρ_j}
+    (0 for an inactive sphere) of the virtual spheres; gam_r (..., W), n_r (..., W, 3) of
+    the real obstacles.
+
+    Where the real stage made the follower close on an earlier UAV faster than the virtual
+    stage left it, n̂_j·(ū − ū_j) < n̂_j·(first − ū_j) (ū_j cancels), that extra closing is removed as
+    eq. (20)'s normal term removes it in the virtual stage (the fraction ω̃_j Γ_j^{-1/ρ_j},
+    1 on and inside the sphere): c = Σ_j coef_j max(0, n̂_j·(first − ū)) n̂_j. Near the
+    dominant real obstacle (Γ < NEAR_GAMMA), an inward part of c is dropped (c − (c·n̂_r) n̂_r
+    where c·n̂_r < 0), so the non-penetration of eq. (20) is kept."""
+    short = (n_v * (first - ubar)[..., None, :]).sum(axis=-1)            # (..., K)
+    amt = coef_v * np.maximum(short, 0.0)
+    if not (amt > 0.0).any():
+        return ubar
+    c = (amt[..., None] * n_v).sum(axis=-2)
+    if gam_r.shape[-1]:
+        k = np.argmin(gam_r, axis=-1)[..., None]
+        g = np.take_along_axis(gam_r, k, axis=-1)[..., 0]
+        n = np.take_along_axis(n_r, k[..., None], axis=-2)[..., 0, :]
+        cn = (c * n).sum(axis=-1)
+        cut = np.where((g < NEAR_GAMMA) & (cn < 0.0), cn, 0.0)
+        c = c - cut[..., None] * n
+    return ubar + c
 
 
 def streamline(

@@ -43,6 +43,7 @@ from companion.planner.cooperation import saturate, switch
 from companion.planner.iifds import (
     NEAR_GAMMA,
     _escape,
+    _keep_clear,
     _lean_flip,
     _terms_pre,
     flyable,
@@ -347,6 +348,7 @@ class Planner:
                     rel = u_i - v1
                     u_i = rel - (om_v * np.minimum(n_v @ rel, cap_v)) @ m_v + v1
                     u_i = _escape(u_i, gam[i, vs], n_v, om_v, ubar[:i], self._escape_mps)
+                    keep = (u_i, n_v, om_v * (n_v * m_v).sum(axis=-1))   # iifds._keep_clear
                 if not w:
                     out_i = _saturate1(u_i, v_max)
                 else:
@@ -370,6 +372,8 @@ class Planner:
                     if near_list[i]:
                         out_i = flyable(out_i, v, gam[i, :w], n_i, self._gamma_limits,
                                         snap.velocities_mps[i], v_min_mps=v_min)
+                    if any_act:
+                        out_i = _keep_clear(out_i, *keep, gam[i, :w], n_i)
                     out_i = _saturate1(out_i, v_max)
                 if not all(map(math.isfinite, out_i.tolist())):
                     nonfinite += 1
