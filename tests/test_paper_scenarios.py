@@ -238,8 +238,9 @@ def test_63_team_sizes_with_rolling_disabled(n_uavs):
 # "Team sizes"); none of them starts infeasible (the generator's rule, checked below).
 GENERATED_SIZES, GENERATED_SETS = (2, 3, 4, 6), range(6)
 GENERATED_FAILING = {
-    (3, 0): "back on the circle: radius error 60 m over the last 10 % of 400 s (limit 50 m)",
-    (4, 4): "uav1–uav4 79 m beyond d_inf at t ≈ 249 s",
+    (3, 0): "back on the circle: radius error 54 m over the last 10 % of 400 s (limit 50 m): "
+            "uav2 locked 6–12° behind and 210 m above the leader from t ≈ 290 s, its virtual "
+            "sphere active, overtaking on the outside at r ≈ 550 m (the phase loop is slow)",
 }
 
 

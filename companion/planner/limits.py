@@ -110,11 +110,16 @@ def _limit_finite(v_prev: FloatArray, v_des: FloatArray, dt_s: float, limits: Fl
     psi_des = np.where(speed_des > _HEADING_EPS_MPS, np.arctan2(dy, dx), psi_prev)
     max_turn = limits.omega_max_rad_s * dt_s
     # wrap_angle inlined: mod(Δψ + π, 2π) − π
-    turn = np.minimum(np.maximum(np.mod(psi_des - psi_prev + np.pi, 2 * np.pi) - np.pi,
-                                 -max_turn), max_turn)
-    psi = np.where(np.hypot(px, py) > _HEADING_EPS_MPS, psi_prev + turn, psi_des)
-
-    speed = np.minimum(np.maximum(speed_des, limits.v_min_mps), limits.v_max_mps)
+    want = np.mod(psi_des - psi_prev + np.pi, 2 * np.pi) - np.pi
+    turn = np.minimum(np.maximum(want, -max_turn), max_turn)
+    has_heading = np.hypot(px, py) > _HEADING_EPS_MPS
+    psi = np.where(has_heading, psi_prev + turn, psi_des)
+    # the nearest flyable speed on the reachable heading: ‖ū_xy‖ cos(what is left of the
+    # turn), so a turn the rate limit cuts short is flown slower (tighter, less distance
+    # the wrong way), a reversal at v_min (docs/planner.md, "Turns at the rate limit")
+    left = np.where(has_heading, want - turn, 0.0)
+    speed = np.minimum(np.maximum(speed_des * np.cos(left), limits.v_min_mps),
+                       limits.v_max_mps)
     # altitude band first, then γ (which wins when z is already outside the band)
     vz = np.minimum(np.maximum(v_des[..., 2], (limits.h_min_m - z) / dt_s),
                     (limits.h_max_m - z) / dt_s)

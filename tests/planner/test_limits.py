@@ -50,7 +50,26 @@ def test_reversal_turns_by_exactly_the_limit(v, psi, dt):
     out = limit_velocity(v_prev, -v_prev, dt, LIM, 1000.0)
     turn = float(wrap_angle(_heading(out) - psi))
     assert abs(turn) == pytest.approx(min(LIM.omega_max_rad_s * dt, math.pi), abs=1e-9)
-    assert math.hypot(out[0], out[1]) == pytest.approx(v)
+    # flown at the nearest flyable speed: ‖ū_xy‖ cos(the turn still left), clipped
+    left = math.pi - abs(turn)
+    want = min(max(v * math.cos(left), LIM.v_min_mps), LIM.v_max_mps)
+    assert math.hypot(out[0], out[1]) == pytest.approx(want)
+
+
+@pytest.mark.parametrize("ask_deg", [10.0, 45.0, 80.0, 120.0, 179.0])
+def test_a_turn_the_rate_limit_cuts_short_is_flown_slower(ask_deg):
+    """The filter's speed is the desired one projected on the heading it can reach:
+    a reachable turn keeps 60 m/s, one cut short slows (a reversal flies at v_min), so
+    the UAV travels less far the wrong way while it turns."""
+    dt = 1.0
+    a = math.radians(ask_deg)
+    out = limit_velocity(np.array([60.0, 0.0, 0.0]), 60.0 * np.array([math.cos(a),
+                                                                       math.sin(a), 0.0]),
+                         dt, LIM, 1000.0)
+    left = max(a - LIM.omega_max_rad_s * dt, 0.0)
+    speed = math.hypot(out[0], out[1])
+    assert speed == pytest.approx(max(60.0 * math.cos(left), LIM.v_min_mps))
+    assert (speed == pytest.approx(60.0)) == (left == 0.0)
 
 
 def test_feasible_command_passes_unchanged():
