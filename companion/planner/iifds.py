@@ -3,8 +3,10 @@
 Owns `modulate` (ū = M̄(u − v) + v), `weights` (normalised ω̃), `tangent_basis`
 (t̂1, t̂2 of eqs. 16–17 for the unit normals of `gamma_normal`), `streamline` (RK4
 integration of the modulated field, for tests and the section 6.2 comparison), and the
-planner's departures near obstacles: `flyable` (flyable tangent, reversal, flyable speed)
-and `_escape` (leaving a virtual sphere), applied by `modulate` only when given limits. Pure
+planner's departures near obstacles: `flyable` (flyable tangent, reversal, flyable speed),
+`_escape` (leaving a virtual sphere) and `_keep_clear` (the spacing guard: the real
+obstacles' stage may not add closing on an earlier UAV's sphere), applied by `modulate`
+only when given limits. Pure
 numpy, broadcast over any leading batch shape; no Python loop over points or obstacles.
 
 Per obstacle w (n = ∇Γ_w, unit vectors throughout):
@@ -436,7 +438,7 @@ def _escape(ubar: NDArray[np.float64], gam: NDArray[np.float64], n_hat: NDArray[
             escape_mps: float) -> NDArray[np.float64]:
     """Inside a virtual sphere (Γ_w < 1, an earlier UAV nearer than the sphere's radius):
     **[decision]** ū gains Σ_w ω̃_w max(0, e_w − n̂_w·(ū − v_w)) n̂_w with
-    e_w = escape_mps (1 − √Γ_w) (√Γ = d / radius for a sphere), so that it leaves the
+    e_w = escape_mps (1 − Γ_w) (Γ = (d / radius)² for a sphere), so that it leaves the
     sphere at a speed growing with the depth, `escape_mps` (v_max − v_min) at the centre.
     Eq. (20) only cancels an inward motion there (lee-side rule); a follower flying
     alongside inside the sphere would stay inside for ever (docs/planner.md)."""

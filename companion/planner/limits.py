@@ -9,7 +9,8 @@ definitions:
 - heading ψ = atan2(v_y, v_x); |wrap(ψ_{k+1} − ψ_k)| ≤ ω_max · ΔT;
 - flight-path angle γ = atan2(v_z, ‖v_xy‖) (on samples: atan2(Δz, ‖Δxy‖)) in
   [γ_min, γ_max];
-- horizontal speed ‖v_xy‖ in [v_min, v_max] (the paper's bounds are on v = V cos γ);
+- horizontal speed ‖v_xy‖ in [v_min, v_max] (the paper's bounds are on v = V cos γ); the
+  filter flies a turn the rate limit cuts short slower (`limit_velocity`);
 - altitude z in [h_min, h_max]: no commanded v_z that leaves the band within dt_s.
 """
 
@@ -81,7 +82,12 @@ def limit_velocity(v_prev_mps: ArrayLike, v_des_mps: ArrayLike, dt_s: float,
     steepest γ allowed).
 
     Order: heading first (turn toward ψ_des by at most ω_max·dt; a 180° reversal turns
-    clockwise, the sign of wrap(π) = −π), then horizontal speed, then v_z. A desired
+    clockwise, the sign of wrap(π) = −π), then horizontal speed, then v_z.
+    **[decision]** The horizontal speed is ‖v_des,xy‖ cos(ψ_des − ψ_out) clipped to
+    [v_min, v_max]: the desired velocity projected on the heading that can be reached, so
+    a turn within the rate limit keeps its speed and one cut short is flown slower (a
+    reversal at v_min: the least distance flown the wrong way; docs/planner.md, "Turns at
+    the rate limit"). A desired
     vector with no horizontal part keeps the previous heading; a non-finite desired
     vector holds v_prev (then filtered); a non-finite v_prev counts as zero.
     """

@@ -20,7 +20,9 @@ runs in the headless simulation and in a live run.
    only as (d_safe/d)^{2/ρ}, which otherwise holds the phase spacing ~10° off 2π/3 and
    can lock a follower just ahead of the leader; inside a sphere the flow is made to
    leave it (iifds._escape); the real obstacles' result goes through iifds.flyable
-   (docs/planner.md, "Flyable tangent and spacing margins");
+   (docs/planner.md, "Flyable tangent and spacing margins"), then the spacing guard
+   (iifds._keep_clear): closing on an active sphere that the real obstacles' stage added
+   is removed as eq. (20)'s normal term would (docs/planner.md, "Spacing guard");
 5. ‖ū_i‖ ≤ v_max; a non-finite result (never expected) falls back to the unmodulated
    flow and is counted in info["nonfinite"].
 UAVs that no earlier UAV can affect (f(d_ij) exactly 0 and every earlier UAV beyond the
