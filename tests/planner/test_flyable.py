@@ -1,15 +1,17 @@
-"""Tests of iifds.flyable (flyable tangent, reversal, flyable speed) and iifds._escape:
-what the planner relies on near an obstacle and inside an earlier UAV's sphere."""
+"""Tests of iifds.flyable (flyable tangent, reversal, flyable speed), iifds._escape and
+iifds._keep_clear (the spacing guard): what the planner relies on near an obstacle, inside
+an earlier UAV's sphere and between the two."""
 
 from __future__ import annotations
 
 import math
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.planner.iifds import NEAR_GAMMA, _escape, flyable, modulate
+from companion.planner.iifds import NEAR_GAMMA, _escape, _keep_clear, flyable, modulate
 from companion.planner.limits import FlightLimits
 from companion.planner.obstacles import ObstacleState, build_field, gamma_normal
 
@@ -118,3 +120,55 @@ def test_modulate_with_limits_is_the_planners_field_and_without_is_eq20():
     assert math.atan2(plain[2], math.hypot(*plain[:2])) > LIM.gamma_max_rad + 0.1
     assert math.atan2(bent[2], math.hypot(*bent[:2])) <= LIM.gamma_max_rad + 1e-9
     assert abs(bent @ n[0]) < 1e-9 * 50.0 and abs(plain @ n[0]) < 1e-9 * 50.0
+
+
+unit3 = st.tuples(*[st.floats(-1.0, 1.0)] * 3).filter(lambda v: np.linalg.norm(v) > 0.1)
+
+
+@SETTINGS
+@given(unit3, st.tuples(*[st.floats(-60.0, 60.0)] * 3), st.tuples(*[st.floats(-60.0, 60.0)] * 3),
+       st.floats(0.0, 1.0), unit3, st.floats(1.0, 4.0))
+def test_the_guard_takes_back_closing_the_real_stage_added(nv, first, ubar, coef, nr, g_r):
+    """ū after the real stage, `first` after the virtual stage: the guard removes the
+    fraction coef of the extra closing on the sphere (all of it at coef = 1 far from a
+    real obstacle), never adds closing, and never pushes into a near real obstacle."""
+    n_v = np.asarray(nv) / np.linalg.norm(nv)
+    n_r = np.asarray(nr) / np.linalg.norm(nr)
+    first, ubar = np.asarray(first), np.asarray(ubar)
+    out = _keep_clear(ubar, first, n_v[None], np.array([coef]), np.array([g_r]), n_r[None])
+    short = n_v @ (first - ubar)
+    assert n_v @ out >= n_v @ ubar - 1e-9                      # never more closing
+    if short <= 0.0 or coef == 0.0:
+        assert np.array_equal(out, ubar)                       # nothing to take back
+    if g_r >= NEAR_GAMMA:                                      # no real obstacle near
+        assert n_v @ out == pytest.approx(n_v @ ubar + coef * max(short, 0.0), abs=1e-9)
+    else:                                                      # near: not into it
+        assert n_r @ out >= n_r @ ubar - 1e-9
+
+
+def test_modulate_keeps_a_follower_from_being_turned_into_an_earlier_uav():
+    """A follower just outside an earlier UAV's sphere (Γ_v = 1.05²), both flying east at
+    the same speed, heads for a real sphere whose tangential push turns it north, toward
+    that UAV. Eq. (20) alone (no limits) closes on the UAV at tens of m/s; the planner's
+    field (limits) takes back the fraction ω̃ Γ_v^{-1/ρ} = 1/1.05² of that closing."""
+    from companion.planner.obstacles import virtual_spheres
+
+    r_v = 120.0
+    p = np.array([0.0, 0.0, 1000.0])
+    leader = p + np.array([0.0, 1.05 * r_v, 0.0])           # north of the follower
+    real = build_field((ObstacleState("s", "sphere", (1400.0, 0.0, 1000.0), (0.0, 0.0, 0.0),
+                                      radius_m=1000.0),), 1.12, 100.0)     # east, Γ ≈ 1.3
+    u = ubar_j = np.array([45.0, 0.0, 0.0])
+    fld = virtual_spheres(leader[None], ubar_j[None], r_v, ["uav0"]).concat(real)
+    n_v = (p - leader) / np.linalg.norm(p - leader)
+    closing = {}
+    for theta in (0.0, math.pi):           # the real sphere's push north, or south
+        plain = modulate(p, u, fld, 1.0, 1.0, theta)
+        kept = modulate(p, u, fld, 1.0, 1.0, theta, limits=LIM)
+        closing[theta] = (-(n_v @ (plain - ubar_j)), -(n_v @ (kept - ubar_j)))
+    north = max(closing, key=lambda t: closing[t][0])
+    c_plain, c_kept = closing[north]
+    assert c_plain > 10.0, closing                         # the real stage turns it in
+    assert c_kept == pytest.approx(c_plain * (1.0 - 1.0 / 1.05 ** 2), rel=1e-6), closing
+    south = min(closing, key=lambda t: closing[t][0])
+    assert closing[south][1] <= 0.0                        # pushed away: nothing to undo
