@@ -8,11 +8,20 @@ timed as the best of 3 calls (the machine is shared: the minimum filters other l
 growth of T_p at N = 5 with the UAV count (2, 3, 5) and the obstacle count (the random
 field's count 4, 8, 16), and on the 6.2 trap (1 UAV, the probe on). Timing is
 `time.perf_counter`; figures depend on the machine's load (this one is shared).
+
+`python benchmarks/bench_rolling.py --against REV [--horizon N]` instead times the
+settings hook of companion/planner as of git revision REV (extracted as in
+bench_planner.py) interleaved with the working tree's on the same 6.4 snapshots (one
+call each per step, alternating which goes first), checks that both return the same
+ρ, σ, θ bit for bit, and prints the medians and p99 of the searching steps and their
+ratio: the figure to trust on a shared machine.
 """
 
 from __future__ import annotations
 
+import argparse
 import sys
+import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -94,7 +103,50 @@ def with_obstacles(count: int):
     return scenario_from_dict(data, f"{SCENARIO.name} (count={count})")
 
 
-def main() -> int:
+def against(rev: str, n: int) -> int:
+    """Interleaved A/B of the settings hook, REV against the working tree (see module doc)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from bench_planner import _old_planner
+
+    sc = load_scenario(SCENARIO)
+    snaps = record_snapshots(sc)
+    with tempfile.TemporaryDirectory() as tmp:
+        _old_planner(rev, Path(tmp))
+        import importlib
+
+        old_rolling = importlib.import_module("bench_old.planner.rolling")
+        fns = (old_rolling.make_settings_fn(sc, horizon=n, config=RollingConfig(horizon=n)),
+               make_settings_fn(sc, horizon=n, config=RollingConfig(horizon=n)))
+        t = np.zeros((2, len(snaps)))
+        hit = np.zeros(len(snaps), dtype=bool)
+        same = 0
+        for k, snap in enumerate(snaps):
+            outs = [None, None]
+            for which in ((0, 1) if k % 2 == 0 else (1, 0)):
+                t0 = time.perf_counter()
+                outs[which] = fns[which](snap)
+                t[which, k] = time.perf_counter() - t0
+            hit[k] = bool(fns[1].optimizer.last_info["searched"])
+            same += all(np.array_equal(getattr(outs[0], f), getattr(outs[1], f))
+                        for f in ("rho", "sigma", "theta_rad"))
+    t_old, t_new = t[0, hit] * 1e3, t[1, hit] * 1e3
+    print(f"6.4, N = {n}, {hit.sum()} searching of {len(snaps)} steps; identical ρ, σ, θ "
+          f"on {same} of {len(snaps)}")
+    print(f"  {rev}: p50 {np.median(t_old):.2f} p99 {np.percentile(t_old, 99):.2f} ms | "
+          f"working tree: p50 {np.median(t_new):.2f} p99 {np.percentile(t_new, 99):.2f} ms | "
+          f"ratio of medians {np.median(t_new) / np.median(t_old):.3f}, of sums "
+          f"{t_new.sum() / t_old.sum():.3f}")
+    return 0 if same == len(snaps) else 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--against", metavar="REV", help="interleaved A/B against git revision "
+                    "REV's companion/planner on the 6.4 snapshots (only that)")
+    ap.add_argument("--horizon", type=int, default=5, help="N for --against (default 5)")
+    args = ap.parse_args(argv)
+    if args.against:
+        return against(args.against, args.horizon)
     sc = load_scenario(SCENARIO)
     snaps = record_snapshots(sc)
     print(f"6.4, 3 UAVs, {len(sc.obstacles)} obstacles, {len(snaps)} ΔT steps")

@@ -17,10 +17,23 @@ from numpy.typing import NDArray
 
 from companion.estimation.prediction import Prediction
 from companion.planner.cooperation import cluster_velocity, saturate, virtual_centers
-from companion.planner.iifds import modulate
+from companion.planner.iifds import (
+    METHODS,
+    _check_positive,
+    _horizontal_unit_deg,
+    _lean_flip,
+    flyable,
+    modulate,
+    weights,
+)
 from companion.planner.lgvf import goal_velocity, lgvf_velocity, moving_target_velocity
-from companion.planner.limits import limit_velocity
-from companion.planner.obstacles import ObstacleField, gamma, virtual_spheres
+from companion.planner.limits import FlightLimits, _limit_finite, limit_velocity
+from companion.planner.obstacles import (
+    ObstacleField,
+    _gamma_normal_at,
+    gamma,
+    virtual_spheres,
+)
 from companion.planner.params import PlannerParams
 from companion.planner.phase import phase_angles, phase_speeds
 from companion.planner.rolling_probe import probe
@@ -45,6 +58,76 @@ class Rollout:
     probe_m: FloatArray
     gamma_probe: FloatArray
     speeds_law_mps: FloatArray | None = None
+
+
+class _RealGeometry:
+    """The real obstacles' part of `iifds.modulate` at every UAV of one rollout sub-step.
+
+    Γ, n̂, ω̃, the moving-obstacle velocity v and the eq. (20) terms m (both signs of t̂1,
+    for the lean rule) depend only on the UAVs' positions, not on the flow being
+    modulated, so they are computed once for all U UAVs of the sub-step, (B, U, W), with
+    the same element-wise operations as `modulate` on one UAV's (B, W) slice (the same
+    numbers); `modulate(i, u, heading)` then finishes UAV i's second stage on its own
+    flow. ok is False where some normal is vertical (t̂1 then comes from u): the caller
+    uses `modulate` itself.
+    """
+
+    def __init__(self, real: ObstacleField, center_m: FloatArray, vel_mps: FloatArray,
+                 pos_m: FloatArray, pre: tuple, method: str, moving_decay: float) -> None:
+        gam, n_hat = _gamma_normal_at(real, center_m, pos_m)       # (B, U, W), (.., 3)
+        self.gam, self.n_hat = gam, n_hat
+        self.omega = weights(gam)
+        self.any_vel = bool(vel_mps.any())
+        if self.any_vel:
+            decay = np.exp((1.0 - np.maximum(gam, 1.0)) / moving_decay)
+            self.v = ((self.omega * decay)[..., None] * vel_mps).sum(axis=-2)   # (B, U, 3)
+        self.moving = np.abs(vel_mps).sum(axis=-1) > 0.0                       # (W,)
+        self.lean = self.any_vel and bool(self.moving.any()) and method == "iifds"
+        neg_inv_rho, neg_inv_sigma, c, s = pre
+        # iifds._terms_pre, with t̂1 = (cx, cy, 0) from n̂ alone
+        g1 = np.maximum(gam, 1.0)
+        self.cap = np.where(gam < 1.0, 0.0, np.inf)
+        m = n_hat * np.power(g1, neg_inv_rho)[..., None]
+        self.ok = True
+        self.m_flip = None
+        if method == "iifds":
+            cx, cy, deg = _horizontal_unit_deg(n_hat, n_hat)
+            if deg is not None:
+                self.ok = False
+                return
+            nx, ny, nz = n_hat[..., 0], n_hat[..., 1], n_hat[..., 2]
+            ps = np.power(g1, neg_inv_sigma)
+            cps, sps = c * ps, s * ps
+            snz = sps * nz
+            a_x, b_x = cps * cx, snz * cy
+            a_y, b_y = cps * cy, snz * cx
+            m[..., 2] -= sps * (nx * cy - ny * cx)
+            if self.lean:      # t̂1 reversed: −cps, and (−cps)·c = −(cps·c) exactly
+                self.m_flip = m.copy()
+                self.m_flip[..., 0] -= np.negative(a_x) - b_x
+                self.m_flip[..., 1] -= np.negative(a_y) + b_y
+            m[..., 0] -= a_x - b_x
+            m[..., 1] -= a_y + b_y
+        self.m = m
+
+    def modulate(self, i: int, u: FloatArray, heading_mps: FloatArray,
+                 limits: FlightLimits) -> FloatArray:
+        """`iifds.modulate` of flow u (B, 3) by the real obstacles at UAV i, with limits
+        (`flyable`, heading_mps (B, 3) the UAV's velocity now)."""
+        gam, n_hat, omega = self.gam[:, i], self.n_hat[:, i], self.omega[:, i]
+        if self.any_vel:
+            v = self.v[:, i]
+            rel = u - v
+        else:
+            v, rel = 0.0, u
+        m = self.m[:, i]
+        if self.lean:
+            flip = _lean_flip(n_hat, rel, self.moving)
+            m = np.where(flip[..., None], self.m_flip[:, i], m)   # type: ignore[index]
+        n_rel = np.minimum((n_hat * rel[..., None, :]).sum(axis=-1), self.cap[:, i])
+        out = rel - ((omega * n_rel)[..., None] * m).sum(axis=-2) + v
+        return flyable(out, v, gam, n_hat, (limits.gamma_min_rad, limits.gamma_max_rad),
+                       heading_mps, v_min_mps=limits.v_min_mps)
 
 
 def _phase_speeds(p: PlannerParams, phi: FloatArray, gains: FloatArray,
@@ -106,6 +189,24 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
         d_th = np.full((b, u_n, u_n - 1), p.theta_rad) if u_n > 1 else None
     else:
         d_rho, d_sig, d_th = virtual[:, :, :u_n, :u_n - 1]
+    # per rollout, not per sub-step: the real obstacles' −1/ρ, −1/σ, cos θ, sin θ of every
+    # UAV (B, U, W), the virtual spheres' ρ, σ, θ of follower i and their field templates
+    pre_real = None
+    if w_real and u_n:
+        if p.method not in METHODS:
+            raise ValueError(f"modulate: method must be one of {METHODS}, got {p.method!r}")
+        if not p.moving_decay > 0.0:
+            raise ValueError(f"modulate: moving_decay (λ_m) must be > 0, got "
+                             f"{p.moving_decay!r}")
+        r_all = _check_positive("rho", rho[:, :u_n])
+        s_all = _check_positive("sigma", sigma[:, :u_n]) if p.method == "iifds" else None
+        t_all = np.asarray(theta[:, :u_n], dtype=np.float64)
+        pre_real = (-1.0 / r_all, -1.0 if s_all is None else -1.0 / s_all,
+                    np.cos(t_all), np.sin(t_all))
+    v_pre = [(None if not i else (d_rho[:, i, :i], d_sig[:, i, :i], d_th[:, i, :i]))  # type: ignore[index]
+             for i in range(u_n)]
+    vtmpl = [virtual_spheres(np.zeros((i, 3)), np.zeros((i, 3)), p.virtual_radius_m,
+                             [f"uav{j}" for j in range(i)]) for i in range(u_n)]
     for s in range(n_sub):
         j, frac = divmod(s, k_sub)
         a = frac / k_sub
@@ -135,6 +236,10 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
                 ub = moving_target_velocity(ub, tvel, spd)
         ubar = np.zeros((b, u_n, 3))
         center_real = real.center_m + (ocen - pred.obstacle_m[0])            # (W, 3)
+        geo = (_RealGeometry(real, center_real, ovel, pos, pre_real, p.method, p.moving_decay)
+               if pre_real is not None else None)
+        if geo is not None and not geo.ok:
+            geo = None     # a vertical normal somewhere: t̂1 from u, the general path
         for i in range(u_n):
             u_i = cluster_velocity(i, pos, ubar, ub[:, i], p.d_attract_m, p.delta_d_m,
                                    p.v0_mps, p.v_max_mps)
@@ -145,6 +250,15 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
                                             p.virtual_radius_m)
                 if not act.any():  # all parked, in every row: the virtual pass is the
                     k = 0          # identity (to ~1e-38 m/s), so the real field alone
+            if geo is not None:
+                # the two stages of `modulate` (virtual spheres, then the real obstacles)
+                # with the real obstacles' geometry shared by every UAV of this sub-step
+                if k:
+                    u_i = modulate(pos[:, i], u_i, vtmpl[k].moved(virt, ubar[:, :k]),
+                                   v_pre[i][0], v_pre[i][1], v_pre[i][2], p.method,
+                                   p.moving_decay, p.limits)
+                ubar[:, i] = saturate(geo.modulate(i, u_i, vel[:, i], p.limits), p.v_max_mps)
+                continue
             cen = np.concatenate([np.broadcast_to(center_real, (b, w_real, 3)), virt[:, :k]],
                                  axis=1)
             vv = np.concatenate([np.broadcast_to(ovel, (b, w_real, 3)), ubar[:, :k]], axis=1)
@@ -158,7 +272,10 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
             ubar[:, i] = saturate(modulate(pos[:, i], u_i, fld, r_i, s_i, t_i,  # type: ignore[arg-type]
                                            p.method, p.moving_decay, p.limits, vel[:, i]),
                                   p.v_max_mps)
-        vel = limit_velocity(vel, ubar, h, p.limits, pos[..., 2])
+        if np.isfinite(ubar).all():   # limit_velocity's NaN/inf fallbacks are then no-ops
+            vel = _limit_finite(vel, ubar, h, p.limits, pos[..., 2])
+        else:
+            vel = limit_velocity(vel, ubar, h, p.limits, pos[..., 2])
         pos = pos + vel * h
         path[:, :, s + 1] = pos
         speeds_out[:, :, s] = spd
