@@ -16,12 +16,20 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.estimation.prediction import Prediction
-from companion.planner.cooperation import cluster_velocity, saturate, virtual_centers
+from companion.planner.cooperation import (
+    VIRTUAL_PARK_M,
+    cluster_weights,
+    saturate,
+    switch,
+)
 from companion.planner.iifds import (
     METHODS,
+    NEAR_GAMMA,
     _check_positive,
+    _escape,
     _horizontal_unit_deg,
     _lean_flip,
+    _terms_pre,
     flyable,
     modulate,
     weights,
@@ -39,6 +47,10 @@ from companion.planner.phase import phase_angles, phase_speeds
 from companion.planner.rolling_probe import probe
 
 FloatArray = NDArray[np.float64]
+
+#: False: every UAV's modulation through `iifds.modulate` on a built field (the reference
+#: path; tests/planner/test_rollout_speed.py checks the shared-geometry path against it)
+_SHARED_GEOMETRY = True
 
 
 @dataclass
@@ -58,6 +70,40 @@ class Rollout:
     probe_m: FloatArray
     gamma_probe: FloatArray
     speeds_law_mps: FloatArray | None = None
+
+
+class _Team:
+    """`cooperation.cluster_velocity` and `cooperation.virtual_centers` of every follower
+    of one rollout sub-step, their position-only parts (P_i − P_j, d_ij, f(d_ij), w_ij,
+    u_ij, the range tests) computed once for all pairs (B, U, U) with the same
+    element-wise operations (the same numbers)."""
+
+    def __init__(self, p: PlannerParams, pos_m: FloatArray, range_m: float) -> None:
+        diff = pos_m[:, :, None, :] - pos_m[:, None, :, :]       # (B, U, U, 3) P_i − P_j
+        d2 = (diff * diff).sum(axis=-1)
+        d = np.sqrt(d2)
+        f = switch(d, p.d_attract_m, p.delta_d_m)
+        self.u_ij = diff * (-p.v0_mps / np.maximum(d, 1e-9))[..., None]      # eq. (23)
+        self.diff, self.pos, self.v_max = diff, pos_m, p.v_max_mps
+        self.near = d2 < range_m ** 2
+        self.inside = d2 < p.virtual_radius_m ** 2
+        self.parked = pos_m + np.array([0.0, 0.0, VIRTUAL_PARK_M])
+        self.f = f
+
+    def follower(self, i: int, u_b: FloatArray, ubar: FloatArray
+                 ) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+        """(u_i (B, 3) of eq. (25) saturated to v_max, the virtual centres (B, i, 3),
+        active (B, i)) for follower i ≥ 1 on the planned ū_j, j < i."""
+        f = self.f[:, i, :i]
+        wf = cluster_weights(f) * f
+        u_a = (wf[..., None] * (self.u_ij[:, i, :i] + ubar[:, :i])).sum(axis=-2)
+        rest = 1.0 - np.minimum(np.maximum(wf.sum(axis=-1), 0.0), 1.0)
+        u_i = saturate(u_a + rest[..., None] * u_b, self.v_max)
+        rel_v = u_i[..., None, :] - ubar[:, :i]
+        active = (((rel_v * self.diff[:, i, :i]).sum(axis=-1) < 0.0) & self.near[:, i, :i]
+                  | self.inside[:, i, :i])
+        virt = np.where(active[..., None], self.pos[:, :i], self.parked[:, i:i + 1])
+        return u_i, virt, active
 
 
 class _RealGeometry:
@@ -82,6 +128,8 @@ class _RealGeometry:
             decay = np.exp((1.0 - np.maximum(gam, 1.0)) / moving_decay)
             self.v = ((self.omega * decay)[..., None] * vel_mps).sum(axis=-2)   # (B, U, 3)
         self.moving = np.abs(vel_mps).sum(axis=-1) > 0.0                       # (W,)
+        # `flyable` acts only where the dominant obstacle's Γ < NEAR_GAMMA (per UAV)
+        self.near: list[bool] = (gam.min(axis=-1) < NEAR_GAMMA).any(axis=0).tolist()
         self.lean = self.any_vel and bool(self.moving.any()) and method == "iifds"
         neg_inv_rho, neg_inv_sigma, c, s = pre
         # iifds._terms_pre, with t̂1 = (cx, cy, 0) from n̂ alone
@@ -126,8 +174,31 @@ class _RealGeometry:
             m = np.where(flip[..., None], self.m_flip[:, i], m)   # type: ignore[index]
         n_rel = np.minimum((n_hat * rel[..., None, :]).sum(axis=-1), self.cap[:, i])
         out = rel - ((omega * n_rel)[..., None] * m).sum(axis=-2) + v
+        if not self.near[i]:
+            return out
         return flyable(out, v, gam, n_hat, (limits.gamma_min_rad, limits.gamma_max_rad),
                        heading_mps, v_min_mps=limits.v_min_mps)
+
+
+def _virtual_stage(tmpl: ObstacleField, centers_m: FloatArray, vel_mps: FloatArray,
+                   pos_m: FloatArray, u: FloatArray, pre: tuple, method: str,
+                   moving_decay: float, escape_mps: float) -> FloatArray:
+    """`iifds.modulate`'s first stage at one follower: flow u (B, 3) at pos_m (B, 3)
+    modulated by the k virtual spheres of `tmpl` at centers_m (B, k, 3) moving with
+    vel_mps (B, k, 3), with −1/ρ, −1/σ, cos θ, sin θ given (`pre`, per rollout), the
+    lee-side rule and `_escape` (limits given) — the same operations as `modulate`."""
+    gam, n_hat = _gamma_normal_at(tmpl, centers_m, pos_m)
+    omega = weights(gam)
+    if vel_mps.any():
+        decay = np.exp((1.0 - np.maximum(gam, 1.0)) / moving_decay)
+        v = ((omega * decay)[..., None] * vel_mps).sum(axis=-2)
+        rel = u - v
+    else:
+        v, rel = 0.0, u
+    cap, m, _ = _terms_pre(gam, n_hat, u, *pre, method, rel, None)
+    n_rel = np.minimum((n_hat * rel[..., None, :]).sum(axis=-1), cap)
+    out = rel - ((omega * n_rel)[..., None] * m).sum(axis=-2) + v
+    return _escape(out, gam, n_hat, omega, vel_mps, escape_mps)
 
 
 def _phase_speeds(p: PlannerParams, phi: FloatArray, gains: FloatArray,
@@ -192,7 +263,7 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
     # per rollout, not per sub-step: the real obstacles' −1/ρ, −1/σ, cos θ, sin θ of every
     # UAV (B, U, W), the virtual spheres' ρ, σ, θ of follower i and their field templates
     pre_real = None
-    if w_real and u_n:
+    if w_real and u_n and _SHARED_GEOMETRY:
         if p.method not in METHODS:
             raise ValueError(f"modulate: method must be one of {METHODS}, got {p.method!r}")
         if not p.moving_decay > 0.0:
@@ -203,8 +274,13 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
         t_all = np.asarray(theta[:, :u_n], dtype=np.float64)
         pre_real = (-1.0 / r_all, -1.0 if s_all is None else -1.0 / s_all,
                     np.cos(t_all), np.sin(t_all))
-    v_pre = [(None if not i else (d_rho[:, i, :i], d_sig[:, i, :i], d_th[:, i, :i]))  # type: ignore[index]
-             for i in range(u_n)]
+    v_pre: list[tuple | None] = [None]
+    for i in range(1, u_n if pre_real is not None else 0):
+        vr = _check_positive("rho", d_rho[:, i, :i])                          # type: ignore[index]
+        vs = _check_positive("sigma", d_sig[:, i, :i]) if p.method == "iifds" else None  # type: ignore[index]
+        vt = np.asarray(d_th[:, i, :i], dtype=np.float64)                    # type: ignore[index]
+        v_pre.append((-1.0 / vr, -1.0 if vs is None else -1.0 / vs, np.cos(vt), np.sin(vt)))
+    escape_mps = p.limits.v_max_mps - p.limits.v_min_mps
     vtmpl = [virtual_spheres(np.zeros((i, 3)), np.zeros((i, 3)), p.virtual_radius_m,
                              [f"uav{j}" for j in range(i)]) for i in range(u_n)]
     for s in range(n_sub):
@@ -240,23 +316,22 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
                if pre_real is not None else None)
         if geo is not None and not geo.ok:
             geo = None     # a vertical normal somewhere: t̂1 from u, the general path
+        team = _Team(p, pos, v_range) if u_n > 1 else None
         for i in range(u_n):
-            u_i = cluster_velocity(i, pos, ubar, ub[:, i], p.d_attract_m, p.delta_d_m,
-                                   p.v0_mps, p.v_max_mps)
             virt = pos[:, :i]
             k = i
-            if i:   # the planner's rule: inactive spheres are parked out of reach
-                virt, act = virtual_centers(pos[:, i], u_i, pos[:, :i], ubar[:, :i], v_range,
-                                            p.virtual_radius_m)
+            if not i:
+                u_i = saturate(ub[:, 0], p.v_max_mps)         # cluster_velocity(0, …)
+            else:   # the planner's rule: inactive spheres are parked out of reach
+                u_i, virt, act = team.follower(i, ub[:, i], ubar)  # type: ignore[union-attr]
                 if not act.any():  # all parked, in every row: the virtual pass is the
                     k = 0          # identity (to ~1e-38 m/s), so the real field alone
             if geo is not None:
                 # the two stages of `modulate` (virtual spheres, then the real obstacles)
                 # with the real obstacles' geometry shared by every UAV of this sub-step
                 if k:
-                    u_i = modulate(pos[:, i], u_i, vtmpl[k].moved(virt, ubar[:, :k]),
-                                   v_pre[i][0], v_pre[i][1], v_pre[i][2], p.method,
-                                   p.moving_decay, p.limits)
+                    u_i = _virtual_stage(vtmpl[k], virt, ubar[:, :k], pos[:, i], u_i,
+                                         v_pre[i], p.method, p.moving_decay, escape_mps)
                 ubar[:, i] = saturate(geo.modulate(i, u_i, vel[:, i], p.limits), p.v_max_mps)
                 continue
             cen = np.concatenate([np.broadcast_to(center_real, (b, w_real, 3)), virt[:, :k]],
