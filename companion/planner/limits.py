@@ -115,12 +115,15 @@ def _limit_finite(v_prev: FloatArray, v_des: FloatArray, dt_s: float, limits: Fl
     psi = np.where(np.hypot(px, py) > _HEADING_EPS_MPS, psi_prev + turn, psi_des)
 
     speed = np.minimum(np.maximum(speed_des, limits.v_min_mps), limits.v_max_mps)
-    # altitude band first, then γ (which wins when z is already outside the band)
-    vz = np.minimum(np.maximum(v_des[..., 2], (limits.h_min_m - z) / dt_s),
-                    (limits.h_max_m - z) / dt_s)
+    # altitude band first, then γ (which wins when z is already outside the band); the
+    # band's two bounds (h − z)/dt in one call each step, the same numbers
+    band = np.subtract.outer((limits.h_min_m, limits.h_max_m), z) / dt_s
+    vz = np.minimum(np.maximum(v_des[..., 2], band[0]), band[1])
     vz = np.minimum(np.maximum(vz, speed * math.tan(limits.gamma_min_rad)),
                     speed * math.tan(limits.gamma_max_rad))
-    out = np.empty(np.broadcast_shapes(speed.shape, vz.shape) + (3,))
+    shape = speed.shape if speed.shape == vz.shape else np.broadcast_shapes(speed.shape,
+                                                                            vz.shape)
+    out = np.empty(shape + (3,))
     out[..., 0] = speed * np.cos(psi)
     out[..., 1] = speed * np.sin(psi)
     out[..., 2] = vz

@@ -187,22 +187,24 @@ class ObstacleField:
                  axes_m: NDArray[np.float64], exponents: NDArray[np.float64],
                  velocity_mps: NDArray[np.float64], half_space: NDArray[np.bool_],
                  derived: tuple[NDArray[np.float64], ...] | None = None,
-                 virtual: NDArray[np.bool_] | None = None) -> ObstacleField:
+                 virtual: NDArray[np.bool_] | None = None,
+                 any_half_space: bool | None = None) -> ObstacleField:
         """A field from arrays already known to be valid (built here from validated
         states or fields): no checks, no copies. derived = (_two_p, _two_p_minus_1,
-        _grad_log_scale) when known; virtual None = none virtual."""
+        _grad_log_scale) when known; virtual None = none virtual; any_half_space =
+        half_space.any() when known."""
         out = object.__new__(cls)
         if derived is None:
             two_p = 2.0 * exponents
             derived = (two_p, two_p - 1.0, np.log(two_p / axes_m))
-        for name, value in (("ids", ids), ("center_m", center_m), ("axes_m", axes_m),
-                            ("exponents", exponents), ("velocity_mps", velocity_mps),
-                            ("half_space", half_space),
-                            ("virtual", np.zeros(len(ids), dtype=bool) if virtual is None
-                             else virtual), ("_two_p", derived[0]),
-                            ("_two_p_minus_1", derived[1]), ("_grad_log_scale", derived[2]),
-                            ("_any_half_space", bool(half_space.any()))):
-            object.__setattr__(out, name, value)
+        # one dict update instead of a frozen __setattr__ per field (the hot path)
+        out.__dict__.update(
+            ids=ids, center_m=center_m, axes_m=axes_m, exponents=exponents,
+            velocity_mps=velocity_mps, half_space=half_space,
+            virtual=np.zeros(len(ids), dtype=bool) if virtual is None else virtual,
+            _two_p=derived[0], _two_p_minus_1=derived[1], _grad_log_scale=derived[2],
+            _any_half_space=bool(half_space.any()) if any_half_space is None
+            else any_half_space)
         return out
 
     @property
@@ -362,7 +364,7 @@ def _build_with_spheres(
     dims = tuple((st.shape, st.radius_m, st.height_m, st.size_m, st.exponents)
                  for st in states) + (("virtual", float(sphere_radius_m), None, None, None),) * (
         k - w)
-    offset, axes, exps, half_space, derived = _models(dims, float(expansion), grow_m)
+    offset, axes, exps, half_space, derived, extra = _models(dims, float(expansion), grow_m)
     ids = tuple(st.id for st in states)
     if w == 0:
         real = ObstacleField.empty()
@@ -372,32 +374,38 @@ def _build_with_spheres(
         center.flags.writeable = False
         velocity.flags.writeable = False
         real = ObstacleField._trusted(ids, center, axes[:w], exps[:w], velocity,
-                                      half_space[:w], tuple(d[:w] for d in derived))
+                                      half_space[:w], tuple(d[:w] for d in derived), None,
+                                      extra[0])
     if k == w:
         return real, real
-    zeros = np.zeros((k, 3))
-    zeros.flags.writeable = False
+    zeros, virtual = extra[1], extra[2]
     return real, ObstacleField._trusted(ids + tuple(sphere_ids), zeros, axes, exps, zeros,
-                                        half_space, derived, np.arange(k) >= w)
+                                        half_space, derived, virtual, extra[3])
 
 
 @functools.lru_cache(maxsize=256)
 def _models(dims: tuple[tuple[Any, ...], ...], lam: float, grow_m: float
             ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64],
-                       NDArray[np.bool_], tuple[NDArray[np.float64], ...]]:
-    """The read-only model arrays (offset, axes, exponents, half_space, derived) of W
-    obstacles with these dimensions, memoised on the dimensions (a moving world rebuilds
-    its ObstacleStates every step but keeps their shapes: the same arrays come back)."""
+                       NDArray[np.bool_], tuple[NDArray[np.float64], ...], tuple[Any, ...]]:
+    """The read-only model arrays (offset, axes, exponents, half_space, derived, extra) of
+    K obstacles with these dimensions, memoised on the dimensions (a moving world
+    rebuilds its ObstacleStates every step but keeps their shapes: the same arrays come
+    back). extra = (any half_space among the real ones, zeros (K, 3), virtual (K,) mask,
+    any half_space) for `_build_with_spheres` (the real ones: those not "virtual")."""
     models = [_model(*d, lam, grow_m) for d in dims]
-    table = np.array([m[0] + m[1] + m[2] for m in models])        # (W, 9) in one call
+    table = np.array([m[0] + m[1] + m[2] for m in models])        # (K, 9) in one call
     table.flags.writeable = False                                  # (before the views)
     offset, axes, exps = table[:, 0:3], table[:, 3:6], table[:, 6:9]
-    half_space = np.array([m[3] for m in models], dtype=bool)
+    hs = [m[3] for m in models]
+    half_space = np.array(hs, dtype=bool)
     two_p = 2.0 * exps
     derived = (two_p, two_p - 1.0, np.log(two_p / axes))
-    for arr in (half_space, *derived):
+    virtual = np.array([d[0] == "virtual" for d in dims], dtype=bool)
+    zeros = np.zeros((len(dims), 3))
+    for arr in (half_space, *derived, virtual, zeros):
         arr.flags.writeable = False
-    return offset, axes, exps, half_space, derived
+    any_real_hs = any(h for h, d in zip(hs, dims, strict=True) if d[0] != "virtual")
+    return offset, axes, exps, half_space, derived, (any_real_hs, zeros, virtual, any(hs))
 
 
 def virtual_spheres(
