@@ -34,7 +34,7 @@ from companion.planner.iifds import (
     modulate,
     weights,
 )
-from companion.planner.lgvf import goal_velocity, lgvf_velocity, moving_target_velocity
+from companion.planner.lgvf import R_EPS_M, goal_velocity, moving_target_velocity
 from companion.planner.limits import FlightLimits, _limit_finite, limit_velocity
 from companion.planner.obstacles import (
     ObstacleField,
@@ -43,7 +43,6 @@ from companion.planner.obstacles import (
     virtual_spheres,
 )
 from companion.planner.params import PlannerParams
-from companion.planner.phase import phase_angles, phase_speeds
 from companion.planner.rolling_probe import probe
 
 FloatArray = NDArray[np.float64]
@@ -51,6 +50,7 @@ FloatArray = NDArray[np.float64]
 #: False: every UAV's modulation through `iifds.modulate` on a built field (the reference
 #: path; tests/planner/test_rollout_speed.py checks the shared-geometry path against it)
 _SHARED_GEOMETRY = True
+_NO_TARGET_VEL = np.zeros(3)
 
 
 @dataclass
@@ -171,7 +171,8 @@ class _RealGeometry:
         m = self.m[:, i]
         if self.lean:
             flip = _lean_flip(n_hat, rel, self.moving)
-            m = np.where(flip[..., None], self.m_flip[:, i], m)   # type: ignore[index]
+            if flip.any():
+                m = np.where(flip[..., None], self.m_flip[:, i], m)   # type: ignore[index]
         n_rel = np.minimum((n_hat * rel[..., None, :]).sum(axis=-1), self.cap[:, i])
         out = rel - ((omega * n_rel)[..., None] * m).sum(axis=-2) + v
         if not self.near[i]:
@@ -201,6 +202,51 @@ def _virtual_stage(tmpl: ObstacleField, centers_m: FloatArray, vel_mps: FloatArr
     return _escape(out, gam, n_hat, omega, vel_mps, escape_mps)
 
 
+def _lgvf_moving(rel: FloatArray, spd: FloatArray, vel: FloatArray, tvel: FloatArray,
+                 p: PlannerParams) -> FloatArray:
+    """lgvf.lgvf_velocity(rel, spd, R, H, λ, heading of vel) followed, for a moving target
+    (tvel (3,) with a horizontal part), by lgvf.moving_target_velocity(·, tvel, spd):
+    the same operations in the same order, fused (no output written and read back,
+    the heading only where it is used, eq. (10)'s no-root branch only when some
+    candidate needs it)."""
+    x, y, h = rel[..., 0], rel[..., 1], rel[..., 2]
+    r = np.hypot(x, y)
+    near = r < R_EPS_M
+    r_safe = np.maximum(r, R_EPS_M)
+    ex, ey = x / r_safe, y / r_safe
+    if np.any(near):
+        psi = np.arctan2(vel[..., 1], vel[..., 0])
+        ex = np.where(near, np.cos(psi), ex)
+        ey = np.where(near, np.sin(psi), ey)
+    radius = p.standoff_radius_m
+    big_r2 = radius * radius
+    r2 = r * r
+    scale = spd / (r2 + big_r2)
+    radial = -(r2 - big_r2)
+    tangential = 2.0 * r * radius
+    ux = scale * (radial * ex - tangential * ey)
+    uy = scale * (radial * ey + tangential * ex)
+    out = np.empty(rel.shape)
+    out[..., 2] = -scale * p.height_gain * (h * h - p.height_m * p.height_m)
+    if not (tvel[0] or tvel[1]):
+        out[..., 0] = ux
+        out[..., 1] = uy
+        return out
+    utx, uty = tvel[0], tvel[1]
+    a = ux * ux + uy * uy
+    b = ux * utx + uy * uty
+    c = (utx * utx + uty * uty) - spd * spd
+    has_root = (c < 0) & (a > 0)
+    if not has_root.all():
+        out[..., 0] = ux
+        out[..., 1] = uy
+        return moving_target_velocity(out, tvel, spd)
+    alpha = (np.sqrt(np.maximum(b * b - a * c, 0.0)) - b) / a
+    out[..., 0] = alpha * ux + utx           # k = 1 where there is a root
+    out[..., 1] = alpha * uy + uty
+    return out
+
+
 def _phase_speeds(p: PlannerParams, phi: FloatArray, gains: FloatArray,
                   n_team: int) -> FloatArray:
     """Eqs. (14)/(15) for the first U ≤ n_team UAVs of a team of n_team (φ_D = 2π/n_team).
@@ -208,9 +254,13 @@ def _phase_speeds(p: PlannerParams, phi: FloatArray, gains: FloatArray,
     The chain only looks backwards, so the first U speeds equal `phase_speeds` of the
     whole team; this form lets leader-first stages roll out a prefix of the team.
     """
-    if phi.shape[-1] == n_team:
-        return phase_speeds(phi, gains, p.v0_mps, p.standoff_radius_m, p.v_min_mps,
-                            p.v_max_mps)
+    if phi.shape[-1] == n_team:   # phase.phase_speeds without its argument checks
+        e = np.mod(phi[..., 1:] - phi[..., :-1] - 2.0 * np.pi / n_team + np.pi,
+                   2.0 * np.pi) - np.pi
+        speeds = np.empty(phi.shape)
+        speeds[..., 0] = p.v0_mps
+        speeds[..., 1:] = p.v0_mps - p.standoff_radius_m * np.cumsum(gains * e, axis=-1)
+        return np.minimum(np.maximum(speeds, p.v_min_mps), p.v_max_mps)
     e = np.mod(np.diff(phi, axis=-1) - 2.0 * np.pi / n_team + np.pi, 2.0 * np.pi) - np.pi
     drop = np.cumsum(gains * e, axis=-1)
     rates = p.v0_mps / p.standoff_radius_m - np.concatenate(
@@ -291,7 +341,7 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
         ocen = (1 - a) * pred.obstacle_m[j] + a * pred.obstacle_m[j + 1]     # (W, 3)
         ovel = pred.obstacle_vel_mps[j]
         rel = pos - tgt
-        spd = _phase_speeds(p, phase_angles(rel), gains, n_team)
+        spd = _phase_speeds(p, np.arctan2(rel[..., 1], rel[..., 0]), gains, n_team)
         law = spd
         if scale is not None and p.guidance != "goal":
             spd = np.clip(spd * scale, p.v_min_mps, p.v_max_mps)
@@ -305,11 +355,7 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
             if t_speed > 0.0:
                 spd = np.where(spd <= t_speed, p.v_max_mps, spd)
                 law = np.where(law <= t_speed, p.v_max_mps, law)
-            heading = np.arctan2(vel[..., 1], vel[..., 0])
-            ub = lgvf_velocity(rel, spd, p.standoff_radius_m, p.height_m, p.height_gain,
-                               heading)
-            if t_speed > 0.0:
-                ub = moving_target_velocity(ub, tvel, spd)
+            ub = _lgvf_moving(rel, spd, vel, tvel if t_speed > 0.0 else _NO_TARGET_VEL, p)
         ubar = np.zeros((b, u_n, 3))
         center_real = real.center_m + (ocen - pred.obstacle_m[0])            # (W, 3)
         geo = (_RealGeometry(real, center_real, ovel, pos, pre_real, p.method, p.moving_decay)
