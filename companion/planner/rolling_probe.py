@@ -17,9 +17,9 @@ from numpy.typing import NDArray
 
 from companion.estimation.prediction import Prediction
 from companion.planner.cooperation import saturate
-from companion.planner.iifds import modulate
+from companion.planner.iifds import METHODS, _check_positive, _terms_pre, weights
 from companion.planner.lgvf import goal_velocity, lgvf_velocity, moving_target_velocity
-from companion.planner.obstacles import ObstacleField, gamma
+from companion.planner.obstacles import ObstacleField, _gamma_normal_at, gamma
 from companion.planner.params import PlannerParams
 
 FloatArray = NDArray[np.float64]
@@ -52,6 +52,15 @@ def probe(params: PlannerParams, pos_m: FloatArray, vel_mps: FloatArray, pred: P
     spd = np.full((b, u_n), p.v0_mps)
     tan_lo, tan_hi = math.tan(p.limits.gamma_min_rad), math.tan(p.limits.gamma_max_rad)
     pos, vel = pos_m, vel_mps
+    # modulate's checks and −1/ρ, −1/σ, cos θ, sin θ once per probe, not per step
+    if p.method not in METHODS:
+        raise ValueError(f"modulate: method must be one of {METHODS}, got {p.method!r}")
+    if not p.moving_decay > 0.0:
+        raise ValueError(f"modulate: moving_decay (λ_m) must be > 0, got {p.moving_decay!r}")
+    r_chk = _check_positive("rho", rho)
+    s_chk = _check_positive("sigma", sigma) if p.method == "iifds" else None
+    t_arr = np.asarray(theta, dtype=np.float64)
+    pre = (-1.0 / r_chk, -1.0 if s_chk is None else -1.0 / s_chk, np.cos(t_arr), np.sin(t_arr))
     for k in range(steps):
         rel = pos - tgt
         if p.guidance == "goal":
@@ -61,14 +70,32 @@ def probe(params: PlannerParams, pos_m: FloatArray, vel_mps: FloatArray, pred: P
                               np.arctan2(vel[..., 1], vel[..., 0]))
             if t_speed > 0.0:
                 u = moving_target_velocity(u, tvel, spd)
-        fld = real.moved(traj[k] - dt_s * ovel, ovel)
-        vel = saturate(modulate(pos, u, fld, rho, sigma, theta, p.method, p.moving_decay),
-                       p.v_max_mps)
+        vel = saturate(_modulate_real(real, traj[k] - dt_s * ovel, ovel, pos, u, pre,
+                                      p.method, p.moving_decay), p.v_max_mps)
         vxy = np.hypot(vel[..., 0], vel[..., 1])   # no steeper than eq. (3)'s γ limits
         vel[..., 2] = np.clip(vel[..., 2], tan_lo * vxy, tan_hi * vxy)
         pos = pos + vel * dt_s
         pts[:, :, k + 1] = pos
     return pts, gamma(real.moved(traj, np.broadcast_to(ovel, traj.shape)), pts[:, :, 1:])
+
+
+def _modulate_real(real: ObstacleField, center_m: FloatArray, vel_mps: FloatArray,
+                   pos_m: FloatArray, u: FloatArray, pre: tuple, method: str,
+                   moving_decay: float) -> FloatArray:
+    """iifds.modulate(pos_m, u, real.moved(center_m, vel_mps), ρ, σ, θ, method,
+    moving_decay) (no limits) with −1/ρ, −1/σ, cos θ, sin θ given: the same operations."""
+    gam, n_hat = _gamma_normal_at(real, center_m, pos_m)
+    omega = weights(gam)
+    if vel_mps.any():
+        decay = np.exp((1.0 - np.maximum(gam, 1.0)) / moving_decay)
+        v = ((omega * decay)[..., None] * vel_mps).sum(axis=-2)
+        rel = u - v
+    else:
+        v, rel = 0.0, u
+    moving = np.abs(vel_mps).sum(axis=-1) > 0.0
+    cap, m, _ = _terms_pre(gam, n_hat, u, *pre, method, rel, moving)
+    n_rel = np.minimum((n_hat * rel[..., None, :]).sum(axis=-1), cap)
+    return rel - ((omega * n_rel)[..., None] * m).sum(axis=-2) + v
 
 
 def _distance_to_go(p: PlannerParams, rel: FloatArray) -> FloatArray:
