@@ -9,6 +9,7 @@ saturation to v_max, `limit_velocity` (eq. 3) at every sub-step — the same num
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -181,6 +182,14 @@ class _RealGeometry:
                        heading_mps, v_min_mps=limits.v_min_mps)
 
 
+@functools.lru_cache(maxsize=64)
+def _spheres(k: int, radius_m: float) -> ObstacleField:
+    """k virtual spheres of radius_m at the origin (a template: `moved` or
+    `_gamma_normal_at` give the centres), memoised (its arrays are read-only)."""
+    return virtual_spheres(np.zeros((k, 3)), np.zeros((k, 3)), radius_m,
+                           [f"uav{j}" for j in range(k)])
+
+
 def _virtual_stage(tmpl: ObstacleField, centers_m: FloatArray, vel_mps: FloatArray,
                    pos_m: FloatArray, u: FloatArray, pre: tuple, method: str,
                    moving_decay: float, escape_mps: float) -> FloatArray:
@@ -302,8 +311,7 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
     gains = np.asarray(p.phase_gains[: max(u_n - 1, 0)], dtype=np.float64)
     n_team = positions_m.shape[0]
     v_range = p.virtual_range_factor * p.d_safe_m
-    tmpl = [real.concat(virtual_spheres(np.zeros((i, 3)), np.zeros((i, 3)), p.virtual_radius_m,
-                                        [f"uav{j}" for j in range(i)])) for i in range(u_n)]
+    tmpl: dict[int, ObstacleField] = {}   # real + k virtual spheres (general path)
     if virtual is None:
         d_rho = np.full((b, u_n, u_n - 1), p.rho) if u_n > 1 else None
         d_sig = np.full((b, u_n, u_n - 1), p.sigma) if u_n > 1 else None
@@ -331,8 +339,7 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
         vt = np.asarray(d_th[:, i, :i], dtype=np.float64)                    # type: ignore[index]
         v_pre.append((-1.0 / vr, -1.0 if vs is None else -1.0 / vs, np.cos(vt), np.sin(vt)))
     escape_mps = p.limits.v_max_mps - p.limits.v_min_mps
-    vtmpl = [virtual_spheres(np.zeros((i, 3)), np.zeros((i, 3)), p.virtual_radius_m,
-                             [f"uav{j}" for j in range(i)]) for i in range(u_n)]
+    vtmpl = [_spheres(i, p.virtual_radius_m) for i in range(u_n)]
     for s in range(n_sub):
         j, frac = divmod(s, k_sub)
         a = frac / k_sub
@@ -383,6 +390,8 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
             cen = np.concatenate([np.broadcast_to(center_real, (b, w_real, 3)), virt[:, :k]],
                                  axis=1)
             vv = np.concatenate([np.broadcast_to(ovel, (b, w_real, 3)), ubar[:, :k]], axis=1)
+            if k not in tmpl:
+                tmpl[k] = real.concat(_spheres(k, p.virtual_radius_m))
             fld = tmpl[k].moved(cen, vv)             # (B, W+k, 3) batched
             if k:
                 r_i = np.concatenate([rho[:, i], d_rho[:, i, :i]], axis=1)   # type: ignore[index]
