@@ -9,6 +9,7 @@ saturation to v_max, `limit_velocity` (eq. 3) at every sub-step — the same num
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -16,16 +17,42 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.estimation.prediction import Prediction
-from companion.planner.cooperation import cluster_velocity, saturate, virtual_centers
-from companion.planner.iifds import modulate
-from companion.planner.lgvf import goal_velocity, lgvf_velocity, moving_target_velocity
-from companion.planner.limits import limit_velocity
-from companion.planner.obstacles import ObstacleField, gamma, virtual_spheres
+from companion.planner.cooperation import (
+    VIRTUAL_PARK_M,
+    cluster_weights,
+    saturate,
+    switch,
+)
+from companion.planner.iifds import (
+    METHODS,
+    NEAR_GAMMA,
+    _check_positive,
+    _escape,
+    _horizontal_unit_deg,
+    _keep_clear,
+    _lean_flip,
+    _terms_pre,
+    flyable,
+    modulate,
+    weights,
+)
+from companion.planner.lgvf import R_EPS_M, goal_velocity, moving_target_velocity
+from companion.planner.limits import FlightLimits, _limit_finite, limit_velocity
+from companion.planner.obstacles import (
+    ObstacleField,
+    _gamma_normal_at,
+    gamma,
+    virtual_spheres,
+)
 from companion.planner.params import PlannerParams
-from companion.planner.phase import phase_angles, phase_speeds
 from companion.planner.rolling_probe import probe
 
 FloatArray = NDArray[np.float64]
+
+#: False: every UAV's modulation through `iifds.modulate` on a built field (the reference
+#: path; tests/planner/test_rollout_speed.py checks the shared-geometry path against it)
+_SHARED_GEOMETRY = True
+_NO_TARGET_VEL = np.zeros(3)
 
 
 @dataclass
@@ -47,6 +74,193 @@ class Rollout:
     speeds_law_mps: FloatArray | None = None
 
 
+class _Team:
+    """`cooperation.cluster_velocity` and `cooperation.virtual_centers` of every follower
+    of one rollout sub-step, their position-only parts (P_i − P_j, d_ij, f(d_ij), w_ij,
+    u_ij, the range tests) computed once for all pairs (B, U, U) with the same
+    element-wise operations (the same numbers)."""
+
+    def __init__(self, p: PlannerParams, pos_m: FloatArray, range_m: float) -> None:
+        diff = pos_m[:, :, None, :] - pos_m[:, None, :, :]       # (B, U, U, 3) P_i − P_j
+        d2 = (diff * diff).sum(axis=-1)
+        d = np.sqrt(d2)
+        f = switch(d, p.d_attract_m, p.delta_d_m)
+        self.u_ij = diff * (-p.v0_mps / np.maximum(d, 1e-9))[..., None]      # eq. (23)
+        self.diff, self.pos, self.v_max = diff, pos_m, p.v_max_mps
+        self.near = d2 < range_m ** 2
+        self.inside = d2 < p.virtual_radius_m ** 2
+        self.parked = pos_m + np.array([0.0, 0.0, VIRTUAL_PARK_M])
+        self.f = f
+
+    def follower(self, i: int, u_b: FloatArray, ubar: FloatArray
+                 ) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+        """(u_i (B, 3) of eq. (25) saturated to v_max, the virtual centres (B, i, 3),
+        active (B, i)) for follower i ≥ 1 on the planned ū_j, j < i."""
+        f = self.f[:, i, :i]
+        wf = cluster_weights(f) * f
+        u_a = (wf[..., None] * (self.u_ij[:, i, :i] + ubar[:, :i])).sum(axis=-2)
+        rest = 1.0 - np.minimum(np.maximum(wf.sum(axis=-1), 0.0), 1.0)
+        u_i = saturate(u_a + rest[..., None] * u_b, self.v_max)
+        rel_v = u_i[..., None, :] - ubar[:, :i]
+        active = (((rel_v * self.diff[:, i, :i]).sum(axis=-1) < 0.0) & self.near[:, i, :i]
+                  | self.inside[:, i, :i])
+        virt = np.where(active[..., None], self.pos[:, :i], self.parked[:, i:i + 1])
+        return u_i, virt, active
+
+
+class _RealGeometry:
+    """The real obstacles' part of `iifds.modulate` at every UAV of one rollout sub-step.
+
+    Γ, n̂, ω̃, the moving-obstacle velocity v and the eq. (20) terms m (both signs of t̂1,
+    for the lean rule) depend only on the UAVs' positions, not on the flow being
+    modulated, so they are computed once for all U UAVs of the sub-step, (B, U, W), with
+    the same element-wise operations as `modulate` on one UAV's (B, W) slice (the same
+    numbers); `modulate(i, u, heading)` then finishes UAV i's second stage on its own
+    flow. ok is False where some normal is vertical (t̂1 then comes from u): the caller
+    uses `modulate` itself.
+    """
+
+    def __init__(self, real: ObstacleField, center_m: FloatArray, vel_mps: FloatArray,
+                 pos_m: FloatArray, pre: tuple, method: str, moving_decay: float) -> None:
+        gam, n_hat = _gamma_normal_at(real, center_m, pos_m)       # (B, U, W), (.., 3)
+        self.gam, self.n_hat = gam, n_hat
+        self.omega = weights(gam)
+        self.any_vel = bool(vel_mps.any())
+        if self.any_vel:
+            decay = np.exp((1.0 - np.maximum(gam, 1.0)) / moving_decay)
+            self.v = ((self.omega * decay)[..., None] * vel_mps).sum(axis=-2)   # (B, U, 3)
+        self.moving = np.abs(vel_mps).sum(axis=-1) > 0.0                       # (W,)
+        # `flyable` acts only where the dominant obstacle's Γ < NEAR_GAMMA (per UAV)
+        self.near: list[bool] = (gam.min(axis=-1) < NEAR_GAMMA).any(axis=0).tolist()
+        self.lean = self.any_vel and bool(self.moving.any()) and method == "iifds"
+        neg_inv_rho, neg_inv_sigma, c, s = pre
+        # iifds._terms_pre, with t̂1 = (cx, cy, 0) from n̂ alone
+        g1 = np.maximum(gam, 1.0)
+        self.cap = np.where(gam < 1.0, 0.0, np.inf)
+        m = n_hat * np.power(g1, neg_inv_rho)[..., None]
+        self.ok = True
+        self.m_flip = None
+        if method == "iifds":
+            cx, cy, deg = _horizontal_unit_deg(n_hat, n_hat)
+            if deg is not None:
+                self.ok = False
+                return
+            nx, ny, nz = n_hat[..., 0], n_hat[..., 1], n_hat[..., 2]
+            ps = np.power(g1, neg_inv_sigma)
+            cps, sps = c * ps, s * ps
+            snz = sps * nz
+            a_x, b_x = cps * cx, snz * cy
+            a_y, b_y = cps * cy, snz * cx
+            m[..., 2] -= sps * (nx * cy - ny * cx)
+            if self.lean:      # t̂1 reversed: −cps, and (−cps)·c = −(cps·c) exactly
+                self.m_flip = m.copy()
+                self.m_flip[..., 0] -= np.negative(a_x) - b_x
+                self.m_flip[..., 1] -= np.negative(a_y) + b_y
+            m[..., 0] -= a_x - b_x
+            m[..., 1] -= a_y + b_y
+        self.m = m
+
+    def modulate(self, i: int, u: FloatArray, heading_mps: FloatArray,
+                 limits: FlightLimits) -> FloatArray:
+        """`iifds.modulate` of flow u (B, 3) by the real obstacles at UAV i, with limits
+        (`flyable`, heading_mps (B, 3) the UAV's velocity now)."""
+        gam, n_hat, omega = self.gam[:, i], self.n_hat[:, i], self.omega[:, i]
+        if self.any_vel:
+            v = self.v[:, i]
+            rel = u - v
+        else:
+            v, rel = 0.0, u
+        m = self.m[:, i]
+        if self.lean:
+            flip = _lean_flip(n_hat, rel, self.moving)
+            if flip.any():
+                m = np.where(flip[..., None], self.m_flip[:, i], m)   # type: ignore[index]
+        n_rel = np.minimum((n_hat * rel[..., None, :]).sum(axis=-1), self.cap[:, i])
+        out = rel - ((omega * n_rel)[..., None] * m).sum(axis=-2) + v
+        if not self.near[i]:
+            return out
+        return flyable(out, v, gam, n_hat, (limits.gamma_min_rad, limits.gamma_max_rad),
+                       heading_mps, v_min_mps=limits.v_min_mps)
+
+
+@functools.lru_cache(maxsize=64)
+def _spheres(k: int, radius_m: float) -> ObstacleField:
+    """k virtual spheres of radius_m at the origin (a template: `moved` or
+    `_gamma_normal_at` give the centres), memoised (its arrays are read-only)."""
+    return virtual_spheres(np.zeros((k, 3)), np.zeros((k, 3)), radius_m,
+                           [f"uav{j}" for j in range(k)])
+
+
+def _virtual_stage(tmpl: ObstacleField, centers_m: FloatArray, vel_mps: FloatArray,
+                   pos_m: FloatArray, u: FloatArray, pre: tuple, method: str,
+                   moving_decay: float, escape_mps: float
+                   ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """`iifds.modulate`'s first stage at one follower: flow u (B, 3) at pos_m (B, 3)
+    modulated by the k virtual spheres of `tmpl` at centers_m (B, k, 3) moving with
+    vel_mps (B, k, 3), with −1/ρ, −1/σ, cos θ, sin θ given (`pre`, per rollout), the
+    lee-side rule and `_escape` (limits given) — the same operations as `modulate`.
+    Returns (that flow (B, 3), Γ (B, k), n̂ (B, k, 3), ω̃ Γ^{−1/ρ} (B, k)): the last three
+    are what the spacing guard (`iifds._keep_clear`) reads."""
+    gam, n_hat = _gamma_normal_at(tmpl, centers_m, pos_m)
+    omega = weights(gam)
+    if vel_mps.any():
+        decay = np.exp((1.0 - np.maximum(gam, 1.0)) / moving_decay)
+        v = ((omega * decay)[..., None] * vel_mps).sum(axis=-2)
+        rel = u - v
+    else:
+        v, rel = 0.0, u
+    cap, m, _ = _terms_pre(gam, n_hat, u, *pre, method, rel, None)
+    n_rel = np.minimum((n_hat * rel[..., None, :]).sum(axis=-1), cap)
+    out = rel - ((omega * n_rel)[..., None] * m).sum(axis=-2) + v
+    coef = omega * np.power(np.maximum(gam, 1.0), pre[0])
+    return _escape(out, gam, n_hat, omega, vel_mps, escape_mps), gam, n_hat, coef
+
+
+def _lgvf_moving(rel: FloatArray, spd: FloatArray, vel: FloatArray, tvel: FloatArray,
+                 p: PlannerParams) -> FloatArray:
+    """lgvf.lgvf_velocity(rel, spd, R, H, λ, heading of vel) followed, for a moving target
+    (tvel (3,) with a horizontal part), by lgvf.moving_target_velocity(·, tvel, spd):
+    the same operations in the same order, fused (no output written and read back,
+    the heading only where it is used, eq. (10)'s no-root branch only when some
+    candidate needs it)."""
+    x, y, h = rel[..., 0], rel[..., 1], rel[..., 2]
+    r = np.hypot(x, y)
+    near = r < R_EPS_M
+    r_safe = np.maximum(r, R_EPS_M)
+    ex, ey = x / r_safe, y / r_safe
+    if np.any(near):
+        psi = np.arctan2(vel[..., 1], vel[..., 0])
+        ex = np.where(near, np.cos(psi), ex)
+        ey = np.where(near, np.sin(psi), ey)
+    radius = p.standoff_radius_m
+    big_r2 = radius * radius
+    r2 = r * r
+    scale = spd / (r2 + big_r2)
+    radial = -(r2 - big_r2)
+    tangential = 2.0 * r * radius
+    ux = scale * (radial * ex - tangential * ey)
+    uy = scale * (radial * ey + tangential * ex)
+    out = np.empty(rel.shape)
+    out[..., 2] = -scale * p.height_gain * (h * h - p.height_m * p.height_m)
+    if not (tvel[0] or tvel[1]):
+        out[..., 0] = ux
+        out[..., 1] = uy
+        return out
+    utx, uty = tvel[0], tvel[1]
+    a = ux * ux + uy * uy
+    b = ux * utx + uy * uty
+    c = (utx * utx + uty * uty) - spd * spd
+    has_root = (c < 0) & (a > 0)
+    if not has_root.all():
+        out[..., 0] = ux
+        out[..., 1] = uy
+        return moving_target_velocity(out, tvel, spd)
+    alpha = (np.sqrt(np.maximum(b * b - a * c, 0.0)) - b) / a
+    out[..., 0] = alpha * ux + utx           # k = 1 where there is a root
+    out[..., 1] = alpha * uy + uty
+    return out
+
+
 def _phase_speeds(p: PlannerParams, phi: FloatArray, gains: FloatArray,
                   n_team: int) -> FloatArray:
     """Eqs. (14)/(15) for the first U ≤ n_team UAVs of a team of n_team (φ_D = 2π/n_team).
@@ -54,9 +268,13 @@ def _phase_speeds(p: PlannerParams, phi: FloatArray, gains: FloatArray,
     The chain only looks backwards, so the first U speeds equal `phase_speeds` of the
     whole team; this form lets leader-first stages roll out a prefix of the team.
     """
-    if phi.shape[-1] == n_team:
-        return phase_speeds(phi, gains, p.v0_mps, p.standoff_radius_m, p.v_min_mps,
-                            p.v_max_mps)
+    if phi.shape[-1] == n_team:   # phase.phase_speeds without its argument checks
+        e = np.mod(phi[..., 1:] - phi[..., :-1] - 2.0 * np.pi / n_team + np.pi,
+                   2.0 * np.pi) - np.pi
+        speeds = np.empty(phi.shape)
+        speeds[..., 0] = p.v0_mps
+        speeds[..., 1:] = p.v0_mps - p.standoff_radius_m * np.cumsum(gains * e, axis=-1)
+        return np.minimum(np.maximum(speeds, p.v_min_mps), p.v_max_mps)
     e = np.mod(np.diff(phi, axis=-1) - 2.0 * np.pi / n_team + np.pi, 2.0 * np.pi) - np.pi
     drop = np.cumsum(gains * e, axis=-1)
     rates = p.v0_mps / p.standoff_radius_m - np.concatenate(
@@ -98,14 +316,35 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
     gains = np.asarray(p.phase_gains[: max(u_n - 1, 0)], dtype=np.float64)
     n_team = positions_m.shape[0]
     v_range = p.virtual_range_factor * p.d_safe_m
-    tmpl = [real.concat(virtual_spheres(np.zeros((i, 3)), np.zeros((i, 3)), p.virtual_radius_m,
-                                        [f"uav{j}" for j in range(i)])) for i in range(u_n)]
+    tmpl: dict[int, ObstacleField] = {}   # real + k virtual spheres (general path)
     if virtual is None:
         d_rho = np.full((b, u_n, u_n - 1), p.rho) if u_n > 1 else None
         d_sig = np.full((b, u_n, u_n - 1), p.sigma) if u_n > 1 else None
         d_th = np.full((b, u_n, u_n - 1), p.theta_rad) if u_n > 1 else None
     else:
         d_rho, d_sig, d_th = virtual[:, :, :u_n, :u_n - 1]
+    # per rollout, not per sub-step: the real obstacles' −1/ρ, −1/σ, cos θ, sin θ of every
+    # UAV (B, U, W), the virtual spheres' ρ, σ, θ of follower i and their field templates
+    pre_real = None
+    if w_real and u_n and _SHARED_GEOMETRY:
+        if p.method not in METHODS:
+            raise ValueError(f"modulate: method must be one of {METHODS}, got {p.method!r}")
+        if not p.moving_decay > 0.0:
+            raise ValueError(f"modulate: moving_decay (λ_m) must be > 0, got "
+                             f"{p.moving_decay!r}")
+        r_all = _check_positive("rho", rho[:, :u_n])
+        s_all = _check_positive("sigma", sigma[:, :u_n]) if p.method == "iifds" else None
+        t_all = np.asarray(theta[:, :u_n], dtype=np.float64)
+        pre_real = (-1.0 / r_all, -1.0 if s_all is None else -1.0 / s_all,
+                    np.cos(t_all), np.sin(t_all))
+    v_pre: list[tuple | None] = [None]
+    for i in range(1, u_n if pre_real is not None else 0):
+        vr = _check_positive("rho", d_rho[:, i, :i])                          # type: ignore[index]
+        vs = _check_positive("sigma", d_sig[:, i, :i]) if p.method == "iifds" else None  # type: ignore[index]
+        vt = np.asarray(d_th[:, i, :i], dtype=np.float64)                    # type: ignore[index]
+        v_pre.append((-1.0 / vr, -1.0 if vs is None else -1.0 / vs, np.cos(vt), np.sin(vt)))
+    escape_mps = p.limits.v_max_mps - p.limits.v_min_mps
+    vtmpl = [_spheres(i, p.virtual_radius_m) for i in range(u_n)]
     for s in range(n_sub):
         j, frac = divmod(s, k_sub)
         a = frac / k_sub
@@ -114,7 +353,7 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
         ocen = (1 - a) * pred.obstacle_m[j] + a * pred.obstacle_m[j + 1]     # (W, 3)
         ovel = pred.obstacle_vel_mps[j]
         rel = pos - tgt
-        spd = _phase_speeds(p, phase_angles(rel), gains, n_team)
+        spd = _phase_speeds(p, np.arctan2(rel[..., 1], rel[..., 0]), gains, n_team)
         law = spd
         if scale is not None and p.guidance != "goal":
             spd = np.clip(spd * scale, p.v_min_mps, p.v_max_mps)
@@ -128,26 +367,43 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
             if t_speed > 0.0:
                 spd = np.where(spd <= t_speed, p.v_max_mps, spd)
                 law = np.where(law <= t_speed, p.v_max_mps, law)
-            heading = np.arctan2(vel[..., 1], vel[..., 0])
-            ub = lgvf_velocity(rel, spd, p.standoff_radius_m, p.height_m, p.height_gain,
-                               heading)
-            if t_speed > 0.0:
-                ub = moving_target_velocity(ub, tvel, spd)
+            ub = _lgvf_moving(rel, spd, vel, tvel if t_speed > 0.0 else _NO_TARGET_VEL, p)
         ubar = np.zeros((b, u_n, 3))
         center_real = real.center_m + (ocen - pred.obstacle_m[0])            # (W, 3)
+        geo = (_RealGeometry(real, center_real, ovel, pos, pre_real, p.method, p.moving_decay)
+               if pre_real is not None else None)
+        if geo is not None and not geo.ok:
+            geo = None     # a vertical normal somewhere: t̂1 from u, the general path
+        team = _Team(p, pos, v_range) if u_n > 1 else None
         for i in range(u_n):
-            u_i = cluster_velocity(i, pos, ubar, ub[:, i], p.d_attract_m, p.delta_d_m,
-                                   p.v0_mps, p.v_max_mps)
             virt = pos[:, :i]
             k = i
-            if i:   # the planner's rule: inactive spheres are parked out of reach
-                virt, act = virtual_centers(pos[:, i], u_i, pos[:, :i], ubar[:, :i], v_range,
-                                            p.virtual_radius_m)
+            if not i:
+                u_i = saturate(ub[:, 0], p.v_max_mps)         # cluster_velocity(0, …)
+            else:   # the planner's rule: inactive spheres are parked out of reach
+                u_i, virt, act = team.follower(i, ub[:, i], ubar)  # type: ignore[union-attr]
                 if not act.any():  # all parked, in every row: the virtual pass is the
                     k = 0          # identity (to ~1e-38 m/s), so the real field alone
+            if geo is not None:
+                # the two stages of `modulate` (virtual spheres, then the real obstacles)
+                # with the real obstacles' geometry shared by every UAV of this sub-step
+                if not k:
+                    ubar[:, i] = saturate(geo.modulate(i, u_i, vel[:, i], p.limits),
+                                          p.v_max_mps)
+                    continue
+                first, g_v, n_v, coef_v = _virtual_stage(
+                    vtmpl[k], virt, ubar[:, :k], pos[:, i], u_i, v_pre[i], p.method,
+                    p.moving_decay, escape_mps)
+                out = geo.modulate(i, first, vel[:, i], p.limits)
+                # the spacing guard, as `modulate` applies it after its two stages
+                out = _keep_clear(out, first, n_v, coef_v, geo.gam[:, i], geo.n_hat[:, i])
+                ubar[:, i] = saturate(out, p.v_max_mps)
+                continue
             cen = np.concatenate([np.broadcast_to(center_real, (b, w_real, 3)), virt[:, :k]],
                                  axis=1)
             vv = np.concatenate([np.broadcast_to(ovel, (b, w_real, 3)), ubar[:, :k]], axis=1)
+            if k not in tmpl:
+                tmpl[k] = real.concat(_spheres(k, p.virtual_radius_m))
             fld = tmpl[k].moved(cen, vv)             # (B, W+k, 3) batched
             if k:
                 r_i = np.concatenate([rho[:, i], d_rho[:, i, :i]], axis=1)   # type: ignore[index]
@@ -158,7 +414,10 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
             ubar[:, i] = saturate(modulate(pos[:, i], u_i, fld, r_i, s_i, t_i,  # type: ignore[arg-type]
                                            p.method, p.moving_decay, p.limits, vel[:, i]),
                                   p.v_max_mps)
-        vel = limit_velocity(vel, ubar, h, p.limits, pos[..., 2])
+        if np.isfinite(ubar).all():   # limit_velocity's NaN/inf fallbacks are then no-ops
+            vel = _limit_finite(vel, ubar, h, p.limits, pos[..., 2])
+        else:
+            vel = limit_velocity(vel, ubar, h, p.limits, pos[..., 2])
         pos = pos + vel * h
         path[:, :, s + 1] = pos
         speeds_out[:, :, s] = spd
