@@ -36,8 +36,8 @@ from numpy.typing import ArrayLike, NDArray
 from companion.planner.limits import FlightLimits
 from companion.planner.obstacles import ObstacleField, gamma_normal
 
-__all__ = ["METHODS", "NEAR_GAMMA", "flyable", "modulate", "streamline", "tangent_basis",
-           "weights"]
+__all__ = ["METHODS", "NEAR_GAMMA", "flyable", "keep_speed", "modulate", "streamline",
+           "tangent_basis", "weights"]
 
 METHODS = ("iifds", "ifds")
 _EPS_G = 1e-300  # added to Γ − 1 in the weights, see `weights`
@@ -351,6 +351,7 @@ def modulate(
     moving_decay: float = 10.0,
     limits: FlightLimits | None = None,
     heading_mps: ArrayLike | None = None,
+    speed_band: float | None = None,
 ) -> NDArray[np.float64]:
     """The disturbed flow ū (..., 3) = M̄(u − v) + v at `points_m` (..., 3) for flow u (..., 3).
 
@@ -359,7 +360,9 @@ def modulate(
     W = 0 returns u unchanged (broadcast to the points' shape). `limits` (eq. 3) given, as
     `Planner` does: the real obstacles' result is passed through `flyable` (heading_mps
     (..., 3), the UAV's velocity now, for its reversal rule), and inside a virtual sphere
-    the flow leaves it (`_escape`); None (the default): eq. (20) alone.
+    the flow leaves it (`_escape`); None (the default): eq. (20) alone. speed_band (with
+    limits; PlannerParams.speed_keep_band): the real obstacles' result then goes through
+    `keep_speed` against the flow they were given; None (the default): not.
 
     **[decision]** A field with both virtual obstacles (`field.virtual`, the earlier UAVs'
     spheres of section 4.2.1) and real ones is applied in two stages: the virtual ones
@@ -380,7 +383,7 @@ def modulate(
         first = modulate(points_m, u_mps, field.select(vi), part(r, vi), part(s, vi),
                          part(t, vi), method, moving_decay, limits)
         return modulate(points_m, first, field.select(ri), part(r, ri), part(s, ri),
-                        part(t, ri), method, moving_decay, limits, heading_mps)
+                        part(t, ri), method, moving_decay, limits, heading_mps, speed_band)
     if method not in METHODS:
         raise ValueError(f"modulate: method must be one of {METHODS}, got {method!r}")
     if not moving_decay > 0.0:
@@ -419,7 +422,47 @@ def modulate(
             hd = None if heading_mps is None else np.asarray(heading_mps, dtype=np.float64)
             out = flyable(out, v, gam, n_hat, (limits.gamma_min_rad, limits.gamma_max_rad),
                           hd, v_min_mps=limits.v_min_mps)
+            if speed_band is not None:
+                out = keep_speed(out, v, u, speed_band)
     return out
+
+
+def keep_speed(ubar: NDArray[np.float64], v: NDArray[np.float64] | float,
+               u: NDArray[np.float64], band: float = 0.0) -> NDArray[np.float64]:
+    """ū (..., 3) with ū − v rescaled so that ‖ū_xy‖ lies within `band` of ‖u_xy‖.
+
+    **[decision]** (docs/iifds.md, docs/rolling.md "Speed-keeping modulation"): u (..., 3)
+    is the flow the obstacles were given (the LGVF/phase command), ū their modulated
+    field, v (..., 3) or 0 their velocity term. Eq. (20) slows the flow near a surface
+    (it removes the normal part of u − v: 13–33 m/s from 50 where a UAV skims an
+    obstacle), which a fixed-wing cannot fly: the eq. (3) filter lifts it to v_min along
+    ū's heading, and the commanded speed is lost (v = v_min in Table 3). Here, at every
+    point (not only near an obstacle), ū = v + k (ū − v) with the k > 0 for which
+    ‖ū_xy‖ = clip(‖ū_xy‖, (1 − band) ‖u_xy‖, (1 + band) ‖u_xy‖) (band 0: the command's
+    horizontal speed exactly). Scaling ū − v keeps n̂·(ū − v) = 0 where eq. (20) made it
+    0 (no penetration of a static or moving surface) and, for a static field, ū's
+    direction (heading, γ). Unchanged where no such k exists: ū − v without horizontal
+    part (‖ū_xy − v_xy‖ ≤ 1 mm/s), u without horizontal speed, or an obstacle term v
+    already at least as fast horizontally as the wanted speed (only next to a threat
+    faster than the UAV). Finite for finite input; pure, broadcast over (...).
+    """
+    if not (band >= 0.0 and math.isfinite(band)):
+        raise ValueError(f"keep_speed: band must be a finite number ≥ 0, got {band!r}")
+    vv = np.broadcast_to(np.asarray(v, dtype=np.float64), ubar.shape)
+    w = ubar - vv
+    s_ref = np.sqrt(u[..., 0] ** 2 + u[..., 1] ** 2)
+    s_now = np.sqrt(ubar[..., 0] ** 2 + ubar[..., 1] ** 2)
+    s_want = np.minimum(np.maximum(s_now, (1.0 - band) * s_ref), (1.0 + band) * s_ref)
+    a = w[..., 0] ** 2 + w[..., 1] ** 2
+    b = vv[..., 0] * w[..., 0] + vv[..., 1] * w[..., 1]
+    c = vv[..., 0] ** 2 + vv[..., 1] ** 2 - s_want * s_want
+    # c < 0 (v slower than wanted): exactly one root k > 0 of a k² + 2 b k + c = 0
+    ok = (a > 1e-6) & (c < 0.0) & (s_want != s_now)
+    if not ok.any():
+        return ubar
+    k = (np.sqrt(np.maximum(b * b - a * c, 0.0)) - b) / np.where(ok, a, 1.0)
+    k = np.where(ok, k, 1.0)
+    return vv + k[..., None] * w
 
 
 def _escape(ubar: NDArray[np.float64], gam: NDArray[np.float64], n_hat: NDArray[np.float64],

@@ -71,6 +71,10 @@ class PlannerParams:
     # project extension: eq. (21)'s switch uses d_inf_m − attract_shift · delta_d_m, so the
     # attraction is full (f ≈ 0.98) by d_inf − Δd/2, not at d_inf (docs/planner.md)
     attract_shift: float = 0.5
+    # project extension: the real obstacles' IIFDS field keeps the commanded horizontal
+    # speed within this relative band (iifds.keep_speed; 0: exactly); None: off, the
+    # paper's eq. (20) speed (docs/rolling.md, "Speed-keeping modulation")
+    speed_keep_band: float | None = None
     limits: FlightLimits = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -107,6 +111,9 @@ class PlannerParams:
         for name in ("virtual_margin_s", "attract_shift"):
             if not (getattr(self, name) >= 0 and math.isfinite(getattr(self, name))):
                 raise bad(name, "must be a finite number ≥ 0")
+        if self.speed_keep_band is not None and not (
+                self.speed_keep_band >= 0 and math.isfinite(self.speed_keep_band)):
+            raise bad("speed_keep_band", "must be None (off) or a finite number ≥ 0")
         if not self.d_attract_m > 0:
             raise bad("attract_shift", "leaves d_inf_m − attract_shift · delta_d_m ≤ 0")
         if self.buffer_m < 0 or self.height_m < 0:

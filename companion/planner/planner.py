@@ -46,6 +46,7 @@ from companion.planner.iifds import (
     _lean_flip,
     _terms_pre,
     flyable,
+    keep_speed,
     weights,
 )
 from companion.planner.lgvf import R_EPS_M, goal_velocity
@@ -303,6 +304,8 @@ class Planner:
             if near_rows.any():
                 out = flyable(out, v_real, gam[:, :w], n_b, self._gamma_limits,
                               snap.velocities_mps, v_min_mps=v_min)
+            if pp.speed_keep_band is not None:     # as iifds.modulate(speed_band=…)
+                out = keep_speed(out, v_real, u0, pp.speed_keep_band)
             out = saturate(out, v_max)
             if not np.isfinite(out).all():
                 bad = ~np.isfinite(out).all(axis=-1) & alone
@@ -370,6 +373,8 @@ class Planner:
                     if near_list[i]:
                         out_i = flyable(out_i, v, gam[i, :w], n_i, self._gamma_limits,
                                         snap.velocities_mps[i], v_min_mps=v_min)
+                    if pp.speed_keep_band is not None:
+                        out_i = keep_speed(out_i, v, u_i, pp.speed_keep_band)
                     out_i = _saturate1(out_i, v_max)
                 if not all(map(math.isfinite, out_i.tolist())):
                     nonfinite += 1
