@@ -431,21 +431,13 @@ def keep_speed(ubar: NDArray[np.float64], v: NDArray[np.float64] | float,
                u: NDArray[np.float64], band: float = 0.0) -> NDArray[np.float64]:
     """ū (..., 3) with ū − v rescaled so that ‖ū_xy‖ lies within `band` of ‖u_xy‖.
 
-    **[decision]** (docs/iifds.md, docs/rolling.md "Speed-keeping modulation"): u (..., 3)
-    is the flow the obstacles were given (the LGVF/phase command), ū their modulated
-    field, v (..., 3) or 0 their velocity term. Eq. (20) slows the flow near a surface
-    (it removes the normal part of u − v: 13–33 m/s from 50 where a UAV skims an
-    obstacle), which a fixed-wing cannot fly: the eq. (3) filter lifts it to v_min along
-    ū's heading, and the commanded speed is lost (v = v_min in Table 3). Here, at every
-    point (not only near an obstacle), ū = v + k (ū − v) with the k > 0 for which
-    ‖ū_xy‖ = clip(‖ū_xy‖, (1 − band) ‖u_xy‖, (1 + band) ‖u_xy‖) (band 0: the command's
-    horizontal speed exactly). Scaling ū − v keeps n̂·(ū − v) = 0 where eq. (20) made it
-    0 (no penetration of a static or moving surface) and, for a static field, ū's
-    direction (heading, γ). Unchanged where no such k exists: ū − v without horizontal
-    part (‖ū_xy − v_xy‖ ≤ 1 mm/s), u without horizontal speed, or an obstacle term v
-    already at least as fast horizontally as the wanted speed (only next to a threat
-    faster than the UAV). Finite for finite input; pure, broadcast over (...).
-    """
+    **[decision, option]** (docs/iifds.md; docs/rolling.md "Speed-keeping modulation"):
+    u (..., 3) is the flow the obstacles were given, ū their field, v (..., 3) or 0 their
+    velocity term. Eq. (20) slows the flow near a surface, which eq. (3) then lifts to
+    v_min along ū's heading; here, at every point, ū = v + k (ū − v), k > 0 such that
+    ‖ū_xy‖ = clip(‖ū_xy‖, (1 − band) ‖u_xy‖, (1 + band) ‖u_xy‖): n̂·(ū − v) = 0 stays 0
+    (static and moving surfaces), a static field's direction is kept. Unchanged where no
+    such k exists (‖ū_xy − v_xy‖ ≤ 1 mm/s, or ‖v_xy‖ ≥ the wanted speed)."""
     if not (band >= 0.0 and math.isfinite(band)):
         raise ValueError(f"keep_speed: band must be a finite number ≥ 0, got {band!r}")
     vv = np.broadcast_to(np.asarray(v, dtype=np.float64), ubar.shape)
