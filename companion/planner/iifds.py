@@ -37,7 +37,7 @@ from companion.planner.limits import FlightLimits
 from companion.planner.obstacles import ObstacleField, gamma_normal
 
 __all__ = ["METHODS", "NEAR_GAMMA", "flyable", "keep_speed", "modulate", "streamline",
-           "tangent_basis", "weights"]
+           "tangent_basis", "turn_cap_mps", "weights"]
 
 METHODS = ("iifds", "ifds")
 _EPS_G = 1e-300  # added to Γ − 1 in the weights, see `weights`
@@ -352,6 +352,7 @@ def modulate(
     limits: FlightLimits | None = None,
     heading_mps: ArrayLike | None = None,
     speed_band: float | None = None,
+    turn_cap: bool = False,
 ) -> NDArray[np.float64]:
     """The disturbed flow ū (..., 3) = M̄(u − v) + v at `points_m` (..., 3) for flow u (..., 3).
 
@@ -362,7 +363,8 @@ def modulate(
     (..., 3), the UAV's velocity now, for its reversal rule), and inside a virtual sphere
     the flow leaves it (`_escape`); None (the default): eq. (20) alone. speed_band (with
     limits; PlannerParams.speed_keep_band): the real obstacles' result then goes through
-    `keep_speed` against the flow they were given; None (the default): not.
+    `keep_speed` against the flow they were given (turn_cap: bounded by `turn_cap_mps`);
+    None (the default): not.
 
     **[decision]** A field with both virtual obstacles (`field.virtual`, the earlier UAVs'
     spheres of section 4.2.1) and real ones is applied in two stages: the virtual ones
@@ -383,7 +385,8 @@ def modulate(
         first = modulate(points_m, u_mps, field.select(vi), part(r, vi), part(s, vi),
                          part(t, vi), method, moving_decay, limits)
         return modulate(points_m, first, field.select(ri), part(r, ri), part(s, ri),
-                        part(t, ri), method, moving_decay, limits, heading_mps, speed_band)
+                        part(t, ri), method, moving_decay, limits, heading_mps, speed_band,
+                        turn_cap)
     if method not in METHODS:
         raise ValueError(f"modulate: method must be one of {METHODS}, got {method!r}")
     if not moving_decay > 0.0:
@@ -423,13 +426,18 @@ def modulate(
             out = flyable(out, v, gam, n_hat, (limits.gamma_min_rad, limits.gamma_max_rad),
                           hd, v_min_mps=limits.v_min_mps)
             if speed_band is not None:
-                out = keep_speed(out, v, u, speed_band)
+                cap = None if not turn_cap or hd is None else turn_cap_mps(
+                    p, field.center_m, gam, n_hat, field.exponents, hd,
+                    limits.omega_max_rad_s)
+                out = keep_speed(out, v, u, speed_band, cap)
     return out
 
 
 def keep_speed(ubar: NDArray[np.float64], v: NDArray[np.float64] | float,
-               u: NDArray[np.float64], band: float = 0.0) -> NDArray[np.float64]:
-    """ū (..., 3) with ū − v rescaled so that ‖ū_xy‖ lies within `band` of ‖u_xy‖.
+               u: NDArray[np.float64], band: float = 0.0,
+               cap_mps: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+    """ū (..., 3) with ū − v rescaled so that ‖ū_xy‖ lies within `band` of ‖u_xy‖ (and,
+    given cap_mps (...), not above max(cap_mps, eq. 20's ‖ū_xy‖): `turn_cap_mps`).
 
     **[decision, option]** (docs/iifds.md; docs/rolling.md "Speed-keeping modulation"):
     u (..., 3) is the flow the obstacles were given, ū their field, v (..., 3) or 0 their
@@ -445,6 +453,8 @@ def keep_speed(ubar: NDArray[np.float64], v: NDArray[np.float64] | float,
     s_ref = np.sqrt(u[..., 0] ** 2 + u[..., 1] ** 2)
     s_now = np.sqrt(ubar[..., 0] ** 2 + ubar[..., 1] ** 2)
     s_want = np.minimum(np.maximum(s_now, (1.0 - band) * s_ref), (1.0 + band) * s_ref)
+    if cap_mps is not None:
+        s_want = np.minimum(s_want, np.maximum(s_now, cap_mps))
     a = w[..., 0] ** 2 + w[..., 1] ** 2
     b = vv[..., 0] * w[..., 0] + vv[..., 1] * w[..., 1]
     c = vv[..., 0] ** 2 + vv[..., 1] ** 2 - s_want * s_want
@@ -455,6 +465,34 @@ def keep_speed(ubar: NDArray[np.float64], v: NDArray[np.float64] | float,
     k = (np.sqrt(np.maximum(b * b - a * c, 0.0)) - b) / np.where(ok, a, 1.0)
     k = np.where(ok, k, 1.0)
     return vv + k[..., None] * w
+
+
+def turn_cap_mps(points_m: NDArray[np.float64], center_m: NDArray[np.float64],
+                 gam: NDArray[np.float64], n_hat: NDArray[np.float64],
+                 exponents: NDArray[np.float64], heading_mps: NDArray[np.float64],
+                 omega_rad_s: float) -> NDArray[np.float64]:
+    """The speed (...) at which a UAV flying `heading_mps` (..., 3) can still turn parallel
+    to the dominant (least-Γ) obstacle's surface before reaching it, at ω_max:
+    ω d / (1 − cos α), α the heading's inward angle to the surface (sin α = −ĥ·n̂ over the
+    horizontal parts), d = ‖(P − c)_xy‖ (1 − Γ^{−1/2p}) the distance to the surface along
+    the horizontal ray from the centre (exact for a cylinder's side, short of it off a
+    sphere's equator); +inf where the heading does not point inward."""
+    k = np.argmin(gam, axis=-1)[..., None]
+    g = np.maximum(np.take_along_axis(gam, k, axis=-1)[..., 0], 1.0)
+    n = np.take_along_axis(n_hat, k[..., None], axis=-2)[..., 0, :]
+    c = np.take_along_axis(np.broadcast_to(center_m, gam.shape + (3,)), k[..., None],
+                           axis=-2)[..., 0, :]
+    pw = np.asarray(exponents, dtype=np.float64)[..., 0][k[..., 0]]
+    r = np.hypot(points_m[..., 0] - c[..., 0], points_m[..., 1] - c[..., 1])
+    d = r * (1.0 - g ** (-0.5 / pw))
+    hh = np.hypot(heading_mps[..., 0], heading_mps[..., 1])
+    nh = np.hypot(n[..., 0], n[..., 1])
+    s_in = -(heading_mps[..., 0] * n[..., 0] + heading_mps[..., 1] * n[..., 1]) / np.where(
+        (hh > 0) & (nh > 0), hh * nh, np.inf)
+    s_in = np.clip(s_in, 0.0, 1.0)
+    one_m_cos = s_in * s_in / (1.0 + np.sqrt(1.0 - s_in * s_in))   # 1 − cos α, no cancel
+    return np.where(one_m_cos > 0.0, omega_rad_s * d / np.where(one_m_cos > 0.0,
+                                                                  one_m_cos, 1.0), np.inf)
 
 
 def _escape(ubar: NDArray[np.float64], gam: NDArray[np.float64], n_hat: NDArray[np.float64],

@@ -75,6 +75,9 @@ class PlannerParams:
     # speed within this relative band (iifds.keep_speed; 0: exactly); None: off, the
     # paper's eq. (20) speed (docs/rolling.md, "Speed-keeping modulation")
     speed_keep_band: float | None = None
+    # with speed_keep_band: the kept speed is also bounded by iifds.turn_cap_mps (the
+    # speed at which the UAV can still turn parallel to the nearest surface at ω_max)
+    speed_keep_turn_cap: bool = False
     limits: FlightLimits = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:

@@ -47,6 +47,7 @@ from companion.planner.iifds import (
     _terms_pre,
     flyable,
     keep_speed,
+    turn_cap_mps,
     weights,
 )
 from companion.planner.lgvf import R_EPS_M, goal_velocity
@@ -305,7 +306,10 @@ class Planner:
                 out = flyable(out, v_real, gam[:, :w], n_b, self._gamma_limits,
                               snap.velocities_mps, v_min_mps=v_min)
             if pp.speed_keep_band is not None:     # as iifds.modulate(speed_band=…)
-                out = keep_speed(out, v_real, u0, pp.speed_keep_band)
+                s_cap = turn_cap_mps(p, real.center_m, gam[:, :w], n_b, real.exponents,
+                                     snap.velocities_mps, pp.limits.omega_max_rad_s
+                                     ) if pp.speed_keep_turn_cap else None
+                out = keep_speed(out, v_real, u0, pp.speed_keep_band, s_cap)
             out = saturate(out, v_max)
             if not np.isfinite(out).all():
                 bad = ~np.isfinite(out).all(axis=-1) & alone
@@ -374,7 +378,11 @@ class Planner:
                         out_i = flyable(out_i, v, gam[i, :w], n_i, self._gamma_limits,
                                         snap.velocities_mps[i], v_min_mps=v_min)
                     if pp.speed_keep_band is not None:
-                        out_i = keep_speed(out_i, v, u_i, pp.speed_keep_band)
+                        cap_i = turn_cap_mps(
+                            p[i], real.center_m, gam[i, :w], n_i, real.exponents,
+                            snap.velocities_mps[i], pp.limits.omega_max_rad_s
+                        ) if pp.speed_keep_turn_cap else None
+                        out_i = keep_speed(out_i, v, u_i, pp.speed_keep_band, cap_i)
                     out_i = _saturate1(out_i, v_max)
                 if not all(map(math.isfinite, out_i.tolist())):
                     nonfinite += 1

@@ -157,7 +157,7 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
                 r_i, s_i, t_i = rho[:, i], sigma[:, i], theta[:, i]
             ubar[:, i] = saturate(modulate(pos[:, i], u_i, fld, r_i, s_i, t_i,  # type: ignore[arg-type]
                                            p.method, p.moving_decay, p.limits, vel[:, i],
-                                           p.speed_keep_band),
+                                           p.speed_keep_band, p.speed_keep_turn_cap),
                                   p.v_max_mps)
         vel = limit_velocity(vel, ubar, h, p.limits, pos[..., 2])
         pos = pos + vel * h

@@ -14,7 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from companion.estimation.prediction import constant_velocity_prediction
-from companion.planner.iifds import keep_speed, modulate
+from companion.planner.iifds import keep_speed, modulate, turn_cap_mps
 from companion.planner.obstacles import ObstacleState, build_field, gamma, gamma_normal
 from companion.planner.params import PlannerParams
 from companion.planner.planner import AvoidanceSettings, Planner, TeamSnapshot
@@ -172,10 +172,13 @@ def _fly(params: PlannerParams, settings_: AvoidanceSettings, vel0, n_sub: int, 
     return np.array(path), virtual_seen, np.array(desired)
 
 
-def test_the_rollout_follows_planner_step_with_the_option_on():
+@pytest.mark.parametrize("turn_cap", [False, True])
+def test_the_rollout_follows_planner_step_with_the_option_on(turn_cap):
     """Target and threat at constant velocity (the prediction is exact): the batched
-    rollout with speed keeping on follows Planner.step to rounding error, and differs
-    from the run with the option off (it is applied in both)."""
+    rollout with speed keeping on (with or without the turn cap) follows Planner.step
+    to rounding error, and differs from the run with the option off (it is applied in
+    both)."""
+    params = replace(PARAMS, speed_keep_turn_cap=turn_cap)
     k_sub, steps, dt = 7, 4, 1.0
     h = dt / k_sub
     vel0 = np.array([[50.0, 0.0, 0.0], [30.0, -40.0, 0.0], [50.0, 0.0, 0.0]])
@@ -183,12 +186,12 @@ def test_the_rollout_follows_planner_step_with_the_option_on():
     rho, sigma = rng.uniform(0.2, 4.0, (3, 2)), rng.uniform(0.2, 4.0, (3, 2))
     theta = rng.uniform(-3.0, 3.0, (3, 2))
     sett = AvoidanceSettings(rho, sigma, theta)
-    expect, virtual_seen, _ = _fly(PARAMS, sett, vel0, steps * k_sub, h)
-    off, _, _ = _fly(replace(PARAMS, speed_keep_band=None), sett, vel0, steps * k_sub, h)
+    expect, virtual_seen, _ = _fly(params, sett, vel0, steps * k_sub, h)
+    off, _, _ = _fly(replace(params, speed_keep_band=None), sett, vel0, steps * k_sub, h)
     snap0 = _snapshot(0.0, START, vel0)
     pred = constant_velocity_prediction(snap0, steps, dt)
     fld = build_field(snap0.obstacles, PARAMS.expansion, PARAMS.buffer_m)
-    ro = rollout(PARAMS, START, vel0, pred, fld, rho[None], sigma[None], theta[None],
+    ro = rollout(params, START, vel0, pred, fld, rho[None], sigma[None], theta[None],
                  dt, k_sub)
     assert 0 < virtual_seen < 2 * steps * k_sub     # both branches of the virtual rule ran
     got = np.moveaxis(ro.positions_m[0], 1, 0)
@@ -215,3 +218,38 @@ def test_planner_desired_speed_is_the_commanded_speed_near_an_obstacle():
     np.testing.assert_allclose(on.desired_mps[0] / np.linalg.norm(on.desired_mps[0]),
                                off.desired_mps[0] / np.linalg.norm(off.desired_mps[0]),
                                atol=1e-12)
+
+
+@SETTINGS
+@given(st.floats(5.0, 400.0), st.floats(-math.pi, math.pi), st.floats(0.01, math.pi / 2),
+       st.floats(30.0, 70.0))
+def test_turn_cap_is_the_speed_that_still_turns_parallel_before_the_wall(d, az, alpha,
+                                                                          speed):
+    """Beside a cylinder's side at distance d, heading into it at α to the surface: the
+    cap is ω d / (1 − cos α) (ω d head-on), +inf when the heading does not point
+    inward; and keep_speed never exceeds max(cap, eq. 20's speed) with it."""
+    fld = build_field((ObstacleState("c", "cylinder", (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
+                                     radius_m=300.0, height_m=2000.0),), 1.12, 60.0)
+    r = fld.axes_m[0, 0] + d
+    out_dir = np.array([math.cos(az), math.sin(az), 0.0])
+    p = r * out_dir + np.array([0.0, 0.0, 1000.0])      # at the model's mid-height
+    g, n = gamma_normal(fld, p)
+    tang = np.array([-out_dir[1], out_dir[0], 0.0])
+    omega = math.radians(30.0)
+    for a, expect in ((alpha, None), (-alpha, math.inf)):
+        heading = speed * (math.cos(a) * tang - math.sin(a) * out_dir)
+        cap = turn_cap_mps(p, fld.center_m, g, n, fld.exponents, heading, omega)
+        if expect is None:
+            one_m_cos = 1.0 - math.cos(alpha)
+            want = omega * d / one_m_cos if one_m_cos > 1e-12 else math.inf
+            if math.isfinite(want):
+                assert cap == pytest.approx(want, rel=1e-6)
+            else:
+                assert cap > 1e6 * d
+        else:
+            assert cap == math.inf
+    ubar = np.array([3.0, 4.0, 0.0])
+    kept = keep_speed(ubar, 0.0, np.array([30.0, 40.0, 0.0]), 0.0, np.array(20.0))
+    np.testing.assert_allclose(np.hypot(*kept[:2]), 20.0)
+    assert np.array_equal(keep_speed(ubar, 0.0, np.array([30.0, 40.0, 0.0]), 0.0,
+                                     np.array(2.0)), ubar)   # cap below ū's own: unchanged
