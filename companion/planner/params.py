@@ -72,10 +72,10 @@ class PlannerParams:
     # attraction is full (f ≈ 0.98) by d_inf − Δd/2, not at d_inf (docs/planner.md)
     attract_shift: float = 0.5
     # project extension: the real obstacles' IIFDS field keeps the commanded horizontal
-    # speed within this relative band (iifds.keep_speed; 0: exactly); None: off, the
+    # speed within this relative band (speed_keep.keep_speed; 0: exactly); None: off, the
     # paper's eq. (20) speed (docs/rolling.md, "Speed-keeping modulation")
     speed_keep_band: float | None = None
-    # with speed_keep_band: the kept speed is also bounded by iifds.turn_cap_mps (the
+    # with speed_keep_band: the kept speed is also bounded by speed_keep.turn_cap_mps (the
     # speed at which the UAV can still turn parallel to the nearest surface at ω_max)
     speed_keep_turn_cap: bool = False
     limits: FlightLimits = field(init=False, repr=False, compare=False)
