@@ -37,9 +37,10 @@ from numpy.typing import ArrayLike, NDArray
 
 from companion.planner.limits import FlightLimits
 from companion.planner.obstacles import ObstacleField, gamma_normal
+from companion.planner.speed_keep import keep_speed, turn_cap_mps
 
-__all__ = ["METHODS", "NEAR_GAMMA", "flyable", "modulate", "streamline", "tangent_basis",
-           "weights"]
+__all__ = ["METHODS", "NEAR_GAMMA", "flyable", "keep_speed", "modulate", "streamline",
+           "tangent_basis", "turn_cap_mps", "weights"]
 
 METHODS = ("iifds", "ifds")
 _EPS_G = 1e-300  # added to Γ − 1 in the weights, see `weights`
@@ -353,6 +354,8 @@ def modulate(
     moving_decay: float = 10.0,
     limits: FlightLimits | None = None,
     heading_mps: ArrayLike | None = None,
+    speed_band: float | None = None,
+    turn_cap: bool = False,
 ) -> NDArray[np.float64]:
     """The disturbed flow ū (..., 3) = M̄(u − v) + v at `points_m` (..., 3) for flow u (..., 3).
 
@@ -361,7 +364,10 @@ def modulate(
     W = 0 returns u unchanged (broadcast to the points' shape). `limits` (eq. 3) given, as
     `Planner` does: the real obstacles' result is passed through `flyable` (heading_mps
     (..., 3), the UAV's velocity now, for its reversal rule), and inside a virtual sphere
-    the flow leaves it (`_escape`); None (the default): eq. (20) alone.
+    the flow leaves it (`_escape`); None (the default): eq. (20) alone. speed_band (with
+    limits; PlannerParams.speed_keep_band): the real obstacles' result then goes through
+    `keep_speed` against the flow they were given (turn_cap: bounded by `turn_cap_mps`);
+    None (the default): not.
 
     **[decision]** A field with both virtual obstacles (`field.virtual`, the earlier UAVs'
     spheres of section 4.2.1) and real ones is applied in two stages: the virtual ones
@@ -383,7 +389,8 @@ def modulate(
         first = modulate(points_m, u_mps, fv, part(r, vi), part(s, vi),
                          part(t, vi), method, moving_decay, limits)
         out = modulate(points_m, first, fr, part(r, ri), part(s, ri),
-                       part(t, ri), method, moving_decay, limits, heading_mps)
+                       part(t, ri), method, moving_decay, limits, heading_mps, speed_band,
+                       turn_cap)
         if limits is None:
             return out
         # the spacing guard (`_keep_clear`): the same Γ, n̂, ω̃ and Γ^{-1/ρ} as the stages
@@ -430,6 +437,11 @@ def modulate(
             hd = None if heading_mps is None else np.asarray(heading_mps, dtype=np.float64)
             out = flyable(out, v, gam, n_hat, (limits.gamma_min_rad, limits.gamma_max_rad),
                           hd, v_min_mps=limits.v_min_mps)
+            if speed_band is not None:
+                cap = None if not turn_cap or hd is None else turn_cap_mps(
+                    p, field.center_m, gam, n_hat, field.exponents, hd,
+                    limits.omega_max_rad_s)
+                out = keep_speed(out, v, u, speed_band, cap)
     return out
 
 

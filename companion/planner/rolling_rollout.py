@@ -326,7 +326,9 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
     # per rollout, not per sub-step: the real obstacles' −1/ρ, −1/σ, cos θ, sin θ of every
     # UAV (B, U, W), the virtual spheres' ρ, σ, θ of follower i and their field templates
     pre_real = None
-    if w_real and u_n and _SHARED_GEOMETRY:
+    # the speed-keeping option (off by default) is not in the shared path: the reference
+    # path, through `modulate(speed_band=…)`, flies it
+    if w_real and u_n and _SHARED_GEOMETRY and p.speed_keep_band is None:
         if p.method not in METHODS:
             raise ValueError(f"modulate: method must be one of {METHODS}, got {p.method!r}")
         if not p.moving_decay > 0.0:
@@ -412,7 +414,8 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
             else:
                 r_i, s_i, t_i = rho[:, i], sigma[:, i], theta[:, i]
             ubar[:, i] = saturate(modulate(pos[:, i], u_i, fld, r_i, s_i, t_i,  # type: ignore[arg-type]
-                                           p.method, p.moving_decay, p.limits, vel[:, i]),
+                                           p.method, p.moving_decay, p.limits, vel[:, i],
+                                           p.speed_keep_band, p.speed_keep_turn_cap),
                                   p.v_max_mps)
         if np.isfinite(ubar).all():   # limit_velocity's NaN/inf fallbacks are then no-ops
             vel = _limit_finite(vel, ubar, h, p.limits, pos[..., 2])
