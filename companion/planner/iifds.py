@@ -465,10 +465,9 @@ def _keep_clear(ubar: NDArray[np.float64], first: NDArray[np.float64],
     stage left it, n̂_j·(ū − ū_j) < n̂_j·(first − ū_j) (ū_j cancels), that extra closing is
     removed as eq. (20)'s normal term removes it in the virtual stage (the fraction
     ω̃_j Γ_j^{-1/ρ_j}, 1 on and inside the sphere): c = Σ_j coef_j max(0, n̂_j·(first − ū)) n̂_j.
-    A part of c pointing into the dominant real obstacle (least Γ) is dropped, c − (c·n̂_r) n̂_r
-    where c·n̂_r < 0, at any distance: the guard never steers toward a real threat (gated
-    at Γ < 2 as `flyable` is, it sent a follower 30.6 m into the cylinder's buffer, whose
-    Γ rises steeply outside its side)."""
+    Near the dominant real obstacle (Γ < NEAR_GAMMA, as `flyable`), an inward part of c is
+    dropped (c − (c·n̂_r) n̂_r where c·n̂_r < 0), so the non-penetration of eq. (20) is kept
+    (dropped at any distance instead: 114 of 120 generated rolling runs, against 117)."""
     short = (n_v * (first - ubar)[..., None, :]).sum(axis=-1)            # (..., K)
     amt = coef_v * np.maximum(short, 0.0)
     if not (amt > 0.0).any():
@@ -476,9 +475,11 @@ def _keep_clear(ubar: NDArray[np.float64], first: NDArray[np.float64],
     c = (amt[..., None] * n_v).sum(axis=-2)
     if gam_r.shape[-1]:
         k = np.argmin(gam_r, axis=-1)[..., None]
+        g = np.take_along_axis(gam_r, k, axis=-1)[..., 0]
         n = np.take_along_axis(n_r, k[..., None], axis=-2)[..., 0, :]
         cn = (c * n).sum(axis=-1)
-        c = c - np.minimum(cn, 0.0)[..., None] * n
+        cut = np.where((g < NEAR_GAMMA) & (cn < 0.0), cn, 0.0)
+        c = c - cut[..., None] * n
     return ubar + c
 
 

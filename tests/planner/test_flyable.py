@@ -127,23 +127,23 @@ unit3 = st.tuples(*[st.floats(-1.0, 1.0)] * 3).filter(lambda v: np.linalg.norm(v
 
 @SETTINGS
 @given(unit3, st.tuples(*[st.floats(-60.0, 60.0)] * 3), st.tuples(*[st.floats(-60.0, 60.0)] * 3),
-       st.floats(0.0, 1.0), unit3, st.floats(1.0, 40.0))
+       st.floats(0.0, 1.0), unit3, st.floats(1.0, 4.0))
 def test_the_guard_takes_back_closing_the_real_stage_added(nv, first, ubar, coef, nr, g_r):
     """ū after the real stage, `first` after the virtual stage: the guard removes the
-    fraction coef of the extra closing on the sphere, never adds closing, and never adds
-    velocity into the dominant real obstacle (near or far); where its correction has no
-    inward part it takes back exactly that fraction."""
+    fraction coef of the extra closing on the sphere (all of it at coef = 1 far from a
+    real obstacle), never adds closing, and never pushes into a near real obstacle."""
     n_v = np.asarray(nv) / np.linalg.norm(nv)
     n_r = np.asarray(nr) / np.linalg.norm(nr)
     first, ubar = np.asarray(first), np.asarray(ubar)
     out = _keep_clear(ubar, first, n_v[None], np.array([coef]), np.array([g_r]), n_r[None])
     short = n_v @ (first - ubar)
     assert n_v @ out >= n_v @ ubar - 1e-9                      # never more closing
-    assert n_r @ out >= n_r @ ubar - 1e-9                      # never into the obstacle
     if short <= 0.0 or coef == 0.0:
         assert np.array_equal(out, ubar)                       # nothing to take back
-    elif n_v @ n_r >= 0.0:                                     # the correction is outward
-        assert n_v @ out == pytest.approx(n_v @ ubar + coef * short, abs=1e-9)
+    if g_r >= NEAR_GAMMA:                                      # no real obstacle near
+        assert n_v @ out == pytest.approx(n_v @ ubar + coef * max(short, 0.0), abs=1e-9)
+    else:                                                      # near: not into it
+        assert n_r @ out >= n_r @ ubar - 1e-9
 
 
 def test_modulate_keeps_a_follower_from_being_turned_into_an_earlier_uav():
