@@ -474,11 +474,12 @@ def _keep_clear(ubar: NDArray[np.float64], first: NDArray[np.float64],
     the real obstacles.
 
     Where the real stage made the follower close on an earlier UAV faster than the virtual
-    stage left it, n̂_j·(ū − ū_j) < n̂_j·(first − ū_j) (ū_j cancels), that extra closing is removed as
-    eq. (20)'s normal term removes it in the virtual stage (the fraction ω̃_j Γ_j^{-1/ρ_j},
-    1 on and inside the sphere): c = Σ_j coef_j max(0, n̂_j·(first − ū)) n̂_j. Near the
-    dominant real obstacle (Γ < NEAR_GAMMA), an inward part of c is dropped (c − (c·n̂_r) n̂_r
-    where c·n̂_r < 0), so the non-penetration of eq. (20) is kept."""
+    stage left it, n̂_j·(ū − ū_j) < n̂_j·(first − ū_j) (ū_j cancels), that extra closing is
+    removed as eq. (20)'s normal term removes it in the virtual stage (the fraction
+    ω̃_j Γ_j^{-1/ρ_j}, 1 on and inside the sphere): c = Σ_j coef_j max(0, n̂_j·(first − ū)) n̂_j.
+    Near the dominant real obstacle (Γ < NEAR_GAMMA, as `flyable`), an inward part of c is
+    dropped (c − (c·n̂_r) n̂_r where c·n̂_r < 0), so the non-penetration of eq. (20) is kept
+    (dropped at any distance instead: 114 of 120 generated rolling runs, against 117)."""
     short = (n_v * (first - ubar)[..., None, :]).sum(axis=-1)            # (..., K)
     amt = coef_v * np.maximum(short, 0.0)
     if not (amt > 0.0).any():
