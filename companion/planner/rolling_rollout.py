@@ -6,6 +6,15 @@ keeping (eq. 25) on the planned ū_j, j < i, the earlier UAVs as virtual spheres
 ρ, σ, θ optionally per candidate), the phase speeds (optionally scaled per UAV),
 saturation to v_max, `limit_velocity` (eq. 3) at every sub-step — the same numbers as
 `Planner.step` (tests/planner/test_rolling.py, test_speed_scale.py). Pure: no clock, no I/O.
+
+Speed (docs/rolling.md, Speed): what depends only on positions is computed once per
+sub-step for every UAV and pair (`_RealGeometry`: the real obstacles' Γ, n̂, ω̃, v and
+eq. (20) terms; `_Team`: d_ij, f, w_ij, u_ij, the virtual-range tests), what depends only
+on the candidates once per rollout (−1/ρ, −1/σ, cos θ, sin θ), and each UAV's own flow
+then goes through the remaining element-wise steps of `iifds.modulate` — the same
+operations on the same numbers, so the rollout is bit-identical to the reference path
+(`_SHARED_GEOMETRY = False`: `modulate` on a built field per UAV;
+tests/planner/test_rollout_speed.py).
 """
 from __future__ import annotations
 
