@@ -13,8 +13,8 @@ every step at new positions (as `companion sim` hands them over), so the models'
 memo on their dimensions hits. `--against REV` also times companion/planner as of git
 revision REV (extracted with `git show` into a temporary package) interleaved with the
 working tree on the same snapshots and prints the ratio, which is what to trust on a
-shared, noisy machine. The load average is printed before and after. Only this script
-reads the clock.
+shared, noisy machine (`--repeat K`: each snapshot's best of K interleaved passes).
+The load average is printed before and after. Only this script reads the clock.
 """
 
 from __future__ import annotations
@@ -111,9 +111,12 @@ def _old_planner(rev: str, tmp: Path) -> tuple:
         "bench_old.planner.obstacles"), importlib.import_module("bench_old.planner.params")
 
 
-def time_against(rev: str, n: int, w: int, reps: int, seed: int = 7
+def time_against(rev: str, n: int, w: int, reps: int, seed: int = 7, repeat: int = 1
                  ) -> tuple[np.ndarray, np.ndarray]:
-    """(old, new) seconds per step, interleaved on the same snapshots."""
+    """(old, new) seconds per step, interleaved on the same snapshots; repeat > 1: each
+    snapshot's best of `repeat` passes (alternating which planner goes first), which
+    filters the other jobs' load out of both (the later passes find the obstacle models
+    memoised: the ratio is then that of the memo-hit path)."""
     with tempfile.TemporaryDirectory() as tmp:
         old_pl, old_obs, old_par = _old_planner(rev, Path(tmp))
         rng = np.random.default_rng(seed)
@@ -127,15 +130,24 @@ def time_against(rev: str, n: int, w: int, reps: int, seed: int = 7
                                           for o in s.obstacles)) for s in snaps]
         old = old_pl.Planner(old_par.PlannerParams(n_uavs=n))
         new = Planner(PlannerParams(n_uavs=n))
-        t_old, t_new = np.empty(reps), np.empty(reps)
-        for k, (snap, osnap) in enumerate(zip(snaps, olds, strict=True)):
-            t0 = time.perf_counter()
-            old.step(osnap, SUBSTEP_S)
-            t1 = time.perf_counter()
-            new.step(snap, SUBSTEP_S)
-            t2 = time.perf_counter()
-            if k >= 5:
-                t_old[k - 5], t_new[k - 5] = t1 - t0, t2 - t1
+        t_old, t_new = np.full(reps, np.inf), np.full(reps, np.inf)
+        for r in range(repeat):
+            for k, (snap, osnap) in enumerate(zip(snaps, olds, strict=True)):
+                first_old = (k + r) % 2 == 0 or repeat == 1
+                t0 = time.perf_counter()
+                if first_old:
+                    old.step(osnap, SUBSTEP_S)
+                else:
+                    new.step(snap, SUBSTEP_S)
+                t1 = time.perf_counter()
+                if first_old:
+                    new.step(snap, SUBSTEP_S)
+                else:
+                    old.step(osnap, SUBSTEP_S)
+                t2 = time.perf_counter()
+                if k >= 5:
+                    a, b = (t1 - t0, t2 - t1) if first_old else (t2 - t1, t1 - t0)
+                    t_old[k - 5], t_new[k - 5] = min(t_old[k - 5], a), min(t_new[k - 5], b)
         return t_old, t_new
 
 
@@ -159,6 +171,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="fewer repetitions (a smoke run)")
     ap.add_argument("--against", metavar="REV", help="also time companion/planner at git "
                     "revision REV, interleaved, and print the ratio")
+    ap.add_argument("--repeat", type=int, default=1, metavar="K", help="with --against: "
+                    "each snapshot's best of K interleaved passes (default 1)")
     args = ap.parse_args(argv)
     scale = 0.1 if args.quick else 1.0
     print("load average (1, 5, 15 min) before: " + ", ".join(f"{x:.2f}" for x in os.getloadavg()))
@@ -172,10 +186,12 @@ def main(argv: list[str] | None = None) -> int:
     print(f"Planner.step, 3 UAVs x 3 moving obstacles (same obstacles, new states each step): "
           f"median {float(np.median(tm)):.3f} ms, p99 {np.percentile(tm, 99):.3f} ms")
     if args.against:
-        t_old, t_new = time_against(args.against, 3, 3, int(2000 * scale))
+        t_old, t_new = time_against(args.against, 3, 3, int(2000 * scale),
+                                    repeat=args.repeat)
         mo, mn = float(np.median(t_old)) * 1e3, float(np.median(t_new)) * 1e3
-        print(f"interleaved on the same snapshots: {args.against} median {mo:.3f} ms, "
-              f"working tree {mn:.3f} ms, ratio {mn / mo:.2f}")
+        best = f", best of {args.repeat} per snapshot" if args.repeat > 1 else ""
+        print(f"interleaved on the same snapshots{best}: {args.against} median {mo:.3f} ms, "
+              f"working tree {mn:.3f} ms, ratio {mn / mo:.3f}")
     print()
     ws = (1, 10, 50)
     print(f"{'UAVs':>5} | " + " | ".join(f"W={w:<3} median ms" for w in ws)
