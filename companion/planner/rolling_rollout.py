@@ -105,7 +105,7 @@ class _Team:
         """(u_i (B, 3) of eq. (25) saturated to v_max, the virtual centres (B, i, 3),
         active (B, i)) for follower i ≥ 1 on the planned ū_j, j < i."""
         f = self.f[:, i, :i]
-        wf = cluster_weights(f) * f
+        wf = f if i == 1 else cluster_weights(f) * f   # one earlier UAV: w = 1, 1·f = f
         u_a = (wf[..., None] * (self.u_ij[:, i, :i] + ubar[:, :i])).sum(axis=-2)
         rest = 1.0 - np.minimum(np.maximum(wf.sum(axis=-1), 0.0), 1.0)
         u_i = saturate(u_a + rest[..., None] * u_b, self.v_max)
@@ -348,6 +348,7 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
         vt = np.asarray(d_th[:, i, :i], dtype=np.float64)                    # type: ignore[index]
         v_pre.append((-1.0 / vr, -1.0 if vs is None else -1.0 / vs, np.cos(vt), np.sin(vt)))
     escape_mps = p.limits.v_max_mps - p.limits.v_min_mps
+    finite = bool(np.isfinite(pos).all() and np.isfinite(vel).all())
     vtmpl = [_spheres(i, p.virtual_radius_m) for i in range(u_n)]
     for s in range(n_sub):
         j, frac = divmod(s, k_sub)
@@ -411,7 +412,8 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
             ubar[:, i] = saturate(modulate(pos[:, i], u_i, fld, r_i, s_i, t_i,  # type: ignore[arg-type]
                                            p.method, p.moving_decay, p.limits, vel[:, i]),
                                   p.v_max_mps)
-        if np.isfinite(ubar).all():   # limit_velocity's NaN/inf fallbacks are then no-ops
+        if finite and np.isfinite(ubar).all():   # limit_velocity's NaN/inf fallbacks
+            # are then no-ops (the state stays finite once it starts finite)
             vel = _limit_finite(vel, ubar, h, p.limits, pos[..., 2])
         else:
             vel = limit_velocity(vel, ubar, h, p.limits, pos[..., 2])
