@@ -14,7 +14,10 @@ settings hook of companion/planner as of git revision REV (extracted as in
 bench_planner.py) interleaved with the working tree's on the same 6.4 snapshots (one
 call each per step, alternating which goes first), checks that both return the same
 ρ, σ, θ bit for bit, and prints the medians and p99 of the searching steps and their
-ratio: the figure to trust on a shared machine.
+ratio: the figure to trust on a shared machine. `--check` replays the same steps (and the
+trap) with every rollout run twice, on the shared-geometry path and on the reference path
+(`rolling_rollout._SHARED_GEOMETRY = False`: `iifds.modulate` per UAV), and counts the
+rollouts whose arrays differ in any bit (after a merge that touches `iifds`, run it).
 """
 
 from __future__ import annotations
@@ -139,12 +142,58 @@ def against(rev: str, n: int) -> int:
     return 0 if same == len(snaps) else 1
 
 
+def check() -> int:
+    """Every rollout of the 6.4 replay (N = 5) and of the trap on both paths, compared."""
+    import companion.planner.rolling as rolling
+    import companion.planner.rolling_rollout as rr
+
+    fast = rolling.rollout
+    count = {"calls": 0, "differ": 0}
+
+    def both(*args, **kw):
+        rr._SHARED_GEOMETRY = False
+        try:
+            ref = fast(*args, **kw)
+        finally:
+            rr._SHARED_GEOMETRY = True
+        out = fast(*args, **kw)
+        count["calls"] += 1
+        for name in ("positions_m", "speeds_cmd_mps", "gamma_real", "probe_m", "gamma_probe",
+                     "speeds_law_mps"):
+            a, b = getattr(ref, name), getattr(out, name)
+            if (a is None) != (b is None) or (a is not None and not np.array_equal(a, b)):
+                count["differ"] += 1
+                break
+        return out
+
+    rolling.rollout = both
+    try:
+        sc = load_scenario(SCENARIO)
+        fn = make_settings_fn(sc, horizon=5, config=RollingConfig(horizon=5))
+        for snap in record_snapshots(sc):
+            fn(snap)
+        trap = load_scenario(TRAP)
+        snaps = record_rolling_snapshots(trap)
+        fn = make_settings_fn(trap)
+        for snap in snaps:
+            fn(snap)
+    finally:
+        rolling.rollout = fast
+    print(f"{count['calls']} rollouts (6.4 N = 5 and the trap) on both paths: "
+          f"{count['differ']} differ")
+    return 0 if count["differ"] == 0 else 1
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--against", metavar="REV", help="interleaved A/B against git revision "
                     "REV's companion/planner on the 6.4 snapshots (only that)")
     ap.add_argument("--horizon", type=int, default=5, help="N for --against (default 5)")
+    ap.add_argument("--check", action="store_true", help="compare the rollout's shared-"
+                    "geometry path with the reference path bit for bit (only that)")
     args = ap.parse_args(argv)
+    if args.check:
+        return check()
     if args.against:
         return against(args.against, args.horizon)
     sc = load_scenario(SCENARIO)
