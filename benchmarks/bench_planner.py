@@ -133,7 +133,7 @@ def time_against(rev: str, n: int, w: int, reps: int, seed: int = 7, repeat: int
         t_old, t_new = np.full(reps, np.inf), np.full(reps, np.inf)
         for r in range(repeat):
             for k, (snap, osnap) in enumerate(zip(snaps, olds, strict=True)):
-                first_old = (k + r) % 2 == 0 or repeat == 1
+                first_old = (k + r) % 2 == 0      # alternate: the second runs warmer
                 t0 = time.perf_counter()
                 if first_old:
                     old.step(osnap, SUBSTEP_S)
