@@ -145,17 +145,18 @@ def against(rev: str, n: int) -> int:
 def check() -> int:
     """Every rollout of the 6.4 replay (N = 5) and of the trap on both paths, compared."""
     import companion.planner.rolling as rolling
+    import companion.planner.rolling_probe as rp
     import companion.planner.rolling_rollout as rr
 
     fast = rolling.rollout
     count = {"calls": 0, "differ": 0}
 
     def both(*args, **kw):
-        rr._SHARED_GEOMETRY = False
+        rr._SHARED_GEOMETRY = rp._INLINE_MODULATE = False
         try:
             ref = fast(*args, **kw)
         finally:
-            rr._SHARED_GEOMETRY = True
+            rr._SHARED_GEOMETRY = rp._INLINE_MODULATE = True
         out = fast(*args, **kw)
         count["calls"] += 1
         for name in ("positions_m", "speeds_cmd_mps", "gamma_real", "probe_m", "gamma_probe",
@@ -166,7 +167,20 @@ def check() -> int:
                 break
         return out
 
-    rolling.rollout = both
+    fast_probe = rolling.probe
+
+    def both_probe(*args, **kw):
+        rp._INLINE_MODULATE = False
+        try:
+            ref = fast_probe(*args, **kw)
+        finally:
+            rp._INLINE_MODULATE = True
+        out = fast_probe(*args, **kw)
+        count["calls"] += 1
+        count["differ"] += not all(np.array_equal(a, b) for a, b in zip(ref, out, strict=True))
+        return out
+
+    rolling.rollout, rolling.probe = both, both_probe
     try:
         sc = load_scenario(SCENARIO)
         fn = make_settings_fn(sc, horizon=5, config=RollingConfig(horizon=5))
@@ -178,8 +192,8 @@ def check() -> int:
         for snap in snaps:
             fn(snap)
     finally:
-        rolling.rollout = fast
-    print(f"{count['calls']} rollouts (6.4 N = 5 and the trap) on both paths: "
+        rolling.rollout, rolling.probe = fast, fast_probe
+    print(f"{count['calls']} rollouts and probes (6.4 N = 5 and the trap) on both paths: "
           f"{count['differ']} differ")
     return 0 if count["differ"] == 0 else 1
 

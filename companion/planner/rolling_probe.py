@@ -17,12 +17,17 @@ from numpy.typing import NDArray
 
 from companion.estimation.prediction import Prediction
 from companion.planner.cooperation import saturate
-from companion.planner.iifds import METHODS, _check_positive, _terms_pre, weights
+from companion.planner.iifds import METHODS, _check_positive, _terms_pre, modulate, weights
 from companion.planner.lgvf import goal_velocity, lgvf_velocity, moving_target_velocity
 from companion.planner.obstacles import ObstacleField, _gamma_normal_at, gamma
 from companion.planner.params import PlannerParams
 
 FloatArray = NDArray[np.float64]
+
+#: False: the probe modulates through `iifds.modulate` on a moved field (the reference
+#: path; `benchmarks/bench_rolling.py --check` and tests/planner/test_rollout_speed.py
+#: compare the inlined path with it bit for bit)
+_INLINE_MODULATE = True
 
 
 def probe(params: PlannerParams, pos_m: FloatArray, vel_mps: FloatArray, pred: Prediction,
@@ -70,8 +75,13 @@ def probe(params: PlannerParams, pos_m: FloatArray, vel_mps: FloatArray, pred: P
                               np.arctan2(vel[..., 1], vel[..., 0]))
             if t_speed > 0.0:
                 u = moving_target_velocity(u, tvel, spd)
-        vel = saturate(_modulate_real(real, traj[k] - dt_s * ovel, ovel, pos, u, pre,
-                                      p.method, p.moving_decay), p.v_max_mps)
+        if _INLINE_MODULATE:
+            ub = _modulate_real(real, traj[k] - dt_s * ovel, ovel, pos, u, pre, p.method,
+                                p.moving_decay)
+        else:
+            ub = modulate(pos, u, real.moved(traj[k] - dt_s * ovel, ovel), rho, sigma, theta,
+                          p.method, p.moving_decay)
+        vel = saturate(ub, p.v_max_mps)
         vxy = np.hypot(vel[..., 0], vel[..., 1])   # no steeper than eq. (3)'s γ limits
         vel[..., 2] = np.clip(vel[..., 2], tan_lo * vxy, tan_hi * vxy)
         pos = pos + vel * dt_s

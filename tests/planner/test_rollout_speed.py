@@ -73,3 +73,31 @@ def test_shared_geometry_rollout_is_the_reference_bit_for_bit(method, virtual, s
         np.testing.assert_array_equal(getattr(fast, name), getattr(ref, name), err_msg=name)
     if scale:
         np.testing.assert_array_equal(fast.speeds_law_mps, ref.speeds_law_mps)
+
+
+@pytest.mark.parametrize("method", ["iifds", "ifds"])
+def test_inlined_probe_is_the_reference_bit_for_bit(method):
+    """The cost-to-go probe's inlined modulation equals `iifds.modulate` on a moved field,
+    with the moving threat leaning the flow (lean rule) and a cone's half-space model."""
+    import companion.planner.rolling_probe as rp
+
+    params = PlannerParams(buffer_m=60.0, method=method, guidance="goal")
+    pos = np.array([[[400.0, 500.0, 1000.0]], [[300.0, 700.0, 900.0]]])       # (B, U, 3)
+    vel = np.array([[[60.0, 0.0, 0.0]], [[55.0, 20.0, 0.0]]])
+    snap = TeamSnapshot(0.0, pos[0], vel[0], np.array([3000.0, 0.0, 1000.0]),
+                        np.zeros(3), world())
+    pred = constant_velocity_prediction(snap, 3, 1.0)
+    field = build_field(snap.obstacles, params.expansion, params.buffer_m)
+    rng = np.random.default_rng(5)
+    rho, sigma = rng.uniform(0.2, 4.0, (2, 2, 1, 3))
+    theta = rng.uniform(-3.0, 3.0, (2, 1, 3))
+    out = []
+    for inline in (False, True):
+        rp._INLINE_MODULATE = inline
+        try:
+            out.append(rp.probe(params, pos, vel, pred, field, rho, sigma, theta, 12, 2.0))
+        finally:
+            rp._INLINE_MODULATE = True
+    assert out[0][1].min() < 2.0          # the probe passes near an obstacle
+    for ref, fast in zip(out[0], out[1], strict=True):
+        np.testing.assert_array_equal(fast, ref)
