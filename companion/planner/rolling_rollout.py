@@ -6,6 +6,15 @@ keeping (eq. 25) on the planned ū_j, j < i, the earlier UAVs as virtual spheres
 ρ, σ, θ optionally per candidate), the phase speeds (optionally scaled per UAV),
 saturation to v_max, `limit_velocity` (eq. 3) at every sub-step — the same numbers as
 `Planner.step` (tests/planner/test_rolling.py, test_speed_scale.py). Pure: no clock, no I/O.
+
+Speed (docs/rolling.md, Speed): what depends only on positions is computed once per
+sub-step for every UAV and pair (`_RealGeometry`: the real obstacles' Γ, n̂, ω̃, v and
+eq. (20) terms; `_Team`: d_ij, f, w_ij, u_ij, the virtual-range tests), what depends only
+on the candidates once per rollout (−1/ρ, −1/σ, cos θ, sin θ), and each UAV's own flow
+then goes through the remaining element-wise steps of `iifds.modulate` — the same
+operations on the same numbers, so the rollout is bit-identical to the reference path
+(`_SHARED_GEOMETRY = False`: `modulate` on a built field per UAV;
+tests/planner/test_rollout_speed.py).
 """
 from __future__ import annotations
 
@@ -97,7 +106,7 @@ class _Team:
         """(u_i (B, 3) of eq. (25) saturated to v_max, the virtual centres (B, i, 3),
         active (B, i)) for follower i ≥ 1 on the planned ū_j, j < i."""
         f = self.f[:, i, :i]
-        wf = cluster_weights(f) * f
+        wf = f if i == 1 else cluster_weights(f) * f   # one earlier UAV: w = 1, 1·f = f
         u_a = (wf[..., None] * (self.u_ij[:, i, :i] + ubar[:, :i])).sum(axis=-2)
         rest = 1.0 - np.minimum(np.maximum(wf.sum(axis=-1), 0.0), 1.0)
         u_i = saturate(u_a + rest[..., None] * u_b, self.v_max)
@@ -346,6 +355,7 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
         vt = np.asarray(d_th[:, i, :i], dtype=np.float64)                    # type: ignore[index]
         v_pre.append((-1.0 / vr, -1.0 if vs is None else -1.0 / vs, np.cos(vt), np.sin(vt)))
     escape_mps = p.limits.v_max_mps - p.limits.v_min_mps
+    finite = bool(np.isfinite(pos).all() and np.isfinite(vel).all())
     vtmpl = [_spheres(i, p.virtual_radius_m) for i in range(u_n)]
     for s in range(n_sub):
         j, frac = divmod(s, k_sub)
@@ -417,7 +427,8 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
                                            p.method, p.moving_decay, p.limits, vel[:, i],
                                            p.speed_keep_band, p.speed_keep_turn_cap),
                                   p.v_max_mps)
-        if np.isfinite(ubar).all():   # limit_velocity's NaN/inf fallbacks are then no-ops
+        if finite and np.isfinite(ubar).all():   # limit_velocity's NaN/inf fallbacks
+            # are then no-ops (the state stays finite once it starts finite)
             vel = _limit_finite(vel, ubar, h, p.limits, pos[..., 2])
         else:
             vel = limit_velocity(vel, ubar, h, p.limits, pos[..., 2])
