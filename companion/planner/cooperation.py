@@ -10,7 +10,7 @@ to IIFDS as virtual spheres.
 **[decision]** UAV j < i is a virtual obstacle of follower i only while i is closing on
 it, (u_i − ū_j)·(P_i − P_j) < 0, and nearer than a range (the planner's
 virtual_range_factor · d_safe), or while i is inside the sphere (then IIFDS makes it
-leave, iifds._escape). IFDS damps separating relative motion as much as
+leave, virtual_rules._escape). IFDS damps separating relative motion as much as
 approaching motion, and a sphere's influence decays only as (d_safe/d)^{2/ρ}: without
 this rule a follower can lock just ahead of the leader and the phase spacing settles
 ~10° off 2π/n (docs/planner.md). An inactive sphere is parked VIRTUAL_PARK_M away,

@@ -19,9 +19,9 @@ runs in the headless simulation and in a live run.
    separating relative motion as much as the approaching one and its influence decays
    only as (d_safe/d)^{2/ρ}, which otherwise holds the phase spacing ~10° off 2π/3 and
    can lock a follower just ahead of the leader; inside a sphere the flow is made to
-   leave it (iifds._escape); the real obstacles' result goes through iifds.flyable
+   leave it (virtual_rules._escape); the real obstacles' result goes through iifds.flyable
    (docs/planner.md, "Flyable tangent and spacing margins"), then the spacing guard
-   (iifds._keep_clear): closing on an active sphere that the real obstacles' stage added
+   (virtual_rules._keep_clear): closing on an active sphere that the real obstacles' stage added
    is removed as eq. (20)'s normal term would (docs/planner.md, "Spacing guard");
 5. ‖ū_i‖ ≤ v_max; a non-finite result (never expected) falls back to the unmodulated
    flow and is counted in info["nonfinite"].
@@ -110,7 +110,7 @@ class Planner:
         self._pre_cache: dict[int, tuple[FloatArray, FloatArray, FloatArray, FloatArray]] = {}
         self._gamma_limits = (params.limits.gamma_min_rad, params.limits.gamma_max_rad)
         self._radius2 = params.virtual_radius_m ** 2          # inside a virtual sphere
-        self._escape_mps = params.v_max_mps - params.v_min_mps    # iifds._escape
+        self._escape_mps = params.v_max_mps - params.v_min_mps    # virtual_rules._escape
 
     @property
     def params(self) -> PlannerParams:
@@ -357,7 +357,7 @@ class Planner:
                     rel = u_i - v1
                     u_i = rel - (om_v * np.minimum(n_v @ rel, cap_v)) @ m_v + v1
                     u_i = _escape(u_i, gam[i, vs], n_v, om_v, ubar[:i], self._escape_mps)
-                    keep = (u_i, n_v, om_v * (n_v * m_v).sum(axis=-1))   # iifds._keep_clear
+                    keep = (u_i, n_v, om_v * (n_v * m_v).sum(axis=-1))   # virtual_rules._keep_clear
                 if not w:
                     out_i = _saturate1(u_i, v_max)
                 else:

@@ -209,7 +209,7 @@ def _virtual_stage(tmpl: ObstacleField, centers_m: FloatArray, vel_mps: FloatArr
     vel_mps (B, k, 3), with −1/ρ, −1/σ, cos θ, sin θ given (`pre`, per rollout), the
     lee-side rule and `_escape` (limits given) — the same operations as `modulate`.
     Returns (that flow (B, 3), Γ (B, k), n̂ (B, k, 3), ω̃ Γ^{−1/ρ} (B, k)): the last three
-    are what the spacing guard (`iifds._keep_clear`) reads."""
+    are what the spacing guard (`virtual_rules._keep_clear`) reads."""
     gam, n_hat = _gamma_normal_at(tmpl, centers_m, pos_m)
     omega = weights(gam)
     if vel_mps.any():

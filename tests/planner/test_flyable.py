@@ -1,5 +1,5 @@
-"""Tests of iifds.flyable (flyable tangent, reversal, flyable speed), iifds._escape and
-iifds._keep_clear (the spacing guard): what the planner relies on near an obstacle, inside
+"""Tests of iifds.flyable (flyable tangent, reversal, flyable speed), virtual_rules._escape and
+virtual_rules._keep_clear (the spacing guard): what the planner relies on near an obstacle, inside
 an earlier UAV's sphere and between the two."""
 
 from __future__ import annotations
