@@ -173,6 +173,9 @@ class PlannerParams:
             rho_range=_pair(av.rho_range), sigma_range=_pair(av.sigma_range),
             theta_range_rad=_pair(av.theta_range_rad),
             moving_decay=float(av.moving_decay), method=str(av.method),
+            speed_keep_band=(float(av.speed_keep_band)
+                             if getattr(av, "speed_keep", False) else None),
+            speed_keep_turn_cap=bool(getattr(av, "speed_keep_turn_cap", False)),
         )
 
 

@@ -291,6 +291,9 @@ def _avoidance(rd: _Reader, data: dict[str, Any]) -> Avoidance:
         theta_range_rad=rd.range_(s, "theta_range_rad", p, d.theta_range_rad),
         moving_decay=rd.number(s, "moving_decay", p, d.moving_decay, gt=0),
         method=rd.string(s, "method", p, d.method, ("iifds", "ifds")),
+        speed_keep=rd.boolean(s, "speed_keep", p, d.speed_keep),
+        speed_keep_band=rd.number(s, "speed_keep_band", p, d.speed_keep_band, ge=0),
+        speed_keep_turn_cap=rd.boolean(s, "speed_keep_turn_cap", p, d.speed_keep_turn_cap),
     )
 
 

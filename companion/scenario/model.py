@@ -66,6 +66,11 @@ class Avoidance:
     theta_range_rad: tuple[float, float] = (-math.pi, math.pi)
     moving_decay: float = 10.0
     method: str = "iifds"
+    # project extension (docs/scenario-extensions.md): the speed-keeping modulation,
+    # PlannerParams.speed_keep_band / speed_keep_turn_cap; off by default
+    speed_keep: bool = False
+    speed_keep_band: float = 0.0
+    speed_keep_turn_cap: bool = False
 
 
 @dataclass(frozen=True)

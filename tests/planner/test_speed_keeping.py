@@ -253,3 +253,30 @@ def test_turn_cap_is_the_speed_that_still_turns_parallel_before_the_wall(d, az, 
     np.testing.assert_allclose(np.hypot(*kept[:2]), 20.0)
     assert np.array_equal(keep_speed(ubar, 0.0, np.array([30.0, 40.0, 0.0]), 0.0,
                                      np.array(2.0)), ubar)   # cap below ū's own: unchanged
+
+
+@pytest.mark.slow
+def test_the_scenario_key_reaches_the_simulation():
+    """`avoidance.speed_keep = true` (docs/scenario-extensions.md) in a headless 6.4 run
+    of 60 s (the field crossing): off, eq. (20) slows uav2 beside an obstacle until eq. (3)
+    lifts it to v_min; on, no UAV's horizontal speed comes near v_min (the phase law
+    commands ≥ 50 m/s there), and eq. (3) still holds."""
+    from pathlib import Path
+
+    from companion import metrics as M
+    from companion.scenario import load_scenario
+    from companion.sim import simulate
+
+    path = Path(__file__).parents[2] / "configs" / "scenarios" / "paper-6.4.toml"
+    lows = {}
+    for on in (False, True):
+        sc = load_scenario(path, {"scenario.duration_s": "60",
+                                  "avoidance.speed_keep": str(on).lower()})
+        run = simulate(sc)
+        lows[on] = min(float(np.hypot(tr.velocity_mps[2:, 0], tr.velocity_mps[2:, 1]).min())
+                       for tr in run.uavs.values())
+        eq3 = [v for u in M.run_metrics(run)["uav"].values() for v in u["violations"]
+               if not v["what"].startswith("clearance")]
+        assert not eq3, (on, eq3)
+    v_min = sc.limits.v_min_mps
+    assert lows[False] < v_min + 0.5 and lows[True] > v_min + 10.0, lows

@@ -303,3 +303,35 @@ def test_override_value_is_validated() -> None:
     with pytest.raises(ScenarioError) as info:
         load_scenario(PAPER_63, {"tracking.standoff_radius_m": "-1"})
     assert info.value.path == "tracking.standoff_radius_m"
+
+
+# --- the speed-keeping option (docs/scenario-extensions.md) ------------------------------
+
+def test_speed_keep_keys_default_off_and_reach_the_planner() -> None:
+    from companion.planner.params import PlannerParams
+
+    off = load_scenario(PAPER_63)
+    assert not off.avoidance.speed_keep and not off.avoidance.speed_keep_turn_cap
+    assert PlannerParams.from_scenario(off).speed_keep_band is None
+    on = load_scenario(PAPER_63, {"avoidance.speed_keep": "true",
+                                  "avoidance.speed_keep_band": "0.1",
+                                  "avoidance.speed_keep_turn_cap": "true"})
+    pp = PlannerParams.from_scenario(on)
+    assert pp.speed_keep_band == 0.1 and pp.speed_keep_turn_cap is True
+    # a band given while the option is off stays off
+    band_only = load_scenario(PAPER_63, {"avoidance.speed_keep_band": "0.2"})
+    assert PlannerParams.from_scenario(band_only).speed_keep_band is None
+    again = scenario_from_dict(tomllib.loads(scenario_to_toml(on)))
+    assert again.avoidance == on.avoidance
+
+
+@pytest.mark.parametrize(("override", "fragment"), [
+    ("avoidance.speed_keep=1", "must be true or false"),
+    ("avoidance.speed_keep_band=-0.1", "must be ≥ 0"),
+    ("avoidance.speed_keep_band=\"wide\"", "must be a number"),
+])
+def test_bad_speed_keep_values(override: str, fragment: str) -> None:
+    path, value = override.split("=", 1)
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(PAPER_63, {path: value})
+    assert info.value.path == path and fragment in info.value.reason
