@@ -237,11 +237,7 @@ def test_63_team_sizes_with_rolling_disabled(n_uavs):
 # with what fails and are strict xfails, so a fix shows up as XPASS (docs/planner.md,
 # "Team sizes"); none of them starts infeasible (the generator's rule, checked below).
 GENERATED_SIZES, GENERATED_SETS = (2, 3, 4, 6), range(6)
-GENERATED_FAILING = {
-    (3, 0): "back on the circle: radius error 54 m over the last 10 % of 400 s (limit 50 m): "
-            "uav2 locked 6–12° behind and 210 m above the leader from t ≈ 290 s, its virtual "
-            "sphere active, overtaking on the outside at r ≈ 550 m (the phase loop is slow)",
-}
+GENERATED_FAILING: dict[tuple[int, int], str] = {}
 
 
 def _generated_cases():

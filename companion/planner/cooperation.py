@@ -16,6 +16,11 @@ this rule a follower can lock just ahead of the leader and the phase spacing set
 ~10° off 2π/n (docs/planner.md). An inactive sphere is parked VIRTUAL_PARK_M away,
 where Γ ≈ 1e196 makes its weight and modulation vanish to rounding, so the field keeps
 one shape across a batch (the rolling optimiser's rollout uses the same function).
+**[decision]** Of the active spheres, only those the straight relative motion enters
+(`hits_sphere`: closest approach over t ≥ 0 inside the sphere) deflect the flow by
+eq. (20); the others are read by the spacing guard alone (`iifds.modulate`'s guard_only):
+a follower passing wide of an earlier UAV was otherwise bent outward for minutes and
+locked behind it (docs/planner.md, "Deflect only a motion that enters").
 
 Decisions: Δd defaults to 0.1 d_inf (NOTES); in (22) 1 − f is clamped ≥ 0 and a 0/0
 term (two UAVs both beyond d_inf) counts ½; the weights are the paper's, not
@@ -119,3 +124,16 @@ def virtual_centers(p_i: ArrayLike, u_i: ArrayLike, p_prev: ArrayLike, ubar_prev
     active = (((rel_v * diff).sum(axis=-1) < 0.0) & (d2 < range_m**2)) | (d2 < radius_m**2)
     parked = pi + np.array([0.0, 0.0, VIRTUAL_PARK_M])
     return np.where(active[..., None], pj, parked), active
+
+
+def hits_sphere(d2_m2: ArrayLike, closing_m2ps: ArrayLike, rel2_m2ps2: ArrayLike,
+                radius2_m2: float) -> NDArray[np.bool_]:
+    """Whether the straight relative motion enters a sphere: ‖P_i − P_j + (u_i − ū_j) t‖
+    < radius for some t ≥ 0, from d² = ‖P_i − P_j‖², the closing product
+    c = (u_i − ū_j)·(P_i − P_j) and ‖u_i − ū_j‖² (closest approach d² − c²/‖·‖² when
+    c < 0, else d² itself)."""
+    d2 = np.asarray(d2_m2, dtype=np.float64)
+    c = np.asarray(closing_m2ps, dtype=np.float64)
+    r2 = np.asarray(rel2_m2ps2, dtype=np.float64)
+    cpa2 = d2 - np.where(c < 0.0, c * c / np.maximum(r2, 1e-300), 0.0)
+    return cpa2 < radius2_m2

@@ -35,6 +35,7 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from companion.planner.cooperation import VIRTUAL_PARK_M
 from companion.planner.limits import FlightLimits
 from companion.planner.obstacles import ObstacleField, gamma_normal
 from companion.planner.speed_keep import keep_speed, turn_cap_mps
@@ -44,6 +45,7 @@ __all__ = ["METHODS", "NEAR_GAMMA", "flyable", "keep_speed", "modulate", "stream
            "tangent_basis", "turn_cap_mps", "weights"]
 
 METHODS = ("iifds", "ifds")
+_PARK_UP = np.array([0.0, 0.0, VIRTUAL_PARK_M])  # where `guard_only` spheres are parked
 _EPS_G = 1e-300  # added to Γ − 1 in the weights, see `weights`
 _DEGENERATE = 1e-200  # n̂x² + n̂y² below this: the normal is vertical, eq. 16 undefined
 _NH_EPS = 1e-9  # ‖n̂_xy‖ below this: a (nearly) vertical normal has no inward heading
@@ -354,6 +356,7 @@ def modulate(
     heading_mps: ArrayLike | None = None,
     speed_band: float | None = None,
     turn_cap: bool = False,
+    guard_only: ArrayLike | None = None,
 ) -> NDArray[np.float64]:
     """The disturbed flow ū (..., 3) = M̄(u − v) + v at `points_m` (..., 3) for flow u (..., 3).
 
@@ -365,7 +368,9 @@ def modulate(
     the flow leaves it (`_escape`); None (the default): eq. (20) alone. speed_band (with
     limits; PlannerParams.speed_keep_band): the real obstacles' result then goes through
     `keep_speed` against the flow they were given (turn_cap: bounded by `turn_cap_mps`);
-    None (the default): not.
+    None (the default): not. guard_only (with limits; bool (..., V) over the field's V
+    virtual spheres in field order): spheres that only the spacing guard reads — the
+    first stage sees them parked VIRTUAL_PARK_M above the point (`cooperation.hits_sphere`).
 
     **[decision]** A field with both virtual obstacles (`field.virtual`, the earlier UAVs'
     spheres of section 4.2.1) and real ones is applied in two stages: the virtual ones
@@ -384,7 +389,13 @@ def modulate(
             return np.broadcast_to(x, x.shape[:-1] + (field.size,))[..., idx] if x.ndim else x
 
         fv, fr = field.select(vi), field.select(ri)
-        first = modulate(points_m, u_mps, fv, part(r, vi), part(s, vi),
+        fm = fv
+        if guard_only is not None and limits is not None and np.any(guard_only):
+            g = np.asarray(guard_only, dtype=bool)[..., None]
+            top = np.asarray(points_m, dtype=np.float64)[..., None, :] + _PARK_UP
+            fm = fv.moved(np.where(g, top, fv.center_m),
+                          np.broadcast_to(fv.velocity_mps, g.shape[:-1] + (3,)))
+        first = modulate(points_m, u_mps, fm, part(r, vi), part(s, vi),
                          part(t, vi), method, moving_decay, limits)
         out = modulate(points_m, first, fr, part(r, ri), part(s, ri),
                        part(t, ri), method, moving_decay, limits, heading_mps, speed_band,

@@ -18,11 +18,14 @@ runs in the headless simulation and in a live run.
    virtual_range_factor · d_safe (default 5), or that it is inside: IFDS damps the
    separating relative motion as much as the approaching one and its influence decays
    only as (d_safe/d)^{2/ρ}, which otherwise holds the phase spacing ~10° off 2π/3 and
-   can lock a follower just ahead of the leader; inside a sphere the flow is made to
-   leave it (virtual_rules._escape); the real obstacles' result goes through iifds.flyable
-   (docs/planner.md, "Flyable tangent and spacing margins"), then the spacing guard
-   (virtual_rules._keep_clear): closing on an active sphere that the real obstacles' stage added
-   is removed as eq. (20)'s normal term would (docs/planner.md, "Spacing guard");
+   can lock a follower just ahead of the leader; of those, only the spheres that the
+   straight relative motion enters (cooperation.hits_sphere) modulate the flow — the
+   others are read by the spacing guard alone (docs/planner.md, "Deflect only a motion
+   that enters"); inside a sphere the flow is made to leave it (virtual_rules._escape);
+   the real obstacles' result goes through iifds.flyable (docs/planner.md, "Flyable
+   tangent and spacing margins"), then the spacing guard (virtual_rules._keep_clear):
+   closing on an active sphere that the real obstacles' stage added is removed as
+   eq. (20)'s normal term would (docs/planner.md, "Spacing guard");
 5. ‖ū_i‖ ≤ v_max; a non-finite result (never expected) falls back to the unmodulated
    flow and is counted in info["nonfinite"].
 UAVs that no earlier UAV can affect (f(d_ij) exactly 0 and every earlier UAV beyond the
@@ -41,7 +44,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.planner.cooperation import saturate, switch
+from companion.planner.cooperation import hits_sphere, saturate, switch
 from companion.planner.iifds import (
     NEAR_GAMMA,
     _escape,
@@ -333,9 +336,13 @@ class Planner:
                                  v_max)
                 u_init = u_i
                 if near_any[i]:     # an earlier UAV within the virtual range: closing?
-                    act = ((((u_i - ubar[:i]) * diff[i, :i]).sum(axis=-1) < 0.0) & near[i, :i]
-                           | (dist2[i, :i] < self._radius2))      # closing, or inside
-                    any_act = bool(act.any())
+                    rel_v = u_i - ubar[:i]
+                    c_v = (rel_v * diff[i, :i]).sum(axis=-1)
+                    inside = dist2[i, :i] < self._radius2
+                    guard = (c_v < 0.0) & near[i, :i] | inside   # closing, or inside
+                    act = guard & hits_sphere(dist2[i, :i], c_v, (rel_v * rel_v).sum(axis=-1),
+                                              self._radius2)     # deflects: it enters
+                    any_act = bool(guard.any())
                 else:
                     any_act = False
                 if not k:
@@ -348,6 +355,8 @@ class Planner:
                     vs = slice(w, w + i)
                     om_v = np.where(act, weights(np.where(act, gam[i, vs], _ABSENT_GAMMA)),
                                     0.0)
+                    om_g = np.where(guard, weights(np.where(guard, gam[i, vs],
+                                                            _ABSENT_GAMMA)), 0.0)
                     v1 = (om_v * decay[i, vs]) @ ubar[:i]
                     n_v, cap_v, m_v = n_hat[i, vs], cap[i, vs], m[i, vs]
                     if deg is not None and deg[i, vs][act].any():   # t̂1 from u_i
@@ -357,7 +366,7 @@ class Planner:
                     rel = u_i - v1
                     u_i = rel - (om_v * np.minimum(n_v @ rel, cap_v)) @ m_v + v1
                     u_i = _escape(u_i, gam[i, vs], n_v, om_v, ubar[:i], self._escape_mps)
-                    keep = (u_i, n_v, om_v * (n_v * m_v).sum(axis=-1))   # virtual_rules._keep_clear
+                    keep = (u_i, n_v, om_g * (n_v * m_v).sum(axis=-1))   # virtual_rules._keep_clear
                 if not w:
                     out_i = _saturate1(u_i, v_max)
                 else:

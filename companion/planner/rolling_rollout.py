@@ -29,6 +29,7 @@ from companion.estimation.prediction import Prediction
 from companion.planner.cooperation import (
     VIRTUAL_PARK_M,
     cluster_weights,
+    hits_sphere,
     saturate,
     switch,
 )
@@ -57,6 +58,8 @@ from companion.planner.params import PlannerParams
 from companion.planner.rolling_probe import probe
 
 FloatArray = NDArray[np.float64]
+
+_PARK_UP = np.array([0.0, 0.0, VIRTUAL_PARK_M])   # as iifds.modulate's guard_only parking
 
 #: False: every UAV's modulation through `iifds.modulate` on a built field (the reference
 #: path; tests/planner/test_rollout_speed.py checks the shared-geometry path against it)
@@ -95,26 +98,30 @@ class _Team:
         d = np.sqrt(d2)
         f = switch(d, p.d_attract_m, p.delta_d_m)
         self.u_ij = diff * (-p.v0_mps / np.maximum(d, 1e-9))[..., None]      # eq. (23)
-        self.diff, self.pos, self.v_max = diff, pos_m, p.v_max_mps
+        self.diff, self.pos, self.v_max, self.d2 = diff, pos_m, p.v_max_mps, d2
+        self.radius2 = p.virtual_radius_m ** 2
         self.near = d2 < range_m ** 2
         self.inside = d2 < p.virtual_radius_m ** 2
         self.parked = pos_m + np.array([0.0, 0.0, VIRTUAL_PARK_M])
         self.f = f
 
     def follower(self, i: int, u_b: FloatArray, ubar: FloatArray
-                 ) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+                 ) -> tuple[FloatArray, FloatArray, NDArray[np.bool_], NDArray[np.bool_]]:
         """(u_i (B, 3) of eq. (25) saturated to v_max, the virtual centres (B, i, 3),
-        active (B, i)) for follower i ≥ 1 on the planned ū_j, j < i."""
+        active (B, i), guard_only (B, i): active spheres the straight relative motion does
+        not enter, `cooperation.hits_sphere`) for follower i ≥ 1 on the planned ū_j, j < i."""
         f = self.f[:, i, :i]
         wf = f if i == 1 else cluster_weights(f) * f   # one earlier UAV: w = 1, 1·f = f
         u_a = (wf[..., None] * (self.u_ij[:, i, :i] + ubar[:, :i])).sum(axis=-2)
         rest = 1.0 - np.minimum(np.maximum(wf.sum(axis=-1), 0.0), 1.0)
         u_i = saturate(u_a + rest[..., None] * u_b, self.v_max)
         rel_v = u_i[..., None, :] - ubar[:, :i]
-        active = (((rel_v * self.diff[:, i, :i]).sum(axis=-1) < 0.0) & self.near[:, i, :i]
-                  | self.inside[:, i, :i])
+        c = (rel_v * self.diff[:, i, :i]).sum(axis=-1)
+        active = (c < 0.0) & self.near[:, i, :i] | self.inside[:, i, :i]
         virt = np.where(active[..., None], self.pos[:, :i], self.parked[:, i:i + 1])
-        return u_i, virt, active
+        guard_only = active & ~hits_sphere(self.d2[:, i, :i], c, (rel_v * rel_v).sum(axis=-1),
+                                           self.radius2)
+        return u_i, virt, active, guard_only
 
 
 class _RealGeometry:
@@ -202,14 +209,21 @@ def _spheres(k: int, radius_m: float) -> ObstacleField:
 
 def _virtual_stage(tmpl: ObstacleField, centers_m: FloatArray, vel_mps: FloatArray,
                    pos_m: FloatArray, u: FloatArray, pre: tuple, method: str,
-                   moving_decay: float, escape_mps: float
+                   moving_decay: float, escape_mps: float,
+                   guard_only: NDArray[np.bool_] | None = None
                    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """`iifds.modulate`'s first stage at one follower: flow u (B, 3) at pos_m (B, 3)
     modulated by the k virtual spheres of `tmpl` at centers_m (B, k, 3) moving with
     vel_mps (B, k, 3), with −1/ρ, −1/σ, cos θ, sin θ given (`pre`, per rollout), the
     lee-side rule and `_escape` (limits given) — the same operations as `modulate`.
     Returns (that flow (B, 3), Γ (B, k), n̂ (B, k, 3), ω̃ Γ^{−1/ρ} (B, k)): the last three
-    are what the spacing guard (`virtual_rules._keep_clear`) reads."""
+    are what the spacing guard (`virtual_rules._keep_clear`) reads. guard_only (B, k)
+    given: those spheres are parked above pos_m for the modulation (as `modulate`'s
+    guard_only) and read at centers_m by the guard only."""
+    guard_at = None
+    if guard_only is not None and guard_only.any():
+        guard_at = centers_m
+        centers_m = np.where(guard_only[..., None], pos_m[..., None, :] + _PARK_UP, centers_m)
     gam, n_hat = _gamma_normal_at(tmpl, centers_m, pos_m)
     omega = weights(gam)
     if vel_mps.any():
@@ -221,8 +235,12 @@ def _virtual_stage(tmpl: ObstacleField, centers_m: FloatArray, vel_mps: FloatArr
     cap, m, _ = _terms_pre(gam, n_hat, u, *pre, method, rel, None)
     n_rel = np.minimum((n_hat * rel[..., None, :]).sum(axis=-1), cap)
     out = rel - ((omega * n_rel)[..., None] * m).sum(axis=-2) + v
+    out = _escape(out, gam, n_hat, omega, vel_mps, escape_mps)
+    if guard_at is not None:
+        gam, n_hat = _gamma_normal_at(tmpl, guard_at, pos_m)
+        omega = weights(gam)
     coef = omega * np.power(np.maximum(gam, 1.0), pre[0])
-    return _escape(out, gam, n_hat, omega, vel_mps, escape_mps), gam, n_hat, coef
+    return out, gam, n_hat, coef
 
 
 def _lgvf_moving(rel: FloatArray, spd: FloatArray, vel: FloatArray, tvel: FloatArray,
@@ -390,10 +408,11 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
         for i in range(u_n):
             virt = pos[:, :i]
             k = i
+            g_only = None
             if not i:
                 u_i = saturate(ub[:, 0], p.v_max_mps)         # cluster_velocity(0, …)
             else:   # the planner's rule: inactive spheres are parked out of reach
-                u_i, virt, act = team.follower(i, ub[:, i], ubar)  # type: ignore[union-attr]
+                u_i, virt, act, g_only = team.follower(i, ub[:, i], ubar)  # type: ignore[union-attr]
                 if not act.any():  # all parked, in every row: the virtual pass is the
                     k = 0          # identity (to ~1e-38 m/s), so the real field alone
             if geo is not None:
@@ -405,7 +424,7 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
                     continue
                 first, g_v, n_v, coef_v = _virtual_stage(
                     vtmpl[k], virt, ubar[:, :k], pos[:, i], u_i, v_pre[i], p.method,
-                    p.moving_decay, escape_mps)
+                    p.moving_decay, escape_mps, g_only)
                 out = geo.modulate(i, first, vel[:, i], p.limits)
                 # the spacing guard, as `modulate` applies it after its two stages
                 out = _keep_clear(out, first, n_v, coef_v, geo.gam[:, i], geo.n_hat[:, i])
@@ -425,7 +444,8 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
                 r_i, s_i, t_i = rho[:, i], sigma[:, i], theta[:, i]
             ubar[:, i] = saturate(modulate(pos[:, i], u_i, fld, r_i, s_i, t_i,  # type: ignore[arg-type]
                                            p.method, p.moving_decay, p.limits, vel[:, i],
-                                           p.speed_keep_band, p.speed_keep_turn_cap),
+                                           p.speed_keep_band, p.speed_keep_turn_cap,
+                                           g_only if k else None),
                                   p.v_max_mps)
         if finite and np.isfinite(ubar).all():   # limit_velocity's NaN/inf fallbacks
             # are then no-ops (the state stays finite once it starts finite)

@@ -104,3 +104,31 @@ def test_virtual_centers_active_only_when_closing_and_near():
     cb, ab = virtual_centers(np.tile(p_i, (4, 1)), np.tile(u_i, (4, 1)),
                              np.tile(p_prev, (4, 1, 1)), np.zeros((4, 3, 3)), 500.0)
     assert cb.shape == (4, 3, 3) and ab.shape == (4, 3) and (ab == [True, False, False]).all()
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.floats(-600.0, 600.0), min_size=3, max_size=3),
+       st.lists(st.floats(-80.0, 80.0), min_size=3, max_size=3))
+def test_hits_sphere_is_the_straight_closest_approach(diff, rel):
+    """hits_sphere says whether ‖d + r t‖ < radius for some t ≥ 0 (checked on a fine grid
+    of t, away from the boundary where the grid cannot decide)."""
+    from companion.planner.cooperation import hits_sphere
+
+    d, r = np.array(diff), np.array(rel)
+    radius = 120.0
+    t = np.linspace(0.0, 100.0, 200001)
+    dist = np.linalg.norm(d[None] + r[None] * t[:, None], axis=-1).min()
+    if abs(dist - radius) < 1.0 or (r @ r < 1e-6):
+        return
+    got = hits_sphere(d @ d, r @ d, r @ r, radius**2)
+    assert bool(got) == (dist < radius), (dist, got)
+
+
+def test_hits_sphere_cases_and_batch():
+    from companion.planner.cooperation import hits_sphere
+
+    d = np.array([[300.0, 0, 0], [300.0, 200.0, 0], [300.0, 0, 0], [50.0, 0, 0]])
+    r = np.array([[-40.0, 0, 0], [-40.0, 0, 0], [40.0, 0, 0], [40.0, 0, 0]])
+    got = hits_sphere((d * d).sum(-1), (r * d).sum(-1), (r * r).sum(-1), 120.0**2)
+    # head-on: hits; passing 200 m aside: misses; separating: misses; inside: hits
+    np.testing.assert_array_equal(got, [True, False, False, True])

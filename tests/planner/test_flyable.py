@@ -172,3 +172,34 @@ def test_modulate_keeps_a_follower_from_being_turned_into_an_earlier_uav():
     assert c_kept == pytest.approx(c_plain * (1.0 - 1.0 / 1.05 ** 2), rel=1e-6), closing
     south = min(closing, key=lambda t: closing[t][0])
     assert closing[south][1] <= 0.0                        # pushed away: nothing to undo
+
+
+def test_a_guard_only_sphere_does_not_bend_the_flow_but_still_guards():
+    """`modulate(..., guard_only=[True])`: the earlier UAV's sphere is not in the first
+    stage (the flow is the real field's alone) but the closing on it that the real stage
+    adds is still taken back by ω̃ Γ_v^{-1/ρ} = 1/1.05² (docs/planner.md, "Deflect only a
+    motion that enters")."""
+    from companion.planner.obstacles import virtual_spheres
+
+    r_v = 120.0
+    p = np.array([0.0, 0.0, 1000.0])
+    leader = p + np.array([0.0, 1.05 * r_v, 0.0])
+    real = build_field((ObstacleState("s", "sphere", (1400.0, 0.0, 1000.0), (0.0, 0.0, 0.0),
+                                      radius_m=1000.0),), 1.12, 100.0)
+    u, ubar_j = np.array([45.0, 0.0, 0.0]), np.array([40.0, 3.0, 0.0])
+    fld = virtual_spheres(leader[None], ubar_j[None], r_v, ["uav0"]).concat(real)
+    n_v = (p - leader) / np.linalg.norm(p - leader)
+    seen = set()
+    for theta in (0.0, math.pi):
+        alone = modulate(p, u, real, 1.0, 1.0, theta, limits=LIM)
+        both = modulate(p, u, fld, 1.0, 1.0, theta, limits=LIM)
+        guard = modulate(p, u, fld, 1.0, 1.0, theta, limits=LIM, guard_only=np.array([True]))
+        add = n_v @ (u - alone)                   # closing the real stage added
+        if add > 1.0:
+            seen.add("in")
+            assert n_v @ (guard - alone) == pytest.approx(add / 1.05 ** 2, rel=1e-6)
+        elif add < 0.0:
+            seen.add("out")
+            np.testing.assert_allclose(guard, alone, rtol=0, atol=1e-9)
+        assert not np.allclose(both, guard)       # the full sphere does bend the flow
+    assert seen == {"in", "out"}

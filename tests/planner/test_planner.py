@@ -274,6 +274,30 @@ def test_a_receding_leader_is_not_an_obstacle():
     assert not step.info["avoided"][1].any() and step.info["dominant"][1] is None
 
 
+def test_a_follower_passing_wide_of_the_leader_is_not_deflected():
+    """Follower behind the leader and 230 m above it, closing on it (the leader's sphere
+    in play for the spacing guard) but its straight relative motion passing outside the
+    sphere: eq. (20) does not bend its flow (the 3-D lock of docs/planner.md, "Deflect
+    only a motion that enters"); aimed at the leader instead, it is deflected."""
+    pp = PlannerParams(n_uavs=2, phase_gains=(0.005,))
+    leader = np.array([2000.0, 0.0, 500.0])
+    target = (2000.0 + 1e6, 0.0, 500.0)
+    for lift, enters in ((230.0, False), (0.0, True)):
+        follower = leader + [-pp.d_safe_m * 2.0, 0.0, lift]
+        snap = _snap([leader, follower], target=target,
+                     vel=[[pp.v0_mps * 0.6, 0.0, 0.0], [pp.v0_mps, 0.0, 0.0]])
+        step = Planner(pp).step(snap, 1.0)
+        free = lgvf_velocity(follower - snap.target_position_m, step.info["speeds_mps"][1],
+                             500.0, 500.0, 0.01)
+        closing = (free - step.desired_mps[0]) @ (follower - leader) < 0.0
+        assert closing
+        assert bool(step.info["virtual_active"][1, 0]) == enters
+        if not enters:
+            np.testing.assert_allclose(step.desired_mps[1], free, atol=1e-9)
+        else:
+            assert np.abs(step.desired_mps[1] - free).max() > 1.0
+
+
 def test_uavs_no_earlier_uav_can_affect_are_batched_with_the_same_result():
     from companion.planner.iifds import modulate
     from companion.planner.lgvf import moving_target_velocity

@@ -138,7 +138,8 @@ def test_keep_speed_is_finite_on_degenerate_input_and_checks_the_band():
 
 
 PARAMS = PlannerParams(buffer_m=60.0, speed_keep_band=0.0)
-START = np.array([[0.0, 0.0, 1200.0], [0.0, 250.0, 1000.0], [0.0, 1400.0, 800.0]])
+# uav2 168 m from uav1, its straight relative motion entering uav1's sphere at times
+START = np.array([[0.0, 0.0, 1200.0], [0.0, 160.0, 1150.0], [0.0, 1400.0, 800.0]])
 
 
 def _obstacles(t_s: float) -> tuple[ObstacleState, ...]:
