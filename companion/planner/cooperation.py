@@ -30,8 +30,12 @@ saturated to v_max when one is given. Functions take a leading batch axis.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from companion.planner.virtual_rules import NEAR_GAMMA
 
 FloatArray = NDArray[np.float64]
 
@@ -127,13 +131,23 @@ def virtual_centers(p_i: ArrayLike, u_i: ArrayLike, p_prev: ArrayLike, ubar_prev
 
 
 def hits_sphere(d2_m2: ArrayLike, closing_m2ps: ArrayLike, rel2_m2ps2: ArrayLike,
-                radius2_m2: float) -> NDArray[np.bool_]:
-    """Whether the straight relative motion enters a sphere: ‖P_i − P_j + (u_i − ū_j) t‖
-    < radius for some t ≥ 0, from d² = ‖P_i − P_j‖², the closing product
-    c = (u_i − ū_j)·(P_i − P_j) and ‖u_i − ū_j‖² (closest approach d² − c²/‖·‖² when
-    c < 0, else d² itself)."""
+                radius2_m2: float, horizon_s: float = math.inf) -> NDArray[np.bool_]:
+    """Whether the straight relative motion comes within a sphere: ‖P_i − P_j + (u_i − ū_j) t‖
+    < radius for some t in [0, horizon_s], from d² = ‖P_i − P_j‖², the closing product
+    c = (u_i − ū_j)·(P_i − P_j) and ‖u_i − ū_j‖² (closest approach at
+    t* = clip(−c/‖·‖², 0, horizon_s): d² + t*(2c + ‖·‖² t*))."""
     d2 = np.asarray(d2_m2, dtype=np.float64)
     c = np.asarray(closing_m2ps, dtype=np.float64)
     r2 = np.asarray(rel2_m2ps2, dtype=np.float64)
-    cpa2 = d2 - np.where(c < 0.0, c * c / np.maximum(r2, 1e-300), 0.0)
-    return cpa2 < radius2_m2
+    t = np.minimum(np.where(c < 0.0, -c / np.maximum(r2, 1e-300), 0.0), horizon_s)
+    return d2 + t * (2.0 * c + r2 * t) < radius2_m2
+
+
+def deflects(d2_m2: ArrayLike, closing_m2ps: ArrayLike, rel2_m2ps2: ArrayLike,
+             radius2_m2: float, omega_max_rad_s: float) -> NDArray[np.bool_]:
+    """Whether a virtual sphere in play deflects follower i's flow (eq. 20): within the
+    time of a half turn at the rate limit, π/ω_max, the straight relative motion comes
+    near the sphere, Γ = d²/radius² < NEAR_GAMMA (the "near" of `iifds.flyable` and the
+    spacing guard). Else the sphere is guard-only (docs/planner.md, "Deflect only")."""
+    return hits_sphere(d2_m2, closing_m2ps, rel2_m2ps2, NEAR_GAMMA * radius2_m2,
+                       math.pi / omega_max_rad_s)

@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.planner.cooperation import hits_sphere, saturate, switch
+from companion.planner.cooperation import deflects, saturate, switch
 from companion.planner.iifds import (
     NEAR_GAMMA,
     _escape,
@@ -340,8 +340,8 @@ class Planner:
                     c_v = (rel_v * diff[i, :i]).sum(axis=-1)
                     inside = dist2[i, :i] < self._radius2
                     guard = (c_v < 0.0) & near[i, :i] | inside   # closing, or inside
-                    act = guard & hits_sphere(dist2[i, :i], c_v, (rel_v * rel_v).sum(axis=-1),
-                                              self._radius2)     # deflects: it enters
+                    act = guard & deflects(dist2[i, :i], c_v, (rel_v * rel_v).sum(axis=-1),
+                                           self._radius2, pp.limits.omega_max_rad_s)
                     any_act = bool(guard.any())
                 else:
                     any_act = False

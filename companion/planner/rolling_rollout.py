@@ -29,7 +29,7 @@ from companion.estimation.prediction import Prediction
 from companion.planner.cooperation import (
     VIRTUAL_PARK_M,
     cluster_weights,
-    hits_sphere,
+    deflects,
     saturate,
     switch,
 )
@@ -99,7 +99,7 @@ class _Team:
         f = switch(d, p.d_attract_m, p.delta_d_m)
         self.u_ij = diff * (-p.v0_mps / np.maximum(d, 1e-9))[..., None]      # eq. (23)
         self.diff, self.pos, self.v_max, self.d2 = diff, pos_m, p.v_max_mps, d2
-        self.radius2 = p.virtual_radius_m ** 2
+        self.radius2, self.omega = p.virtual_radius_m ** 2, p.limits.omega_max_rad_s
         self.near = d2 < range_m ** 2
         self.inside = d2 < p.virtual_radius_m ** 2
         self.parked = pos_m + np.array([0.0, 0.0, VIRTUAL_PARK_M])
@@ -109,7 +109,7 @@ class _Team:
                  ) -> tuple[FloatArray, FloatArray, NDArray[np.bool_], NDArray[np.bool_]]:
         """(u_i (B, 3) of eq. (25) saturated to v_max, the virtual centres (B, i, 3),
         active (B, i), guard_only (B, i): active spheres the straight relative motion does
-        not enter, `cooperation.hits_sphere`) for follower i ≥ 1 on the planned ū_j, j < i."""
+        nor is near, `cooperation.deflects`) for follower i ≥ 1 on the planned ū_j, j < i."""
         f = self.f[:, i, :i]
         wf = f if i == 1 else cluster_weights(f) * f   # one earlier UAV: w = 1, 1·f = f
         u_a = (wf[..., None] * (self.u_ij[:, i, :i] + ubar[:, :i])).sum(axis=-2)
@@ -119,8 +119,8 @@ class _Team:
         c = (rel_v * self.diff[:, i, :i]).sum(axis=-1)
         active = (c < 0.0) & self.near[:, i, :i] | self.inside[:, i, :i]
         virt = np.where(active[..., None], self.pos[:, :i], self.parked[:, i:i + 1])
-        guard_only = active & ~hits_sphere(self.d2[:, i, :i], c, (rel_v * rel_v).sum(axis=-1),
-                                           self.radius2)
+        guard_only = active & ~deflects(self.d2[:, i, :i], c, (rel_v * rel_v).sum(axis=-1),
+                                        self.radius2, self.omega)
         return u_i, virt, active, guard_only
 
 

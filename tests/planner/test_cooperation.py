@@ -132,3 +132,22 @@ def test_hits_sphere_cases_and_batch():
     got = hits_sphere((d * d).sum(-1), (r * d).sum(-1), (r * r).sum(-1), 120.0**2)
     # head-on: hits; passing 200 m aside: misses; separating: misses; inside: hits
     np.testing.assert_array_equal(got, [True, False, False, True])
+
+
+def test_hits_sphere_within_a_horizon_and_deflects():
+    """A head-on approach from 300 m at 40 m/s reaches a 120 m sphere after 4.5 s: inside a
+    5 s horizon, not a 4 s one. `deflects` asks for the near zone (Γ < NEAR_GAMMA, radius
+    √2 · 120 ≈ 170 m) within a half turn at ω_max (π/ω_max = 6 s at 30°/s)."""
+    from companion.planner.cooperation import deflects, hits_sphere
+
+    d2, c, r2 = 300.0**2, -40.0 * 300.0, 40.0**2
+    assert hits_sphere(d2, c, r2, 120.0**2, 5.0) and not hits_sphere(d2, c, r2, 120.0**2, 4.0)
+    w = np.radians(30.0)
+    # passing 150 m aside (near, not inside) from 300 m ahead: deflects; 200 m aside: not
+    for aside, want in ((150.0, True), (200.0, False)):
+        d = np.array([300.0, aside, 0.0])
+        r = np.array([-40.0, 0.0, 0.0])
+        assert bool(deflects(d @ d, r @ d, r @ r, 120.0**2, w)) == want
+    # the same 150 m pass but 2000 m ahead (50 s away, beyond 6 s): not yet
+    d = np.array([2000.0, 150.0, 0.0])
+    assert not deflects(d @ d, r @ d, r @ r, 120.0**2, w)
