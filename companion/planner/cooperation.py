@@ -16,11 +16,11 @@ this rule a follower can lock just ahead of the leader and the phase spacing set
 ~10° off 2π/n (docs/planner.md). An inactive sphere is parked VIRTUAL_PARK_M away,
 where Γ ≈ 1e196 makes its weight and modulation vanish to rounding, so the field keeps
 one shape across a batch (the rolling optimiser's rollout uses the same function).
-**[decision]** Of the active spheres, only those the straight relative motion enters
-(`hits_sphere`: closest approach over t ≥ 0 inside the sphere) deflect the flow by
-eq. (20); the others are read by the spacing guard alone (`iifds.modulate`'s guard_only):
-a follower passing wide of an earlier UAV was otherwise bent outward for minutes and
-locked behind it (docs/planner.md, "Deflect only a motion that enters").
+**[decision]** Of the active spheres, only those that `deflects` (the straight relative
+motion comes near the sphere, Γ < NEAR_GAMMA, within a half turn at ω_max) bend the flow
+by eq. (20); the others are read by the spacing guard alone (`iifds.modulate`'s
+guard_only): a follower passing wide of an earlier UAV was otherwise bent outward for
+minutes and locked behind it (docs/planner.md, "Deflect only a motion that comes near").
 
 Decisions: Δd defaults to 0.1 d_inf (NOTES); in (22) 1 − f is clamped ≥ 0 and a 0/0
 term (two UAVs both beyond d_inf) counts ½; the weights are the paper's, not
@@ -148,6 +148,7 @@ def deflects(d2_m2: ArrayLike, closing_m2ps: ArrayLike, rel2_m2ps2: ArrayLike,
     """Whether a virtual sphere in play deflects follower i's flow (eq. 20): within the
     time of a half turn at the rate limit, π/ω_max, the straight relative motion comes
     near the sphere, Γ = d²/radius² < NEAR_GAMMA (the "near" of `iifds.flyable` and the
-    spacing guard). Else the sphere is guard-only (docs/planner.md, "Deflect only")."""
+    spacing guard). Else the sphere is guard-only (docs/planner.md, "Deflect only a
+    motion that comes near")."""
     return hits_sphere(d2_m2, closing_m2ps, rel2_m2ps2, NEAR_GAMMA * radius2_m2,
                        math.pi / omega_max_rad_s)

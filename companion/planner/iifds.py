@@ -370,7 +370,7 @@ def modulate(
     `keep_speed` against the flow they were given (turn_cap: bounded by `turn_cap_mps`);
     None (the default): not. guard_only (with limits; bool (..., V) over the field's V
     virtual spheres in field order): spheres that only the spacing guard reads — the
-    first stage sees them parked VIRTUAL_PARK_M above the point (`cooperation.hits_sphere`).
+    first stage sees them parked VIRTUAL_PARK_M above the point (`cooperation.deflects`).
 
     **[decision]** A field with both virtual obstacles (`field.virtual`, the earlier UAVs'
     spheres of section 4.2.1) and real ones is applied in two stages: the virtual ones

@@ -19,9 +19,10 @@ runs in the headless simulation and in a live run.
    separating relative motion as much as the approaching one and its influence decays
    only as (d_safe/d)^{2/ρ}, which otherwise holds the phase spacing ~10° off 2π/3 and
    can lock a follower just ahead of the leader; of those, only the spheres that the
-   straight relative motion enters (cooperation.hits_sphere) modulate the flow — the
-   others are read by the spacing guard alone (docs/planner.md, "Deflect only a motion
-   that enters"); inside a sphere the flow is made to leave it (virtual_rules._escape);
+   straight relative motion comes near within a half turn (cooperation.deflects) modulate
+   the flow — the others are read by the spacing guard alone (docs/planner.md, "Deflect
+   only a motion that comes near"); inside a sphere the flow is made to leave it
+   (virtual_rules._escape);
    the real obstacles' result goes through iifds.flyable (docs/planner.md, "Flyable
    tangent and spacing margins"), then the spacing guard (virtual_rules._keep_clear):
    closing on an active sphere that the real obstacles' stage added is removed as

@@ -178,7 +178,7 @@ def test_a_guard_only_sphere_does_not_bend_the_flow_but_still_guards():
     """`modulate(..., guard_only=[True])`: the earlier UAV's sphere is not in the first
     stage (the flow is the real field's alone) but the closing on it that the real stage
     adds is still taken back by ω̃ Γ_v^{-1/ρ} = 1/1.05² (docs/planner.md, "Deflect only a
-    motion that enters")."""
+    motion that comes near")."""
     from companion.planner.obstacles import virtual_spheres
 
     r_v = 120.0

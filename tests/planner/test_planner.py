@@ -277,8 +277,8 @@ def test_a_receding_leader_is_not_an_obstacle():
 def test_a_follower_passing_wide_of_the_leader_is_not_deflected():
     """Follower behind the leader and 230 m above it, closing on it (the leader's sphere
     in play for the spacing guard) but its straight relative motion passing outside the
-    sphere: eq. (20) does not bend its flow (the 3-D lock of docs/planner.md, "Deflect
-    only a motion that enters"); aimed at the leader instead, it is deflected."""
+    near zone (√2 r): eq. (20) does not bend its flow (the 3-D lock of docs/planner.md,
+    "Deflect only a motion that comes near"); aimed at the leader instead, it is deflected."""
     pp = PlannerParams(n_uavs=2, phase_gains=(0.005,))
     leader = np.array([2000.0, 0.0, 500.0])
     target = (2000.0 + 1e6, 0.0, 500.0)

@@ -51,8 +51,8 @@ def test_batched_rollout_reproduces_the_planner_step_by_step():
     k_sub, steps, dt = 7, 4, 1.0
     h = dt / k_sub
     vel0 = np.array([[50.0, 0.0, 0.0], [30.0, -40.0, 0.0], [50.0, 0.0, 0.0]])  # 2 closes on 1
-    # 2 starts 168 m from 1 and its straight relative motion enters 1's sphere at times
-    # (a deflecting sphere, cooperation.hits_sphere); 3 apart
+    # 2 starts 168 m from 1 and its sphere deflects it at times
+    # (a deflecting sphere, cooperation.deflects); 3 apart
     start = START + np.array([[0.0, 0.0, 0.0], [0.0, -90.0, 150.0], [0.0, 900.0, 0.0]])
     snap0 = snapshot(0.0, start, vel0)
     rng = np.random.default_rng(0)

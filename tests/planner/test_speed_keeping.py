@@ -138,7 +138,7 @@ def test_keep_speed_is_finite_on_degenerate_input_and_checks_the_band():
 
 
 PARAMS = PlannerParams(buffer_m=60.0, speed_keep_band=0.0)
-# uav2 168 m from uav1, its straight relative motion entering uav1's sphere at times
+# uav2 168 m from uav1, uav1's sphere deflecting it at times
 START = np.array([[0.0, 0.0, 1200.0], [0.0, 160.0, 1150.0], [0.0, 1400.0, 800.0]])
 
 

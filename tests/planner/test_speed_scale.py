@@ -41,8 +41,8 @@ def close_snapshot() -> TeamSnapshot:
 
 
 VEL0 = np.array([[50.0, 0.0, 0.0], [30.0, -40.0, 0.0], [50.0, 0.0, 0.0]])  # 2 closes on 1
-# uav2 168 m from uav1, its straight relative motion entering uav1's sphere at times (a
-# deflecting sphere, cooperation.hits_sphere); uav3 apart
+# uav2 168 m from uav1, its sphere deflecting it at times (a
+# deflecting sphere, cooperation.deflects); uav3 apart
 START3 = START + np.array([[0.0, 0.0, 0.0], [0.0, -90.0, 150.0], [0.0, 900.0, 0.0]])
 
 
