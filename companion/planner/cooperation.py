@@ -16,6 +16,11 @@ this rule a follower can lock just ahead of the leader and the phase spacing set
 ~10° off 2π/n (docs/planner.md). An inactive sphere is parked VIRTUAL_PARK_M away,
 where Γ ≈ 1e196 makes its weight and modulation vanish to rounding, so the field keeps
 one shape across a batch (the rolling optimiser's rollout uses the same function).
+**[decision]** Of the active spheres, only those that `deflects` (the straight relative
+motion comes near the sphere, Γ < NEAR_GAMMA, within a half turn at ω_max) bend the flow
+by eq. (20); the others are read by the spacing guard alone (`iifds.modulate`'s
+guard_only): a follower passing wide of an earlier UAV was otherwise bent outward for
+minutes and locked behind it (docs/planner.md, "Deflect only a motion that comes near").
 
 Decisions: Δd defaults to 0.1 d_inf (NOTES); in (22) 1 − f is clamped ≥ 0 and a 0/0
 term (two UAVs both beyond d_inf) counts ½; the weights are the paper's, not
@@ -25,8 +30,12 @@ saturated to v_max when one is given. Functions take a leading batch axis.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from companion.planner.virtual_rules import NEAR_GAMMA
 
 FloatArray = NDArray[np.float64]
 
@@ -119,3 +128,27 @@ def virtual_centers(p_i: ArrayLike, u_i: ArrayLike, p_prev: ArrayLike, ubar_prev
     active = (((rel_v * diff).sum(axis=-1) < 0.0) & (d2 < range_m**2)) | (d2 < radius_m**2)
     parked = pi + np.array([0.0, 0.0, VIRTUAL_PARK_M])
     return np.where(active[..., None], pj, parked), active
+
+
+def hits_sphere(d2_m2: ArrayLike, closing_m2ps: ArrayLike, rel2_m2ps2: ArrayLike,
+                radius2_m2: float, horizon_s: float = math.inf) -> NDArray[np.bool_]:
+    """Whether the straight relative motion comes within a sphere: ‖P_i − P_j + (u_i − ū_j) t‖
+    < radius for some t in [0, horizon_s], from d² = ‖P_i − P_j‖², the closing product
+    c = (u_i − ū_j)·(P_i − P_j) and ‖u_i − ū_j‖² (closest approach at
+    t* = clip(−c/‖·‖², 0, horizon_s): d² + t*(2c + ‖·‖² t*))."""
+    d2 = np.asarray(d2_m2, dtype=np.float64)
+    c = np.asarray(closing_m2ps, dtype=np.float64)
+    r2 = np.asarray(rel2_m2ps2, dtype=np.float64)
+    t = np.minimum(np.where(c < 0.0, -c / np.maximum(r2, 1e-300), 0.0), horizon_s)
+    return d2 + t * (2.0 * c + r2 * t) < radius2_m2
+
+
+def deflects(d2_m2: ArrayLike, closing_m2ps: ArrayLike, rel2_m2ps2: ArrayLike,
+             radius2_m2: float, omega_max_rad_s: float) -> NDArray[np.bool_]:
+    """Whether a virtual sphere in play deflects follower i's flow (eq. 20): within the
+    time of a half turn at the rate limit, π/ω_max, the straight relative motion comes
+    near the sphere, Γ = d²/radius² < NEAR_GAMMA (the "near" of `iifds.flyable` and the
+    spacing guard). Else the sphere is guard-only (docs/planner.md, "Deflect only a
+    motion that comes near")."""
+    return hits_sphere(d2_m2, closing_m2ps, rel2_m2ps2, NEAR_GAMMA * radius2_m2,
+                       math.pi / omega_max_rad_s)
