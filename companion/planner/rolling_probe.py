@@ -94,7 +94,19 @@ def _modulate_real(real: ObstacleField, center_m: FloatArray, vel_mps: FloatArra
                    moving_decay: float) -> FloatArray:
     """iifds.modulate(pos_m, u, real.moved(center_m, vel_mps), ρ, σ, θ, method,
     moving_decay) (no limits) with −1/ρ, −1/σ, cos θ, sin θ given: the same operations."""
-    gam, n_hat = _gamma_normal_at(real, center_m, pos_m)
+    moving = np.abs(vel_mps).sum(axis=-1) > 0.0
+    return eq20_pre(real, center_m, vel_mps, pos_m, u, pre, method, moving_decay, moving)[0]
+
+
+def eq20_pre(field: ObstacleField, center_m: FloatArray, vel_mps: FloatArray,
+             pos_m: FloatArray, u: FloatArray, pre: tuple, method: str, moving_decay: float,
+             moving: NDArray[np.bool_] | None
+             ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Eq. (20) of `iifds.modulate` (no limits) on `field` moved to center_m / vel_mps,
+    with −1/ρ, −1/σ, cos θ, sin θ given (`pre`) and the lean rule's moving mask (None:
+    off): (ū, Γ, n̂, ω̃), the same operations as `modulate`. Shared by the probe and the
+    rollout's virtual stage."""
+    gam, n_hat = _gamma_normal_at(field, center_m, pos_m)
     omega = weights(gam)
     if vel_mps.any():
         decay = np.exp((1.0 - np.maximum(gam, 1.0)) / moving_decay)
@@ -102,10 +114,9 @@ def _modulate_real(real: ObstacleField, center_m: FloatArray, vel_mps: FloatArra
         rel = u - v
     else:
         v, rel = 0.0, u
-    moving = np.abs(vel_mps).sum(axis=-1) > 0.0
     cap, m, _ = _terms_pre(gam, n_hat, u, *pre, method, rel, moving)
     n_rel = np.minimum((n_hat * rel[..., None, :]).sum(axis=-1), cap)
-    return rel - ((omega * n_rel)[..., None] * m).sum(axis=-2) + v
+    return rel - ((omega * n_rel)[..., None] * m).sum(axis=-2) + v, gam, n_hat, omega
 
 
 def _distance_to_go(p: PlannerParams, rel: FloatArray) -> FloatArray:

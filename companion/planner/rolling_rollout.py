@@ -41,7 +41,6 @@ from companion.planner.iifds import (
     _horizontal_unit_deg,
     _keep_clear,
     _lean_flip,
-    _terms_pre,
     flyable,
     modulate,
     weights,
@@ -55,7 +54,7 @@ from companion.planner.obstacles import (
     virtual_spheres,
 )
 from companion.planner.params import PlannerParams
-from companion.planner.rolling_probe import probe
+from companion.planner.rolling_probe import eq20_pre, probe
 
 FloatArray = NDArray[np.float64]
 
@@ -224,17 +223,8 @@ def _virtual_stage(tmpl: ObstacleField, centers_m: FloatArray, vel_mps: FloatArr
     if guard_only is not None and guard_only.any():
         guard_at = centers_m
         centers_m = np.where(guard_only[..., None], pos_m[..., None, :] + _PARK_UP, centers_m)
-    gam, n_hat = _gamma_normal_at(tmpl, centers_m, pos_m)
-    omega = weights(gam)
-    if vel_mps.any():
-        decay = np.exp((1.0 - np.maximum(gam, 1.0)) / moving_decay)
-        v = ((omega * decay)[..., None] * vel_mps).sum(axis=-2)
-        rel = u - v
-    else:
-        v, rel = 0.0, u
-    cap, m, _ = _terms_pre(gam, n_hat, u, *pre, method, rel, None)
-    n_rel = np.minimum((n_hat * rel[..., None, :]).sum(axis=-1), cap)
-    out = rel - ((omega * n_rel)[..., None] * m).sum(axis=-2) + v
+    out, gam, n_hat, omega = eq20_pre(tmpl, centers_m, vel_mps, pos_m, u, pre, method,
+                                      moving_decay, None)
     out = _escape(out, gam, n_hat, omega, vel_mps, escape_mps)
     if guard_at is not None:
         gam, n_hat = _gamma_normal_at(tmpl, guard_at, pos_m)
