@@ -36,6 +36,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from companion.planner.cooperation import VIRTUAL_PARK_M
+from companion.planner.handover import approach_weights
 from companion.planner.limits import FlightLimits
 from companion.planner.obstacles import ObstacleField, gamma_normal
 from companion.planner.speed_keep import keep_speed, turn_cap_mps
@@ -357,6 +358,7 @@ def modulate(
     speed_band: float | None = None,
     turn_cap: bool = False,
     guard_only: ArrayLike | None = None,
+    approach_floor: float = 1.0,
 ) -> NDArray[np.float64]:
     """The disturbed flow ū (..., 3) = M̄(u − v) + v at `points_m` (..., 3) for flow u (..., 3).
 
@@ -371,6 +373,9 @@ def modulate(
     None (the default): not. guard_only (with limits; bool (..., V) over the field's V
     virtual spheres in field order): spheres that only the spacing guard reads — the
     first stage sees them parked VIRTUAL_PARK_M above the point (`cooperation.deflects`).
+    approach_floor (PlannerParams.approach_floor): the real obstacles' weights are
+    `handover.approach_weights` on u (1, the default: Table 1's); virtual spheres keep
+    Table 1's.
 
     **[decision]** A field with both virtual obstacles (`field.virtual`, the earlier UAVs'
     spheres of section 4.2.1) and real ones is applied in two stages: the virtual ones
@@ -399,7 +404,7 @@ def modulate(
                          part(t, vi), method, moving_decay, limits)
         out = modulate(points_m, first, fr, part(r, ri), part(s, ri),
                        part(t, ri), method, moving_decay, limits, heading_mps, speed_band,
-                       turn_cap)
+                       turn_cap, approach_floor=approach_floor)
         if limits is None:
             return out
         # the spacing guard (`_keep_clear`): the same Γ, n̂, ω̃ and Γ^{-1/ρ} as the stages
@@ -422,7 +427,8 @@ def modulate(
     if method == "iifds":
         sigma = _check_positive("sigma", sigma)
     gam, n_hat = gamma_normal(field, p)  # (..., W), (..., W, 3)
-    omega = weights(gam)
+    omega = (weights(gam) if virt.any() or approach_floor == 1.0 else approach_weights(
+        gam, n_hat, u[..., None, :] - field.velocity_mps, approach_floor))
     # v = Σ ω̃ exp(−(Γ−1)/λ_m) v_w  (the paper's exp(−Γ/λ_m) shifted, see module doc)
     if field.velocity_mps.any():
         decay = np.exp((1.0 - np.maximum(gam, 1.0)) / moving_decay)

@@ -78,6 +78,10 @@ class PlannerParams:
     # with speed_keep_band: the kept speed is also bounded by speed_keep.turn_cap_mps (the
     # speed at which the UAV can still turn parallel to the nearest surface at ω_max)
     speed_keep_turn_cap: bool = False
+    # project extension: the real obstacles' Table 1 weights count an obstacle the flow
+    # passes tangentially or leaves as up to 1/approach_floor times farther
+    # (handover.approach_weights; 1: the paper's weights, off; docs/iifds.md)
+    approach_floor: float = 1.0
     limits: FlightLimits = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -117,6 +121,8 @@ class PlannerParams:
         if self.speed_keep_band is not None and not (
                 self.speed_keep_band >= 0 and math.isfinite(self.speed_keep_band)):
             raise bad("speed_keep_band", "must be None (off) or a finite number ≥ 0")
+        if not 0.0 < self.approach_floor <= 1.0:
+            raise bad("approach_floor", "must lie in (0, 1] (1: off)")
         if not self.d_attract_m > 0:
             raise bad("attract_shift", "leaves d_inf_m − attract_shift · delta_d_m ≤ 0")
         if self.buffer_m < 0 or self.height_m < 0:
@@ -176,6 +182,7 @@ class PlannerParams:
             speed_keep_band=(float(av.speed_keep_band)
                              if getattr(av, "speed_keep", False) else None),
             speed_keep_turn_cap=bool(getattr(av, "speed_keep_turn_cap", False)),
+            approach_floor=float(getattr(av, "approach_floor", 1.0)),
         )
 
 

@@ -46,6 +46,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.planner.cooperation import deflects, saturate, switch
+from companion.planner.handover import approach_weights
 from companion.planner.iifds import (
     NEAR_GAMMA,
     _escape,
@@ -291,7 +292,10 @@ class Planner:
             decay = np.exp((1.0 - np.maximum(gam, 1.0)) / pp.moving_decay)
         moving = flip_b = None   # the lean rule (iifds._lean_flip), moving real obstacles
         if w:
-            om_real = weights(gam[:, :w])
+            om_real = (weights(gam[:, :w]) if pp.approach_floor == 1.0    # handover.py
+                       else approach_weights(gam[:, :w], n_hat[:, :w],
+                                             u0[:, None, :] - real.velocity_mps,
+                                             pp.approach_floor))
             od_real = om_real * decay[:, :w]
             v_real = od_real @ real.velocity_mps          # (N, 3) v of the real obstacles
             rel = u0 - v_real
@@ -373,6 +377,10 @@ class Planner:
                 else:
                     om = om_real[i]
                     v = v_real[i]
+                    if pp.approach_floor != 1.0:    # the weights see this UAV's own flow
+                        om = approach_weights(gam[i, :w], n_hat[i, :w],
+                                              u_i - real.velocity_mps, pp.approach_floor)
+                        v = (om * decay[i, :w]) @ real.velocity_mps
                     n_i, cap_i, m_i = n_hat[i, :w], cap[i, :w], m[i, :w]
                     rel = u_i - v
                     redo = deg is not None and deg[i, :w].any()          # t̂1 from u_i

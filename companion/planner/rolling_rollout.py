@@ -33,6 +33,7 @@ from companion.planner.cooperation import (
     saturate,
     switch,
 )
+from companion.planner.handover import approach_weights
 from companion.planner.iifds import (
     METHODS,
     NEAR_GAMMA,
@@ -136,14 +137,20 @@ class _RealGeometry:
     """
 
     def __init__(self, real: ObstacleField, center_m: FloatArray, vel_mps: FloatArray,
-                 pos_m: FloatArray, pre: tuple, method: str, moving_decay: float) -> None:
+                 pos_m: FloatArray, pre: tuple, method: str, moving_decay: float,
+                 approach_floor: float = 1.0) -> None:
         gam, n_hat = _gamma_normal_at(real, center_m, pos_m)       # (B, U, W), (.., 3)
         self.gam, self.n_hat = gam, n_hat
-        self.omega = weights(gam)
+        # the approach-weighted hand-over (handover.py): ω̃ and v depend on the flow, so
+        # `modulate` computes them per UAV
+        self.floor, self.vel = approach_floor, vel_mps
         self.any_vel = bool(vel_mps.any())
+        if approach_floor == 1.0:
+            self.omega = weights(gam)
         if self.any_vel:
-            decay = np.exp((1.0 - np.maximum(gam, 1.0)) / moving_decay)
-            self.v = ((self.omega * decay)[..., None] * vel_mps).sum(axis=-2)   # (B, U, 3)
+            self.decay = np.exp((1.0 - np.maximum(gam, 1.0)) / moving_decay)
+            if approach_floor == 1.0:
+                self.v = ((self.omega * self.decay)[..., None] * vel_mps).sum(axis=-2)
         self.moving = np.abs(vel_mps).sum(axis=-1) > 0.0                       # (W,)
         # `flyable` acts only where the dominant obstacle's Γ < NEAR_GAMMA (per UAV)
         self.near: list[bool] = (gam.min(axis=-1) < NEAR_GAMMA).any(axis=0).tolist()
@@ -179,9 +186,16 @@ class _RealGeometry:
                  limits: FlightLimits) -> FloatArray:
         """`iifds.modulate` of flow u (B, 3) by the real obstacles at UAV i, with limits
         (`flyable`, heading_mps (B, 3) the UAV's velocity now)."""
-        gam, n_hat, omega = self.gam[:, i], self.n_hat[:, i], self.omega[:, i]
+        gam, n_hat = self.gam[:, i], self.n_hat[:, i]
+        if self.floor == 1.0:
+            omega = self.omega[:, i]
+            if self.any_vel:
+                v = self.v[:, i]
+        else:
+            omega = approach_weights(gam, n_hat, u[:, None, :] - self.vel, self.floor)
+            if self.any_vel:
+                v = ((omega * self.decay[:, i])[..., None] * self.vel).sum(axis=-2)
         if self.any_vel:
-            v = self.v[:, i]
             rel = u - v
         else:
             v, rel = 0.0, u
@@ -390,8 +404,8 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
             ub = _lgvf_moving(rel, spd, vel, tvel if t_speed > 0.0 else _NO_TARGET_VEL, p)
         ubar = np.zeros((b, u_n, 3))
         center_real = real.center_m + (ocen - pred.obstacle_m[0])            # (W, 3)
-        geo = (_RealGeometry(real, center_real, ovel, pos, pre_real, p.method, p.moving_decay)
-               if pre_real is not None else None)
+        geo = (_RealGeometry(real, center_real, ovel, pos, pre_real, p.method, p.moving_decay,
+                             p.approach_floor) if pre_real is not None else None)
         if geo is not None and not geo.ok:
             geo = None     # a vertical normal somewhere: t̂1 from u, the general path
         team = _Team(p, pos, v_range) if u_n > 1 else None
@@ -435,7 +449,7 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
             ubar[:, i] = saturate(modulate(pos[:, i], u_i, fld, r_i, s_i, t_i,  # type: ignore[arg-type]
                                            p.method, p.moving_decay, p.limits, vel[:, i],
                                            p.speed_keep_band, p.speed_keep_turn_cap,
-                                           g_only if k else None),
+                                           g_only if k else None, p.approach_floor),
                                   p.v_max_mps)
         if finite and np.isfinite(ubar).all():   # limit_velocity's NaN/inf fallbacks
             # are then no-ops (the state stays finite once it starts finite)

@@ -294,6 +294,7 @@ def _avoidance(rd: _Reader, data: dict[str, Any]) -> Avoidance:
         speed_keep=rd.boolean(s, "speed_keep", p, d.speed_keep),
         speed_keep_band=rd.number(s, "speed_keep_band", p, d.speed_keep_band, ge=0),
         speed_keep_turn_cap=rd.boolean(s, "speed_keep_turn_cap", p, d.speed_keep_turn_cap),
+        approach_floor=rd.number(s, "approach_floor", p, d.approach_floor, gt=0, le=1),
     )
 
 

@@ -71,6 +71,9 @@ class Avoidance:
     speed_keep: bool = False
     speed_keep_band: float = 0.0
     speed_keep_turn_cap: bool = False
+    # project extension: the approach-weighted hand-over (PlannerParams.approach_floor;
+    # 1: the paper's Table 1 weights, off)
+    approach_floor: float = 1.0
 
 
 @dataclass(frozen=True)

@@ -335,3 +335,27 @@ def test_bad_speed_keep_values(override: str, fragment: str) -> None:
     with pytest.raises(ScenarioError) as info:
         load_scenario(PAPER_63, {path: value})
     assert info.value.path == path and fragment in info.value.reason
+
+
+# --- the approach-weighted hand-over (docs/scenario-extensions.md) ----------------------
+
+def test_approach_floor_key_defaults_off_and_reaches_the_planner() -> None:
+    from companion.planner.params import PlannerParams
+
+    off = load_scenario(PAPER_63)
+    assert off.avoidance.approach_floor == 1.0
+    assert PlannerParams.from_scenario(off).approach_floor == 1.0
+    on = load_scenario(PAPER_63, {"avoidance.approach_floor": "0.25"})
+    assert PlannerParams.from_scenario(on).approach_floor == 0.25
+    again = scenario_from_dict(tomllib.loads(scenario_to_toml(on)))
+    assert again.avoidance == on.avoidance
+
+
+@pytest.mark.parametrize(("value", "fragment"), [
+    ("0", "must be > 0"), ("-0.5", "must be > 0"), ("1.5", "must be ≤ 1"),
+    ("\"half\"", "must be a number"), ("true", "must be a number"),
+])
+def test_bad_approach_floor_values(value: str, fragment: str) -> None:
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(PAPER_63, {"avoidance.approach_floor": value})
+    assert info.value.path == "avoidance.approach_floor" and fragment in info.value.reason
