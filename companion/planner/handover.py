@@ -11,15 +11,16 @@ Why: Table 1 shares the weight by proximity alone. A UAV that flows along obstac
 surface (n̂_A·u ≈ 0, so M_A u ≈ u) toward a neighbour B ahead (n̂_B·u ≈ −1) gives A
 ω̃ ≈ 0.9 and B ≈ 0.1 while A is the nearer, so ū ≈ 0.9 u + 0.1 M_B u flies on into B
 until B is nearly as close as A, and then the weights swap within 2–3 s and the flow
-swings by 60–70° at ω_max (6.4, random7 → random4, docs/rolling.md). A's term does
+swings by ≈ 45° at ω_max (6.4, random7 → random4, docs/rolling.md). A's term does
 nothing there (its normal part of u is already ≈ 0): its share is taken from B.
 Rule: ω_w = Π_{i≠w} h_i / (h_i + h_w), h_w = max(Γ_w − 1, 0) / a_w,
 a_w = f + (1 − f) max(0, −n̂_w·(u − v_w)) / ‖u − v_w‖ ∈ [f, 1], f = approach_floor ∈ (0, 1]:
 an obstacle the flow passes tangentially or leaves counts as 1/f times farther in the
-weighting. Kept: ω̃ sums to 1; on a surface (Γ_w ≤ 1, h_w = 0) ω̃_w = 1 whatever a_w,
-so eq. (20)'s n̂·(ū − v) = 0 on every surface still holds; the weights are continuous in
-the point and in u (the flow the stage is given, not its result: no feedback); f = 1 is
-Table 1 exactly (`iifds.weights`, the same operations).
+weighting (h_w is Γ_w − 1 over the closing fraction: a floored time-to-contact ranking).
+Kept: ω̃ sums to 1; on a surface (Γ_w ≤ 1, h_w = 0) ω̃_w = 1 whatever a_w, so eq. (20)'s
+n̂·(ū − v) = 0 on every surface still holds; the weights are continuous in the point and
+in u (the flow the stage is given, not its result: no feedback); f = 1 is Table 1
+exactly (`iifds.weights`, the same operations).
 """
 
 from __future__ import annotations
