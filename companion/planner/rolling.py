@@ -53,6 +53,11 @@ from companion.planner.obstacles import (
     gamma,
 )
 from companion.planner.params import PlannerParams
+from companion.planner.rolling_cohesion import (
+    cohesion_cost,
+    lookahead_separation,
+    pass_separation,
+)
 from companion.planner.rolling_cost import rollout_cost
 from companion.planner.rolling_probe import probe
 from companion.planner.rolling_rollout import Rollout, rollout
@@ -100,6 +105,11 @@ class RollingConfig:
     speed_scale_range: tuple[float, float] = (1.0, 1.0)
     w_speed_scale: float = 0.0
     tune_virtual: bool = False
+    share_theta: bool = False
+    w_cohesion: float = 100.0
+    cohesion_fraction: float = 0.9
+    cohesion_lookahead_s: float = 20.0
+    cohesion_abeam: bool = False
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -141,6 +151,18 @@ def _relevance(pos: FloatArray, field: ObstacleField, pred: Prediction, reach_m:
     near = dist <= reach_m
     rank = np.argsort(np.argsort(dist, axis=1, kind="stable"), axis=1, kind="stable")
     return near, near & (rank < top_k), np.argmin(dist, axis=1), dist
+
+
+_NO_IDX = np.zeros(0, dtype=np.intp)
+
+
+def shared_theta(tune: NDArray[np.bool_]) -> tuple[NDArray[np.intp], ...]:
+    """(i, k, owner) of the team-shared θ: UAV i searches obstacle k and an earlier UAV
+    `owner` (the first in planning order that searches k) does too; i flies owner's θ."""
+    first = np.argmax(tune, axis=0)                                          # (W,)
+    later = tune & (np.arange(tune.shape[0])[:, None] > first[None, :])
+    i, k = np.nonzero(later)
+    return i, k, first[k]
 
 
 class RollingOptimizer:
@@ -264,6 +286,9 @@ class RollingOptimizer:
                                             cfg.max_obstacles_per_uav)
         z_full = np.broadcast_to(self._default_z, (u_n, w, 3)).copy()
         std_full = np.full((u_n, w, 3), cfg.init_std)
+        # team-shared θ (share_theta): the earliest UAV (planning order) that searches an
+        # obstacle owns its θ; every later UAV searching it flies the owner's θ
+        ti, tk, t_own = shared_theta(tune) if cfg.share_theta else (_NO_IDX,) * 3
         for i in range(u_n):
             mine = [v[0] for (j, _), v in self._warm.items() if j == i]
             for k, o in enumerate(obs):
@@ -275,6 +300,11 @@ class RollingOptimizer:
                     z_full[i, k], std_full[i, k] = self._warm[(i, o.id)]
                 elif mine:   # a newcomer starts from what works on its neighbours
                     z_full[i, k] = np.mean(mine, axis=0)
+                if cfg.share_theta and (i, o.id) not in self._warm:
+                    # a new owner goes on with the θ the team flew on this obstacle
+                    team = [v[0][2] for (j, oid), v in self._warm.items() if oid == o.id]
+                    if team:
+                        z_full[i, k, 2] = team[0]
         self.last_info = {"searched": bool(tune.any()), "in_range": int(near.sum()),
                           "tuned": int(tune.sum()), "evaluations": 0, "best_cost": math.nan}
         self.last_speed_scale = None
@@ -303,6 +333,7 @@ class RollingOptimizer:
         # as one obstacle), instead of the defaults pushing into it
         fi, fk = np.nonzero(near[:, cols] & ~mask & cfg.follow_lead)
         lead_c = np.searchsorted(cols, lead)[fi]
+        tk_c = np.searchsorted(cols, tk)   # shared θ's columns (tuned obstacles are in cols)
         nc = cols.size
         z_def = np.broadcast_to(self._default_z, z0.shape)
         if self._tune_speed:
@@ -337,6 +368,17 @@ class RollingOptimizer:
             mask = np.concatenate([mask, v_mask], axis=1)
             n_v = n_v if v_mask.any() else 0
 
+        # same-side cohesion: pairs and the obstacles both members are near (rollout reach)
+        iu, ju = np.triu_indices(u_n, 1)
+        coh = bool(cfg.w_cohesion) and u_n > 1
+        if coh:
+            near_r = dist[:, cols[rc]] <= p.v_max_mps * dt_s * steps + p.buffer_m
+            shared_pw = near_r[iu] & near_r[ju]                              # (P, W_r)
+            coh = bool(shared_pw.any())
+        if coh:
+            cen_end = field_r.center_m + (sub_r.obstacle_m[-1] - sub_r.obstacle_m[0])
+            field_end = field_r.moved(cen_end, sub_r.obstacle_vel_mps[-1])
+
         def virtual_of(zb: FloatArray) -> FloatArray | None:
             """(3, B, U, U − 1) from the virtual columns of zb (B, U, C, 3), or None."""
             if not n_v:
@@ -346,6 +388,7 @@ class RollingOptimizer:
         def evaluate(zb: FloatArray, n_uavs: int | None = None,
                      only: int | None = None) -> tuple[FloatArray, FloatArray]:
             zb = zb.copy()
+            zb[:, ti, tk_c, 2] = zb[:, t_own, tk_c, 2]
             zb[:, fi, fk] = zb[:, fi, lead_c]
             scale = (lo_v + np.clip(zb[:, :, nc, 0], 0.0, 1.0) * (hi_v - lo_v)
                      if self._tune_speed else None)
@@ -360,6 +403,22 @@ class RollingOptimizer:
                 ro.probe_m, ro.gamma_probe = probe(p, end[:, :, 1], v_end, sub, field, r, s,
                                                    t, n_probe, cfg.probe_step_m / p.v0_mps)
             cost, viol = rollout_cost(p, cfg, ro, sub_r, vel, dt_s, only, split=True)
+            if coh:
+                u_r = ro.positions_m.shape[1]
+                keep = ju < u_r
+                end = ro.positions_m[:, :, -2:]
+                v_end = (end[:, :, 1] - end[:, :, 0]) * (cfg.substeps / dt_s)
+                sp = shared_pw[keep]
+                sep = (pass_separation(end[:, :, 1], v_end, field_end, cen_end, sp,
+                                       iu[keep], ju[keep]) if cfg.cohesion_abeam
+                       else np.zeros((end.shape[0], sp.shape[0])))
+                if cfg.cohesion_lookahead_s:
+                    la = lookahead_separation(end[:, :, 1], v_end, iu[keep], ju[keep],
+                                              cfg.cohesion_lookahead_s)
+                    sep = np.maximum(sep, np.where(sp.any(axis=1), la, 0.0))
+                c_u = cohesion_cost(sep, ju[keep], u_r, p.d_inf_m, cfg.cohesion_fraction,
+                                    cfg.w_cohesion * steps)
+                cost = cost + (c_u[:, only] if only is not None else c_u.sum(axis=1))
             if scale is not None and cfg.w_speed_scale:
                 # the phase law is the default: a scale pays N·w·((s − 1)/half range)²
                 dev = ((scale - 1.0) / (0.5 * (hi_v - lo_v))) ** 2 * (steps * cfg.w_speed_scale)
@@ -397,6 +456,7 @@ class RollingOptimizer:
             self._warm_speed = {i: (z[i, nc].copy(), std[i, nc].copy()) for i in range(u_n)}
             self.last_speed_scale = lo_v + np.clip(z[:, nc, 0], 0.0, 1.0) * (hi_v - lo_v)
         z, std = z[:, :nc], std[:, :nc]       # the real obstacles' columns
+        z[ti, tk_c, 2] = z[t_own, tk_c, 2]
         z[fi, fk] = z[fi, lead_c]
         z_full[:, cols], std_full[:, cols] = z, std
         self.last_info.update(evaluations=evals, best_cost=best)

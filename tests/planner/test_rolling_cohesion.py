@@ -1,0 +1,88 @@
+"""Same-side cohesion of the rolling search (companion.planner.rolling_cohesion): the
+spacing look-ahead beyond the horizon, the abeam pass separation, the cost's blame, and
+the team cases where two members used to split round one obstacle beyond d_inf."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from companion.metrics import run_metrics
+from companion.planner.obstacles import ObstacleState, build_field
+from companion.planner.rolling import RollingConfig, make_settings_fn
+from companion.planner.rolling_cohesion import (
+    cohesion_cost,
+    lookahead_separation,
+    pass_separation,
+)
+from companion.sim import simulate
+
+ROOT = Path(__file__).resolve().parents[2]
+IU, JU = np.array([0]), np.array([1])
+
+
+def test_lookahead_extrapolates_the_opening_rate_of_each_pair():
+    """A pair 1000 m apart opening at 30 m/s is 1600 m apart 20 s on; one closing at
+    30 m/s 400 m; a pair moving side by side stays at its spacing."""
+    pos = np.array([[[0.0, 0.0, 1000.0], [1000.0, 0.0, 1000.0]]] * 3)
+    vel = np.array([[[50.0, 0.0, 0.0], [80.0, 0.0, 0.0]],
+                    [[50.0, 0.0, 0.0], [20.0, 0.0, 0.0]],
+                    [[0.0, 50.0, 0.0], [0.0, 50.0, 0.0]]])
+    got = lookahead_separation(pos, vel, IU, JU, 20.0)[:, 0]
+    np.testing.assert_allclose(got, [1600.0, 400.0, 1000.0])
+
+
+def test_pass_separation_sees_opposite_sides_of_an_obstacle():
+    """Two UAVs flying north abreast towards a sphere (R 1000 m, buffered model larger):
+    300 m apart on one side they pass 300 m apart; 300 m apart but astride the centre
+    line, each is pushed out to the model, so they pass at least its diameter apart."""
+    sphere = ObstacleState("s", "sphere", np.array([0.0, 2000.0, 1000.0]), np.zeros(3),
+                           radius_m=1000.0)
+    field = build_field([sphere], 1.12, 100.0)
+    vel = np.array([[[0.0, 50.0, 0.0], [0.0, 50.0, 0.0]]] * 2)
+    pos = np.array([[[1500.0, 0.0, 1000.0], [1800.0, 0.0, 1000.0]],
+                    [[-150.0, 0.0, 1000.0], [150.0, 0.0, 1000.0]]])
+    sep = pass_separation(pos, vel, field, field.center_m, np.ones((1, 1), bool), IU, JU)
+    assert sep[0, 0] == pytest.approx(300.0)
+    assert sep[1, 0] >= 2.0 * 1000.0
+    none = pass_separation(pos, vel, field, field.center_m, np.zeros((1, 1), bool), IU, JU)
+    assert not none.any()
+
+
+def test_cohesion_cost_blames_the_follower_and_only_beyond_the_threshold():
+    sep = np.array([[1700.0, 2200.0, 1000.0]])          # pairs (0,1), (0,2), (1,2)
+    iu, ju = np.triu_indices(3, 1)
+    c = cohesion_cost(sep, ju, 3, 2000.0, 0.9, 100.0)
+    assert c.shape == (1, 3)
+    assert c[0, 0] == 0.0 and c[0, 1] == 0.0          # leader never blamed; 1700 < 1800
+    assert c[0, 2] == pytest.approx(100.0 * 400.0 / 2000.0)
+
+
+def _paper_scenarios():
+    spec = importlib.util.spec_from_file_location(
+        "paper_scenarios_cohesion", ROOT / "tests" / "test_paper_scenarios.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+# (team size, rolling seed, generated start set or None = the test's starts): the runs
+# that split round one obstacle beyond d_inf (or under d_safe) before the cohesion term
+SPLITS = [(3, 2, None), (4, 0, 2), (4, 3, 4), (6, 0, 2), (4, 3, 5)]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("n_uavs,seed,start_set", SPLITS)
+def test_63_team_keeps_together_round_the_obstacles(n_uavs, seed, start_set):
+    """6.3 with the rolling search: every pair within [d_safe, d_inf] and the buffer kept;
+    with the cohesion term off (w_cohesion = 0) these runs broke the spacing."""
+    sc = _paper_scenarios().team_scenario(n_uavs, True, start_set)
+    cfg = RollingConfig(horizon=sc.rolling.horizon, seed=seed)
+    m = run_metrics(simulate(sc, settings_fn=make_settings_fn(sc, config=cfg)))
+    bad = [v for u in m["uav"].values() for v in u["violations"]]
+    assert not m["spacing_violations"], m["spacing_violations"]
+    assert not bad, bad
+    assert m["feasible"]
