@@ -30,6 +30,12 @@ Decisions (docs/rolling.md):
   virtual sphere a follower can meet within the horizon (AvoidanceSettings.virtual).
 - Hard constraints: the buffered model (√Γ < 1), eq. (3), spacing; the rollout's 5 %
   margin band above the model is soft (`margin_soft`).
+- Same-side cohesion (`companion.planner.rolling_cohesion`): a pair that shares an
+  obstacle in reach pays `w_cohesion` · N · excess/d_inf where its spacing extrapolated
+  `cohesion_lookahead_s` (d_inf / 2 v0) past the rollout's end exceeds
+  `cohesion_fraction` · d_inf — the split round an obstacle is decided long before the
+  N-step spacing breaks. Options (off): `cohesion_abeam` (the pass separation),
+  `share_theta` (a team-shared θ per obstacle).
 - `mode = "joint"` (default) on J = Σ J_i; `"leader_first"` UAV by UAV.
 """
 from __future__ import annotations
@@ -53,11 +59,7 @@ from companion.planner.obstacles import (
     gamma,
 )
 from companion.planner.params import PlannerParams
-from companion.planner.rolling_cohesion import (
-    cohesion_cost,
-    lookahead_separation,
-    pass_separation,
-)
+from companion.planner.rolling_cohesion import NO_IDX, cohesion_term, shared_theta
 from companion.planner.rolling_cost import rollout_cost
 from companion.planner.rolling_probe import probe
 from companion.planner.rolling_rollout import Rollout, rollout
@@ -108,7 +110,8 @@ class RollingConfig:
     share_theta: bool = False
     w_cohesion: float = 100.0
     cohesion_fraction: float = 0.9
-    cohesion_lookahead_s: float = 20.0
+    # None: d_inf / (2 v0), the time a pair flying apart at cruise speed takes to open d_inf
+    cohesion_lookahead_s: float | None = None
     cohesion_abeam: bool = False
     seed: int = 0
 
@@ -129,6 +132,11 @@ class RollingConfig:
         if not 0.0 < lo_v <= 1.0 <= hi_v:
             raise ValueError(f"RollingConfig.speed_scale_range must be (lo, hi) with "
                              f"0 < lo ≤ 1 ≤ hi, got {self.speed_scale_range!r}")
+        if self.w_cohesion < 0 or (self.cohesion_lookahead_s is not None
+                                   and self.cohesion_lookahead_s < 0):
+            raise ValueError("RollingConfig: need w_cohesion ≥ 0 and cohesion_lookahead_s "
+                             f"≥ 0 (or None), got {self.w_cohesion}, "
+                             f"{self.cohesion_lookahead_s}")
         if self.hold_margin < 0:
             raise ValueError(f"RollingConfig.hold_margin must be ≥ 0, got {self.hold_margin}")
 
@@ -151,18 +159,6 @@ def _relevance(pos: FloatArray, field: ObstacleField, pred: Prediction, reach_m:
     near = dist <= reach_m
     rank = np.argsort(np.argsort(dist, axis=1, kind="stable"), axis=1, kind="stable")
     return near, near & (rank < top_k), np.argmin(dist, axis=1), dist
-
-
-_NO_IDX = np.zeros(0, dtype=np.intp)
-
-
-def shared_theta(tune: NDArray[np.bool_]) -> tuple[NDArray[np.intp], ...]:
-    """(i, k, owner) of the team-shared θ: UAV i searches obstacle k and an earlier UAV
-    `owner` (the first in planning order that searches k) does too; i flies owner's θ."""
-    first = np.argmax(tune, axis=0)                                          # (W,)
-    later = tune & (np.arange(tune.shape[0])[:, None] > first[None, :])
-    i, k = np.nonzero(later)
-    return i, k, first[k]
 
 
 class RollingOptimizer:
@@ -288,7 +284,7 @@ class RollingOptimizer:
         std_full = np.full((u_n, w, 3), cfg.init_std)
         # team-shared θ (share_theta): the earliest UAV (planning order) that searches an
         # obstacle owns its θ; every later UAV searching it flies the owner's θ
-        ti, tk, t_own = shared_theta(tune) if cfg.share_theta else (_NO_IDX,) * 3
+        ti, tk, t_own = shared_theta(tune) if cfg.share_theta else (NO_IDX,) * 3
         for i in range(u_n):
             mine = [v[0] for (j, _), v in self._warm.items() if j == i]
             for k, o in enumerate(obs):
@@ -369,10 +365,12 @@ class RollingOptimizer:
             n_v = n_v if v_mask.any() else 0
 
         # same-side cohesion: pairs and the obstacles both members are near (rollout reach)
-        iu, ju = np.triu_indices(u_n, 1)
         coh = bool(cfg.w_cohesion) and u_n > 1
+        t_look = (p.d_inf_m / (2.0 * p.v0_mps) if cfg.cohesion_lookahead_s is None
+                  else cfg.cohesion_lookahead_s)
         if coh:
             near_r = dist[:, cols[rc]] <= p.v_max_mps * dt_s * steps + p.buffer_m
+            iu, ju = np.triu_indices(u_n, 1)
             shared_pw = near_r[iu] & near_r[ju]                              # (P, W_r)
             coh = bool(shared_pw.any())
         if coh:
@@ -404,20 +402,9 @@ class RollingOptimizer:
                                                    t, n_probe, cfg.probe_step_m / p.v0_mps)
             cost, viol = rollout_cost(p, cfg, ro, sub_r, vel, dt_s, only, split=True)
             if coh:
-                u_r = ro.positions_m.shape[1]
-                keep = ju < u_r
-                end = ro.positions_m[:, :, -2:]
-                v_end = (end[:, :, 1] - end[:, :, 0]) * (cfg.substeps / dt_s)
-                sp = shared_pw[keep]
-                sep = (pass_separation(end[:, :, 1], v_end, field_end, cen_end, sp,
-                                       iu[keep], ju[keep]) if cfg.cohesion_abeam
-                       else np.zeros((end.shape[0], sp.shape[0])))
-                if cfg.cohesion_lookahead_s:
-                    la = lookahead_separation(end[:, :, 1], v_end, iu[keep], ju[keep],
-                                              cfg.cohesion_lookahead_s)
-                    sep = np.maximum(sep, np.where(sp.any(axis=1), la, 0.0))
-                c_u = cohesion_cost(sep, ju[keep], u_r, p.d_inf_m, cfg.cohesion_fraction,
-                                    cfg.w_cohesion * steps)
+                c_u = cohesion_term(ro.positions_m, cfg.substeps / dt_s, shared_pw, u_n,
+                                    field_end, cen_end, p.d_inf_m, cfg.cohesion_fraction,
+                                    cfg.w_cohesion * steps, t_look, cfg.cohesion_abeam)
                 cost = cost + (c_u[:, only] if only is not None else c_u.sum(axis=1))
             if scale is not None and cfg.w_speed_scale:
                 # the phase law is the default: a scale pays N·w·((s − 1)/half range)²

@@ -1,15 +1,18 @@
 """Same-side cohesion of the rolling search (issue 2, docs/rolling.md "Same-side cohesion").
 
-Owns `pass_separation` (how far apart two team members will be when they pass an obstacle
-they both approach, from where each candidate's rollout ends) and `cohesion_cost` (J's
-soft term on it). The N-step rollout (5 s at N = 5) sees the spacing only while it is
-still within [d_safe, d_inf]; two UAVs that take opposite sides of one large obstacle
-(one over it, one round it; one east, one west) drift apart for tens of seconds after
-the choice is made. The side each has taken is already visible at the end of the
-rollout: its offset from the obstacle's centre across the pair's motion. Pushed out to
-the obstacle's buffered model (a UAV passes outside it), the two offsets give the
-spacing at the pass, which the search can still change by choosing ρ, σ, θ.
-Pure: no clock, no I/O.
+Owns `lookahead_separation` (each pair's spacing a look-ahead time past the rollout's end
+at the end's opening rate: the default rule), `pass_separation` (how far apart two team
+members will be when they pass an obstacle they both approach: an option),
+`cohesion_cost` (J's soft term on either), `cohesion_term` (both for a batch of rollouts,
+as `RollingOptimizer` calls it) and `shared_theta` (the team-shared θ option).
+
+The N-step rollout (5 s at N = 5) sees the spacing only while it is still within
+[d_safe, d_inf]; two UAVs that take opposite sides of one large obstacle (one over it,
+one round it; one east, one west) drift apart for tens of seconds after the choice is
+made. That drift is already visible at the end of the rollout: the pair's opening rate
+(extrapolated: `lookahead_separation`), or the offsets from the obstacle's centre across
+the pair's motion, pushed out to the buffered model (`pass_separation`). The search can
+still change it by choosing ρ, σ, θ. Pure: no clock, no I/O.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from numpy.typing import NDArray
 from companion.planner.obstacles import ObstacleField, gamma
 
 FloatArray = NDArray[np.float64]
+NO_IDX = np.zeros(0, dtype=np.intp)
 
 
 def pass_separation(end_m: FloatArray, end_vel_mps: FloatArray, field: ObstacleField,
@@ -77,3 +81,35 @@ def lookahead_separation(end_m: FloatArray, end_vel_mps: FloatArray, iu: NDArray
     d = np.linalg.norm(diff, axis=-1)
     rate = (diff * (end_vel_mps[:, iu] - end_vel_mps[:, ju])).sum(axis=-1) / np.maximum(d, 1e-9)
     return d + rate * lookahead_s
+
+
+def cohesion_term(positions_m: FloatArray, per_s: float, shared: NDArray[np.bool_],
+                  n_team: int, field_end: ObstacleField, center_end_m: FloatArray, d_inf_m: float,
+                  fraction: float, weight: float, lookahead_s: float, abeam: bool
+                  ) -> FloatArray:
+    """(B, U) cohesion cost of a batch of rollouts, positions_m (B, U, S+1, 3) (U may be
+    fewer than the n_team UAVs: leader first), per_s = substeps / ΔT; shared (P, W) over
+    the team's pairs (np.triu_indices(n_team, 1) order): the pair shares obstacle w.
+    A pair's spacing estimate is the larger of the look-ahead (lookahead_s > 0; pairs
+    sharing some obstacle) and the pass separation (`abeam`)."""
+    u_r = positions_m.shape[1]
+    iu, ju = np.triu_indices(n_team, 1)
+    keep = ju < u_r
+    iu, ju, sp = iu[keep], ju[keep], shared[keep]
+    end = positions_m[:, :, -1]
+    v_end = (end - positions_m[:, :, -2]) * per_s
+    sep = (pass_separation(end, v_end, field_end, center_end_m, sp, iu, ju) if abeam
+           else np.zeros((end.shape[0], sp.shape[0])))
+    if lookahead_s:
+        la = lookahead_separation(end, v_end, iu, ju, lookahead_s)
+        sep = np.maximum(sep, np.where(sp.any(axis=1), la, 0.0))
+    return cohesion_cost(sep, ju, u_r, d_inf_m, fraction, weight)
+
+
+def shared_theta(tune: NDArray[np.bool_]) -> tuple[NDArray[np.intp], ...]:
+    """(i, k, owner) of the team-shared θ: UAV i searches obstacle k and an earlier UAV
+    `owner` (the first in planning order that searches k) does too; i flies owner's θ."""
+    first = np.argmax(tune, axis=0)                                          # (W,)
+    later = tune & (np.arange(tune.shape[0])[:, None] > first[None, :])
+    i, k = np.nonzero(later)
+    return i, k, first[k]
