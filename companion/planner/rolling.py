@@ -108,7 +108,7 @@ class RollingConfig:
     w_speed_scale: float = 0.0
     tune_virtual: bool = False
     share_theta: bool = False
-    w_cohesion: float = 100.0
+    w_cohesion: float = 30.0
     cohesion_fraction: float = 0.9
     # None: d_inf / (2 v0), the time a pair flying apart at cruise speed takes to open d_inf
     cohesion_lookahead_s: float | None = None

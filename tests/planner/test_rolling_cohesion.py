@@ -10,13 +10,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from companion.estimation.prediction import constant_velocity_prediction
 from companion.metrics import run_metrics
 from companion.planner.obstacles import ObstacleState, build_field
-from companion.planner.rolling import RollingConfig, make_settings_fn
+from companion.planner.params import PlannerParams
+from companion.planner.planner import TeamSnapshot
+from companion.planner.rolling import RollingConfig, RollingOptimizer, make_settings_fn
 from companion.planner.rolling_cohesion import (
     cohesion_cost,
+    cohesion_term,
     lookahead_separation,
     pass_separation,
+    shared_theta,
 )
 from companion.sim import simulate
 
@@ -86,3 +91,47 @@ def test_63_team_keeps_together_round_the_obstacles(n_uavs, seed, start_set):
     assert not m["spacing_violations"], m["spacing_violations"]
     assert not bad, bad
     assert m["feasible"]
+
+
+def test_cohesion_term_is_zero_for_pairs_that_share_no_obstacle():
+    """Pairs opening fast but with no obstacle in common pay nothing (the term is about
+    splitting round an obstacle, not about the spacing in general)."""
+    rng = np.random.default_rng(3)
+    pos = rng.uniform(-3000.0, 3000.0, (4, 3, 11, 3))
+    sphere = ObstacleState("s", "sphere", np.array([0.0, 2000.0, 1000.0]), np.zeros(3),
+                           radius_m=1000.0)
+    field = build_field([sphere], 1.12, 100.0)
+    args = (field, field.center_m, 2000.0, 0.9, 100.0, 20.0)
+    none = cohesion_term(pos, 2.0, np.zeros((3, 1), bool), 3, *args, True)
+    assert none.shape == (4, 3) and not none.any()
+    some = cohesion_term(pos, 2.0, np.ones((3, 1), bool), 3, *args, True)
+    assert some[:, 0].max() == 0.0 and some.max() > 0.0    # the leader is never blamed
+
+
+def test_config_rejects_negative_cohesion_settings():
+    with pytest.raises(ValueError, match="w_cohesion"):
+        RollingConfig(w_cohesion=-1.0)
+    with pytest.raises(ValueError, match="cohesion_lookahead_s"):
+        RollingConfig(cohesion_lookahead_s=-5.0)
+
+
+def test_shared_theta_followers_fly_the_owners_theta():
+    """share_theta: every UAV that searches an obstacle an earlier UAV also searches
+    flies that UAV's θ on it (ρ, σ stay its own)."""
+    params = PlannerParams(buffer_m=60.0)
+    sphere = ObstacleState("s", "sphere", np.array([650.0, 250.0, 1000.0]), np.zeros(3),
+                           radius_m=400.0)
+    pos = np.array([[0.0, 0.0, 1100.0], [0.0, 250.0, 1000.0], [0.0, 500.0, 900.0]])
+    vel = np.tile([50.0, 0.0, 0.0], (3, 1))
+    snap = TeamSnapshot(t_s=0.0, positions_m=pos, velocities_mps=vel,
+                        target_position_m=np.array([3000.0, 0.0, 0.0]),
+                        target_velocity_mps=np.zeros(3), obstacles=(sphere,))
+    pred = constant_velocity_prediction(snap, 5, 1.0)
+    opt = RollingOptimizer(params, RollingConfig(share_theta=True, seed=1))
+    for _ in range(3):
+        rho, sigma, theta = opt.settings(snap, pred, 1.0)
+    assert opt.last_info["tuned"] == 3
+    assert theta[1, 0] == theta[0, 0] and theta[2, 0] == theta[0, 0]
+    assert len({float(r) for r in rho[:, 0]}) > 1        # ρ is searched per UAV
+    i, k, owner = shared_theta(np.array([[False, True], [True, True], [True, False]]))
+    assert list(zip(i, k, owner, strict=True)) == [(1, 1, 0), (2, 0, 1)]
