@@ -108,11 +108,12 @@ class RollingConfig:
     w_speed_scale: float = 0.0
     tune_virtual: bool = False
     share_theta: bool = False
-    w_cohesion: float = 30.0
+    w_cohesion: float = 100.0
     cohesion_fraction: float = 0.9
     # None: d_inf / (2 v0), the time a pair flying apart at cruise speed takes to open d_inf
     cohesion_lookahead_s: float | None = None
     cohesion_abeam: bool = False
+    cohesion_cap: bool = True
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -404,7 +405,8 @@ class RollingOptimizer:
             if coh:
                 c_u = cohesion_term(ro.positions_m, cfg.substeps / dt_s, shared_pw, u_n,
                                     field_end, cen_end, p.d_inf_m, cfg.cohesion_fraction,
-                                    cfg.w_cohesion * steps, t_look, cfg.cohesion_abeam)
+                                    cfg.w_cohesion * steps, t_look, cfg.cohesion_abeam,
+                                    cfg.cohesion_cap)
                 cost = cost + (c_u[:, only] if only is not None else c_u.sum(axis=1))
             if scale is not None and cfg.w_speed_scale:
                 # the phase law is the default: a scale pays N·w·((s − 1)/half range)²

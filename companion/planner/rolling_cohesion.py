@@ -74,34 +74,42 @@ def cohesion_cost(sep_m: FloatArray, ju: NDArray[np.intp], n_uavs: int, d_inf_m:
 
 
 def lookahead_separation(end_m: FloatArray, end_vel_mps: FloatArray, iu: NDArray[np.intp],
-                         ju: NDArray[np.intp], lookahead_s: float) -> FloatArray:
+                         ju: NDArray[np.intp], lookahead_s: float,
+                         cap_m: FloatArray | None = None) -> FloatArray:
     """(B, P): each pair's spacing `lookahead_s` after the rollout's end if it kept
-    opening (or closing) at its end rate: d + ḋ · T, ḋ = (P_i − P_j)·(v_i − v_j) / d."""
+    opening (or closing) at its end rate: d + ḋ · T, ḋ = (P_i − P_j)·(v_i − v_j) / d;
+    cap_m (P,): the opening ḋ · T at most that."""
     diff = end_m[:, iu] - end_m[:, ju]                                        # (B, P, 3)
     d = np.linalg.norm(diff, axis=-1)
     rate = (diff * (end_vel_mps[:, iu] - end_vel_mps[:, ju])).sum(axis=-1) / np.maximum(d, 1e-9)
-    return d + rate * lookahead_s
+    open_m = rate * lookahead_s
+    return d + (open_m if cap_m is None else np.minimum(open_m, cap_m[None, :]))
 
 
 def cohesion_term(positions_m: FloatArray, per_s: float, shared: NDArray[np.bool_],
                   n_team: int, field_end: ObstacleField, center_end_m: FloatArray, d_inf_m: float,
-                  fraction: float, weight: float, lookahead_s: float, abeam: bool
-                  ) -> FloatArray:
+                  fraction: float, weight: float, lookahead_s: float, abeam: bool,
+                  cap: bool = False) -> FloatArray:
     """(B, U) cohesion cost of a batch of rollouts, positions_m (B, U, S+1, 3) (U may be
     fewer than the n_team UAVs: leader first), per_s = substeps / ΔT; shared (P, W) over
     the team's pairs (np.triu_indices(n_team, 1) order): the pair shares obstacle w.
     A pair's spacing estimate is the larger of the look-ahead (lookahead_s > 0; pairs
-    sharing some obstacle) and the pass separation (`abeam`)."""
+    sharing some obstacle) and the pass separation (`abeam`); `cap`: the look-ahead's
+    opening ḋ·T at most the widest shared obstacle's width."""
     u_r = positions_m.shape[1]
     iu, ju = np.triu_indices(n_team, 1)
     keep = ju < u_r
     iu, ju, sp = iu[keep], ju[keep], shared[keep]
+    cap_m = None
+    if cap:   # a pair split round an obstacle opens by at most its width (2 × half-axis)
+        width = 2.0 * np.max(field_end.axes_m[..., :2], axis=-1)                 # (W,)
+        cap_m = np.max(np.where(sp, width[None, :], 0.0), axis=1)                 # (P,)
     end = positions_m[:, :, -1]
     v_end = (end - positions_m[:, :, -2]) * per_s
     sep = (pass_separation(end, v_end, field_end, center_end_m, sp, iu, ju) if abeam
            else np.zeros((end.shape[0], sp.shape[0])))
     if lookahead_s:
-        la = lookahead_separation(end, v_end, iu, ju, lookahead_s)
+        la = lookahead_separation(end, v_end, iu, ju, lookahead_s, cap_m)
         sep = np.maximum(sep, np.where(sp.any(axis=1), la, 0.0))
     return cohesion_cost(sep, ju, u_r, d_inf_m, fraction, weight)
 

@@ -38,6 +38,9 @@ def test_lookahead_extrapolates_the_opening_rate_of_each_pair():
                     [[0.0, 50.0, 0.0], [0.0, 50.0, 0.0]]])
     got = lookahead_separation(pos, vel, IU, JU, 20.0)[:, 0]
     np.testing.assert_allclose(got, [1600.0, 400.0, 1000.0])
+    # capped (the width of the obstacle the pair shares): the opening at most 250 m
+    capped = lookahead_separation(pos, vel, IU, JU, 20.0, np.array([250.0]))[:, 0]
+    np.testing.assert_allclose(capped, [1250.0, 400.0, 1000.0])
 
 
 def test_pass_separation_sees_opposite_sides_of_an_obstacle():
@@ -135,3 +138,18 @@ def test_shared_theta_followers_fly_the_owners_theta():
     assert len({float(r) for r in rho[:, 0]}) > 1        # ρ is searched per UAV
     i, k, owner = shared_theta(np.array([[False, True], [True, True], [True, False]]))
     assert list(zip(i, k, owner, strict=True)) == [(1, 1, 0), (2, 0, 1)]
+
+
+def test_cap_ignores_a_fast_opening_round_a_small_obstacle():
+    """Two UAVs 1000 m apart opening at 50 m/s round a 100 m sphere: extrapolated 20 s
+    that is 2000 m (beyond 0.9 d_inf), but a split round so small an obstacle cannot
+    open the pair by more than its width, so the capped rule does not charge it."""
+    sphere = ObstacleState("s", "sphere", np.array([0.0, 500.0, 1000.0]), np.zeros(3),
+                           radius_m=100.0)
+    field = build_field([sphere], 1.12, 100.0)
+    end = np.array([[-500.0, 500.0, 1000.0], [500.0, 500.0, 1000.0]])
+    prev = end - np.array([[-12.5, 25.0, 0.0], [12.5, 25.0, 0.0]])     # 0.5 s sub-step
+    pos = np.stack([prev, end], axis=1)[None]                          # (1, 2, 2, 3)
+    args = (np.ones((1, 1), bool), 2, field, field.center_m, 2000.0, 0.9, 100.0, 20.0, False)
+    assert cohesion_term(pos, 2.0, *args)[0, 1] > 0.0
+    assert cohesion_term(pos, 2.0, *args, True)[0, 1] == 0.0
