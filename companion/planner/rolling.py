@@ -30,6 +30,12 @@ Decisions (docs/rolling.md):
   virtual sphere a follower can meet within the horizon (AvoidanceSettings.virtual).
 - Hard constraints: the buffered model (√Γ < 1), eq. (3), spacing; the rollout's 5 %
   margin band above the model is soft (`margin_soft`).
+- Same-side cohesion (`companion.planner.rolling_cohesion`): a pair that shares an
+  obstacle in reach pays `w_cohesion` · N · excess/d_inf where its spacing extrapolated
+  `cohesion_lookahead_s` (d_inf / 2 v0) past the rollout's end exceeds
+  `cohesion_fraction` · d_inf — the split round an obstacle is decided long before the
+  N-step spacing breaks. Options (off): `cohesion_abeam` (the pass separation),
+  `share_theta` (a team-shared θ per obstacle).
 - `mode = "joint"` (default) on J = Σ J_i; `"leader_first"` UAV by UAV.
 """
 from __future__ import annotations
@@ -53,6 +59,7 @@ from companion.planner.obstacles import (
     gamma,
 )
 from companion.planner.params import PlannerParams
+from companion.planner.rolling_cohesion import NO_IDX, cohesion_term, shared_theta
 from companion.planner.rolling_cost import rollout_cost
 from companion.planner.rolling_probe import probe
 from companion.planner.rolling_rollout import Rollout, rollout
@@ -100,6 +107,13 @@ class RollingConfig:
     speed_scale_range: tuple[float, float] = (1.0, 1.0)
     w_speed_scale: float = 0.0
     tune_virtual: bool = False
+    share_theta: bool = False
+    w_cohesion: float = 100.0
+    cohesion_fraction: float = 0.9
+    # None: d_inf / (2 v0), the time a pair flying apart at cruise speed takes to open d_inf
+    cohesion_lookahead_s: float | None = None
+    cohesion_abeam: bool = False
+    cohesion_cap: bool = True
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -119,6 +133,11 @@ class RollingConfig:
         if not 0.0 < lo_v <= 1.0 <= hi_v:
             raise ValueError(f"RollingConfig.speed_scale_range must be (lo, hi) with "
                              f"0 < lo ≤ 1 ≤ hi, got {self.speed_scale_range!r}")
+        if self.w_cohesion < 0 or (self.cohesion_lookahead_s is not None
+                                   and self.cohesion_lookahead_s < 0):
+            raise ValueError("RollingConfig: need w_cohesion ≥ 0 and cohesion_lookahead_s "
+                             f"≥ 0 (or None), got {self.w_cohesion}, "
+                             f"{self.cohesion_lookahead_s}")
         if self.hold_margin < 0:
             raise ValueError(f"RollingConfig.hold_margin must be ≥ 0, got {self.hold_margin}")
 
@@ -264,6 +283,9 @@ class RollingOptimizer:
                                             cfg.max_obstacles_per_uav)
         z_full = np.broadcast_to(self._default_z, (u_n, w, 3)).copy()
         std_full = np.full((u_n, w, 3), cfg.init_std)
+        # team-shared θ (share_theta): the earliest UAV (planning order) that searches an
+        # obstacle owns its θ; every later UAV searching it flies the owner's θ
+        ti, tk, t_own = shared_theta(tune) if cfg.share_theta else (NO_IDX,) * 3
         for i in range(u_n):
             mine = [v[0] for (j, _), v in self._warm.items() if j == i]
             for k, o in enumerate(obs):
@@ -275,6 +297,11 @@ class RollingOptimizer:
                     z_full[i, k], std_full[i, k] = self._warm[(i, o.id)]
                 elif mine:   # a newcomer starts from what works on its neighbours
                     z_full[i, k] = np.mean(mine, axis=0)
+                if cfg.share_theta and (i, o.id) not in self._warm:
+                    # a new owner goes on with the θ the team flew on this obstacle
+                    team = [v[0][2] for (j, oid), v in self._warm.items() if oid == o.id]
+                    if team:
+                        z_full[i, k, 2] = team[0]
         self.last_info = {"searched": bool(tune.any()), "in_range": int(near.sum()),
                           "tuned": int(tune.sum()), "evaluations": 0, "best_cost": math.nan}
         self.last_speed_scale = None
@@ -303,6 +330,7 @@ class RollingOptimizer:
         # as one obstacle), instead of the defaults pushing into it
         fi, fk = np.nonzero(near[:, cols] & ~mask & cfg.follow_lead)
         lead_c = np.searchsorted(cols, lead)[fi]
+        tk_c = np.searchsorted(cols, tk)   # shared θ's columns (tuned obstacles are in cols)
         nc = cols.size
         z_def = np.broadcast_to(self._default_z, z0.shape)
         if self._tune_speed:
@@ -337,6 +365,19 @@ class RollingOptimizer:
             mask = np.concatenate([mask, v_mask], axis=1)
             n_v = n_v if v_mask.any() else 0
 
+        # same-side cohesion: pairs and the obstacles both members are near (rollout reach)
+        coh = bool(cfg.w_cohesion) and u_n > 1
+        t_look = (p.d_inf_m / (2.0 * p.v0_mps) if cfg.cohesion_lookahead_s is None
+                  else cfg.cohesion_lookahead_s)
+        if coh:
+            near_r = dist[:, cols[rc]] <= p.v_max_mps * dt_s * steps + p.buffer_m
+            iu, ju = np.triu_indices(u_n, 1)
+            shared_pw = near_r[iu] & near_r[ju]                              # (P, W_r)
+            coh = bool(shared_pw.any())
+        if coh:
+            cen_end = field_r.center_m + (sub_r.obstacle_m[-1] - sub_r.obstacle_m[0])
+            field_end = field_r.moved(cen_end, sub_r.obstacle_vel_mps[-1])
+
         def virtual_of(zb: FloatArray) -> FloatArray | None:
             """(3, B, U, U − 1) from the virtual columns of zb (B, U, C, 3), or None."""
             if not n_v:
@@ -346,6 +387,7 @@ class RollingOptimizer:
         def evaluate(zb: FloatArray, n_uavs: int | None = None,
                      only: int | None = None) -> tuple[FloatArray, FloatArray]:
             zb = zb.copy()
+            zb[:, ti, tk_c, 2] = zb[:, t_own, tk_c, 2]
             zb[:, fi, fk] = zb[:, fi, lead_c]
             scale = (lo_v + np.clip(zb[:, :, nc, 0], 0.0, 1.0) * (hi_v - lo_v)
                      if self._tune_speed else None)
@@ -360,6 +402,12 @@ class RollingOptimizer:
                 ro.probe_m, ro.gamma_probe = probe(p, end[:, :, 1], v_end, sub, field, r, s,
                                                    t, n_probe, cfg.probe_step_m / p.v0_mps)
             cost, viol = rollout_cost(p, cfg, ro, sub_r, vel, dt_s, only, split=True)
+            if coh:
+                c_u = cohesion_term(ro.positions_m, cfg.substeps / dt_s, shared_pw, u_n,
+                                    field_end, cen_end, p.d_inf_m, cfg.cohesion_fraction,
+                                    cfg.w_cohesion * steps, t_look, cfg.cohesion_abeam,
+                                    cfg.cohesion_cap)
+                cost = cost + (c_u[:, only] if only is not None else c_u.sum(axis=1))
             if scale is not None and cfg.w_speed_scale:
                 # the phase law is the default: a scale pays N·w·((s − 1)/half range)²
                 dev = ((scale - 1.0) / (0.5 * (hi_v - lo_v))) ** 2 * (steps * cfg.w_speed_scale)
@@ -397,6 +445,7 @@ class RollingOptimizer:
             self._warm_speed = {i: (z[i, nc].copy(), std[i, nc].copy()) for i in range(u_n)}
             self.last_speed_scale = lo_v + np.clip(z[:, nc, 0], 0.0, 1.0) * (hi_v - lo_v)
         z, std = z[:, :nc], std[:, :nc]       # the real obstacles' columns
+        z[ti, tk_c, 2] = z[t_own, tk_c, 2]
         z[fi, fk] = z[fi, lead_c]
         z_full[:, cols], std_full[:, cols] = z, std
         self.last_info.update(evaluations=evals, best_cost=best)
