@@ -100,7 +100,7 @@ def _print_summary(metrics: dict, sc) -> None:
     _print_violations(metrics, console)
 
 
-def _parse_sets(items: Sequence[str]) -> dict[str, str]:
+def parse_sets(items: Sequence[str]) -> dict[str, str]:
     out: dict[str, str] = {}
     for item in items:
         key, sep, value = item.partition("=")
@@ -164,7 +164,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     from companion.scenario import load_scenario
     from companion.sim import simulate
 
-    overrides = _parse_sets(args.set or [])
+    overrides = parse_sets(args.set or [])
     if args.duration is not None:
         overrides["scenario.duration_s"] = repr(float(args.duration))
     if args.horizon is not None:

@@ -257,12 +257,14 @@ def parse_rolling(items: list[str] | None) -> dict[str, Any]:
 
 
 def cmd_table3(args: argparse.Namespace) -> int:
+    from companion.cli import parse_sets
     from companion.errors import CompanionError
     from companion.scenario import load_scenario
 
-    overrides = None if args.duration is None else {
-        "scenario.duration_s": repr(float(args.duration))}
-    sc = load_scenario(args.scenario, overrides=overrides)
+    overrides = parse_sets(args.set or [])
+    if args.duration is not None:
+        overrides["scenario.duration_s"] = repr(float(args.duration))
+    sc = load_scenario(args.scenario, overrides=overrides or None)
     uav_ids = [u.id for u in sc.uavs]
     if args.uav not in uav_ids:
         raise CompanionError(f"table3: --uav {args.uav!r} is not in the scenario ({uav_ids})")
@@ -300,6 +302,9 @@ def cmd_table3(args: argparse.Namespace) -> int:
     if len(pair) == 2:
         plot_paths(sc, {n: out / f"N{n}" for n in pair}, out / "paths_one_step_vs_rolling.png")
     text = render_markdown(sc.name, args.uav, results)
+    if args.set:
+        text = text.replace("\n\n", "\n\nScenario overrides: " + ", ".join(
+            f"`{s}`" for s in args.set) + ".\n\n", 1)
     if per_seed:
         text = text.replace("T_p is the", f"Main table: search seed {seeds[0]}. T_p is the")
         text += render_seeds(args.uav, per_seed)
@@ -327,6 +332,9 @@ def register(sub: Any) -> None:
                    help="rolling search mode (default: RollingConfig's)")
     p.add_argument("--duration", type=float, help="mission duration in s (overrides "
                                                   "scenario.duration_s)")
+    p.add_argument("--set", action="append", metavar="KEY.PATH=VALUE",
+                   help="override a scenario key for every run (repeatable), e.g. "
+                        "--set avoidance.approach_floor=0.1")
     p.add_argument("--doc", help="also write the Markdown table here "
                                  "(e.g. docs/results/table3.md)")
     p.add_argument("--seeds", help="comma-separated rolling-search seeds (RollingConfig.seed): "

@@ -116,3 +116,24 @@ def test_rolling_overrides_are_typed_and_bad_ones_are_clear_errors():
                      ("w_near_limits=abc", "not a number"), ("seed=3", "KEY=VALUE")):
         with pytest.raises(CompanionError, match=why):
             parse_rolling([bad])
+
+
+def test_scenario_overrides_reach_every_run(tmp_path):
+    """--set KEY.PATH=VALUE changes the scenario of every run (here the speed limit)."""
+    args = parse(["table3", str(SC64), "--out", str(tmp_path / "t3"), "--horizons", "1",
+                  "--duration", "30", "--set", "limits.v_max_mps=60", "--quiet"])
+    assert args.func(args) == 0
+    rows = {r[0]: r for r in csv.reader((tmp_path / "t3" / "table3.csv").open())}
+    v_lo, v_hi = (float(x) for x in rows["v (m/s)"][2].strip("[]").split(","))
+    assert v_hi <= 60.0 + 1e-6        # 69.8 m/s in these 30 s without the override
+    md = (tmp_path / "t3" / "table3.md").read_text()
+    assert "Scenario overrides: `limits.v_max_mps=60`" in md
+
+
+def test_bad_scenario_override_names_the_key(tmp_path):
+    from companion.errors import ScenarioError
+
+    for bad in ("limits.v_max_mps", "limits.no_such_key=3"):
+        args = parse(["table3", str(SC64), "--out", str(tmp_path), "--set", bad, "--quiet"])
+        with pytest.raises(ScenarioError, match=bad.split("=")[0].split(".")[-1]):
+            args.func(args)
