@@ -132,10 +132,10 @@ class StatusBoard:
 
 # ---- running ---------------------------------------------------------------------------
 def _load(path: Path, sets: list[str], duration: float | None) -> Any:
-    from companion.cli import _check_or_stop, _parse_sets
+    from companion.cli import _check_or_stop, parse_sets
     from companion.scenario import load_scenario
 
-    overrides = _parse_sets(sets or [])
+    overrides = parse_sets(sets or [])
     if duration is not None:
         overrides["scenario.duration_s"] = repr(float(duration))
     sc = load_scenario(path, overrides=overrides or None)
