@@ -35,6 +35,7 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from companion.planner import kernels as _k
 from companion.planner.cooperation import VIRTUAL_PARK_M
 from companion.planner.handover import approach_weights
 from companion.planner.limits import FlightLimits
@@ -42,13 +43,13 @@ from companion.planner.obstacles import ObstacleField, gamma_normal
 from companion.planner.speed_keep import keep_speed, turn_cap_mps
 from companion.planner.virtual_rules import NEAR_GAMMA, _escape, _keep_clear
 
-__all__ = ["METHODS", "NEAR_GAMMA", "flyable", "keep_speed", "modulate", "streamline",
+__all__ = ["METHODS", "NEAR_GAMMA", "apply_eq20", "flyable", "keep_speed", "modulate", "streamline",
            "tangent_basis", "turn_cap_mps", "weights"]
 
 METHODS = ("iifds", "ifds")
 _PARK_UP = np.array([0.0, 0.0, VIRTUAL_PARK_M])  # where `guard_only` spheres are parked
-_EPS_G = 1e-300  # added to Γ − 1 in the weights, see `weights`
-_DEGENERATE = 1e-200  # n̂x² + n̂y² below this: the normal is vertical, eq. 16 undefined
+_EPS_G = _k.EPS_G  # added to Γ − 1 in the weights, see `weights`
+_DEGENERATE = _k.DEGENERATE  # n̂x² + n̂y² below this: the normal is vertical, eq. 16 undefined
 _NH_EPS = 1e-9  # ‖n̂_xy‖ below this: a (nearly) vertical normal has no inward heading
 
 
@@ -62,12 +63,13 @@ def weights(gammas: ArrayLike) -> NDArray[np.float64]:
     # resolves 0/0: two touched surfaces give each other 1/2, an obstacle not touched gets
     # ε/g_w ≈ 0 from a touched one. The diagonal i = w is not skipped: it is 1/2 in every
     # row, a common factor that cancels in ω/Σω.
-    g = np.maximum(np.asarray(gammas, dtype=np.float64) - 1.0, 0.0) + _EPS_G
-    if g.shape[-1] <= 1:
-        return np.ones_like(g)
-    gi = g[..., None, :]  # i along the last axis, w along the one before
-    omega = (gi / (gi + g[..., :, None])).prod(axis=-1)
-    return omega / omega.sum(axis=-1, keepdims=True)
+    gam = np.asarray(gammas, dtype=np.float64)
+    if gam.shape[-1] <= 1:
+        return np.ones_like(gam)
+    out = np.empty(gam.shape)
+    if gam.size:
+        _k.weights(gam.reshape(-1, gam.shape[-1]), out.reshape(-1, gam.shape[-1]))
+    return out
 
 
 def _horizontal_unit(
@@ -292,6 +294,42 @@ def _tangent_rotation(ubar: NDArray[np.float64], v: NDArray[np.float64] | float,
     return ubar + np.stack([da * t1x + dc * t2x, da * t1y + dc * t2y, dc * t2z], axis=-1)
 
 
+def apply_eq20(rel: NDArray[np.float64], v: NDArray[np.float64] | float,
+               omega: NDArray[np.float64], n_hat: NDArray[np.float64],
+               cap: NDArray[np.float64], m: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Eq. (20) with the terms of `_terms_pre`: ū = (u − v) − Σ_w ω̃_w min(n̂_w·(u − v),
+    cap_w) m_w + v, (..., 3), from rel (..., 3) = u − v, v (..., 3) or a scalar, ω̃ / cap
+    (..., W), n̂ / m (..., W, 3) (`kernels.apply_eq20`; shared by `modulate`, `Planner`
+    and the rollout)."""
+    w = omega.shape[-1]
+    lead = omega.shape[:-1]
+    if (isinstance(v, np.ndarray) and rel.shape == v.shape and rel.shape[:-1] == lead
+            and n_hat.shape == m.shape and m.shape[:-2] == lead and cap.shape == omega.shape):
+        if omega.ndim == 2:            # the planner's rows: no copies, no broadcasting
+            out = np.empty(rel.shape)
+            _k.apply_eq20(rel, v, omega, n_hat, cap, m, out)
+            return out
+        if omega.ndim == 1:            # one row
+            out = np.empty((1, 3))
+            _k.apply_eq20(rel[None], v[None], omega[None], n_hat[None], cap[None], m[None],
+                          out)
+            return out[0]
+    lead = np.broadcast_shapes(np.shape(rel)[:-1], np.shape(v)[:-1], lead,
+                               n_hat.shape[:-2], cap.shape[:-1], m.shape[:-2])
+    out = np.empty(lead + (3,))
+    if out.size == 0:
+        return out
+
+    def rows(x: NDArray[np.float64] | float, tail: tuple[int, ...]) -> NDArray[np.float64]:
+        x = np.asarray(x, dtype=np.float64)
+        full = lead + tail
+        return (x if x.shape == full else np.broadcast_to(x, full)).reshape((-1,) + tail)
+
+    _k.apply_eq20(rows(rel, (3,)), rows(v, (3,)), rows(omega, (w,)), rows(n_hat, (w, 3)),
+                  rows(cap, (w,)), rows(m, (w, 3)), out.reshape(-1, 3))
+    return out
+
+
 def _lean_flip(n_hat: NDArray[np.float64], rel: NDArray[np.float64],
                moving: NDArray[np.bool_]) -> NDArray[np.bool_]:
     """Where the lean rule reverses t̂1 (..., W): a moving obstacle and a flow relative to
@@ -318,30 +356,44 @@ def _terms_pre(
     (..., W' ≤ W): `_lean_flip` already computed for the first W' columns (the planner);
     t1_out (..., W', 2), if given, receives the t̂1 part of m there (m[..., :2] holds its
     negative), so that a caller can reverse t̂1 later by adding 2 t1_out."""
-    g1 = np.maximum(gam, 1.0)  # Γ clamped ≥ 1: Γ^{-1/ρ} ∈ (0, 1], never overflows
-    cap = np.where(gam < 1.0, 0.0, np.inf)
-    m = n_hat * np.power(g1, neg_inv_rho)[..., None]
-    if method != "iifds":
-        return cap, m, None
-    cx, cy, deg = _horizontal_unit_deg(n_hat, u[..., None, :])
-    nx, ny, nz = n_hat[..., 0], n_hat[..., 1], n_hat[..., 2]
+    # the loops are `kernels.terms`: Γ clamped ≥ 1 (Γ^{-1/ρ} ∈ (0, 1], never overflows),
     # t̂ = cos θ t̂1 + sin θ t̂2, t̂1 = (cx, cy, 0), t̂2 = n̂ × t̂1, scaled by Γ^{-1/σ}
-    ps = np.power(g1, neg_inv_sigma)
-    cps, sps = c * ps, s * ps
+    shape = gam.shape
+    if not (n_hat.shape[:-1] == shape and u.shape[:-1] == shape[:-1] and all(
+            isinstance(x, np.ndarray) and x.shape == shape
+            for x in (neg_inv_rho, neg_inv_sigma, c, s))):
+        shape = np.broadcast_shapes(shape, np.shape(neg_inv_rho), np.shape(neg_inv_sigma),
+                                    np.shape(c), np.shape(s), u.shape[:-1] + (1,))
+    kk = shape[-1] if shape else 0
+    cap = np.empty(shape)
+    m = np.empty(shape + (3,))
+    if gam.size == 0:
+        return cap, m, None
+    rows = (-1, kk)
+
+    def flat(x: NDArray[np.float64] | float) -> NDArray[np.float64]:
+        x = np.asarray(x, dtype=np.float64)
+        return (x if x.shape == shape else np.broadcast_to(x, shape)).reshape(rows)
+
+    iifds = method == "iifds"
+    fl = np.zeros(shape, dtype=bool)
     if flip is not None:
-        part = cps[..., : flip.shape[-1]]
-        np.negative(part, out=part, where=flip)
-    elif moving is not None and rel is not None and np.any(moving):
-        cps = np.where(_lean_flip(n_hat, rel, moving), -cps, cps)
+        fl[..., : flip.shape[-1]] = flip
+    elif iifds and moving is not None and rel is not None and np.any(moving):
+        fl[:] = _lean_flip(n_hat, rel, moving)
+    t1 = np.empty(shape + (2,))
+    deg = np.empty(shape, dtype=bool)
+    uu = u if u.shape[:-1] == shape[:-1] else np.broadcast_to(u, shape[:-1] + (3,))
+    nn = n_hat if n_hat.shape[:-1] == shape else np.broadcast_to(n_hat, shape + (3,))
+    any_deg = _k.terms(flat(gam), nn.reshape(rows + (3,)), uu.reshape(-1, 3),
+                       flat(neg_inv_rho), flat(neg_inv_sigma), flat(c), flat(s), iifds,
+                       fl.reshape(rows), cap.reshape(rows), m.reshape(rows + (3,)),
+                       t1.reshape(rows + (2,)), deg.reshape(rows))
+    if not iifds:
+        return cap, m, None
     if t1_out is not None:
-        wp = t1_out.shape[-2]
-        np.multiply(cps[..., :wp], cx[..., :wp], out=t1_out[..., 0])
-        np.multiply(cps[..., :wp], cy[..., :wp], out=t1_out[..., 1])
-    snz = sps * nz
-    m[..., 0] -= cps * cx - snz * cy
-    m[..., 1] -= cps * cy + snz * cx
-    m[..., 2] -= sps * (nx * cy - ny * cx)
-    return cap, m, deg
+        t1_out[...] = t1[..., : t1_out.shape[-2], :]
+    return cap, m, (deg if any_deg else None)
 
 
 def modulate(
@@ -441,9 +493,8 @@ def modulate(
     # inside a model (Γ < 1, a discrete step overshot) an outward flow is let out instead of
     # being made tangent: otherwise a point that lands inside on the lee side is held at
     # the rear stagnation point for ever (docs/iifds.md, "lee-side rule")
-    n_rel = np.minimum((n_hat * rel[..., None, :]).sum(axis=-1), cap)  # n̂·(u − v)
-    # Σ ω M_w (u − v) = (u − v) − Σ ω (n̂·(u−v)) [Γ^{-1/ρ} n̂ − Γ^{-1/σ} t̂]
-    out = rel - ((omega * n_rel)[..., None] * m).sum(axis=-2) + v
+    # Σ ω M_w (u − v) = (u − v) − Σ ω min(n̂·(u−v), cap) [Γ^{-1/ρ} n̂ − Γ^{-1/σ} t̂]
+    out = apply_eq20(rel, v, omega, n_hat, cap, m)
     if limits is not None:
         if virt.any():
             out = _escape(out, gam, n_hat, omega, field.velocity_mps,

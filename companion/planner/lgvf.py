@@ -24,10 +24,12 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from companion.planner import kernels as _k
+
 FloatArray = NDArray[np.float64]
 
 # Horizontal distance (m) below which the radial direction is taken from the heading.
-R_EPS_M = 1e-6
+R_EPS_M = _k.R_EPS_M
 
 
 def lyapunov_distance(rel_m: ArrayLike, radius_m: float, height_m: float) -> FloatArray:

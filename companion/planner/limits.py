@@ -23,10 +23,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from companion.planner import kernels as _k
+
 FloatArray = NDArray[np.float64]
 
 # Below this horizontal speed (m/s) a velocity has no meaningful heading.
-_HEADING_EPS_MPS = 1e-6
+_HEADING_EPS_MPS = _k.HEADING_EPS_MPS
 
 
 @dataclass(frozen=True)
@@ -108,36 +110,31 @@ def limit_velocity(v_prev_mps: ArrayLike, v_des_mps: ArrayLike, dt_s: float,
 def _limit_finite(v_prev: FloatArray, v_des: FloatArray, dt_s: float, limits: FlightLimits,
                   z: FloatArray) -> FloatArray:
     """`limit_velocity` for inputs known to be finite arrays (the planner's: validated
-    snapshot, finite guidance field) and dt_s > 0."""
-    px, py = v_prev[..., 0], v_prev[..., 1]
-    dx, dy = v_des[..., 0], v_des[..., 1]
-    psi_prev = np.arctan2(py, px)
-    speed_des = np.hypot(dx, dy)
-    psi_des = np.where(speed_des > _HEADING_EPS_MPS, np.arctan2(dy, dx), psi_prev)
-    max_turn = limits.omega_max_rad_s * dt_s
-    # wrap_angle inlined: mod(Δψ + π, 2π) − π
-    want = np.mod(psi_des - psi_prev + np.pi, 2 * np.pi) - np.pi
-    turn = np.minimum(np.maximum(want, -max_turn), max_turn)
-    has_heading = np.hypot(px, py) > _HEADING_EPS_MPS
-    psi = np.where(has_heading, psi_prev + turn, psi_des)
-    # the nearest flyable speed on the reachable heading: ‖ū_xy‖ cos(what is left of the
-    # turn), so a turn the rate limit cuts short is flown slower (tighter, less distance
-    # the wrong way), a reversal at v_min (docs/planner.md, "Turns at the rate limit")
-    left = np.where(has_heading, want - turn, 0.0)
-    speed = np.minimum(np.maximum(speed_des * np.cos(left), limits.v_min_mps),
-                       limits.v_max_mps)
-    # altitude band first, then γ (which wins when z is already outside the band); the
-    # band's two bounds (h − z)/dt in one call each step, the same numbers
-    band = np.subtract.outer((limits.h_min_m, limits.h_max_m), z) / dt_s
-    vz = np.minimum(np.maximum(v_des[..., 2], band[0]), band[1])
-    vz = np.minimum(np.maximum(vz, speed * math.tan(limits.gamma_min_rad)),
-                    speed * math.tan(limits.gamma_max_rad))
-    shape = speed.shape if speed.shape == vz.shape else np.broadcast_shapes(speed.shape,
-                                                                            vz.shape)
-    out = np.empty(shape + (3,))
-    out[..., 0] = speed * np.cos(psi)
-    out[..., 1] = speed * np.sin(psi)
-    out[..., 2] = vz
+    snapshot, finite guidance field) and dt_s > 0. The loop is `kernels.limit`:
+
+    heading turned toward ψ_des by ≤ ω_max·dt (wrap(Δψ) = mod(Δψ + π, 2π) − π), then the
+    nearest flyable speed on the reachable heading, ‖ū_xy‖ cos(what is left of the turn),
+    so a turn the rate limit cuts short is flown slower (tighter, less distance the wrong
+    way), a reversal at v_min (docs/planner.md, "Turns at the rate limit"); then the
+    altitude band (h − z)/dt, then γ (which wins when z is already outside the band)."""
+    if v_prev.shape == v_des.shape and v_prev.ndim == 2 and np.shape(z) == v_prev.shape[:1]:
+        out = np.empty(v_prev.shape)          # the planner's (N, 3): no broadcasting
+        _k.limit(v_prev, v_des, z, float(dt_s), limits.v_min_mps, limits.v_max_mps,
+                 limits.omega_max_rad_s, math.tan(limits.gamma_min_rad),
+                 math.tan(limits.gamma_max_rad), limits.h_min_m, limits.h_max_m, out)
+        return out
+    lead = np.broadcast_shapes(v_prev.shape[:-1], v_des.shape[:-1], np.shape(z))
+    out = np.empty(lead + (3,))
+    if out.size == 0:
+        return out
+    vp = v_prev if v_prev.shape[:-1] == lead else np.broadcast_to(v_prev, lead + (3,))
+    vd = v_des if v_des.shape[:-1] == lead else np.broadcast_to(v_des, lead + (3,))
+    zz = np.asarray(z, dtype=np.float64)
+    zz = zz if zz.shape == lead else np.broadcast_to(zz, lead)
+    _k.limit(vp.reshape(-1, 3), vd.reshape(-1, 3), zz.reshape(-1), float(dt_s),
+             limits.v_min_mps, limits.v_max_mps, limits.omega_max_rad_s,
+             math.tan(limits.gamma_min_rad), math.tan(limits.gamma_max_rad),
+             limits.h_min_m, limits.h_max_m, out.reshape(-1, 3))
     return out
 
 

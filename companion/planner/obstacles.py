@@ -29,6 +29,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from companion.planner import kernels as _k
+
 __all__ = [
     "BOX_EXPONENT",
     "CYLINDER_Z_EXPONENT",
@@ -47,9 +49,9 @@ __all__ = [
 SHAPES = ("sphere", "cylinder", "cone", "box", "superquadric")
 
 #: Γ is clamped to this (finite, far from float overflow even after a few sums).
-GAMMA_MAX = 1e300
-_LOG_TERM_MAX = math.log(GAMMA_MAX / 3.0)  # each of the 3 terms stays ≤ GAMMA_MAX / 3
-_TINY = 1e-300  # log argument floor: |d/a| = 0 → term exp(2p·log 1e-300) = 0
+GAMMA_MAX = _k.GAMMA_MAX
+_LOG_TERM_MAX = _k.LOG_TERM_MAX  # each of the 3 terms stays ≤ GAMMA_MAX / 3
+_TINY = _k.TINY  # log argument floor: |d/a| = 0 → term exp(2p·log 1e-300) = 0
 
 #: z exponent r of a cylinder's model (2r = 8): flat enough top/bottom to fit the
 #: cylinder with a modest overshoot, soft enough that the normal turns smoothly over
@@ -445,11 +447,7 @@ def _terms(field_: ObstacleField, points_m: ArrayLike, center_m: Any = None):
 
 def gamma(field_: ObstacleField, points_m: ArrayLike) -> NDArray[np.float64]:
     """Γ of eq. (5) for every point and obstacle: (..., 3) → (..., W), in [0, GAMMA_MAX]."""
-    d, log_r, keep_z = _terms(field_, points_m)
-    terms = np.exp(np.minimum(field_._two_p * log_r, _LOG_TERM_MAX))
-    if keep_z is not None:
-        terms[..., 2] *= keep_z
-    return np.minimum(terms.sum(axis=-1), GAMMA_MAX)
+    return np.minimum(_gamma_normal_at(field_, field_.center_m, points_m)[0], GAMMA_MAX)
 
 
 def gamma_gradient(
@@ -460,14 +458,12 @@ def gamma_gradient(
     ∂Γ/∂x = sign(d)·(2p/a)·|d/a|^{2p−1}, each component capped at ~GAMMA_MAX/3.
     """
     d, log_r, keep_z = _terms(field_, points_m)
-    two_p = field_._two_p
-    terms = np.exp(np.minimum(two_p * log_r, _LOG_TERM_MAX))
-    grad = np.exp(np.minimum(field_._grad_log_scale + (two_p - 1.0) * log_r, _LOG_TERM_MAX))
+    grad = np.exp(np.minimum(field_._grad_log_scale + field_._two_p_minus_1 * log_r,
+                             _LOG_TERM_MAX))
     grad *= np.sign(d)
     if keep_z is not None:
-        terms[..., 2] *= keep_z
         grad[..., 2] *= keep_z
-    return np.minimum(terms.sum(axis=-1), GAMMA_MAX), grad
+    return gamma(field_, points_m), grad
 
 
 def gamma_normal(
@@ -485,15 +481,27 @@ def _gamma_normal_at(
     field_: ObstacleField, center_m: NDArray[np.float64], points_m: ArrayLike
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """`gamma_normal` of field_'s models placed at center_m (..., W, 3) (= field_.moved
-    without building a field; for the planner's per-step real + virtual geometry)."""
-    d, log_r, keep_z = _terms(field_, points_m, center_m)
-    terms = np.exp(np.minimum(field_._two_p * log_r, _LOG_TERM_MAX))
-    log_g = field_._grad_log_scale + field_._two_p_minus_1 * log_r
-    if keep_z is not None:
-        terms[..., 2] *= keep_z
-        log_g[..., 2] = np.where(keep_z, log_g[..., 2], -np.inf)
-    # each term ≤ GAMMA_MAX/3, so the sum needs no clamp
-    comp = np.exp(log_g - log_g.max(axis=-1, keepdims=True)) * np.sign(d)
-    # ‖comp‖ > 0 unless every component is 0 (the centre): the floor only avoids 0/0
-    n_hat = comp / np.maximum(np.sqrt((comp * comp).sum(axis=-1, keepdims=True)), 1e-300)
-    return terms.sum(axis=-1), n_hat
+    without building a field; for the planner's per-step real + virtual geometry).
+    The loops are `kernels.gamma_normal` (each term ≤ GAMMA_MAX/3, so Γ needs no clamp)."""
+    p = np.asarray(points_m, dtype=np.float64)
+    if p.shape[-1:] != (3,):
+        raise ValueError(f"points_m must have shape (..., 3), got {p.shape}")
+    c = np.asarray(center_m, dtype=np.float64)
+    w = field_.size
+    if c.ndim == 2:
+        lead = p.shape[:-1]
+        cen = c[None]
+        pts = p.reshape(-1, 3)
+    else:
+        lead = np.broadcast_shapes(p.shape[:-1], c.shape[:-2])
+        pts = np.broadcast_to(p, lead + (3,)).reshape(-1, 3)
+        cen = np.broadcast_to(c, lead + (w, 3)).reshape(-1, w, 3)
+    gam = np.empty(lead + (w,))
+    n_hat = np.empty(lead + (w, 3))
+    if w == 0 or gam.size == 0:
+        return gam, n_hat
+    _k.gamma_normal(pts, cen, field_.axes_m, field_._two_p, field_._two_p_minus_1,
+                    field_._grad_log_scale, field_.half_space, gam.reshape(-1, w),
+                    n_hat.reshape(-1, w, 3))
+    return gam, n_hat
+

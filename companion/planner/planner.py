@@ -45,6 +45,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from companion.planner import kernels as _k
 from companion.planner.cooperation import deflects, saturate, switch
 from companion.planner.handover import approach_weights
 from companion.planner.iifds import (
@@ -53,12 +54,13 @@ from companion.planner.iifds import (
     _keep_clear,
     _lean_flip,
     _terms_pre,
+    apply_eq20,
     flyable,
     keep_speed,
     turn_cap_mps,
     weights,
 )
-from companion.planner.lgvf import R_EPS_M, goal_velocity
+from companion.planner.lgvf import goal_velocity
 from companion.planner.limits import _limit_finite
 from companion.planner.obstacles import (
     GAMMA_MAX,
@@ -98,9 +100,9 @@ class Planner:
 
     def __init__(self, params: PlannerParams) -> None:
         self._params = params
-        gains = np.asarray(params.phase_gains, dtype=np.float64)
-        # eq. (14)'s running sum as one matmul: row i holds k_0 … k_i (cheaper than cumsum)
-        self._gain_sums = np.tril(np.broadcast_to(gains, (len(gains),) * 2))
+        self._gains = np.array(params.phase_gains, dtype=np.float64)     # k_i of eq. (14)
+        self._no_scale = np.zeros(0)
+        self._no_moving = np.zeros(0, dtype=bool)
         self._virtual_ids = tuple(f"uav[{j}]" for j in range(params.n_uavs))
         self._rows_cache: dict[int, FloatArray] = {}
         self._virtual_range_m = params.virtual_range_factor * params.d_safe_m
@@ -111,7 +113,6 @@ class Planner:
         self._own = np.arange(params.n_uavs - 1)
         nu = params.n_uavs
         self._lower = np.tri(nu, nu, -1, dtype=bool)                  # j < i
-        self._ones_mask = np.eye(nu, dtype=bool)[None] | ~self._lower[:, None, :]
         self._pre_cache: dict[int, tuple[FloatArray, FloatArray, FloatArray, FloatArray]] = {}
         self._gamma_limits = (params.limits.gamma_min_rad, params.limits.gamma_max_rad)
         self._radius2 = params.virtual_radius_m ** 2          # inside a virtual sphere
@@ -162,65 +163,20 @@ class Planner:
             return goal_velocity(rel, speeds), {
                 "phase_errors_rad": np.zeros(max(n - 1, 0)), "speeds_mps": speeds,
                 "alpha": np.zeros(n), "target_no_root": np.zeros(n, dtype=bool)}
-        # eqs. (12)–(15), (7), (9)/(10) fused: phase.phase_speeds, lgvf.lgvf_velocity and
-        # lgvf.moving_target_correction on (N,) columns (the same numbers, fewer calls)
-        x, y, h = rel[:, 0], rel[:, 1], rel[:, 2]
-        phases = np.arctan2(y, x)
-        big_r = pp.standoff_radius_m
-        speeds = np.empty(n)
-        speeds[0] = pp.v0_mps
-        if n > 1:
-            err = np.mod(phases[1:] - phases[:-1] - self._phi_d + np.pi, 2.0 * np.pi) - np.pi
-            speeds[1:] = pp.v0_mps - big_r * (self._gain_sums @ err)  # Σ_{j≤i} k_j e_j
-        else:
-            err = np.zeros(0)
-        speeds = np.minimum(np.maximum(speeds, pp.v_min_mps), pp.v_max_mps)
-        if speed_scale is not None:
-            speeds = np.minimum(np.maximum(speeds * speed_scale, pp.v_min_mps), pp.v_max_mps)
-        utx, uty = snap.target_velocity_mps[:2].tolist()
-        target_speed = math.hypot(utx, uty)
-        if target_speed > 0.0:
-            # eq. (10) has no positive root at or below the target's speed: fly v_max
-            speeds = np.where(speeds <= target_speed, pp.v_max_mps, speeds)
-        r = np.hypot(x, y)
-        near = r < R_EPS_M
-        r_safe = np.maximum(r, R_EPS_M)
-        ex, ey = x / r_safe, y / r_safe
-        if near.any():
-            vel = snap.velocities_mps
-            psi = np.arctan2(vel[:, 1], vel[:, 0])
-            ex = np.where(near, np.cos(psi), ex)
-            ey = np.where(near, np.sin(psi), ey)
-        big_r2 = big_r * big_r
-        r2 = r * r
-        scale = speeds / (r2 + big_r2)
-        radial = big_r2 - r2                     # −(r² − R²)
-        tangential = r * (2.0 * big_r)
-        ux = scale * (radial * ex - tangential * ey)
-        uy = scale * (radial * ey + tangential * ex)
+        # eqs. (12)–(15), (7), (9)/(10) fused in `kernels.guidance`: phase.phase_speeds,
+        # lgvf.lgvf_velocity and lgvf.moving_target_correction per UAV
         u = np.empty((n, 3))
-        u[:, 2] = scale * -pp.height_gain * (h * h - pp.height_m * pp.height_m)
-        if target_speed > 0.0:
-            a = ux * ux + uy * uy
-            b = ux * utx + uy * uty                  # half of the linear coefficient
-            c = (utx * utx + uty * uty) - speeds * speeds
-            has_root = (c < 0) & (a > 0)
-            if has_root.all():
-                alpha = (np.sqrt(np.maximum(b * b - a * c, 0.0)) - b) / a
-                u[:, 0] = alpha * ux + utx
-                u[:, 1] = alpha * uy + uty
-            else:
-                alpha = np.where(has_root, (np.sqrt(np.maximum(b * b - a * c, 0.0)) - b)
-                                 / np.where(has_root, a, 1.0), 0.0)
-                kk = np.where(has_root, 1.0, speeds / target_speed)
-                u[:, 0] = alpha * ux + kk * utx
-                u[:, 1] = alpha * uy + kk * uty
-            no_root = ~has_root
-        else:
-            u[:, 0] = ux
-            u[:, 1] = uy
-            alpha = np.ones(n)
-            no_root = np.zeros(n, dtype=bool)
+        err = np.empty(max(n - 1, 0))
+        speeds = np.empty(n)
+        alpha = np.empty(n)
+        no_root = np.empty(n, dtype=bool)
+        scale = self._no_scale if speed_scale is None else np.ascontiguousarray(
+            speed_scale, dtype=np.float64).reshape(n)
+        tv = snap.target_velocity_mps
+        _k.guidance(snap.positions_m, snap.target_position_m, snap.velocities_mps,
+                    float(tv[0]), float(tv[1]), self._gains, scale, pp.v0_mps,
+                    pp.standoff_radius_m, pp.v_min_mps, pp.v_max_mps, pp.height_gain,
+                    pp.height_m, self._phi_d, u, err, speeds, alpha, no_root)
         return u, {"phase_errors_rad": err, "speeds_mps": speeds,
                    "alpha": alpha, "target_no_root": no_root}
 
@@ -280,38 +236,46 @@ class Planner:
             dist = np.zeros((1, 1))
             alone = np.ones(1, dtype=bool)
         u0 = saturate(u_b, v_max)        # u of the batched UAVs (and t̂1's fallback)
+        moving = flip_b = None   # the lean rule (iifds._lean_flip), moving real obstacles
+        deg = None
         if k:
             # one geometry for every UAV: Γ, n̂ of the real obstacles and of spheres of
             # radius d_safe at P_0 … P_{N−2} (used only where active, j < i)
             cen = np.concatenate([real.center_m, p[:n - 1]])
             gam, n_hat = _gamma_normal_at(full, cen, p)  # (N, K), (N, K, 3)
-            if n > 1:
-                # UAV i's own sphere (never used: only j < i are) has n̂ = 0 there, which
-                # would send t̂1 to its vertical-normal fallback for nothing
-                n_hat[self._own, w + self._own, 0] = 1.0
-            decay = np.exp((1.0 - np.maximum(gam, 1.0)) / pp.moving_decay)
-        moving = flip_b = None   # the lean rule (iifds._lean_flip), moving real obstacles
-        if w:
-            om_real = (weights(gam[:, :w]) if pp.approach_floor == 1.0    # handover.py
-                       else approach_weights(gam[:, :w], n_hat[:, :w],
-                                             u0[:, None, :] - real.velocity_mps,
-                                             pp.approach_floor))
-            od_real = om_real * decay[:, :w]
-            v_real = od_real @ real.velocity_mps          # (N, 3) v of the real obstacles
-            rel = u0 - v_real
-            if pp.method == "iifds" and real.velocity_mps.any():
+            # the batch of rows in one kernel (kernels.plan_rows): decay, ω̃, v, the lean
+            # rule, the eq. (20) terms of every column and the real obstacles' ū of u0
+            decay = np.empty((n, k))
+            om_real = np.empty((n, w))
+            if w and pp.approach_floor != 1.0:                               # handover.py
+                om_real = approach_weights(gam[:, :w], n_hat[:, :w],
+                                           u0[:, None, :] - real.velocity_mps,
+                                           pp.approach_floor)
+            v_real = np.empty((n, 3))
+            rel = np.empty((n, 3))
+            flip = np.empty((n, k), dtype=bool)
+            cap = np.empty((n, k))
+            m = np.empty((n, k, 3))
+            t1 = np.empty((n, k, 2))
+            deg_k = np.empty((n, k), dtype=bool)
+            out = np.empty((n, 3))
+            lean = False
+            if w and pp.method == "iifds" and real.velocity_mps.any():
                 moving = real.velocity_mps.any(axis=-1)
-                flip_b = _lean_flip(n_hat[:, :w], rel, moving)           # (N, W)
-                t1_b = np.empty((n, w, 2))     # the t̂1 part of m, for the followers
-        if k:
-            cap, m, deg = _terms_pre(gam, n_hat, u0, *pre, pp.method, flip=flip_b,
-                                     t1_out=None if flip_b is None else t1_b)
+                lean = True
+            if _k.plan_rows(gam, n_hat, w, u0, real.velocity_mps,
+                            self._no_moving if moving is None else moving, lean,
+                            pp.moving_decay, pp.approach_floor != 1.0, *pre,
+                            pp.method == "iifds", decay, om_real, v_real, rel, flip, cap, m,
+                            t1, deg_k, out):
+                deg = deg_k
+            if lean:
+                flip_b = flip[:, :w]
+                t1_b = t1[:, :w]       # the t̂1 part of m, for the followers
         all_alone = bool(alone.all())
         if w:
             # every row at once (no gathers; the rows planned in order are overwritten)
-            n_b, cap_b, m_b = n_hat[:, :w], cap[:, :w], m[:, :w]
-            n_rel = np.minimum((n_b @ rel[:, :, None])[..., 0], cap_b)
-            out = rel - ((om_real * n_rel)[:, None, :] @ m_b)[:, 0] + v_real
+            n_b = n_hat[:, :w]
             near_rows = (gam[:, :w] < NEAR_GAMMA).any(axis=1)      # iifds.flyable's gate
             if near_rows.any():
                 out = flyable(out, v_real, gam[:, :w], n_b, self._gamma_limits,
@@ -368,8 +332,7 @@ class Planner:
                         cap_v, m_v, _ = _terms_pre(gam[i, vs], n_v, u_i, pre[0][i, vs],
                                                    pre[1][i, vs], pre[2][i, vs],
                                                    pre[3][i, vs], pp.method)
-                    rel = u_i - v1
-                    u_i = rel - (om_v * np.minimum(n_v @ rel, cap_v)) @ m_v + v1
+                    u_i = apply_eq20(u_i - v1, v1, om_v, n_v, cap_v, m_v)
                     u_i = _escape(u_i, gam[i, vs], n_v, om_v, ubar[:i], self._escape_mps)
                     keep = (u_i, n_v, om_g * (n_v * m_v).sum(axis=-1))   # virtual_rules._keep_clear
                 if not w:
@@ -395,7 +358,7 @@ class Planner:
                         cap_i, m_i, _ = _terms_pre(gam[i, :w], n_i, u_i, pre[0][i, :w],
                                                    pre[1][i, :w], pre[2][i, :w],
                                                    pre[3][i, :w], pp.method, flip=flip_i)
-                    out_i = rel - (om * np.minimum(n_i @ rel, cap_i)) @ m_i + v
+                    out_i = apply_eq20(rel, v, om, n_i, cap_i, m_i)
                     if near_list[i]:
                         out_i = flyable(out_i, v, gam[i, :w], n_i, self._gamma_limits,
                                         snap.velocities_mps[i], v_min_mps=v_min)
@@ -423,14 +386,11 @@ class Planner:
     def _cluster_weights(self, f: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Eq. (22) for every follower at once, as cooperation.cluster_weights over the
         earlier UAVs j < i: (w_ij f_ij (N, N), 0 for j ≥ i; 1 − clip(Σ_j w_ij f_ij))."""
-        g = np.minimum(np.maximum(1.0 - f, 0.0), 1.0)                  # g[i, k]
-        gk, gj = g[:, None, :], g[:, :, None]
-        den = gk + gj
-        pos = den > 0
-        terms = np.where(pos, gk / np.where(pos, den, 1.0), 0.5)       # [i, j, k]
-        np.copyto(terms, 1.0, where=self._ones_mask)                    # k = j, and k ≥ i
-        wf = np.where(self._lower, terms.prod(axis=-1) * f, 0.0)
-        return wf, 1.0 - np.minimum(np.maximum(wf.sum(axis=-1), 0.0), 1.0)
+        n = f.shape[0]
+        wf = np.empty((n, n))
+        rest = np.empty(n)
+        _k.cluster_weights(f, wf, rest)
+        return wf, rest
 
     def _settings_pre(self, settings: AvoidanceSettings | None, n: int, w: int
                       ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:

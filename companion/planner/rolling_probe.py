@@ -17,7 +17,14 @@ from numpy.typing import NDArray
 
 from companion.estimation.prediction import Prediction
 from companion.planner.cooperation import saturate
-from companion.planner.iifds import METHODS, _check_positive, _terms_pre, modulate, weights
+from companion.planner.iifds import (
+    METHODS,
+    _check_positive,
+    _terms_pre,
+    apply_eq20,
+    modulate,
+    weights,
+)
 from companion.planner.lgvf import goal_velocity, lgvf_velocity, moving_target_velocity
 from companion.planner.obstacles import ObstacleField, _gamma_normal_at, gamma
 from companion.planner.params import PlannerParams
@@ -115,8 +122,7 @@ def eq20_pre(field: ObstacleField, center_m: FloatArray, vel_mps: FloatArray,
     else:
         v, rel = 0.0, u
     cap, m, _ = _terms_pre(gam, n_hat, u, *pre, method, rel, moving)
-    n_rel = np.minimum((n_hat * rel[..., None, :]).sum(axis=-1), cap)
-    return rel - ((omega * n_rel)[..., None] * m).sum(axis=-2) + v, gam, n_hat, omega
+    return apply_eq20(rel, v, omega, n_hat, cap, m), gam, n_hat, omega
 
 
 def _distance_to_go(p: PlannerParams, rel: FloatArray) -> FloatArray:

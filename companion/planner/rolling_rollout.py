@@ -39,9 +39,10 @@ from companion.planner.iifds import (
     NEAR_GAMMA,
     _check_positive,
     _escape,
-    _horizontal_unit_deg,
     _keep_clear,
     _lean_flip,
+    _terms_pre,
+    apply_eq20,
     flyable,
     modulate,
     weights,
@@ -155,31 +156,14 @@ class _RealGeometry:
         # `flyable` acts only where the dominant obstacle's Γ < NEAR_GAMMA (per UAV)
         self.near: list[bool] = (gam.min(axis=-1) < NEAR_GAMMA).any(axis=0).tolist()
         self.lean = self.any_vel and bool(self.moving.any()) and method == "iifds"
-        neg_inv_rho, neg_inv_sigma, c, s = pre
-        # iifds._terms_pre, with t̂1 = (cx, cy, 0) from n̂ alone
-        g1 = np.maximum(gam, 1.0)
-        self.cap = np.where(gam < 1.0, 0.0, np.inf)
-        m = n_hat * np.power(g1, neg_inv_rho)[..., None]
-        self.ok = True
+        # iifds._terms_pre (t̂1 = (cx, cy, 0) from n̂ alone: u is not read), and with t̂1
+        # reversed everywhere for the lean rule (the flow picks per obstacle)
+        self.cap, m, deg = _terms_pre(gam, n_hat, n_hat[..., 0, :], *pre, method)
+        self.ok = deg is None
         self.m_flip = None
-        if method == "iifds":
-            cx, cy, deg = _horizontal_unit_deg(n_hat, n_hat)
-            if deg is not None:
-                self.ok = False
-                return
-            nx, ny, nz = n_hat[..., 0], n_hat[..., 1], n_hat[..., 2]
-            ps = np.power(g1, neg_inv_sigma)
-            cps, sps = c * ps, s * ps
-            snz = sps * nz
-            a_x, b_x = cps * cx, snz * cy
-            a_y, b_y = cps * cy, snz * cx
-            m[..., 2] -= sps * (nx * cy - ny * cx)
-            if self.lean:      # t̂1 reversed: −cps, and (−cps)·c = −(cps·c) exactly
-                self.m_flip = m.copy()
-                self.m_flip[..., 0] -= np.negative(a_x) - b_x
-                self.m_flip[..., 1] -= np.negative(a_y) + b_y
-            m[..., 0] -= a_x - b_x
-            m[..., 1] -= a_y + b_y
+        if self.ok and self.lean:
+            self.m_flip = _terms_pre(gam, n_hat, n_hat[..., 0, :], *pre, method,
+                                     flip=np.ones(gam.shape, dtype=bool))[1]
         self.m = m
 
     def modulate(self, i: int, u: FloatArray, heading_mps: FloatArray,
@@ -204,8 +188,7 @@ class _RealGeometry:
             flip = _lean_flip(n_hat, rel, self.moving)
             if flip.any():
                 m = np.where(flip[..., None], self.m_flip[:, i], m)   # type: ignore[index]
-        n_rel = np.minimum((n_hat * rel[..., None, :]).sum(axis=-1), self.cap[:, i])
-        out = rel - ((omega * n_rel)[..., None] * m).sum(axis=-2) + v
+        out = apply_eq20(rel, v, omega, n_hat, self.cap[:, i], m)
         if not self.near[i]:
             return out
         return flyable(out, v, gam, n_hat, (limits.gamma_min_rad, limits.gamma_max_rad),

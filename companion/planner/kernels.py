@@ -1,0 +1,426 @@
+"""Compiled kernels of the planner's hot formulas (numba, `@njit(cache=True)`).
+
+Owns the loops behind: Γ and n̂ of eq. (5) (`gamma_normal`, for `obstacles`), Table 1's
+normalised weights (`weights`, for `iifds.weights`), the per-obstacle eq. (20) terms
+(`terms`, for `iifds._terms_pre`), eq. (20) applied with those terms (`apply_eq20`),
+the eq. (3) filter (`limit`, for `limits._limit_finite`), the fused guidance of
+eqs. (12)–(15), (7), (9)/(10) (`guidance`, for `Planner._guidance`) and the cluster
+weights of eq. (22) for every follower (`cluster_weights`, for `Planner`). Each is the
+ONE implementation of its formula: the numpy modules call these (the planner step and
+the rolling rollout alike) and keep only argument handling and broadcasting.
+
+Why numba: a planner step for 3 UAVs × 3 obstacles was ≈ 450 numpy calls on 3- to
+27-element arrays, each ≈ 0.5 µs of call overhead (docs/planner.md, Speed); a kernel is
+one call with explicit loops. No fastmath (IEEE semantics, NaN/inf propagate as in the
+numpy version: comparisons are written so that a NaN operand passes through); results
+agree with the numpy versions to rounding (libm vs numpy's SIMD exp/log/atan2, the
+order of a few sums), which tests/planner/test_frozen_outputs.py bounds at rtol 1e-12.
+Pure: no clock, no I/O. `cache=True` keeps the machine code next to this file (or in
+numba's user cache dir when the package directory is read-only).
+
+Arrays are 2-D / 3-D float64 with the batch flattened to the first axis by the callers;
+outputs are written into arrays the callers allocate.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# obstacles.py's constants (the same values; obstacles imports them from here)
+GAMMA_MAX = 1e300
+LOG_TERM_MAX = math.log(GAMMA_MAX / 3.0)
+TINY = 1e-300
+EPS_G = 1e-300          # iifds.weights' ε
+DEGENERATE = 1e-200     # iifds: n̂x² + n̂y² below this, the normal is vertical
+HEADING_EPS_MPS = 1e-6  # limits: below this horizontal speed, no heading
+R_EPS_M = 1e-6          # lgvf: below this horizontal distance, ê_r from the heading
+TWO_PI = 2.0 * math.pi
+
+
+@njit(cache=True, inline="always")
+def _min(x: float, c: float) -> float:
+    """np.minimum(x, c) for floats (a NaN x passes through)."""
+    return c if x > c else x
+
+
+@njit(cache=True, inline="always")
+def _max(x: float, c: float) -> float:
+    """np.maximum(x, c) for floats (a NaN x passes through)."""
+    return c if x < c else x
+
+
+@njit(cache=True, inline="always")
+def _sign(x: float) -> float:
+    if x > 0.0:
+        return 1.0
+    if x < 0.0:
+        return -1.0
+    return x          # ±0 and NaN as np.sign
+
+
+@njit(cache=True, inline="always")
+def _mod2pi(x: float) -> float:
+    """np.mod(x, 2π): Python's float % (fmod, then the divisor's sign), as npy_divmod."""
+    return x % TWO_PI
+
+
+@njit(cache=True, inline="always")
+def _axis(d, a, two_p, two_p_m1, grad_log_scale):
+    """One axis of eq. (5) at offset d: (term |d/a|^{2p} capped, log of the gradient
+    component's magnitude, sign of d)."""
+    lr = math.log(_max(abs(d) / a, TINY))
+    return (math.exp(_min(two_p * lr, LOG_TERM_MAX)), grad_log_scale + two_p_m1 * lr,
+            _sign(d))
+
+
+@njit(cache=True)
+def gamma_normal(points, centers, axes, two_p, two_p_m1, grad_log_scale, half_space,
+                 gam, n_hat):  # pragma: no cover - compiled
+    """Γ (M, W) and n̂ (M, W, 3) of eq. (5) at points (M, 3) for the models (W, ·) placed
+    at centers (C, W, 3), C = 1 (shared) or M (per point). Log-space powers, each term
+    capped at GAMMA_MAX/3; the cone's z term one-sided (half_space: 0 below the centre);
+    n̂ normalised in log space (exact direction for any |∇Γ|), 0 at the centre."""
+    m_pts = points.shape[0]
+    w_n = axes.shape[0]
+    per_point = centers.shape[0] != 1
+    for i in range(m_pts):
+        ci = i if per_point else 0
+        for w in range(w_n):
+            dz = points[i, 2] - centers[ci, w, 2]
+            t0, l0, s0 = _axis(points[i, 0] - centers[ci, w, 0], axes[w, 0], two_p[w, 0],
+                               two_p_m1[w, 0], grad_log_scale[w, 0])
+            t1, l1, s1 = _axis(points[i, 1] - centers[ci, w, 1], axes[w, 1], two_p[w, 1],
+                               two_p_m1[w, 1], grad_log_scale[w, 1])
+            t2, l2, s2 = _axis(dz, axes[w, 2], two_p[w, 2], two_p_m1[w, 2],
+                               grad_log_scale[w, 2])
+            if half_space[w] and dz < 0.0:
+                t2 = t2 * 0.0
+                l2 = -np.inf
+            gam[i, w] = t0 + t1 + t2
+            mx = l0
+            if l1 > mx:
+                mx = l1
+            if l2 > mx:
+                mx = l2
+            c0 = math.exp(l0 - mx) * s0
+            c1 = math.exp(l1 - mx) * s1
+            c2 = math.exp(l2 - mx) * s2
+            nrm = _max(math.sqrt(c0 * c0 + c1 * c1 + c2 * c2), 1e-300)
+            n_hat[i, w, 0] = c0 / nrm
+            n_hat[i, w, 1] = c1 / nrm
+            n_hat[i, w, 2] = c2 / nrm
+
+
+@njit(cache=True)
+def _block_sum(a, lo, n):  # pragma: no cover - compiled
+    """numpy's pairwise summation of a[lo:lo + n] for n ≤ 128 (one block: 8 accumulators)."""
+    if n < 8:
+        res = 0.0
+        for i in range(n):
+            res += a[lo + i]
+        return res
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = 8
+    while i < n - (n % 8):
+        r0 += a[lo + i]
+        r1 += a[lo + i + 1]
+        r2 += a[lo + i + 2]
+        r3 += a[lo + i + 3]
+        r4 += a[lo + i + 4]
+        r5 += a[lo + i + 5]
+        r6 += a[lo + i + 6]
+        r7 += a[lo + i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+@njit(cache=True)
+def _sum(a, n):  # pragma: no cover - compiled
+    """Σ a[:n] in np.sum's order for n ≤ 128; beyond, 128-term blocks left to right
+    (numpy splits recursively there: the same terms, another rounding order; a recursive
+    kernel is avoided because numba's cache does not support it)."""
+    if n <= 128:
+        return _block_sum(a, 0, n)
+    res = 0.0
+    lo = 0
+    while lo < n:
+        k = min(128, n - lo)
+        res += _block_sum(a, lo, k)
+        lo += k
+    return res
+
+
+@njit(cache=True)
+def weights(gam, out):  # pragma: no cover - compiled
+    """Table 1's normalised weights (M, W) from Γ (M, W) (iifds.weights):
+    ω_w = Π_i g_i / (g_i + g_w), g = max(Γ − 1, 0) + ε, ω̃ = ω / Σ ω."""
+    m_pts, w_n = gam.shape
+    g = np.empty(w_n)
+    om = np.empty(w_n)
+    for i in range(m_pts):
+        if w_n <= 1:
+            for w in range(w_n):
+                out[i, w] = 1.0
+            continue
+        for w in range(w_n):
+            g[w] = _max(gam[i, w] - 1.0, 0.0) + EPS_G
+        for w in range(w_n):
+            p = 1.0
+            gw = g[w]
+            for j in range(w_n):
+                p *= g[j] / (g[j] + gw)
+            om[w] = p
+        tot = _sum(om, w_n)
+        for w in range(w_n):
+            out[i, w] = om[w] / tot
+
+
+@njit(cache=True)
+def terms(gam, n_hat, u, neg_inv_rho, neg_inv_sigma, cos_t, sin_t, iifds, flip,
+          cap, m, t1, deg):  # pragma: no cover - compiled
+    """The eq. (20) terms per obstacle (iifds._terms_pre): cap (M, K) = 0 where Γ < 1
+    else +inf; m (M, K, 3) = Γ^{-1/ρ} n̂ − Γ^{-1/σ} t̂ (iifds) or Γ^{-1/ρ} n̂ (ifds), Γ
+    clamped ≥ 1, t̂ = cos θ t̂1 + sin θ t̂2, t̂1 = (cx, cy, 0) ∝ [n̂y, −n̂x, 0] (∝ [u_y,
+    −u_x, 0], east if u is vertical too, where the normal is vertical: deg (M, K)),
+    t̂1 reversed where flip (M, K); t1 (M, K, 2) the t̂1 part cos θ Γ^{-1/σ} (cx, cy) (with
+    the flip). u (M, 3); the settings (M, K). Returns whether any normal was vertical."""
+    m_pts, k_n = gam.shape
+    any_deg = False
+    for i in range(m_pts):
+        for k in range(k_n):
+            g = gam[i, k]
+            g1 = _max(g, 1.0)
+            cap[i, k] = 0.0 if g < 1.0 else np.inf
+            pr = g1 ** neg_inv_rho[i, k]
+            nx, ny, nz = n_hat[i, k, 0], n_hat[i, k, 1], n_hat[i, k, 2]
+            mx, my, mz = nx * pr, ny * pr, nz * pr
+            if not iifds:
+                m[i, k, 0], m[i, k, 1], m[i, k, 2] = mx, my, mz
+                deg[i, k] = False
+                continue
+            h2 = nx * nx + ny * ny
+            if h2 < DEGENERATE:
+                deg[i, k] = True
+                any_deg = True
+                ux, uy = u[i, 0], u[i, 1]
+                uh = math.sqrt(ux * ux + uy * uy)
+                if uh > 0.0:
+                    cx, cy = uy / uh, -ux / uh
+                else:
+                    cx, cy = 1.0, 0.0
+            else:
+                deg[i, k] = False
+                h = math.sqrt(h2)
+                cx, cy = ny / h, -nx / h
+            ps = g1 ** neg_inv_sigma[i, k]
+            cps = cos_t[i, k] * ps
+            sps = sin_t[i, k] * ps
+            if flip[i, k]:
+                cps = -cps
+            t1[i, k, 0] = cps * cx
+            t1[i, k, 1] = cps * cy
+            snz = sps * nz
+            m[i, k, 0] = mx - (cps * cx - snz * cy)
+            m[i, k, 1] = my - (cps * cy + snz * cx)
+            m[i, k, 2] = mz - sps * (nx * cy - ny * cx)
+    return any_deg
+
+
+@njit(cache=True)
+def apply_eq20(rel, v, om, n_hat, cap, m, out):  # pragma: no cover - compiled
+    """ū = (u − v) − Σ_w ω̃_w min(n̂_w·(u − v), cap_w) m_w + v per row: rel (M, 3) = u − v,
+    v (M, 3), om / cap (M, W), n_hat / m (M, W, 3); out (M, 3)."""
+    m_pts, w_n = om.shape
+    for i in range(m_pts):
+        r0, r1, r2 = rel[i, 0], rel[i, 1], rel[i, 2]
+        s0 = 0.0
+        s1 = 0.0
+        s2 = 0.0
+        for w in range(w_n):
+            nr = _min(n_hat[i, w, 0] * r0 + n_hat[i, w, 1] * r1 + n_hat[i, w, 2] * r2,
+                      cap[i, w])
+            f = om[i, w] * nr
+            s0 += f * m[i, w, 0]
+            s1 += f * m[i, w, 1]
+            s2 += f * m[i, w, 2]
+        out[i, 0] = r0 - s0 + v[i, 0]
+        out[i, 1] = r1 - s1 + v[i, 1]
+        out[i, 2] = r2 - s2 + v[i, 2]
+
+
+@njit(cache=True)
+def limit(v_prev, v_des, z, dt_s, v_min, v_max, omega_max, tan_gmin, tan_gmax, h_min,
+          h_max, out):  # pragma: no cover - compiled
+    """The eq. (3) filter (limits._limit_finite) per row: v_prev, v_des (M, 3), z (M,)
+    finite; out (M, 3). Heading turned toward ψ_des by ≤ ω_max dt, horizontal speed
+    ‖v_des,xy‖ cos(what is left of the turn) in [v_min, v_max], v_z inside the altitude
+    band over dt and then within the γ limits."""
+    max_turn = omega_max * dt_s
+    for i in range(v_prev.shape[0]):
+        px, py = v_prev[i, 0], v_prev[i, 1]
+        dx, dy = v_des[i, 0], v_des[i, 1]
+        psi_prev = math.atan2(py, px)
+        speed_des = math.hypot(dx, dy)
+        psi_des = math.atan2(dy, dx) if speed_des > HEADING_EPS_MPS else psi_prev
+        want = _mod2pi(psi_des - psi_prev + math.pi) - math.pi
+        turn = _min(_max(want, -max_turn), max_turn)
+        if math.hypot(px, py) > HEADING_EPS_MPS:
+            psi = psi_prev + turn
+            left = want - turn
+        else:
+            psi = psi_des
+            left = 0.0
+        speed = _min(_max(speed_des * math.cos(left), v_min), v_max)
+        vz = _min(_max(v_des[i, 2], (h_min - z[i]) / dt_s), (h_max - z[i]) / dt_s)
+        vz = _min(_max(vz, speed * tan_gmin), speed * tan_gmax)
+        out[i, 0] = speed * math.cos(psi)
+        out[i, 1] = speed * math.sin(psi)
+        out[i, 2] = vz
+
+
+@njit(cache=True)
+def guidance(pos, tgt, vel, tvx, tvy, gains, scale, v0, big_r, v_min, v_max, height_gain,
+             height_m, phi_d, u, err, speeds, alpha, no_root):  # pragma: no cover
+    """Eqs. (12)–(15), (7), (9)/(10) for a team (Planner._guidance): pos (N, 3) the UAVs,
+    tgt (3,) the target (rel = P − P_t), vel (N, 3) (the heading where r < R_EPS_M),
+    target velocity (tvx, tvy), gains (N − 1,) the k_i, scale (N,) the speed scale or
+    empty. Writes u (N, 3), err (N − 1,), speeds (N,), alpha (N,) (1 for a static
+    target, 0 where no root), no_root (N,)."""
+    n = pos.shape[0]
+    tx, ty, tz = tgt[0], tgt[1], tgt[2]
+    if n > 0:
+        speeds[0] = v0
+    acc = 0.0
+    prev = math.atan2(pos[0, 1] - ty, pos[0, 0] - tx) if n > 0 else 0.0
+    for i in range(1, n):
+        ph = math.atan2(pos[i, 1] - ty, pos[i, 0] - tx)
+        e = _mod2pi(ph - prev - phi_d + math.pi) - math.pi
+        err[i - 1] = e
+        acc += gains[i - 1] * e                         # Σ_{j<i} k_j e_j
+        speeds[i] = v0 - big_r * acc
+        prev = ph
+    target_speed = math.hypot(tvx, tvy)
+    moving = target_speed > 0.0
+    big_r2 = big_r * big_r
+    for i in range(n):
+        s = _min(_max(speeds[i], v_min), v_max)
+        if scale.shape[0]:
+            s = _min(_max(s * scale[i], v_min), v_max)
+        if moving and s <= target_speed:
+            s = v_max   # eq. (10) has no positive root at or below the target's speed
+        speeds[i] = s
+        x, y, h = pos[i, 0] - tx, pos[i, 1] - ty, pos[i, 2] - tz
+        r = math.hypot(x, y)
+        if r < R_EPS_M:
+            psi = math.atan2(vel[i, 1], vel[i, 0])
+            ex, ey = math.cos(psi), math.sin(psi)
+        else:
+            rs = _max(r, R_EPS_M)
+            ex, ey = x / rs, y / rs
+        r2 = r * r
+        sc = s / (r2 + big_r2)
+        radial = big_r2 - r2
+        tangential = r * (2.0 * big_r)
+        ux = sc * (radial * ex - tangential * ey)
+        uy = sc * (radial * ey + tangential * ex)
+        u[i, 2] = sc * -height_gain * (h * h - height_m * height_m)
+        if moving:
+            a = ux * ux + uy * uy
+            b = ux * tvx + uy * tvy
+            c = (tvx * tvx + tvy * tvy) - s * s
+            if c < 0 and a > 0:
+                al = (math.sqrt(_max(b * b - a * c, 0.0)) - b) / a
+                u[i, 0] = al * ux + tvx
+                u[i, 1] = al * uy + tvy
+                alpha[i] = al
+                no_root[i] = False
+            else:
+                kk = s / target_speed
+                u[i, 0] = 0.0 * ux + kk * tvx
+                u[i, 1] = 0.0 * uy + kk * tvy
+                alpha[i] = 0.0
+                no_root[i] = True
+        else:
+            u[i, 0] = ux
+            u[i, 1] = uy
+            alpha[i] = 1.0
+            no_root[i] = False
+
+
+@njit(cache=True)
+def cluster_weights(f, wf, rest):  # pragma: no cover - compiled
+    """Eq. (22) × f for every follower over the earlier UAVs (Planner._cluster_weights):
+    f (N, N) the switch f(d_ij); wf (N, N) = w_ij f_ij for j < i, 0 for j ≥ i, with
+    w_ij = Π_{k<i, k≠j} g_ik / (g_ik + g_ij) (a 0/0 term ½), g = clip(1 − f, 0, 1);
+    rest (N,) = 1 − clip(Σ_j w_ij f_ij, 0, 1)."""
+    n = f.shape[0]
+    for i in range(n):
+        tot = 0.0
+        for j in range(n):
+            if j >= i:
+                wf[i, j] = 0.0
+                continue
+            gj = _min(_max(1.0 - f[i, j], 0.0), 1.0)
+            p = 1.0
+            for k in range(i):
+                if k == j:
+                    continue
+                gk = _min(_max(1.0 - f[i, k], 0.0), 1.0)
+                den = gk + gj
+                p *= gk / den if den > 0 else 0.5
+            wf[i, j] = p * f[i, j]
+            tot += wf[i, j]
+        rest[i] = 1.0 - _min(_max(tot, 0.0), 1.0)
+
+
+@njit(cache=True)
+def plan_rows(gam, n_hat, w, u0, vel, moving, lean, lam, om_given, neg_inv_rho,
+              neg_inv_sigma, cos_t, sin_t, iifds, decay, om, v_real, rel, flip, cap, m, t1,
+              deg, out):  # pragma: no cover - compiled
+    """The planner's batch of rows (Planner._plan), every UAV at once, on the geometry
+    of `gamma_normal`: gam (N, K), n_hat (N, K, 3) of the W real obstacles then the N − 1
+    virtual spheres at P_0 … P_{N−2} (UAV i's own sphere, n̂ = 0 there, gets the dummy
+    normal x̂: never used, and it would send t̂1 to its vertical fallback for nothing).
+    Writes decay (N, K) = exp((1 − max(Γ, 1))/λ_m); over the real obstacles (w > 0): ω̃
+    (N, W) by `weights` (unless om_given), v_real (N, 3) = Σ_w ω̃ decay v_w (vel (W, 3)),
+    rel = u0 − v_real, the lean rule's flip (N, K) (moving (W,), lean: on); the eq. (20)
+    terms of every column (`terms`, flow u0 (N, 3)); out (N, 3) = eq. (20) of the real
+    obstacles on u0 (`apply_eq20`). Returns whether some normal was vertical."""
+    n, k = gam.shape
+    for i in range(n - 1):
+        n_hat[i, w + i, 0] = 1.0
+    for i in range(n):
+        for j in range(k):
+            decay[i, j] = math.exp((1.0 - _max(gam[i, j], 1.0)) / lam)
+            flip[i, j] = False
+    if w:
+        if not om_given:
+            weights(gam[:, :w], om)
+        for i in range(n):
+            s0 = 0.0
+            s1 = 0.0
+            s2 = 0.0
+            for j in range(w):
+                f = om[i, j] * decay[i, j]
+                s0 += f * vel[j, 0]
+                s1 += f * vel[j, 1]
+                s2 += f * vel[j, 2]
+            v_real[i, 0], v_real[i, 1], v_real[i, 2] = s0, s1, s2
+            r0, r1 = u0[i, 0] - s0, u0[i, 1] - s1
+            rel[i, 0], rel[i, 1], rel[i, 2] = r0, r1, u0[i, 2] - s2
+            if lean:      # iifds._lean_flip: t̂1·rel > 0 on a moving obstacle
+                for j in range(w):
+                    flip[i, j] = moving[j] and n_hat[i, j, 1] * r0 - n_hat[i, j, 0] * r1 > 0.0
+    any_deg = terms(gam, n_hat, u0, neg_inv_rho, neg_inv_sigma, cos_t, sin_t, iifds, flip,
+                    cap, m, t1, deg)
+    if w:
+        apply_eq20(rel, v_real, om, n_hat[:, :w], cap[:, :w], m[:, :w], out)
+    return any_deg
