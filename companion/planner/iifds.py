@@ -335,8 +335,44 @@ def _lean_flip(n_hat: NDArray[np.float64], rel: NDArray[np.float64],
     """Where the lean rule reverses t̂1 (..., W): a moving obstacle and a flow relative to
     it, rel (..., 3) = u − v, leaning along t̂1 ∝ [n̂y, −n̂x, 0], i.e. n̂y rel_x − n̂x rel_y
     > 0 (never where the normal is vertical: t̂1 then comes from u, eq. 16 has none)."""
-    lean = n_hat[..., 1] * rel[..., None, 0] - n_hat[..., 0] * rel[..., None, 1]
-    return moving & (lean > 0.0)
+    w = n_hat.shape[-2]
+    mv = np.asarray(moving, dtype=bool)
+    lead = n_hat.shape[:-2]
+    if not (rel.shape[:-1] == lead and mv.shape[:-1] in ((), lead)):
+        lead = np.broadcast_shapes(lead, rel.shape[:-1], mv.shape[:-1])
+    out = np.empty(lead + (w,), dtype=bool)
+    if out.size == 0:
+        return out
+    nn = n_hat if n_hat.shape[:-2] == lead else np.broadcast_to(n_hat, lead + (w, 3))
+    rr = rel if rel.shape[:-1] == lead else np.broadcast_to(rel, lead + (3,))
+    mm = mv.reshape(1, w) if mv.ndim == 1 else np.broadcast_to(mv, lead + (w,)).reshape(-1, w)
+    _k.lean_flip(nn.reshape(-1, w, 3), rr.reshape(-1, 3), mm, out.reshape(-1, w))
+    return out
+
+
+def moving_velocity(gam: NDArray[np.float64], omega: NDArray[np.float64],
+                    vel_mps: NDArray[np.float64], moving_decay: float
+                    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(decay (..., W) = exp(−(Γ − 1)/λ_m), v (..., 3) = Σ_w ω̃_w decay_w v_w): the moving
+    obstacles' term of eq. (20) (module docstring), from Γ / ω̃ (..., W) and the
+    obstacles' velocities (W, 3) or (..., W, 3) (`kernels.moving_velocity`)."""
+    w = gam.shape[-1]
+    lead = gam.shape[:-1]
+    if not (omega.shape == gam.shape and (vel_mps.ndim == 2 or vel_mps.shape[:-2] == lead)):
+        lead = np.broadcast_shapes(lead, omega.shape[:-1], vel_mps.shape[:-2])
+    decay = np.empty(lead + (w,))
+    v = np.empty(lead + (3,))
+    if decay.size == 0:
+        v[...] = 0.0
+        return decay, v
+    g = gam if gam.shape[:-1] == lead else np.broadcast_to(gam, lead + (w,))
+    om = omega if omega.shape[:-1] == lead else np.broadcast_to(omega, lead + (w,))
+    vv = vel_mps[None] if vel_mps.ndim == 2 else np.broadcast_to(
+        vel_mps, lead + (w, 3)).reshape(-1, w, 3)
+    _k.moving_velocity(g.reshape(-1, w), om.reshape(-1, w), vv, float(moving_decay),
+                       decay.reshape(-1, w), v.reshape(-1, 3))
+    return decay, v
+
 
 
 def _terms_pre(
@@ -483,8 +519,7 @@ def modulate(
         gam, n_hat, u[..., None, :] - field.velocity_mps, approach_floor))
     # v = Σ ω̃ exp(−(Γ−1)/λ_m) v_w  (the paper's exp(−Γ/λ_m) shifted, see module doc)
     if field.velocity_mps.any():
-        decay = np.exp((1.0 - np.maximum(gam, 1.0)) / moving_decay)
-        v = ((omega * decay)[..., None] * field.velocity_mps).sum(axis=-2)
+        v = moving_velocity(gam, omega, field.velocity_mps, moving_decay)[1]
         rel = u - v  # (..., 3)
     else:
         v, rel = 0.0, u

@@ -381,6 +381,48 @@ def cluster_weights(f, wf, rest):  # pragma: no cover - compiled
         rest[i] = 1.0 - _min(_max(tot, 0.0), 1.0)
 
 
+@njit(cache=True, inline="always")
+def _decay(g: float, lam: float) -> float:
+    """The moving-obstacle factor exp(−(Γ − 1)/λ_m), Γ clamped ≥ 1 (iifds docstring)."""
+    return math.exp((1.0 - _max(g, 1.0)) / lam)
+
+
+@njit(cache=True)
+def moving_velocity(gam, om, vel, lam, decay, v):  # pragma: no cover - compiled
+    """The obstacles' velocity term of eq. (20) per row: decay (M, W) = exp(−(Γ − 1)/λ_m)
+    (Γ clamped ≥ 1) and v (M, 3) = Σ_w ω̃_w decay_w v_w, from gam / om (M, W) and vel
+    (C, W, 3), C = 1 (shared) or M (per row)."""
+    m_pts, w_n = gam.shape
+    per_row = vel.shape[0] != 1
+    for i in range(m_pts):
+        ci = i if per_row else 0
+        s0 = 0.0
+        s1 = 0.0
+        s2 = 0.0
+        for j in range(w_n):
+            d = _decay(gam[i, j], lam)
+            decay[i, j] = d
+            f = om[i, j] * d
+            s0 += f * vel[ci, j, 0]
+            s1 += f * vel[ci, j, 1]
+            s2 += f * vel[ci, j, 2]
+        v[i, 0], v[i, 1], v[i, 2] = s0, s1, s2
+
+
+@njit(cache=True)
+def lean_flip(n_hat, rel, moving, out):  # pragma: no cover - compiled
+    """The lean rule's test (iifds._lean_flip) per row: out (M, W) = moving and t̂1·rel > 0,
+    i.e. n̂y rel_x − n̂x rel_y > 0, from n_hat (M, W, 3), rel (M, 3) = u − v and moving
+    (C, W), C = 1 (shared) or M."""
+    m_pts, w_n = out.shape
+    per_row = moving.shape[0] != 1
+    for i in range(m_pts):
+        ci = i if per_row else 0
+        r0, r1 = rel[i, 0], rel[i, 1]
+        for j in range(w_n):
+            out[i, j] = moving[ci, j] and n_hat[i, j, 1] * r0 - n_hat[i, j, 0] * r1 > 0.0
+
+
 @njit(cache=True)
 def plan_rows(gam, n_hat, w, u0, vel, moving, lean, lam, om_given, neg_inv_rho,
               neg_inv_sigma, cos_t, sin_t, iifds, decay, om, v_real, rel, flip, cap, m, t1,
@@ -389,8 +431,8 @@ def plan_rows(gam, n_hat, w, u0, vel, moving, lean, lam, om_given, neg_inv_rho,
     of `gamma_normal`: gam (N, K), n_hat (N, K, 3) of the W real obstacles then the N − 1
     virtual spheres at P_0 … P_{N−2} (UAV i's own sphere, n̂ = 0 there, gets the dummy
     normal x̂: never used, and it would send t̂1 to its vertical fallback for nothing).
-    Writes decay (N, K) = exp((1 − max(Γ, 1))/λ_m); over the real obstacles (w > 0): ω̃
-    (N, W) by `weights` (unless om_given), v_real (N, 3) = Σ_w ω̃ decay v_w (vel (W, 3)),
+    Over the real obstacles (w > 0): ω̃ (N, W) by `weights` (unless om_given), decay
+    (N, W) and v_real (N, 3) by `moving_velocity` (vel (W, 3)),
     rel = u0 − v_real, the lean rule's flip (N, K) (moving (W,), lean: on); the eq. (20)
     terms of every column (`terms`, flow u0 (N, 3)); out (N, 3) = eq. (20) of the real
     obstacles on u0 (`apply_eq20`). Returns whether some normal was vertical."""
@@ -399,26 +441,16 @@ def plan_rows(gam, n_hat, w, u0, vel, moving, lean, lam, om_given, neg_inv_rho,
         n_hat[i, w + i, 0] = 1.0
     for i in range(n):
         for j in range(k):
-            decay[i, j] = math.exp((1.0 - _max(gam[i, j], 1.0)) / lam)
             flip[i, j] = False
     if w:
         if not om_given:
             weights(gam[:, :w], om)
+        moving_velocity(gam[:, :w], om, vel.reshape((1,) + vel.shape), lam, decay, v_real)
         for i in range(n):
-            s0 = 0.0
-            s1 = 0.0
-            s2 = 0.0
-            for j in range(w):
-                f = om[i, j] * decay[i, j]
-                s0 += f * vel[j, 0]
-                s1 += f * vel[j, 1]
-                s2 += f * vel[j, 2]
-            v_real[i, 0], v_real[i, 1], v_real[i, 2] = s0, s1, s2
-            r0, r1 = u0[i, 0] - s0, u0[i, 1] - s1
-            rel[i, 0], rel[i, 1], rel[i, 2] = r0, r1, u0[i, 2] - s2
-            if lean:      # iifds._lean_flip: t̂1·rel > 0 on a moving obstacle
-                for j in range(w):
-                    flip[i, j] = moving[j] and n_hat[i, j, 1] * r0 - n_hat[i, j, 0] * r1 > 0.0
+            for c in range(3):
+                rel[i, c] = u0[i, c] - v_real[i, c]
+        if lean:
+            lean_flip(n_hat[:, :w], rel, moving.reshape((1, w)), flip[:, :w])
     any_deg = terms(gam, n_hat, u0, neg_inv_rho, neg_inv_sigma, cos_t, sin_t, iifds, flip,
                     cap, m, t1, deg)
     if w:

@@ -57,6 +57,7 @@ from companion.planner.iifds import (
     apply_eq20,
     flyable,
     keep_speed,
+    moving_velocity,
     turn_cap_mps,
     weights,
 )
@@ -245,7 +246,7 @@ class Planner:
             gam, n_hat = _gamma_normal_at(full, cen, p)  # (N, K), (N, K, 3)
             # the batch of rows in one kernel (kernels.plan_rows): decay, ω̃, v, the lean
             # rule, the eq. (20) terms of every column and the real obstacles' ū of u0
-            decay = np.empty((n, k))
+            decay = np.empty((n, w))
             om_real = np.empty((n, w))
             if w and pp.approach_floor != 1.0:                               # handover.py
                 om_real = approach_weights(gam[:, :w], n_hat[:, :w],
@@ -326,7 +327,7 @@ class Planner:
                                     0.0)
                     om_g = np.where(guard, weights(np.where(guard, gam[i, vs],
                                                             _ABSENT_GAMMA)), 0.0)
-                    v1 = (om_v * decay[i, vs]) @ ubar[:i]
+                    v1 = moving_velocity(gam[i, vs], om_v, ubar[:i], pp.moving_decay)[1]
                     n_v, cap_v, m_v = n_hat[i, vs], cap[i, vs], m[i, vs]
                     if deg is not None and deg[i, vs][act].any():   # t̂1 from u_i
                         cap_v, m_v, _ = _terms_pre(gam[i, vs], n_v, u_i, pre[0][i, vs],
@@ -343,7 +344,8 @@ class Planner:
                     if pp.approach_floor != 1.0:    # the weights see this UAV's own flow
                         om = approach_weights(gam[i, :w], n_hat[i, :w],
                                               u_i - real.velocity_mps, pp.approach_floor)
-                        v = (om * decay[i, :w]) @ real.velocity_mps
+                        v = moving_velocity(gam[i, :w], om, real.velocity_mps,
+                                            pp.moving_decay)[1]
                     n_i, cap_i, m_i = n_hat[i, :w], cap[i, :w], m[i, :w]
                     rel = u_i - v
                     redo = deg is not None and deg[i, :w].any()          # t̂1 from u_i

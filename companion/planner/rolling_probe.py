@@ -23,6 +23,7 @@ from companion.planner.iifds import (
     _terms_pre,
     apply_eq20,
     modulate,
+    moving_velocity,
     weights,
 )
 from companion.planner.lgvf import goal_velocity, lgvf_velocity, moving_target_velocity
@@ -116,8 +117,7 @@ def eq20_pre(field: ObstacleField, center_m: FloatArray, vel_mps: FloatArray,
     gam, n_hat = _gamma_normal_at(field, center_m, pos_m)
     omega = weights(gam)
     if vel_mps.any():
-        decay = np.exp((1.0 - np.maximum(gam, 1.0)) / moving_decay)
-        v = ((omega * decay)[..., None] * vel_mps).sum(axis=-2)
+        v = moving_velocity(gam, omega, vel_mps, moving_decay)[1]
         rel = u - v
     else:
         v, rel = 0.0, u

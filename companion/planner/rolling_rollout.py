@@ -45,6 +45,7 @@ from companion.planner.iifds import (
     apply_eq20,
     flyable,
     modulate,
+    moving_velocity,
     weights,
 )
 from companion.planner.lgvf import R_EPS_M, goal_velocity, moving_target_velocity
@@ -148,10 +149,9 @@ class _RealGeometry:
         self.any_vel = bool(vel_mps.any())
         if approach_floor == 1.0:
             self.omega = weights(gam)
-        if self.any_vel:
-            self.decay = np.exp((1.0 - np.maximum(gam, 1.0)) / moving_decay)
-            if approach_floor == 1.0:
-                self.v = ((self.omega * self.decay)[..., None] * vel_mps).sum(axis=-2)
+        self.lam = moving_decay
+        if self.any_vel and approach_floor == 1.0:
+            self.v = moving_velocity(gam, self.omega, vel_mps, moving_decay)[1]
         self.moving = np.abs(vel_mps).sum(axis=-1) > 0.0                       # (W,)
         # `flyable` acts only where the dominant obstacle's Γ < NEAR_GAMMA (per UAV)
         self.near: list[bool] = (gam.min(axis=-1) < NEAR_GAMMA).any(axis=0).tolist()
@@ -178,7 +178,7 @@ class _RealGeometry:
         else:
             omega = approach_weights(gam, n_hat, u[:, None, :] - self.vel, self.floor)
             if self.any_vel:
-                v = ((omega * self.decay[:, i])[..., None] * self.vel).sum(axis=-2)
+                v = moving_velocity(gam, omega, self.vel, self.lam)[1]
         if self.any_vel:
             rel = u - v
         else:
