@@ -27,7 +27,22 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+
+# Explicit signatures: one compiled version per kernel (compiled, or loaded from the cache,
+# at import), whatever the callers' arrays — C- or F-ordered, views, read-only — which
+# numba converts to these "any layout" types instead of compiling a version per kind.
+_F8 = types.float64
+_B1 = types.boolean
+_I8 = types.int64
+
+
+def _ro(ndim: int, dtype: types.Type = _F8) -> types.Array:
+    return types.Array(dtype, ndim, "A", readonly=True)
+
+
+def _rw(ndim: int, dtype: types.Type = _F8) -> types.Array:
+    return types.Array(dtype, ndim, "A")
 
 # obstacles.py's constants (the same values; obstacles imports them from here)
 GAMMA_MAX = 1e300
@@ -76,7 +91,8 @@ def _axis(d, a, two_p, two_p_m1, grad_log_scale):
             _sign(d))
 
 
-@njit(cache=True)
+@njit(types.void(_ro(2), _ro(3), _ro(2), _ro(2), _ro(2), _ro(2), _ro(1, _B1), _rw(2), _rw(3)),
+      cache=True)
 def gamma_normal(points, centers, axes, two_p, two_p_m1, grad_log_scale, half_space,
                  gam, n_hat):  # pragma: no cover - compiled
     """Γ (M, W) and n̂ (M, W, 3) of eq. (5) at points (M, 3) for the models (W, ·) placed
@@ -158,7 +174,7 @@ def _sum(a, n):  # pragma: no cover - compiled
     return res
 
 
-@njit(cache=True)
+@njit(types.void(_ro(2), _rw(2)), cache=True)
 def weights(gam, out):  # pragma: no cover - compiled
     """Table 1's normalised weights (M, W) from Γ (M, W) (iifds.weights):
     ω_w = Π_i g_i / (g_i + g_w), g = max(Γ − 1, 0) + ε, ω̃ = ω / Σ ω."""
@@ -183,7 +199,8 @@ def weights(gam, out):  # pragma: no cover - compiled
             out[i, w] = om[w] / tot
 
 
-@njit(cache=True)
+@njit(_B1(_ro(2), _ro(3), _ro(2), _ro(2), _ro(2), _ro(2), _ro(2), _B1, _ro(2, _B1), _rw(2), _rw(3),
+             _rw(3), _rw(2, _B1)), cache=True)
 def terms(gam, n_hat, u, neg_inv_rho, neg_inv_sigma, cos_t, sin_t, iifds, flip,
           cap, m, t1, deg):  # pragma: no cover - compiled
     """The eq. (20) terms per obstacle (iifds._terms_pre): cap (M, K) = 0 where Γ < 1
@@ -234,7 +251,7 @@ def terms(gam, n_hat, u, neg_inv_rho, neg_inv_sigma, cos_t, sin_t, iifds, flip,
     return any_deg
 
 
-@njit(cache=True)
+@njit(types.void(_ro(2), _ro(2), _ro(2), _ro(3), _ro(2), _ro(3), _rw(2)), cache=True)
 def apply_eq20(rel, v, om, n_hat, cap, m, out):  # pragma: no cover - compiled
     """ū = (u − v) − Σ_w ω̃_w min(n̂_w·(u − v), cap_w) m_w + v per row: rel (M, 3) = u − v,
     v (M, 3), om / cap (M, W), n_hat / m (M, W, 3); out (M, 3)."""
@@ -256,7 +273,8 @@ def apply_eq20(rel, v, om, n_hat, cap, m, out):  # pragma: no cover - compiled
         out[i, 2] = r2 - s2 + v[i, 2]
 
 
-@njit(cache=True)
+@njit(types.void(_ro(2), _ro(2), _ro(1), _F8, _F8, _F8, _F8, _F8, _F8, _F8, _F8, _rw(2)),
+      cache=True)
 def limit(v_prev, v_des, z, dt_s, v_min, v_max, omega_max, tan_gmin, tan_gmax, h_min,
           h_max, out):  # pragma: no cover - compiled
     """The eq. (3) filter (limits._limit_finite) per row: v_prev, v_des (M, 3), z (M,)
@@ -286,7 +304,8 @@ def limit(v_prev, v_des, z, dt_s, v_min, v_max, omega_max, tan_gmin, tan_gmax, h
         out[i, 2] = vz
 
 
-@njit(cache=True)
+@njit(types.void(_ro(2), _ro(1), _ro(2), _F8, _F8, _ro(1), _ro(1), _F8, _F8, _F8, _F8, _F8,
+                _F8, _F8, _rw(2), _rw(1), _rw(1), _rw(1), _rw(1, _B1)), cache=True)
 def guidance(pos, tgt, vel, tvx, tvy, gains, scale, v0, big_r, v_min, v_max, height_gain,
              height_m, phi_d, u, err, speeds, alpha, no_root):  # pragma: no cover
     """Eqs. (12)–(15), (7), (9)/(10) for a team (Planner._guidance): pos (N, 3) the UAVs,
@@ -355,7 +374,7 @@ def guidance(pos, tgt, vel, tvx, tvy, gains, scale, v0, big_r, v_min, v_max, hei
             no_root[i] = False
 
 
-@njit(cache=True)
+@njit(types.void(_ro(2), _rw(2), _rw(1)), cache=True)
 def cluster_weights(f, wf, rest):  # pragma: no cover - compiled
     """Eq. (22) × f for every follower over the earlier UAVs (Planner._cluster_weights):
     f (N, N) the switch f(d_ij); wf (N, N) = w_ij f_ij for j < i, 0 for j ≥ i, with
@@ -387,7 +406,7 @@ def _decay(g: float, lam: float) -> float:
     return math.exp((1.0 - _max(g, 1.0)) / lam)
 
 
-@njit(cache=True)
+@njit(types.void(_ro(2), _ro(2), _ro(3), _F8, _rw(2), _rw(2)), cache=True)
 def moving_velocity(gam, om, vel, lam, decay, v):  # pragma: no cover - compiled
     """The obstacles' velocity term of eq. (20) per row: decay (M, W) = exp(−(Γ − 1)/λ_m)
     (Γ clamped ≥ 1) and v (M, 3) = Σ_w ω̃_w decay_w v_w, from gam / om (M, W) and vel
@@ -409,7 +428,7 @@ def moving_velocity(gam, om, vel, lam, decay, v):  # pragma: no cover - compiled
         v[i, 0], v[i, 1], v[i, 2] = s0, s1, s2
 
 
-@njit(cache=True)
+@njit(types.void(_ro(3), _ro(2), _ro(2, _B1), _rw(2, _B1)), cache=True)
 def lean_flip(n_hat, rel, moving, out):  # pragma: no cover - compiled
     """The lean rule's test (iifds._lean_flip) per row: out (M, W) = moving and t̂1·rel > 0,
     i.e. n̂y rel_x − n̂x rel_y > 0, from n_hat (M, W, 3), rel (M, 3) = u − v and moving
@@ -423,7 +442,9 @@ def lean_flip(n_hat, rel, moving, out):  # pragma: no cover - compiled
             out[i, j] = moving[ci, j] and n_hat[i, j, 1] * r0 - n_hat[i, j, 0] * r1 > 0.0
 
 
-@njit(cache=True)
+@njit(_B1(_ro(2), _rw(3), _I8, _ro(2), _ro(3), _ro(2, _B1), _B1, _F8, _B1, _ro(2), _ro(2),
+                _ro(2), _ro(2), _B1, _rw(2), _rw(2), _rw(2), _rw(2), _rw(2, _B1), _rw(2),
+                _rw(3), _rw(3), _rw(2, _B1), _rw(2)), cache=True)
 def plan_rows(gam, n_hat, w, u0, vel, moving, lean, lam, om_given, neg_inv_rho,
               neg_inv_sigma, cos_t, sin_t, iifds, decay, om, v_real, rel, flip, cap, m, t1,
               deg, out):  # pragma: no cover - compiled
@@ -432,8 +453,8 @@ def plan_rows(gam, n_hat, w, u0, vel, moving, lean, lam, om_given, neg_inv_rho,
     virtual spheres at P_0 … P_{N−2} (UAV i's own sphere, n̂ = 0 there, gets the dummy
     normal x̂: never used, and it would send t̂1 to its vertical fallback for nothing).
     Over the real obstacles (w > 0): ω̃ (N, W) by `weights` (unless om_given), decay
-    (N, W) and v_real (N, 3) by `moving_velocity` (vel (W, 3)),
-    rel = u0 − v_real, the lean rule's flip (N, K) (moving (W,), lean: on); the eq. (20)
+    (N, W) and v_real (N, 3) by `moving_velocity` (vel (1, W, 3)),
+    rel = u0 − v_real, the lean rule's flip (N, K) (moving (1, W), lean: on); the eq. (20)
     terms of every column (`terms`, flow u0 (N, 3)); out (N, 3) = eq. (20) of the real
     obstacles on u0 (`apply_eq20`). Returns whether some normal was vertical."""
     n, k = gam.shape
@@ -445,12 +466,12 @@ def plan_rows(gam, n_hat, w, u0, vel, moving, lean, lam, om_given, neg_inv_rho,
     if w:
         if not om_given:
             weights(gam[:, :w], om)
-        moving_velocity(gam[:, :w], om, vel.reshape((1,) + vel.shape), lam, decay, v_real)
+        moving_velocity(gam[:, :w], om, vel, lam, decay, v_real)
         for i in range(n):
             for c in range(3):
                 rel[i, c] = u0[i, c] - v_real[i, c]
         if lean:
-            lean_flip(n_hat[:, :w], rel, moving.reshape((1, w)), flip[:, :w])
+            lean_flip(n_hat[:, :w], rel, moving, flip[:, :w])
     any_deg = terms(gam, n_hat, u0, neg_inv_rho, neg_inv_sigma, cos_t, sin_t, iifds, flip,
                     cap, m, t1, deg)
     if w:

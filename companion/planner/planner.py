@@ -103,7 +103,7 @@ class Planner:
         self._params = params
         self._gains = np.array(params.phase_gains, dtype=np.float64)     # k_i of eq. (14)
         self._no_scale = np.zeros(0)
-        self._no_moving = np.zeros(0, dtype=bool)
+        self._no_moving = np.zeros((1, 0), dtype=bool)
         self._virtual_ids = tuple(f"uav[{j}]" for j in range(params.n_uavs))
         self._rows_cache: dict[int, FloatArray] = {}
         self._virtual_range_m = params.virtual_range_factor * params.d_safe_m
@@ -264,8 +264,8 @@ class Planner:
             if w and pp.method == "iifds" and real.velocity_mps.any():
                 moving = real.velocity_mps.any(axis=-1)
                 lean = True
-            if _k.plan_rows(gam, n_hat, w, u0, real.velocity_mps,
-                            self._no_moving if moving is None else moving, lean,
+            if _k.plan_rows(gam, n_hat, w, u0, real.velocity_mps[None],
+                            self._no_moving if moving is None else moving[None], lean,
                             pp.moving_decay, pp.approach_floor != 1.0, *pre,
                             pp.method == "iifds", decay, om_real, v_real, rel, flip, cap, m,
                             t1, deg_k, out):
