@@ -51,6 +51,7 @@ _PARK_UP = np.array([0.0, 0.0, VIRTUAL_PARK_M])  # where `guard_only` spheres ar
 _EPS_G = _k.EPS_G  # added to Γ − 1 in the weights, see `weights`
 _DEGENERATE = _k.DEGENERATE  # n̂x² + n̂y² below this: the normal is vertical, eq. 16 undefined
 _NH_EPS = 1e-9  # ‖n̂_xy‖ below this: a (nearly) vertical normal has no inward heading
+_NO_HEADING = np.zeros((1, 3))  # `flyable` without a heading (the kernel reads none)
 
 
 def weights(gammas: ArrayLike) -> NDArray[np.float64]:
@@ -203,95 +204,27 @@ def flyable(
       sphere's equator). Instead ū − v is scaled (k ≥ 1, so n̂·(ū − v) = 0 stays 0) until
       ‖ū_xy‖ = v_min.
     """
-    if gam.shape[-1] == 0:
+    w = gam.shape[-1]
+    if w == 0:
         return ubar
-    k = np.argmin(gam, axis=-1)[..., None]
-    g = np.take_along_axis(gam, k, axis=-1)[..., 0]
-    near = g < near_gamma
-    if not near.any():
-        return ubar
+    lead = ubar.shape[:-1]
+    if not (gam.shape[:-1] == lead and n_hat.shape[:-1] == gam.shape):
+        lead = np.broadcast_shapes(lead, gam.shape[:-1], n_hat.shape[:-2])
+
+    def rows(x: ArrayLike, tail: tuple[int, ...]) -> NDArray[np.float64]:
+        x = np.asarray(x, dtype=np.float64)
+        return (x if x.shape == lead + tail else np.broadcast_to(x, lead + tail)).reshape(
+            (-1,) + tail)
+
     lo, hi = gamma_limits_rad
-    ux, uy, uz = ubar[..., 0], ubar[..., 1], ubar[..., 2]
-    uh = np.sqrt(ux * ux + uy * uy)
-    up = uz > math.tan(hi) * uh
-    down = uz < math.tan(lo) * uh
-    slow = uh < v_min_mps
-    back = None
-    if heading_mps is not None:
-        back = heading_mps[..., 0] * ux + heading_mps[..., 1] * uy < 0.0
-        if not ((up | down | back | slow) & near).any():
-            return ubar
-    elif not ((up | down | slow) & near).any():
-        return ubar
-    n = np.take_along_axis(n_hat, k[..., None], axis=-2)[..., 0, :]          # (..., 3)
-    nh = np.sqrt(n[..., 0] ** 2 + n[..., 1] ** 2)
-    near = near & (nh > _NH_EPS)
-    out = ubar
-    if back is not None:
-        out = _reversal(out, heading_mps, n, back & near, uh)   # type: ignore[arg-type]
-    need = ((up & (n[..., 2] > 0.0)) | (down & (n[..., 2] < 0.0))) & near
-    if need.any():
-        out = _tangent_rotation(out, v, n, nh, need,
-                                np.where(up, math.sin(hi), -math.sin(lo)))
-    slow = slow & near
-    if slow.any():
-        out = _lift_speed(out, v, slow, v_min_mps)
-    return out
-
-
-def _lift_speed(ubar: NDArray[np.float64], v: NDArray[np.float64] | float,
-                slow: NDArray[np.bool_], v_min_mps: float) -> NDArray[np.float64]:
-    """`flyable`'s flyable speed where `slow`: ū = v + k (ū − v), k ≥ 1 the root of
-    ‖(v + k w)_xy‖ = v_min (w = ū − v); unchanged where w has no horizontal part."""
-    vv = np.broadcast_to(np.asarray(v, dtype=np.float64), ubar.shape)
-    w = ubar - vv
-    a = w[..., 0] ** 2 + w[..., 1] ** 2
-    b = vv[..., 0] * w[..., 0] + vv[..., 1] * w[..., 1]
-    c = vv[..., 0] ** 2 + vv[..., 1] ** 2 - v_min_mps * v_min_mps
-    ok = slow & (a > 1e-12)
-    k = (np.sqrt(np.maximum(b * b - a * c, 0.0)) - b) / np.where(ok, a, 1.0)
-    k = np.where(ok & (k > 1.0), k, 1.0)
-    return vv + k[..., None] * w
-
-
-def _reversal(ubar: NDArray[np.float64], heading: NDArray[np.float64],
-              n: NDArray[np.float64], cand: NDArray[np.bool_],
-              uh: NDArray[np.float64]) -> NDArray[np.float64]:
-    """`flyable`'s reversal rule where `cand` (a turn of more than 90° near the dominant
-    obstacle, unit normal n (..., 3)); uh = ‖ū_xy‖."""
-    hx, hy = heading[..., 0], heading[..., 1]
-    s_out = hx * n[..., 1] - hy * n[..., 0]   # > 0: the outward side is counter-clockwise
-    s_turn = hx * ubar[..., 1] - hy * ubar[..., 0]   # > 0: the filter turns that way
-    rev = cand & (s_out != 0.0) & ((s_turn > 0.0) != (s_out > 0.0))
-    if not rev.any():
-        return ubar
-    hn = np.sqrt(hx * hx + hy * hy)
-    f = np.where(s_out > 0.0, 1.0, -1.0) * uh / np.where(hn > 0.0, hn, np.inf)
-    out = np.array(ubar, dtype=np.float64, copy=True)
-    out[..., 0] = np.where(rev, -f * hy, ubar[..., 0])
-    out[..., 1] = np.where(rev, f * hx, ubar[..., 1])
-    return out
-
-
-def _tangent_rotation(ubar: NDArray[np.float64], v: NDArray[np.float64] | float,
-                      n: NDArray[np.float64], nh: NDArray[np.float64],
-                      need: NDArray[np.bool_], sin_lim: NDArray[np.float64]
-                      ) -> NDArray[np.float64]:
-    """`flyable`'s flyable tangent where `need`: ū − v rotated in the tangent plane of the
-    unit normal n (..., 3) (nh = ‖n_xy‖) until its tangent part's |sin γ| ≤ sin_lim."""
-    w = ubar - v
-    nh1 = np.where(nh > _NH_EPS, nh, 1.0)
-    nx, ny, nz = n[..., 0], n[..., 1], n[..., 2]
-    t1x, t1y = ny / nh1, -nx / nh1
-    t2x, t2y, t2z = nz * nx / nh1, nz * ny / nh1, -nh
-    a = t1x * w[..., 0] + t1y * w[..., 1]
-    c = t2x * w[..., 0] + t2y * w[..., 1] + t2z * w[..., 2]
-    s = np.sqrt(a * a + c * c)
-    c_new = np.where(need, np.sign(c) * np.minimum(np.abs(c), s * sin_lim / nh1), c)
-    a_new = np.where(need, np.where(a >= 0.0, 1.0, -1.0)
-                     * np.sqrt(np.maximum(s * s - c_new * c_new, 0.0)), a)
-    da, dc = a_new - a, c_new - c
-    return ubar + np.stack([da * t1x + dc * t2x, da * t1y + dc * t2y, dc * t2z], axis=-1)
+    out = np.empty(lead + (3,))
+    hd = _NO_HEADING if heading_mps is None else rows(heading_mps, (3,))
+    if _k.flyable(rows(ubar, (3,)), rows(v, (3,)), rows(gam, (w,)), rows(n_hat, (w, 3)),
+                  math.tan(lo), math.tan(hi), math.sin(lo), math.sin(hi), hd,
+                  heading_mps is not None, float(near_gamma), float(v_min_mps), _NH_EPS,
+                  out.reshape(-1, 3)):
+        return out
+    return ubar
 
 
 def apply_eq20(rel: NDArray[np.float64], v: NDArray[np.float64] | float,

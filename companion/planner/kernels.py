@@ -251,26 +251,54 @@ def terms(gam, n_hat, u, neg_inv_rho, neg_inv_sigma, cos_t, sin_t, iifds, flip,
     return any_deg
 
 
+@njit(cache=True, inline="always")
+def _eq20_sum(r0, r1, r2, om, n_hat, cap, m):
+    """Σ_w ω̃_w min(n̂_w·rel, cap_w) m_w for one row (om / cap (W,), n_hat / m (W, 3))."""
+    s0 = 0.0
+    s1 = 0.0
+    s2 = 0.0
+    for w in range(om.shape[0]):
+        nr = _min(n_hat[w, 0] * r0 + n_hat[w, 1] * r1 + n_hat[w, 2] * r2, cap[w])
+        f = om[w] * nr
+        s0 += f * m[w, 0]
+        s1 += f * m[w, 1]
+        s2 += f * m[w, 2]
+    return s0, s1, s2
+
+
 @njit(types.void(_ro(2), _ro(2), _ro(2), _ro(3), _ro(2), _ro(3), _rw(2)), cache=True)
 def apply_eq20(rel, v, om, n_hat, cap, m, out):  # pragma: no cover - compiled
     """ū = (u − v) − Σ_w ω̃_w min(n̂_w·(u − v), cap_w) m_w + v per row: rel (M, 3) = u − v,
     v (M, 3), om / cap (M, W), n_hat / m (M, W, 3); out (M, 3)."""
-    m_pts, w_n = om.shape
-    for i in range(m_pts):
+    for i in range(rel.shape[0]):
         r0, r1, r2 = rel[i, 0], rel[i, 1], rel[i, 2]
-        s0 = 0.0
-        s1 = 0.0
-        s2 = 0.0
-        for w in range(w_n):
-            nr = _min(n_hat[i, w, 0] * r0 + n_hat[i, w, 1] * r1 + n_hat[i, w, 2] * r2,
-                      cap[i, w])
-            f = om[i, w] * nr
-            s0 += f * m[i, w, 0]
-            s1 += f * m[i, w, 1]
-            s2 += f * m[i, w, 2]
+        s0, s1, s2 = _eq20_sum(r0, r1, r2, om[i], n_hat[i], cap[i], m[i])
         out[i, 0] = r0 - s0 + v[i, 0]
         out[i, 1] = r1 - s1 + v[i, 1]
         out[i, 2] = r2 - s2 + v[i, 2]
+
+
+@njit(types.void(_ro(1), _ro(1), _ro(1), _ro(2), _ro(1), _ro(2), _ro(2), _ro(1, _B1),
+                 _ro(1, _B1), _B1, _rw(1)), cache=True)
+def follower_real(u, v, om, n_hat, cap, m, t1, flip_b, moving, lean, out):  # pragma: no cover
+    """A follower's real-obstacle stage of eq. (20) on the batch rows' terms (Planner._plan):
+    rel = u − v (u, v (3,)); with the lean rule (lean), t̂1 reversed (m += 2 t1, t1 (W, 2)
+    the t̂1 part of m) where this flow's flip (`lean_flip`: moving (W,) and t̂1·rel > 0)
+    differs from the batch row's flip_b (W,); then ū = rel − Σ ω̃ min(n̂·rel, cap) m + v."""
+    r0, r1, r2 = u[0] - v[0], u[1] - v[1], u[2] - v[2]
+    mm = m
+    if lean:
+        mm = np.empty(m.shape)
+        for w in range(m.shape[0]):
+            mm[w, 0], mm[w, 1], mm[w, 2] = m[w, 0], m[w, 1], m[w, 2]
+            f = moving[w] and n_hat[w, 1] * r0 - n_hat[w, 0] * r1 > 0.0
+            if f != flip_b[w]:
+                mm[w, 0] += 2.0 * t1[w, 0]
+                mm[w, 1] += 2.0 * t1[w, 1]
+    s0, s1, s2 = _eq20_sum(r0, r1, r2, om, n_hat, cap, mm)
+    out[0] = r0 - s0 + v[0]
+    out[1] = r1 - s1 + v[1]
+    out[2] = r2 - s2 + v[2]
 
 
 @njit(types.void(_ro(2), _ro(2), _ro(1), _F8, _F8, _F8, _F8, _F8, _F8, _F8, _F8, _rw(2)),
@@ -477,3 +505,101 @@ def plan_rows(gam, n_hat, w, u0, vel, moving, lean, lam, om_given, neg_inv_rho,
     if w:
         apply_eq20(rel, v_real, om, n_hat[:, :w], cap[:, :w], m[:, :w], out)
     return any_deg
+
+
+@njit(_B1(_ro(2), _ro(2), _ro(2), _ro(3), _F8, _F8, _F8, _F8, _ro(2), _B1, _F8, _F8, _F8,
+          _rw(2)), cache=True)
+def flyable(ubar, v, gam, n_hat, tan_lo, tan_hi, sin_lo, sin_hi, heading, has_heading,
+            near_gamma, v_min, nh_eps, out):  # pragma: no cover - compiled
+    """iifds.flyable per row (its docstring has the rules): ubar / v / heading (M, 3), gam
+    (M, W), n_hat (M, W, 3) of the real obstacles, W ≥ 1. Near the dominant obstacle
+    (least Γ, < near_gamma, ‖n̂_xy‖ > nh_eps): the reversal (has_heading), the flyable
+    tangent, then the flyable speed — which, as the numpy version did, re-forms every
+    row as v + k (ū − v) (k = 1 off the slow rows) once some row needs it. Writes out and
+    returns True, or returns False when nothing needs it (out not written)."""
+    m_pts, w_n = gam.shape
+    kmin = np.empty(m_pts, dtype=np.int64)
+    near = np.empty(m_pts, dtype=np.bool_)
+    any_near = False
+    for i in range(m_pts):
+        k = 0
+        best = gam[i, 0]
+        if best == best:                     # np.argmin: the first least (or first NaN)
+            for j in range(1, w_n):
+                g = gam[i, j]
+                if g != g:
+                    k = j
+                    best = g
+                    break
+                if g < best:
+                    k = j
+                    best = g
+        kmin[i] = k
+        near[i] = best < near_gamma
+        any_near = any_near or near[i]
+    if not any_near:
+        return False
+    up = np.empty(m_pts, dtype=np.bool_)
+    down = np.empty(m_pts, dtype=np.bool_)
+    slow = np.empty(m_pts, dtype=np.bool_)
+    back = np.empty(m_pts, dtype=np.bool_)
+    uh_all = np.empty(m_pts)
+    act = False
+    for i in range(m_pts):
+        ux, uy, uz = ubar[i, 0], ubar[i, 1], ubar[i, 2]
+        uh = math.sqrt(ux * ux + uy * uy)
+        uh_all[i] = uh
+        up[i] = uz > tan_hi * uh
+        down[i] = uz < tan_lo * uh
+        slow[i] = uh < v_min
+        back[i] = has_heading and heading[i, 0] * ux + heading[i, 1] * uy < 0.0
+        act = act or ((up[i] or down[i] or back[i] or slow[i]) and near[i])
+    if not act:
+        return False
+    any_slow = False
+    for i in range(m_pts):
+        k = kmin[i]
+        nx, ny, nz = n_hat[i, k, 0], n_hat[i, k, 1], n_hat[i, k, 2]
+        nh = math.sqrt(nx ** 2 + ny ** 2)
+        nr = near[i] and nh > nh_eps
+        o0, o1, o2 = ubar[i, 0], ubar[i, 1], ubar[i, 2]
+        if back[i] and nr:                   # the reversal
+            hx, hy = heading[i, 0], heading[i, 1]
+            s_out = hx * ny - hy * nx
+            s_turn = hx * o1 - hy * o0
+            if s_out != 0.0 and (s_turn > 0.0) != (s_out > 0.0):
+                hn = math.sqrt(hx * hx + hy * hy)
+                f = (1.0 if s_out > 0.0 else -1.0) * uh_all[i] / (hn if hn > 0.0 else np.inf)
+                o0, o1 = -f * hy, f * hx
+        if ((up[i] and nz > 0.0) or (down[i] and nz < 0.0)) and nr:   # the tangent
+            sin_lim = sin_hi if up[i] else -sin_lo
+            w0, w1, w2 = o0 - v[i, 0], o1 - v[i, 1], o2 - v[i, 2]
+            nh1 = nh if nh > nh_eps else 1.0
+            t1x, t1y = ny / nh1, -nx / nh1
+            t2x, t2y, t2z = nz * nx / nh1, nz * ny / nh1, -nh
+            a = t1x * w0 + t1y * w1
+            c = t2x * w0 + t2y * w1 + t2z * w2
+            s = math.sqrt(a * a + c * c)
+            c_new = _sign(c) * _min(abs(c), s * sin_lim / nh1)
+            a_new = (1.0 if a >= 0.0 else -1.0) * math.sqrt(_max(s * s - c_new * c_new, 0.0))
+            da, dc = a_new - a, c_new - c
+            o0 = o0 + (da * t1x + dc * t2x)
+            o1 = o1 + (da * t1y + dc * t2y)
+            o2 = o2 + dc * t2z
+        out[i, 0], out[i, 1], out[i, 2] = o0, o1, o2
+        slow[i] = slow[i] and nr
+        any_slow = any_slow or slow[i]
+    if any_slow:                             # the flyable speed
+        for i in range(m_pts):
+            v0, v1, v2 = v[i, 0], v[i, 1], v[i, 2]
+            w0, w1, w2 = out[i, 0] - v0, out[i, 1] - v1, out[i, 2] - v2
+            kk = 1.0
+            a = w0 ** 2 + w1 ** 2
+            if slow[i] and a > 1e-12:
+                b = v0 * w0 + v1 * w1
+                c = v0 ** 2 + v1 ** 2 - v_min * v_min
+                kr = (math.sqrt(_max(b * b - a * c, 0.0)) - b) / a
+                if kr > 1.0:
+                    kk = kr
+            out[i, 0], out[i, 1], out[i, 2] = v0 + kk * w0, v1 + kk * w1, v2 + kk * w2
+    return True

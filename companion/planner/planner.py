@@ -104,6 +104,8 @@ class Planner:
         self._gains = np.array(params.phase_gains, dtype=np.float64)     # k_i of eq. (14)
         self._no_scale = np.zeros(0)
         self._no_moving = np.zeros((1, 0), dtype=bool)
+        self._no_flip = np.zeros(0, dtype=bool)
+        self._no_t1 = np.zeros((0, 2))
         self._virtual_ids = tuple(f"uav[{j}]" for j in range(params.n_uavs))
         self._rows_cache: dict[int, FloatArray] = {}
         self._virtual_range_m = params.virtual_range_factor * params.d_safe_m
@@ -347,20 +349,23 @@ class Planner:
                         v = moving_velocity(gam[i, :w], om, real.velocity_mps,
                                             pp.moving_decay)[1]
                     n_i, cap_i, m_i = n_hat[i, :w], cap[i, :w], m[i, :w]
-                    rel = u_i - v
-                    redo = deg is not None and deg[i, :w].any()          # t̂1 from u_i
-                    flip_i = None
-                    if moving is not None:   # the lean rule on this follower's own u_i − v
-                        flip_i = _lean_flip(n_i, rel, moving)
-                        differ = flip_i != flip_b[i]                     # type: ignore[index]
-                        if not redo and differ.any():   # reverse t̂1 there: m −= 2 (−t̂1 term)
-                            m_i = m_i.copy()
-                            m_i[:, :2] += (2.0 * differ)[:, None] * t1_b[i]
-                    if redo:
+                    if deg is not None and deg[i, :w].any():          # t̂1 from u_i
+                        rel = u_i - v
+                        flip_i = None if moving is None else _lean_flip(n_i, rel, moving)
                         cap_i, m_i, _ = _terms_pre(gam[i, :w], n_i, u_i, pre[0][i, :w],
                                                    pre[1][i, :w], pre[2][i, :w],
                                                    pre[3][i, :w], pp.method, flip=flip_i)
-                    out_i = apply_eq20(rel, v, om, n_i, cap_i, m_i)
+                        out_i = apply_eq20(rel, v, om, n_i, cap_i, m_i)
+                    else:
+                        # the lean rule on this follower's own u_i − v: t̂1 reversed where
+                        # it differs from the batch row's (kernels.follower_real)
+                        out_i = np.empty(3)
+                        if moving is None:
+                            _k.follower_real(u_i, v, om, n_i, cap_i, m_i, self._no_t1,
+                                             self._no_flip, self._no_flip, False, out_i)
+                        else:
+                            _k.follower_real(u_i, v, om, n_i, cap_i, m_i, t1_b[i],
+                                             flip_b[i], moving, True, out_i)
                     if near_list[i]:
                         out_i = flyable(out_i, v, gam[i, :w], n_i, self._gamma_limits,
                                         snap.velocities_mps[i], v_min_mps=v_min)
