@@ -35,6 +35,7 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from companion.planner import kernels as _k
 from companion.planner.virtual_rules import NEAR_GAMMA
 
 FloatArray = NDArray[np.float64]
@@ -104,8 +105,10 @@ def cluster_velocity(i: int, positions_m: ArrayLike, planned_mps: ArrayLike,
 def saturate(v_mps: ArrayLike, v_max_mps: float) -> FloatArray:
     """Scale each (..., 3) vector down to ‖v‖ ≤ v_max_mps (direction kept)."""
     v = np.asarray(v_mps, dtype=np.float64)
-    n = np.sqrt((v * v).sum(axis=-1, keepdims=True))
-    return v * np.minimum(1.0, v_max_mps / np.maximum(n, 1e-12))
+    out = np.empty(v.shape)
+    if v.size:                                   # the loop: kernels.saturate
+        _k.saturate(v.reshape(-1, 3), float(v_max_mps), out.reshape(-1, 3))
+    return out
 
 
 def virtual_centers(p_i: ArrayLike, u_i: ArrayLike, p_prev: ArrayLike, ubar_prev: ArrayLike,

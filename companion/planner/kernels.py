@@ -603,3 +603,31 @@ def flyable(ubar, v, gam, n_hat, tan_lo, tan_hi, sin_lo, sin_hi, heading, has_he
                     kk = kr
             out[i, 0], out[i, 1], out[i, 2] = v0 + kk * w0, v1 + kk * w1, v2 + kk * w2
     return True
+
+
+@njit(cache=True, inline="always")
+def _saturate_row(x, y, z, v_max):
+    """cooperation.saturate for one vector: scaled down to ‖v‖ ≤ v_max (direction kept)."""
+    f = _min(v_max / _max(math.sqrt(x * x + y * y + z * z), 1e-12), 1.0)
+    return x * f, y * f, z * f
+
+
+@njit(types.void(_ro(2), _F8, _rw(2)), cache=True)
+def saturate(v, v_max, out):  # pragma: no cover - compiled
+    """cooperation.saturate per row: v, out (M, 3)."""
+    for i in range(v.shape[0]):
+        out[i, 0], out[i, 1], out[i, 2] = _saturate_row(v[i, 0], v[i, 1], v[i, 2], v_max)
+
+
+@njit(_I8(_ro(2), _F8, _ro(2), _ro(1, _B1), _rw(2)), cache=True)
+def plan_tail(out, v_max, u0, alone, ubar):  # pragma: no cover - compiled
+    """The batch rows' end (Planner._plan): ubar (N, 3) = saturate(out, v_max); a batched
+    (alone) row that is not finite falls back to u0. Returns the number of those."""
+    bad = 0
+    for i in range(out.shape[0]):
+        x, y, z = _saturate_row(out[i, 0], out[i, 1], out[i, 2], v_max)
+        if alone[i] and not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+            bad += 1
+            x, y, z = u0[i, 0], u0[i, 1], u0[i, 2]
+        ubar[i, 0], ubar[i, 1], ubar[i, 2] = x, y, z
+    return bad

@@ -288,12 +288,8 @@ class Planner:
                                      snap.velocities_mps, pp.limits.omega_max_rad_s
                                      ) if pp.speed_keep_turn_cap else None
                 out = keep_speed(out, v_real, u0, pp.speed_keep_band, s_cap)
-            out = saturate(out, v_max)
-            if not np.isfinite(out).all():
-                bad = ~np.isfinite(out).all(axis=-1) & alone
-                nonfinite += int(bad.sum())
-                out = np.where(bad[..., None], u0, out)
-            ubar[:] = out
+            # saturate to v_max; a batched row not finite falls back to u0
+            nonfinite += _k.plan_tail(out, v_max, u0, alone, ubar)
         else:
             ubar[:] = u0
         if not all_alone:
