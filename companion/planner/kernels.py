@@ -37,6 +37,19 @@ _B1 = types.boolean
 _I8 = types.int64
 
 
+def _jit(*sig: object, **options: object):  # type: ignore[no-untyped-def]
+    """njit with the on-disk cache (next to this file, else numba's user cache dir); without
+    it when no cache location is writable (numba refuses cache=True there)."""
+    def deco(fn):  # type: ignore[no-untyped-def]
+        try:
+            return njit(*sig, cache=True, **options)(fn)
+        except RuntimeError as exc:
+            if "cannot cache" not in str(exc):
+                raise
+            return njit(*sig, **options)(fn)
+    return deco
+
+
 def _ro(ndim: int, dtype: types.Type = _F8) -> types.Array:
     return types.Array(dtype, ndim, "A", readonly=True)
 
@@ -55,19 +68,19 @@ R_EPS_M = 1e-6          # lgvf: below this horizontal distance, ê_r from the he
 TWO_PI = 2.0 * math.pi
 
 
-@njit(cache=True, inline="always")
+@_jit(inline="always")
 def _min(x: float, c: float) -> float:
     """np.minimum(x, c) for floats (a NaN x passes through)."""
     return c if x > c else x
 
 
-@njit(cache=True, inline="always")
+@_jit(inline="always")
 def _max(x: float, c: float) -> float:
     """np.maximum(x, c) for floats (a NaN x passes through)."""
     return c if x < c else x
 
 
-@njit(cache=True, inline="always")
+@_jit(inline="always")
 def _sign(x: float) -> float:
     if x > 0.0:
         return 1.0
@@ -76,13 +89,13 @@ def _sign(x: float) -> float:
     return x          # ±0 and NaN as np.sign
 
 
-@njit(cache=True, inline="always")
+@_jit(inline="always")
 def _mod2pi(x: float) -> float:
     """np.mod(x, 2π): Python's float % (fmod, then the divisor's sign), as npy_divmod."""
     return x % TWO_PI
 
 
-@njit(cache=True, inline="always")
+@_jit(inline="always")
 def _axis(d, a, two_p, two_p_m1, grad_log_scale):
     """One axis of eq. (5) at offset d: (term |d/a|^{2p} capped, log of the gradient
     component's magnitude, sign of d)."""
@@ -91,8 +104,7 @@ def _axis(d, a, two_p, two_p_m1, grad_log_scale):
             _sign(d))
 
 
-@njit(types.void(_ro(2), _ro(3), _ro(2), _ro(2), _ro(2), _ro(2), _ro(1, _B1), _rw(2), _rw(3)),
-      cache=True)
+@_jit(types.void(_ro(2), _ro(3), _ro(2), _ro(2), _ro(2), _ro(2), _ro(1, _B1), _rw(2), _rw(3)))
 def gamma_normal(points, centers, axes, two_p, two_p_m1, grad_log_scale, half_space,
                  gam, n_hat):  # pragma: no cover - compiled
     """Γ (M, W) and n̂ (M, W, 3) of eq. (5) at points (M, 3) for the models (W, ·) placed
@@ -130,7 +142,7 @@ def gamma_normal(points, centers, axes, two_p, two_p_m1, grad_log_scale, half_sp
             n_hat[i, w, 2] = c2 / nrm
 
 
-@njit(cache=True)
+@_jit()
 def _block_sum(a, lo, n):  # pragma: no cover - compiled
     """numpy's pairwise summation of a[lo:lo + n] for n ≤ 128 (one block: 8 accumulators)."""
     if n < 8:
@@ -158,7 +170,7 @@ def _block_sum(a, lo, n):  # pragma: no cover - compiled
     return res
 
 
-@njit(cache=True)
+@_jit()
 def _sum(a, n):  # pragma: no cover - compiled
     """Σ a[:n] in np.sum's order for n ≤ 128; beyond, 128-term blocks left to right
     (numpy splits recursively there: the same terms, another rounding order; a recursive
@@ -174,7 +186,7 @@ def _sum(a, n):  # pragma: no cover - compiled
     return res
 
 
-@njit(types.void(_ro(2), _rw(2)), cache=True)
+@_jit(types.void(_ro(2), _rw(2)))
 def weights(gam, out):  # pragma: no cover - compiled
     """Table 1's normalised weights (M, W) from Γ (M, W) (iifds.weights):
     ω_w = Π_i g_i / (g_i + g_w), g = max(Γ − 1, 0) + ε, ω̃ = ω / Σ ω."""
@@ -199,8 +211,8 @@ def weights(gam, out):  # pragma: no cover - compiled
             out[i, w] = om[w] / tot
 
 
-@njit(_B1(_ro(2), _ro(3), _ro(2), _ro(2), _ro(2), _ro(2), _ro(2), _B1, _ro(2, _B1), _rw(2), _rw(3),
-             _rw(3), _rw(2, _B1)), cache=True)
+@_jit(_B1(_ro(2), _ro(3), _ro(2), _ro(2), _ro(2), _ro(2), _ro(2), _B1, _ro(2, _B1), _rw(2), _rw(3),
+             _rw(3), _rw(2, _B1)))
 def terms(gam, n_hat, u, neg_inv_rho, neg_inv_sigma, cos_t, sin_t, iifds, flip,
           cap, m, t1, deg):  # pragma: no cover - compiled
     """The eq. (20) terms per obstacle (iifds._terms_pre): cap (M, K) = 0 where Γ < 1
@@ -251,7 +263,7 @@ def terms(gam, n_hat, u, neg_inv_rho, neg_inv_sigma, cos_t, sin_t, iifds, flip,
     return any_deg
 
 
-@njit(cache=True, inline="always")
+@_jit(inline="always")
 def _eq20_sum(r0, r1, r2, om, n_hat, cap, m):
     """Σ_w ω̃_w min(n̂_w·rel, cap_w) m_w for one row (om / cap (W,), n_hat / m (W, 3))."""
     s0 = 0.0
@@ -266,7 +278,7 @@ def _eq20_sum(r0, r1, r2, om, n_hat, cap, m):
     return s0, s1, s2
 
 
-@njit(types.void(_ro(2), _ro(2), _ro(2), _ro(3), _ro(2), _ro(3), _rw(2)), cache=True)
+@_jit(types.void(_ro(2), _ro(2), _ro(2), _ro(3), _ro(2), _ro(3), _rw(2)))
 def apply_eq20(rel, v, om, n_hat, cap, m, out):  # pragma: no cover - compiled
     """ū = (u − v) − Σ_w ω̃_w min(n̂_w·(u − v), cap_w) m_w + v per row: rel (M, 3) = u − v,
     v (M, 3), om / cap (M, W), n_hat / m (M, W, 3); out (M, 3)."""
@@ -278,8 +290,8 @@ def apply_eq20(rel, v, om, n_hat, cap, m, out):  # pragma: no cover - compiled
         out[i, 2] = r2 - s2 + v[i, 2]
 
 
-@njit(types.void(_ro(1), _ro(1), _ro(1), _ro(2), _ro(1), _ro(2), _ro(2), _ro(1, _B1),
-                 _ro(1, _B1), _B1, _rw(1)), cache=True)
+@_jit(types.void(_ro(1), _ro(1), _ro(1), _ro(2), _ro(1), _ro(2), _ro(2), _ro(1, _B1),
+                 _ro(1, _B1), _B1, _rw(1)))
 def follower_real(u, v, om, n_hat, cap, m, t1, flip_b, moving, lean, out):  # pragma: no cover
     """A follower's real-obstacle stage of eq. (20) on the batch rows' terms (Planner._plan):
     rel = u − v (u, v (3,)); with the lean rule (lean), t̂1 reversed (m += 2 t1, t1 (W, 2)
@@ -301,8 +313,7 @@ def follower_real(u, v, om, n_hat, cap, m, t1, flip_b, moving, lean, out):  # pr
     out[2] = r2 - s2 + v[2]
 
 
-@njit(types.void(_ro(2), _ro(2), _ro(1), _F8, _F8, _F8, _F8, _F8, _F8, _F8, _F8, _rw(2)),
-      cache=True)
+@_jit(types.void(_ro(2), _ro(2), _ro(1), _F8, _F8, _F8, _F8, _F8, _F8, _F8, _F8, _rw(2)))
 def limit(v_prev, v_des, z, dt_s, v_min, v_max, omega_max, tan_gmin, tan_gmax, h_min,
           h_max, out):  # pragma: no cover - compiled
     """The eq. (3) filter (limits._limit_finite) per row: v_prev, v_des (M, 3), z (M,)
@@ -332,8 +343,8 @@ def limit(v_prev, v_des, z, dt_s, v_min, v_max, omega_max, tan_gmin, tan_gmax, h
         out[i, 2] = vz
 
 
-@njit(types.void(_ro(2), _ro(1), _ro(2), _F8, _F8, _ro(1), _ro(1), _F8, _F8, _F8, _F8, _F8,
-                _F8, _F8, _rw(2), _rw(1), _rw(1), _rw(1), _rw(1, _B1)), cache=True)
+@_jit(types.void(_ro(2), _ro(1), _ro(2), _F8, _F8, _ro(1), _ro(1), _F8, _F8, _F8, _F8, _F8,
+                _F8, _F8, _rw(2), _rw(1), _rw(1), _rw(1), _rw(1, _B1)))
 def guidance(pos, tgt, vel, tvx, tvy, gains, scale, v0, big_r, v_min, v_max, height_gain,
              height_m, phi_d, u, err, speeds, alpha, no_root):  # pragma: no cover
     """Eqs. (12)–(15), (7), (9)/(10) for a team (Planner._guidance): pos (N, 3) the UAVs,
@@ -402,7 +413,7 @@ def guidance(pos, tgt, vel, tvx, tvy, gains, scale, v0, big_r, v_min, v_max, hei
             no_root[i] = False
 
 
-@njit(types.void(_ro(2), _rw(2), _rw(1)), cache=True)
+@_jit(types.void(_ro(2), _rw(2), _rw(1)))
 def cluster_weights(f, wf, rest):  # pragma: no cover - compiled
     """Eq. (22) × f for every follower over the earlier UAVs (Planner._cluster_weights):
     f (N, N) the switch f(d_ij); wf (N, N) = w_ij f_ij for j < i, 0 for j ≥ i, with
@@ -428,13 +439,13 @@ def cluster_weights(f, wf, rest):  # pragma: no cover - compiled
         rest[i] = 1.0 - _min(_max(tot, 0.0), 1.0)
 
 
-@njit(cache=True, inline="always")
+@_jit(inline="always")
 def _decay(g: float, lam: float) -> float:
     """The moving-obstacle factor exp(−(Γ − 1)/λ_m), Γ clamped ≥ 1 (iifds docstring)."""
     return math.exp((1.0 - _max(g, 1.0)) / lam)
 
 
-@njit(types.void(_ro(2), _ro(2), _ro(3), _F8, _rw(2), _rw(2)), cache=True)
+@_jit(types.void(_ro(2), _ro(2), _ro(3), _F8, _rw(2), _rw(2)))
 def moving_velocity(gam, om, vel, lam, decay, v):  # pragma: no cover - compiled
     """The obstacles' velocity term of eq. (20) per row: decay (M, W) = exp(−(Γ − 1)/λ_m)
     (Γ clamped ≥ 1) and v (M, 3) = Σ_w ω̃_w decay_w v_w, from gam / om (M, W) and vel
@@ -456,7 +467,7 @@ def moving_velocity(gam, om, vel, lam, decay, v):  # pragma: no cover - compiled
         v[i, 0], v[i, 1], v[i, 2] = s0, s1, s2
 
 
-@njit(types.void(_ro(3), _ro(2), _ro(2, _B1), _rw(2, _B1)), cache=True)
+@_jit(types.void(_ro(3), _ro(2), _ro(2, _B1), _rw(2, _B1)))
 def lean_flip(n_hat, rel, moving, out):  # pragma: no cover - compiled
     """The lean rule's test (iifds._lean_flip) per row: out (M, W) = moving and t̂1·rel > 0,
     i.e. n̂y rel_x − n̂x rel_y > 0, from n_hat (M, W, 3), rel (M, 3) = u − v and moving
@@ -470,9 +481,9 @@ def lean_flip(n_hat, rel, moving, out):  # pragma: no cover - compiled
             out[i, j] = moving[ci, j] and n_hat[i, j, 1] * r0 - n_hat[i, j, 0] * r1 > 0.0
 
 
-@njit(_B1(_ro(2), _rw(3), _I8, _ro(2), _ro(3), _ro(2, _B1), _B1, _F8, _B1, _ro(2), _ro(2),
+@_jit(_B1(_ro(2), _rw(3), _I8, _ro(2), _ro(3), _ro(2, _B1), _B1, _F8, _B1, _ro(2), _ro(2),
                 _ro(2), _ro(2), _B1, _rw(2), _rw(2), _rw(2), _rw(2), _rw(2, _B1), _rw(2),
-                _rw(3), _rw(3), _rw(2, _B1), _rw(2)), cache=True)
+                _rw(3), _rw(3), _rw(2, _B1), _rw(2)))
 def plan_rows(gam, n_hat, w, u0, vel, moving, lean, lam, om_given, neg_inv_rho,
               neg_inv_sigma, cos_t, sin_t, iifds, decay, om, v_real, rel, flip, cap, m, t1,
               deg, out):  # pragma: no cover - compiled
@@ -507,8 +518,8 @@ def plan_rows(gam, n_hat, w, u0, vel, moving, lean, lam, om_given, neg_inv_rho,
     return any_deg
 
 
-@njit(_B1(_ro(2), _ro(2), _ro(2), _ro(3), _F8, _F8, _F8, _F8, _ro(2), _B1, _F8, _F8, _F8,
-          _rw(2)), cache=True)
+@_jit(_B1(_ro(2), _ro(2), _ro(2), _ro(3), _F8, _F8, _F8, _F8, _ro(2), _B1, _F8, _F8, _F8,
+          _rw(2)))
 def flyable(ubar, v, gam, n_hat, tan_lo, tan_hi, sin_lo, sin_hi, heading, has_heading,
             near_gamma, v_min, nh_eps, out):  # pragma: no cover - compiled
     """iifds.flyable per row (its docstring has the rules): ubar / v / heading (M, 3), gam
@@ -605,21 +616,21 @@ def flyable(ubar, v, gam, n_hat, tan_lo, tan_hi, sin_lo, sin_hi, heading, has_he
     return True
 
 
-@njit(cache=True, inline="always")
+@_jit(inline="always")
 def _saturate_row(x, y, z, v_max):
     """cooperation.saturate for one vector: scaled down to ‖v‖ ≤ v_max (direction kept)."""
     f = _min(v_max / _max(math.sqrt(x * x + y * y + z * z), 1e-12), 1.0)
     return x * f, y * f, z * f
 
 
-@njit(types.void(_ro(2), _F8, _rw(2)), cache=True)
+@_jit(types.void(_ro(2), _F8, _rw(2)))
 def saturate(v, v_max, out):  # pragma: no cover - compiled
     """cooperation.saturate per row: v, out (M, 3)."""
     for i in range(v.shape[0]):
         out[i, 0], out[i, 1], out[i, 2] = _saturate_row(v[i, 0], v[i, 1], v[i, 2], v_max)
 
 
-@njit(_I8(_ro(2), _F8, _ro(2), _ro(1, _B1), _rw(2)), cache=True)
+@_jit(_I8(_ro(2), _F8, _ro(2), _ro(1, _B1), _rw(2)))
 def plan_tail(out, v_max, u0, alone, ubar):  # pragma: no cover - compiled
     """The batch rows' end (Planner._plan): ubar (N, 3) = saturate(out, v_max); a batched
     (alone) row that is not finite falls back to u0. Returns the number of those."""
