@@ -343,74 +343,84 @@ def limit(v_prev, v_des, z, dt_s, v_min, v_max, omega_max, tan_gmin, tan_gmax, h
         out[i, 2] = vz
 
 
-@_jit(types.void(_ro(2), _ro(1), _ro(2), _F8, _F8, _ro(1), _ro(1), _F8, _F8, _F8, _F8, _F8,
-                _F8, _F8, _rw(2), _rw(1), _rw(1), _rw(1), _rw(1, _B1)))
+@_jit(types.void(_ro(3), _ro(1), _ro(3), _F8, _F8, _ro(1), _ro(2), _F8, _F8, _F8, _F8, _F8,
+                _F8, _F8, _rw(3), _rw(2), _rw(2), _rw(2), _rw(2), _rw(2, _B1)))
 def guidance(pos, tgt, vel, tvx, tvy, gains, scale, v0, big_r, v_min, v_max, height_gain,
-             height_m, phi_d, u, err, speeds, alpha, no_root):  # pragma: no cover
-    """Eqs. (12)–(15), (7), (9)/(10) for a team (Planner._guidance): pos (N, 3) the UAVs,
-    tgt (3,) the target (rel = P − P_t), vel (N, 3) (the heading where r < R_EPS_M),
-    target velocity (tvx, tvy), gains (N − 1,) the k_i, scale (N,) the speed scale or
-    empty. Writes u (N, 3), err (N − 1,), speeds (N,), alpha (N,) (1 for a static
-    target, 0 where no root), no_root (N,)."""
-    n = pos.shape[0]
+             height_m, phi_d, u, err, speeds, law, alpha, no_root):  # pragma: no cover
+    """Eqs. (12)–(15), (7), (9)/(10) for B teams of N UAVs (Planner._guidance, B = 1, and
+    the rollout's candidates): pos (B, N, 3) the UAVs, tgt (3,) the target (rel = P − P_t),
+    vel (B, N, 3) (the heading where r < R_EPS_M), target velocity (tvx, tvy), gains
+    (N − 1,) the k_i (a prefix of a larger team's: phi_d = 2π / its size), scale (B, N)
+    the speed scale or empty. Writes u (B, N, 3); err (B, N − 1) the phase errors; speeds
+    (B, N) the commanded horizontal speeds v_i = clip(v0 − R Σ_{j<i} k_j e_j) (× scale,
+    clipped again), v_max where at or below the target's speed (eq. 10 has no root);
+    law (B, N) the same without the scale; alpha (B, N) (1 for a static target, 0 where
+    no root) and no_root (B, N)."""
+    n_b, n = pos.shape[0], pos.shape[1]
     tx, ty, tz = tgt[0], tgt[1], tgt[2]
-    if n > 0:
-        speeds[0] = v0
-    acc = 0.0
-    prev = math.atan2(pos[0, 1] - ty, pos[0, 0] - tx) if n > 0 else 0.0
-    for i in range(1, n):
-        ph = math.atan2(pos[i, 1] - ty, pos[i, 0] - tx)
-        e = _mod2pi(ph - prev - phi_d + math.pi) - math.pi
-        err[i - 1] = e
-        acc += gains[i - 1] * e                         # Σ_{j<i} k_j e_j
-        speeds[i] = v0 - big_r * acc
-        prev = ph
     target_speed = math.hypot(tvx, tvy)
     moving = target_speed > 0.0
     big_r2 = big_r * big_r
-    for i in range(n):
-        s = _min(_max(speeds[i], v_min), v_max)
-        if scale.shape[0]:
-            s = _min(_max(s * scale[i], v_min), v_max)
-        if moving and s <= target_speed:
-            s = v_max   # eq. (10) has no positive root at or below the target's speed
-        speeds[i] = s
-        x, y, h = pos[i, 0] - tx, pos[i, 1] - ty, pos[i, 2] - tz
-        r = math.hypot(x, y)
-        if r < R_EPS_M:
-            psi = math.atan2(vel[i, 1], vel[i, 0])
-            ex, ey = math.cos(psi), math.sin(psi)
-        else:
-            rs = _max(r, R_EPS_M)
-            ex, ey = x / rs, y / rs
-        r2 = r * r
-        sc = s / (r2 + big_r2)
-        radial = big_r2 - r2
-        tangential = r * (2.0 * big_r)
-        ux = sc * (radial * ex - tangential * ey)
-        uy = sc * (radial * ey + tangential * ex)
-        u[i, 2] = sc * -height_gain * (h * h - height_m * height_m)
-        if moving:
-            a = ux * ux + uy * uy
-            b = ux * tvx + uy * tvy
-            c = (tvx * tvx + tvy * tvy) - s * s
-            if c < 0 and a > 0:
-                al = (math.sqrt(_max(b * b - a * c, 0.0)) - b) / a
-                u[i, 0] = al * ux + tvx
-                u[i, 1] = al * uy + tvy
-                alpha[i] = al
-                no_root[i] = False
+    scaled = scale.size > 0
+    for bb in range(n_b):
+        if n > 0:
+            speeds[bb, 0] = v0
+        acc = 0.0
+        prev = math.atan2(pos[bb, 0, 1] - ty, pos[bb, 0, 0] - tx) if n > 0 else 0.0
+        for i in range(1, n):
+            ph = math.atan2(pos[bb, i, 1] - ty, pos[bb, i, 0] - tx)
+            e = _mod2pi(ph - prev - phi_d + math.pi) - math.pi
+            err[bb, i - 1] = e
+            acc += gains[i - 1] * e                         # Σ_{j<i} k_j e_j
+            speeds[bb, i] = v0 - big_r * acc
+            prev = ph
+        for i in range(n):
+            s = _min(_max(speeds[bb, i], v_min), v_max)
+            s_law = s
+            if scaled:
+                s = _min(_max(s * scale[bb, i], v_min), v_max)
+            if moving and s <= target_speed:
+                s = v_max   # eq. (10) has no positive root at or below the target's speed
+            if moving and s_law <= target_speed:
+                s_law = v_max
+            speeds[bb, i] = s
+            law[bb, i] = s_law
+            x, y, h = pos[bb, i, 0] - tx, pos[bb, i, 1] - ty, pos[bb, i, 2] - tz
+            r = math.hypot(x, y)
+            if r < R_EPS_M:
+                psi = math.atan2(vel[bb, i, 1], vel[bb, i, 0])
+                ex, ey = math.cos(psi), math.sin(psi)
             else:
-                kk = s / target_speed
-                u[i, 0] = 0.0 * ux + kk * tvx
-                u[i, 1] = 0.0 * uy + kk * tvy
-                alpha[i] = 0.0
-                no_root[i] = True
-        else:
-            u[i, 0] = ux
-            u[i, 1] = uy
-            alpha[i] = 1.0
-            no_root[i] = False
+                rs = _max(r, R_EPS_M)
+                ex, ey = x / rs, y / rs
+            r2 = r * r
+            sc = s / (r2 + big_r2)
+            radial = big_r2 - r2
+            tangential = r * (2.0 * big_r)
+            ux = sc * (radial * ex - tangential * ey)
+            uy = sc * (radial * ey + tangential * ex)
+            u[bb, i, 2] = sc * -height_gain * (h * h - height_m * height_m)
+            if moving:
+                a = ux * ux + uy * uy
+                b = ux * tvx + uy * tvy
+                c = (tvx * tvx + tvy * tvy) - s * s
+                if c < 0 and a > 0:
+                    al = (math.sqrt(_max(b * b - a * c, 0.0)) - b) / a
+                    u[bb, i, 0] = al * ux + tvx
+                    u[bb, i, 1] = al * uy + tvy
+                    alpha[bb, i] = al
+                    no_root[bb, i] = False
+                else:
+                    kk = s / target_speed
+                    u[bb, i, 0] = 0.0 * ux + kk * tvx
+                    u[bb, i, 1] = 0.0 * uy + kk * tvy
+                    alpha[bb, i] = 0.0
+                    no_root[bb, i] = True
+            else:
+                u[bb, i, 0] = ux
+                u[bb, i, 1] = uy
+                alpha[bb, i] = 1.0
+                no_root[bb, i] = False
 
 
 @_jit(types.void(_ro(2), _rw(2), _rw(1)))

@@ -102,7 +102,7 @@ class Planner:
     def __init__(self, params: PlannerParams) -> None:
         self._params = params
         self._gains = np.array(params.phase_gains, dtype=np.float64)     # k_i of eq. (14)
-        self._no_scale = np.zeros(0)
+        self._no_scale = np.zeros((1, 0))
         self._no_moving = np.zeros((1, 0), dtype=bool)
         self._no_flip = np.zeros(0, dtype=bool)
         self._no_t1 = np.zeros((0, 2))
@@ -168,18 +168,20 @@ class Planner:
                 "alpha": np.zeros(n), "target_no_root": np.zeros(n, dtype=bool)}
         # eqs. (12)–(15), (7), (9)/(10) fused in `kernels.guidance`: phase.phase_speeds,
         # lgvf.lgvf_velocity and lgvf.moving_target_correction per UAV
-        u = np.empty((n, 3))
-        err = np.empty(max(n - 1, 0))
-        speeds = np.empty(n)
-        alpha = np.empty(n)
-        no_root = np.empty(n, dtype=bool)
+        u = np.empty((1, n, 3))
+        err = np.empty((1, max(n - 1, 0)))
+        speeds = np.empty((1, n))
+        alpha = np.empty((1, n))
+        no_root = np.empty((1, n), dtype=bool)
         scale = self._no_scale if speed_scale is None else np.ascontiguousarray(
-            speed_scale, dtype=np.float64).reshape(n)
+            speed_scale, dtype=np.float64).reshape(1, n)
         tv = snap.target_velocity_mps
-        _k.guidance(snap.positions_m, snap.target_position_m, snap.velocities_mps,
+        _k.guidance(snap.positions_m[None], snap.target_position_m, snap.velocities_mps[None],
                     float(tv[0]), float(tv[1]), self._gains, scale, pp.v0_mps,
                     pp.standoff_radius_m, pp.v_min_mps, pp.v_max_mps, pp.height_gain,
-                    pp.height_m, self._phi_d, u, err, speeds, alpha, no_root)
+                    pp.height_m, self._phi_d, u, err, speeds, np.empty((1, n)), alpha,
+                    no_root)
+        u, err, speeds, alpha, no_root = u[0], err[0], speeds[0], alpha[0], no_root[0]
         return u, {"phase_errors_rad": err, "speeds_mps": speeds,
                    "alpha": alpha, "target_no_root": no_root}
 

@@ -19,13 +19,13 @@ tests/planner/test_rollout_speed.py).
 from __future__ import annotations
 
 import functools
-import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
 from companion.estimation.prediction import Prediction
+from companion.planner import kernels as _k
 from companion.planner.cooperation import (
     VIRTUAL_PARK_M,
     cluster_weights,
@@ -48,7 +48,7 @@ from companion.planner.iifds import (
     moving_velocity,
     weights,
 )
-from companion.planner.lgvf import R_EPS_M, goal_velocity, moving_target_velocity
+from companion.planner.lgvf import goal_velocity
 from companion.planner.limits import FlightLimits, _limit_finite, limit_velocity
 from companion.planner.obstacles import (
     ObstacleField,
@@ -66,7 +66,7 @@ _PARK_UP = np.array([0.0, 0.0, VIRTUAL_PARK_M])   # as iifds.modulate's guard_on
 #: False: every UAV's modulation through `iifds.modulate` on a built field (the reference
 #: path; tests/planner/test_rollout_speed.py checks the shared-geometry path against it)
 _SHARED_GEOMETRY = True
-_NO_TARGET_VEL = np.zeros(3)
+_NO_SCALE = np.zeros((1, 0))
 
 
 @dataclass
@@ -230,72 +230,6 @@ def _virtual_stage(tmpl: ObstacleField, centers_m: FloatArray, vel_mps: FloatArr
     return out, gam, n_hat, coef
 
 
-def _lgvf_moving(rel: FloatArray, spd: FloatArray, vel: FloatArray, tvel: FloatArray,
-                 p: PlannerParams) -> FloatArray:
-    """lgvf.lgvf_velocity(rel, spd, R, H, λ, heading of vel) followed, for a moving target
-    (tvel (3,) with a horizontal part), by lgvf.moving_target_velocity(·, tvel, spd):
-    the same operations in the same order, fused (no output written and read back,
-    the heading only where it is used, eq. (10)'s no-root branch only when some
-    candidate needs it)."""
-    x, y, h = rel[..., 0], rel[..., 1], rel[..., 2]
-    r = np.hypot(x, y)
-    near = r < R_EPS_M
-    r_safe = np.maximum(r, R_EPS_M)
-    ex, ey = x / r_safe, y / r_safe
-    if np.any(near):
-        psi = np.arctan2(vel[..., 1], vel[..., 0])
-        ex = np.where(near, np.cos(psi), ex)
-        ey = np.where(near, np.sin(psi), ey)
-    radius = p.standoff_radius_m
-    big_r2 = radius * radius
-    r2 = r * r
-    scale = spd / (r2 + big_r2)
-    radial = -(r2 - big_r2)
-    tangential = 2.0 * r * radius
-    ux = scale * (radial * ex - tangential * ey)
-    uy = scale * (radial * ey + tangential * ex)
-    out = np.empty(rel.shape)
-    out[..., 2] = -scale * p.height_gain * (h * h - p.height_m * p.height_m)
-    if not (tvel[0] or tvel[1]):
-        out[..., 0] = ux
-        out[..., 1] = uy
-        return out
-    utx, uty = tvel[0], tvel[1]
-    a = ux * ux + uy * uy
-    b = ux * utx + uy * uty
-    c = (utx * utx + uty * uty) - spd * spd
-    has_root = (c < 0) & (a > 0)
-    if not has_root.all():
-        out[..., 0] = ux
-        out[..., 1] = uy
-        return moving_target_velocity(out, tvel, spd)
-    alpha = (np.sqrt(np.maximum(b * b - a * c, 0.0)) - b) / a
-    out[..., 0] = alpha * ux + utx           # k = 1 where there is a root
-    out[..., 1] = alpha * uy + uty
-    return out
-
-
-def _phase_speeds(p: PlannerParams, phi: FloatArray, gains: FloatArray,
-                  n_team: int) -> FloatArray:
-    """Eqs. (14)/(15) for the first U ≤ n_team UAVs of a team of n_team (φ_D = 2π/n_team).
-
-    The chain only looks backwards, so the first U speeds equal `phase_speeds` of the
-    whole team; this form lets leader-first stages roll out a prefix of the team.
-    """
-    if phi.shape[-1] == n_team:   # phase.phase_speeds without its argument checks
-        e = np.mod(phi[..., 1:] - phi[..., :-1] - 2.0 * np.pi / n_team + np.pi,
-                   2.0 * np.pi) - np.pi
-        speeds = np.empty(phi.shape)
-        speeds[..., 0] = p.v0_mps
-        speeds[..., 1:] = p.v0_mps - p.standoff_radius_m * np.cumsum(gains * e, axis=-1)
-        return np.minimum(np.maximum(speeds, p.v_min_mps), p.v_max_mps)
-    e = np.mod(np.diff(phi, axis=-1) - 2.0 * np.pi / n_team + np.pi, 2.0 * np.pi) - np.pi
-    drop = np.cumsum(gains * e, axis=-1)
-    rates = p.v0_mps / p.standoff_radius_m - np.concatenate(
-        [np.zeros(phi.shape[:-1] + (1,)), drop], axis=-1)
-    return np.clip(p.standoff_radius_m * rates, p.v_min_mps, p.v_max_mps)
-
-
 def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: FloatArray,
             pred: Prediction, real: ObstacleField, rho: FloatArray, sigma: FloatArray,
             theta: FloatArray, dt_s: float, substeps: int, n_uavs: int | None = None,
@@ -329,6 +263,7 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
     gam_out = np.zeros((b, u_n, n_sub, w_real))
     gains = np.asarray(p.phase_gains[: max(u_n - 1, 0)], dtype=np.float64)
     n_team = positions_m.shape[0]
+    phi_d = 2.0 * np.pi / n_team
     v_range = p.virtual_range_factor * p.d_safe_m
     tmpl: dict[int, ObstacleField] = {}   # real + k virtual spheres (general path)
     if virtual is None:
@@ -369,22 +304,22 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
         tvel = pred.target_vel_mps[j]
         ocen = (1 - a) * pred.obstacle_m[j] + a * pred.obstacle_m[j + 1]     # (W, 3)
         ovel = pred.obstacle_vel_mps[j]
-        rel = pos - tgt
-        spd = _phase_speeds(p, np.arctan2(rel[..., 1], rel[..., 0]), gains, n_team)
-        law = spd
-        if scale is not None and p.guidance != "goal":
-            spd = np.clip(spd * scale, p.v_min_mps, p.v_max_mps)
-        if p.guidance == "goal":
+        # eqs. (12)–(15), (7), (9)/(10) for every candidate (kernels.guidance, as
+        # Planner._guidance): the phase law for the first U of the team, the speed scale,
+        # v_max where eq. (10) has no positive root (at or below the target's speed)
+        goal = p.guidance == "goal"
+        ub = np.empty((b, u_n, 3))
+        spd = np.empty((b, u_n))
+        law = np.empty((b, u_n))
+        _k.guidance(pos, tgt, vel, 0.0 if goal else float(tvel[0]),
+                    0.0 if goal else float(tvel[1]), gains,
+                    _NO_SCALE if scale is None or goal else scale, p.v0_mps,
+                    p.standoff_radius_m, p.v_min_mps, p.v_max_mps, p.height_gain, p.height_m,
+                    phi_d, ub, np.empty((b, max(u_n - 1, 0))), spd, law, np.empty((b, u_n)),
+                    np.empty((b, u_n), dtype=bool))
+        if goal:
             spd = np.full((b, u_n), p.v0_mps)
-            ub = goal_velocity(rel, spd)
-        else:
-            # as Planner._guidance: no positive root of eq. (10) at or below the target's
-            # speed → command v_max
-            t_speed = math.hypot(tvel[0], tvel[1])
-            if t_speed > 0.0:
-                spd = np.where(spd <= t_speed, p.v_max_mps, spd)
-                law = np.where(law <= t_speed, p.v_max_mps, law)
-            ub = _lgvf_moving(rel, spd, vel, tvel if t_speed > 0.0 else _NO_TARGET_VEL, p)
+            ub = goal_velocity(pos - tgt, spd)
         ubar = np.zeros((b, u_n, 3))
         center_real = real.center_m + (ocen - pred.obstacle_m[0])            # (W, 3)
         geo = (_RealGeometry(real, center_real, ovel, pos, pre_real, p.method, p.moving_decay,
