@@ -213,6 +213,8 @@ def flyable(
 
     def rows(x: ArrayLike, tail: tuple[int, ...]) -> NDArray[np.float64]:
         x = np.asarray(x, dtype=np.float64)
+        if x.ndim == 0:                      # v = 0 (no moving obstacle)
+            return np.full((out.size // 3,) + tail, float(x))
         return (x if x.shape == lead + tail else np.broadcast_to(x, lead + tail)).reshape(
             (-1,) + tail)
 
@@ -256,6 +258,8 @@ def apply_eq20(rel: NDArray[np.float64], v: NDArray[np.float64] | float,
     def rows(x: NDArray[np.float64] | float, tail: tuple[int, ...]) -> NDArray[np.float64]:
         x = np.asarray(x, dtype=np.float64)
         full = lead + tail
+        if x.ndim == 0:                      # v = 0 (no moving obstacle)
+            return np.full((out.size // 3,) + tail, float(x))
         return (x if x.shape == full else np.broadcast_to(x, full)).reshape((-1,) + tail)
 
     _k.apply_eq20(rows(rel, (3,)), rows(v, (3,)), rows(omega, (w,)), rows(n_hat, (w, 3)),

@@ -493,9 +493,11 @@ def _gamma_normal_at(
         cen = c[None]
         pts = p.reshape(-1, 3)
     else:
-        lead = np.broadcast_shapes(p.shape[:-1], c.shape[:-2])
-        pts = np.broadcast_to(p, lead + (3,)).reshape(-1, 3)
-        cen = np.broadcast_to(c, lead + (w, 3)).reshape(-1, w, 3)
+        lead = p.shape[:-1] if p.shape[:-1] == c.shape[:-2] else np.broadcast_shapes(
+            p.shape[:-1], c.shape[:-2])
+        pts = (p if p.shape[:-1] == lead else np.broadcast_to(p, lead + (3,))).reshape(-1, 3)
+        cen = (c if c.shape[:-2] == lead else np.broadcast_to(c, lead + (w, 3))).reshape(
+            -1, w, 3)
     gam = np.empty(lead + (w,))
     n_hat = np.empty(lead + (w, 3))
     if w == 0 or gam.size == 0:
