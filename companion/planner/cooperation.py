@@ -35,7 +35,7 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from companion.planner import kernels as _k
+from companion.planner import kernels_team as _kt
 from companion.planner.virtual_rules import NEAR_GAMMA
 
 FloatArray = NDArray[np.float64]
@@ -106,8 +106,8 @@ def saturate(v_mps: ArrayLike, v_max_mps: float) -> FloatArray:
     """Scale each (..., 3) vector down to ‖v‖ ≤ v_max_mps (direction kept)."""
     v = np.asarray(v_mps, dtype=np.float64)
     out = np.empty(v.shape)
-    if v.size:                                   # the loop: kernels.saturate
-        _k.saturate(v.reshape(-1, 3), float(v_max_mps), out.reshape(-1, 3))
+    if v.size:                                   # the loop: kernels_team.saturate
+        _kt.saturate(v.reshape(-1, 3), float(v_max_mps), out.reshape(-1, 3))
     return out
 
 

@@ -24,6 +24,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from companion.planner import kernels as _k
+from companion.planner import kernels_team as _kt
 
 FloatArray = NDArray[np.float64]
 
@@ -119,7 +120,7 @@ def _limit_finite(v_prev: FloatArray, v_des: FloatArray, dt_s: float, limits: Fl
     altitude band (h − z)/dt, then γ (which wins when z is already outside the band)."""
     if v_prev.shape == v_des.shape and v_prev.ndim == 2 and np.shape(z) == v_prev.shape[:1]:
         out = np.empty(v_prev.shape)          # the planner's (N, 3): no broadcasting
-        _k.limit(v_prev, v_des, z, float(dt_s), limits.v_min_mps, limits.v_max_mps,
+        _kt.limit(v_prev, v_des, z, float(dt_s), limits.v_min_mps, limits.v_max_mps,
                  limits.omega_max_rad_s, math.tan(limits.gamma_min_rad),
                  math.tan(limits.gamma_max_rad), limits.h_min_m, limits.h_max_m, out)
         return out
@@ -131,7 +132,7 @@ def _limit_finite(v_prev: FloatArray, v_des: FloatArray, dt_s: float, limits: Fl
     vd = v_des if v_des.shape[:-1] == lead else np.broadcast_to(v_des, lead + (3,))
     zz = np.asarray(z, dtype=np.float64)
     zz = zz if zz.shape == lead else np.broadcast_to(zz, lead)
-    _k.limit(vp.reshape(-1, 3), vd.reshape(-1, 3), zz.reshape(-1), float(dt_s),
+    _kt.limit(vp.reshape(-1, 3), vd.reshape(-1, 3), zz.reshape(-1), float(dt_s),
              limits.v_min_mps, limits.v_max_mps, limits.omega_max_rad_s,
              math.tan(limits.gamma_min_rad), math.tan(limits.gamma_max_rad),
              limits.h_min_m, limits.h_max_m, out.reshape(-1, 3))

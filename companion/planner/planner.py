@@ -45,7 +45,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.planner import kernels as _k
+from companion.planner import kernels_team as _kt
 from companion.planner.cooperation import deflects, saturate, switch
 from companion.planner.handover import approach_weights
 from companion.planner.iifds import (
@@ -176,7 +176,7 @@ class Planner:
         scale = self._no_scale if speed_scale is None else np.ascontiguousarray(
             speed_scale, dtype=np.float64).reshape(1, n)
         tv = snap.target_velocity_mps
-        _k.guidance(snap.positions_m[None], snap.target_position_m, snap.velocities_mps[None],
+        _kt.guidance(snap.positions_m[None], snap.target_position_m, snap.velocities_mps[None],
                     float(tv[0]), float(tv[1]), self._gains, scale, pp.v0_mps,
                     pp.standoff_radius_m, pp.v_min_mps, pp.v_max_mps, pp.height_gain,
                     pp.height_m, self._phi_d, u, err, speeds, np.empty((1, n)), alpha,
@@ -268,7 +268,7 @@ class Planner:
             if w and pp.method == "iifds" and real.velocity_mps.any():
                 moving = real.velocity_mps.any(axis=-1)
                 lean = True
-            if _k.plan_rows(gam, n_hat, w, u0, real.velocity_mps[None],
+            if _kt.plan_rows(gam, n_hat, w, u0, real.velocity_mps[None],
                             self._no_moving if moving is None else moving[None], lean,
                             pp.moving_decay, pp.approach_floor != 1.0, *pre,
                             pp.method == "iifds", decay, om_real, v_real, rel, flip, cap, m,
@@ -291,7 +291,7 @@ class Planner:
                                      ) if pp.speed_keep_turn_cap else None
                 out = keep_speed(out, v_real, u0, pp.speed_keep_band, s_cap)
             # saturate to v_max; a batched row not finite falls back to u0
-            nonfinite += _k.plan_tail(out, v_max, u0, alone, ubar)
+            nonfinite += _kt.plan_tail(out, v_max, u0, alone, ubar)
         else:
             ubar[:] = u0
         if not all_alone:
@@ -359,10 +359,10 @@ class Planner:
                         # it differs from the batch row's (kernels.follower_real)
                         out_i = np.empty(3)
                         if moving is None:
-                            _k.follower_real(u_i, v, om, n_i, cap_i, m_i, self._no_t1,
+                            _kt.follower_real(u_i, v, om, n_i, cap_i, m_i, self._no_t1,
                                              self._no_flip, self._no_flip, False, out_i)
                         else:
-                            _k.follower_real(u_i, v, om, n_i, cap_i, m_i, t1_b[i],
+                            _kt.follower_real(u_i, v, om, n_i, cap_i, m_i, t1_b[i],
                                              flip_b[i], moving, True, out_i)
                     if near_list[i]:
                         out_i = flyable(out_i, v, gam[i, :w], n_i, self._gamma_limits,
@@ -394,7 +394,7 @@ class Planner:
         n = f.shape[0]
         wf = np.empty((n, n))
         rest = np.empty(n)
-        _k.cluster_weights(f, wf, rest)
+        _kt.cluster_weights(f, wf, rest)
         return wf, rest
 
     def _settings_pre(self, settings: AvoidanceSettings | None, n: int, w: int

@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.estimation.prediction import Prediction
-from companion.planner import kernels as _k
+from companion.planner import kernels_team as _kt
 from companion.planner.cooperation import (
     VIRTUAL_PARK_M,
     cluster_weights,
@@ -311,7 +311,7 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
         ub = np.empty((b, u_n, 3))
         spd = np.empty((b, u_n))
         law = np.empty((b, u_n))
-        _k.guidance(pos, tgt, vel, 0.0 if goal else float(tvel[0]),
+        _kt.guidance(pos, tgt, vel, 0.0 if goal else float(tvel[0]),
                     0.0 if goal else float(tvel[1]), gains,
                     _NO_SCALE if scale is None or goal else scale, p.v0_mps,
                     p.standoff_radius_m, p.v_min_mps, p.v_max_mps, p.height_gain, p.height_m,
