@@ -28,35 +28,80 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, types
 
-# Explicit signatures: one compiled version per kernel (compiled, or loaded from the cache,
-# at import), whatever the callers' arrays — C- or F-ordered, views, read-only — which
-# numba converts to these "any layout" types instead of compiling a version per kind.
-_F8 = types.float64
-_B1 = types.boolean
-_I8 = types.int64
+# The kernels are compiled — or loaded from numba's cache — on first use, not at import
+# (importing numba and loading the machine code costs ≈ 0.7 s, which a command that never
+# plans need not pay): `@_kernel` records each function, and the first lookup of a kernel
+# on this module (`kernels.weights`, …) compiles all of them in definition order and binds
+# the dispatchers here (`_load`). Explicit signatures: one compiled version per kernel,
+# whatever the callers' arrays — C- or F-ordered, views, read-only — which numba converts
+# to these "any layout" types instead of compiling a version per kind.
+_PENDING: list[tuple[str, object, object, dict[str, object]]] = []
+_NAMES: set[str] = set()
+_LOADED = False
 
 
-def _jit(*sig: object, **options: object):  # type: ignore[no-untyped-def]
-    """njit with the on-disk cache (next to this file, else numba's user cache dir); without
-    it when no cache location is writable (numba refuses cache=True there)."""
-    def deco(fn):  # type: ignore[no-untyped-def]
+def _registrar(pending: list, names: set):  # type: ignore[no-untyped-def]
+    """A decorator recording (name, function, signature factory, options) in `pending`."""
+    def kernel(sig=None, **options):  # type: ignore[no-untyped-def]
+        def deco(fn):  # type: ignore[no-untyped-def]
+            pending.append((fn.__name__, fn, sig, options))
+            names.add(fn.__name__)
+            return fn
+        return deco
+    return kernel
+
+
+_kernel = _registrar(_PENDING, _NAMES)
+# the signature helpers, bound by `_types` when the kernels are compiled
+_F8 = _B1 = _I8 = _ro = _rw = _void = None  # type: ignore[assignment]
+
+
+def _compile(namespace: dict, pending: list) -> None:
+    """njit every recorded function in order into `namespace`, with the on-disk cache (next
+    to this file, else numba's user cache dir), without it when no cache location is
+    writable (numba refuses cache=True there)."""
+    from numba import njit
+    for name, fn, sig, options in pending:
+        args = () if sig is None else (sig(),)
         try:
-            return njit(*sig, cache=True, **options)(fn)
+            namespace[name] = njit(*args, cache=True, **options)(fn)
         except RuntimeError as exc:
             if "cannot cache" not in str(exc):
                 raise
-            return njit(*sig, **options)(fn)
-    return deco
+            namespace[name] = njit(*args, **options)(fn)
 
 
-def _ro(ndim: int, dtype: types.Type = _F8) -> types.Array:
-    return types.Array(dtype, ndim, "A", readonly=True)
+def _types(namespace: dict) -> None:
+    """Bind the signature helpers (_F8, _B1, _I8, _ro, _rw) into `namespace`."""
+    from numba import types
+
+    def ro(ndim, dtype=types.float64):  # type: ignore[no-untyped-def]
+        return types.Array(dtype, ndim, "A", readonly=True)
+
+    def rw(ndim, dtype=types.float64):  # type: ignore[no-untyped-def]
+        return types.Array(dtype, ndim, "A")
+
+    namespace.update(_F8=types.float64, _B1=types.boolean, _I8=types.int64, _ro=ro, _rw=rw,
+                     _void=types.void)
 
 
-def _rw(ndim: int, dtype: types.Type = _F8) -> types.Array:
-    return types.Array(dtype, ndim, "A")
+def _load() -> None:
+    """Compile (or load from the cache) every kernel of this module, once."""
+    global _LOADED
+    if _LOADED:
+        return
+    _types(globals())
+    _compile(globals(), _PENDING)
+    _LOADED = True
+
+
+def __getattr__(name: str) -> object:
+    if name in _NAMES and not _LOADED:
+        _load()
+        return globals()[name]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 # obstacles.py's constants (the same values; obstacles imports them from here)
 GAMMA_MAX = 1e300
@@ -69,19 +114,19 @@ R_EPS_M = 1e-6          # lgvf: below this horizontal distance, ê_r from the he
 TWO_PI = 2.0 * math.pi
 
 
-@_jit(inline="always")
+@_kernel(inline="always")
 def _min(x: float, c: float) -> float:
     """np.minimum(x, c) for floats (a NaN x passes through)."""
     return c if x > c else x
 
 
-@_jit(inline="always")
+@_kernel(inline="always")
 def _max(x: float, c: float) -> float:
     """np.maximum(x, c) for floats (a NaN x passes through)."""
     return c if x < c else x
 
 
-@_jit(inline="always")
+@_kernel(inline="always")
 def _sign(x: float) -> float:
     if x > 0.0:
         return 1.0
@@ -90,13 +135,13 @@ def _sign(x: float) -> float:
     return x          # ±0 and NaN as np.sign
 
 
-@_jit(inline="always")
+@_kernel(inline="always")
 def _mod2pi(x: float) -> float:
     """np.mod(x, 2π): Python's float % (fmod, then the divisor's sign), as npy_divmod."""
     return x % TWO_PI
 
 
-@_jit(inline="always")
+@_kernel(inline="always")
 def _axis(d, a, two_p, two_p_m1, grad_log_scale):
     """One axis of eq. (5) at offset d: (term |d/a|^{2p} capped, log of the gradient
     component's magnitude, sign of d)."""
@@ -105,7 +150,7 @@ def _axis(d, a, two_p, two_p_m1, grad_log_scale):
             _sign(d))
 
 
-@_jit(types.void(_ro(2), _ro(3), _ro(2), _ro(2), _ro(2), _ro(2), _ro(1, _B1), _rw(2), _rw(3)))
+@_kernel(lambda: _void(_ro(2), _ro(3), _ro(2), _ro(2), _ro(2), _ro(2), _ro(1, _B1), _rw(2), _rw(3)))
 def gamma_normal(points, centers, axes, two_p, two_p_m1, grad_log_scale, half_space,
                  gam, n_hat):  # pragma: no cover - compiled
     """Γ (M, W) and n̂ (M, W, 3) of eq. (5) at points (M, 3) for the models (W, ·) placed
@@ -143,7 +188,7 @@ def gamma_normal(points, centers, axes, two_p, two_p_m1, grad_log_scale, half_sp
             n_hat[i, w, 2] = c2 / nrm
 
 
-@_jit()
+@_kernel()
 def _block_sum(a, lo, n):  # pragma: no cover - compiled
     """numpy's pairwise summation of a[lo:lo + n] for n ≤ 128 (one block: 8 accumulators)."""
     if n < 8:
@@ -171,7 +216,7 @@ def _block_sum(a, lo, n):  # pragma: no cover - compiled
     return res
 
 
-@_jit()
+@_kernel()
 def _sum(a, n):  # pragma: no cover - compiled
     """Σ a[:n] in np.sum's order for n ≤ 128; beyond, 128-term blocks left to right
     (numpy splits recursively there: the same terms, another rounding order; a recursive
@@ -187,7 +232,7 @@ def _sum(a, n):  # pragma: no cover - compiled
     return res
 
 
-@_jit(types.void(_ro(2), _rw(2)))
+@_kernel(lambda: _void(_ro(2), _rw(2)))
 def weights(gam, out):  # pragma: no cover - compiled
     """Table 1's normalised weights (M, W) from Γ (M, W) (iifds.weights):
     ω_w = Π_i g_i / (g_i + g_w), g = max(Γ − 1, 0) + ε, ω̃ = ω / Σ ω."""
@@ -212,7 +257,8 @@ def weights(gam, out):  # pragma: no cover - compiled
             out[i, w] = om[w] / tot
 
 
-@_jit(_B1(_ro(2), _ro(3), _ro(2), _ro(2), _ro(2), _ro(2), _ro(2), _B1, _ro(2, _B1), _rw(2), _rw(3),
+@_kernel(lambda: _B1(_ro(2), _ro(3), _ro(2), _ro(2), _ro(2), _ro(2), _ro(2), _B1, _ro(2, _B1),
+                     _rw(2), _rw(3),
              _rw(3), _rw(2, _B1)))
 def terms(gam, n_hat, u, neg_inv_rho, neg_inv_sigma, cos_t, sin_t, iifds, flip,
           cap, m, t1, deg):  # pragma: no cover - compiled
@@ -264,7 +310,7 @@ def terms(gam, n_hat, u, neg_inv_rho, neg_inv_sigma, cos_t, sin_t, iifds, flip,
     return any_deg
 
 
-@_jit(inline="always")
+@_kernel(inline="always")
 def _eq20_sum(r0, r1, r2, om, n_hat, cap, m):
     """Σ_w ω̃_w min(n̂_w·rel, cap_w) m_w for one row (om / cap (W,), n_hat / m (W, 3))."""
     s0 = 0.0
@@ -279,7 +325,7 @@ def _eq20_sum(r0, r1, r2, om, n_hat, cap, m):
     return s0, s1, s2
 
 
-@_jit(types.void(_ro(2), _ro(2), _ro(2), _ro(3), _ro(2), _ro(3), _rw(2)))
+@_kernel(lambda: _void(_ro(2), _ro(2), _ro(2), _ro(3), _ro(2), _ro(3), _rw(2)))
 def apply_eq20(rel, v, om, n_hat, cap, m, out):  # pragma: no cover - compiled
     """ū = (u − v) − Σ_w ω̃_w min(n̂_w·(u − v), cap_w) m_w + v per row: rel (M, 3) = u − v,
     v (M, 3), om / cap (M, W), n_hat / m (M, W, 3); out (M, 3)."""
@@ -291,13 +337,13 @@ def apply_eq20(rel, v, om, n_hat, cap, m, out):  # pragma: no cover - compiled
         out[i, 2] = r2 - s2 + v[i, 2]
 
 
-@_jit(inline="always")
+@_kernel(inline="always")
 def _decay(g: float, lam: float) -> float:
     """The moving-obstacle factor exp(−(Γ − 1)/λ_m), Γ clamped ≥ 1 (iifds docstring)."""
     return math.exp((1.0 - _max(g, 1.0)) / lam)
 
 
-@_jit(types.void(_ro(2), _ro(2), _ro(3), _F8, _rw(2), _rw(2)))
+@_kernel(lambda: _void(_ro(2), _ro(2), _ro(3), _F8, _rw(2), _rw(2)))
 def moving_velocity(gam, om, vel, lam, decay, v):  # pragma: no cover - compiled
     """The obstacles' velocity term of eq. (20) per row: decay (M, W) = exp(−(Γ − 1)/λ_m)
     (Γ clamped ≥ 1) and v (M, 3) = Σ_w ω̃_w decay_w v_w, from gam / om (M, W) and vel
@@ -319,7 +365,7 @@ def moving_velocity(gam, om, vel, lam, decay, v):  # pragma: no cover - compiled
         v[i, 0], v[i, 1], v[i, 2] = s0, s1, s2
 
 
-@_jit(types.void(_ro(3), _ro(2), _ro(2, _B1), _rw(2, _B1)))
+@_kernel(lambda: _void(_ro(3), _ro(2), _ro(2, _B1), _rw(2, _B1)))
 def lean_flip(n_hat, rel, moving, out):  # pragma: no cover - compiled
     """The lean rule's test (iifds._lean_flip) per row: out (M, W) = moving and t̂1·rel > 0,
     i.e. n̂y rel_x − n̂x rel_y > 0, from n_hat (M, W, 3), rel (M, 3) = u − v and moving
@@ -333,7 +379,7 @@ def lean_flip(n_hat, rel, moving, out):  # pragma: no cover - compiled
             out[i, j] = moving[ci, j] and n_hat[i, j, 1] * r0 - n_hat[i, j, 0] * r1 > 0.0
 
 
-@_jit(_B1(_ro(2), _ro(2), _ro(2), _ro(3), _F8, _F8, _F8, _F8, _ro(2), _B1, _F8, _F8, _F8,
+@_kernel(lambda: _B1(_ro(2), _ro(2), _ro(2), _ro(3), _F8, _F8, _F8, _F8, _ro(2), _B1, _F8, _F8, _F8,
           _rw(2)))
 def flyable(ubar, v, gam, n_hat, tan_lo, tan_hi, sin_lo, sin_hi, heading, has_heading,
             near_gamma, v_min, nh_eps, out):  # pragma: no cover - compiled
@@ -429,3 +475,7 @@ def flyable(ubar, v, gam, n_hat, tan_lo, tan_hi, sin_lo, sin_hi, heading, has_he
                     kk = kr
             out[i, 0], out[i, 1], out[i, 2] = v0 + kk * w0, v1 + kk * w1, v2 + kk * w2
     return True
+
+
+for _name in _NAMES:     # reached through __getattr__ (which compiles them) from here on
+    del globals()[_name]

@@ -15,30 +15,45 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import types
 
-from companion.planner.kernels import (
-    _B1,
-    _F8,
-    _I8,
-    HEADING_EPS_MPS,
-    R_EPS_M,
-    _eq20_sum,
-    _jit,
-    _max,
-    _min,
-    _mod2pi,
-    _ro,
-    _rw,
-    apply_eq20,
-    lean_flip,
-    moving_velocity,
-    terms,
-    weights,
-)
+from companion.planner import kernels as _kk
+from companion.planner.kernels import HEADING_EPS_MPS, R_EPS_M
+
+# compiled on first use, as `kernels` (see there): `_load` compiles `kernels` first and
+# binds the helpers these kernels call
+_PENDING: list = []
+_NAMES: set[str] = set()
+_LOADED = False
+_kernel = _kk._registrar(_PENDING, _NAMES)
+_SHARED = ("_eq20_sum", "_max", "_min", "_mod2pi", "apply_eq20", "lean_flip",
+           "moving_velocity", "terms", "weights")
+# bound by `_load`
+_F8 = _B1 = _I8 = _ro = _rw = _void = None  # type: ignore[assignment]
+_eq20_sum = _max = _min = _mod2pi = apply_eq20 = lean_flip = None  # type: ignore[assignment]
+moving_velocity = terms = weights = None  # type: ignore[assignment]
 
 
-@_jit(types.void(_ro(1), _ro(1), _ro(1), _ro(2), _ro(1), _ro(2), _ro(2), _ro(1, _B1),
+def _load() -> None:
+    """Compile (or load from the cache) `kernels` and then every kernel here, once."""
+    global _LOADED
+    if _LOADED:
+        return
+    g = globals()
+    for name in _SHARED:
+        g[name] = getattr(_kk, name)
+    _kk._types(g)
+    _kk._compile(g, _PENDING)
+    _LOADED = True
+
+
+def __getattr__(name: str) -> object:
+    if name in _NAMES and not _LOADED:
+        _load()
+        return globals()[name]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+@_kernel(lambda: _void(_ro(1), _ro(1), _ro(1), _ro(2), _ro(1), _ro(2), _ro(2), _ro(1, _B1),
                  _ro(1, _B1), _B1, _rw(1)))
 def follower_real(u, v, om, n_hat, cap, m, t1, flip_b, moving, lean, out):  # pragma: no cover
     """A follower's real-obstacle stage of eq. (20) on the batch rows' terms (Planner._plan):
@@ -61,7 +76,7 @@ def follower_real(u, v, om, n_hat, cap, m, t1, flip_b, moving, lean, out):  # pr
     out[2] = r2 - s2 + v[2]
 
 
-@_jit(types.void(_ro(2), _ro(2), _ro(1), _F8, _F8, _F8, _F8, _F8, _F8, _F8, _F8, _rw(2)))
+@_kernel(lambda: _void(_ro(2), _ro(2), _ro(1), _F8, _F8, _F8, _F8, _F8, _F8, _F8, _F8, _rw(2)))
 def limit(v_prev, v_des, z, dt_s, v_min, v_max, omega_max, tan_gmin, tan_gmax, h_min,
           h_max, out):  # pragma: no cover - compiled
     """The eq. (3) filter (limits._limit_finite) per row: v_prev, v_des (M, 3), z (M,)
@@ -91,7 +106,7 @@ def limit(v_prev, v_des, z, dt_s, v_min, v_max, omega_max, tan_gmin, tan_gmax, h
         out[i, 2] = vz
 
 
-@_jit(types.void(_ro(3), _ro(1), _ro(3), _F8, _F8, _ro(1), _ro(2), _F8, _F8, _F8, _F8, _F8,
+@_kernel(lambda: _void(_ro(3), _ro(1), _ro(3), _F8, _F8, _ro(1), _ro(2), _F8, _F8, _F8, _F8, _F8,
                 _F8, _F8, _rw(3), _rw(2), _rw(2), _rw(2), _rw(2), _rw(2, _B1)))
 def guidance(pos, tgt, vel, tvx, tvy, gains, scale, v0, big_r, v_min, v_max, height_gain,
              height_m, phi_d, u, err, speeds, law, alpha, no_root):  # pragma: no cover
@@ -171,7 +186,7 @@ def guidance(pos, tgt, vel, tvx, tvy, gains, scale, v0, big_r, v_min, v_max, hei
                 no_root[bb, i] = False
 
 
-@_jit(types.void(_ro(2), _rw(2), _rw(1)))
+@_kernel(lambda: _void(_ro(2), _rw(2), _rw(1)))
 def cluster_weights(f, wf, rest):  # pragma: no cover - compiled
     """Eq. (22) × f for every follower over the earlier UAVs (Planner._cluster_weights):
     f (N, N) the switch f(d_ij); wf (N, N) = w_ij f_ij for j < i, 0 for j ≥ i, with
@@ -197,7 +212,8 @@ def cluster_weights(f, wf, rest):  # pragma: no cover - compiled
         rest[i] = 1.0 - _min(_max(tot, 0.0), 1.0)
 
 
-@_jit(_B1(_ro(2), _rw(3), _I8, _ro(2), _ro(3), _ro(2, _B1), _B1, _F8, _B1, _ro(2), _ro(2),
+@_kernel(lambda: _B1(_ro(2), _rw(3), _I8, _ro(2), _ro(3), _ro(2, _B1), _B1, _F8, _B1, _ro(2),
+                     _ro(2),
                 _ro(2), _ro(2), _B1, _rw(2), _rw(2), _rw(2), _rw(2), _rw(2, _B1), _rw(2),
                 _rw(3), _rw(3), _rw(2, _B1), _rw(2)))
 def plan_rows(gam, n_hat, w, u0, vel, moving, lean, lam, om_given, neg_inv_rho,
@@ -234,21 +250,21 @@ def plan_rows(gam, n_hat, w, u0, vel, moving, lean, lam, om_given, neg_inv_rho,
     return any_deg
 
 
-@_jit(inline="always")
+@_kernel(inline="always")
 def _saturate_row(x, y, z, v_max):
     """cooperation.saturate for one vector: scaled down to ‖v‖ ≤ v_max (direction kept)."""
     f = _min(v_max / _max(math.sqrt(x * x + y * y + z * z), 1e-12), 1.0)
     return x * f, y * f, z * f
 
 
-@_jit(types.void(_ro(2), _F8, _rw(2)))
+@_kernel(lambda: _void(_ro(2), _F8, _rw(2)))
 def saturate(v, v_max, out):  # pragma: no cover - compiled
     """cooperation.saturate per row: v, out (M, 3)."""
     for i in range(v.shape[0]):
         out[i, 0], out[i, 1], out[i, 2] = _saturate_row(v[i, 0], v[i, 1], v[i, 2], v_max)
 
 
-@_jit(_I8(_ro(2), _F8, _ro(2), _ro(1, _B1), _rw(2)))
+@_kernel(lambda: _I8(_ro(2), _F8, _ro(2), _ro(1, _B1), _rw(2)))
 def plan_tail(out, v_max, u0, alone, ubar):  # pragma: no cover - compiled
     """The batch rows' end (Planner._plan): ubar (N, 3) = saturate(out, v_max); a batched
     (alone) row that is not finite falls back to u0. Returns the number of those."""
@@ -260,3 +276,7 @@ def plan_tail(out, v_max, u0, alone, ubar):  # pragma: no cover - compiled
             x, y, z = u0[i, 0], u0[i, 1], u0[i, 2]
         ubar[i, 0], ubar[i, 1], ubar[i, 2] = x, y, z
     return bad
+
+
+for _name in _NAMES:     # reached through __getattr__ (which compiles them) from here on
+    del globals()[_name]
