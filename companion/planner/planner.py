@@ -101,6 +101,7 @@ class Planner:
 
     def __init__(self, params: PlannerParams) -> None:
         self._params = params
+        _kt._load()   # compile / load the kernels now, not inside the first (timed) step
         self._gains = np.array(params.phase_gains, dtype=np.float64)     # k_i of eq. (14)
         self._no_scale = np.zeros((1, 0))
         self._no_moving = np.zeros((1, 0), dtype=bool)
