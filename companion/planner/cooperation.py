@@ -57,17 +57,14 @@ def cluster_weights(f: ArrayLike) -> FloatArray:
 
     w = 1 for K = 1; otherwise w_j = Π_{k≠j} g_k / (g_k + g_j) with g = 1 − f ≥ 0.
     """
-    g = np.minimum(np.maximum(1.0 - np.asarray(f, dtype=np.float64), 0.0), 1.0)
-    k = g.shape[-1]
+    ff = np.asarray(f, dtype=np.float64)
+    k = ff.shape[-1]
     if k <= 1:
-        return np.ones_like(g)
-    gk = g[..., None, :]                                   # (..., 1, K): index k
-    gj = g[..., :, None]                                   # (..., K, 1): index j
-    den = gk + gj
-    terms = np.where(den > 0, gk / np.where(den > 0, den, 1.0), 0.5)
-    diag = np.arange(k)
-    terms[..., diag, diag] = 1.0
-    return terms.prod(axis=-1)
+        return np.ones_like(ff)
+    out = np.empty(ff.shape)
+    if ff.size:                                  # the loop: kernels_team.cluster_w
+        _kt.cluster_w(ff.reshape(-1, k), out.reshape(-1, k))
+    return out
 
 
 def cluster_velocity(i: int, positions_m: ArrayLike, planned_mps: ArrayLike,

@@ -3,11 +3,11 @@
 Owns the loops behind: the fused guidance of eqs. (12)–(15), (7), (9)/(10) for B teams
 (`guidance`: `Planner._guidance` with B = 1 and the rolling rollout's candidates), the
 eq. (3) filter (`limit`, for `limits._limit_finite`), the cluster weights of eq. (22)
-for every follower (`cluster_weights`), `cooperation.saturate` (`saturate`), and the
-planner's batch of rows (`plan_rows`, `plan_tail`) and a follower's real-obstacle stage
-(`follower_real`), composed from the per-obstacle kernels of `kernels` (one
-implementation per formula). Same rules as `kernels`: explicit any-layout signatures,
-no fastmath, pure (no clock, no I/O).
+(`cluster_w` for `cooperation.cluster_weights`, `cluster_weights` for every follower at
+once), `cooperation.saturate` (`saturate`), and the planner's batch of rows (`plan_rows`,
+`plan_tail`) and a follower's real-obstacle stage (`follower_real`), composed from the
+per-obstacle kernels of `kernels` (one implementation per formula). Same rules as
+`kernels`: explicit any-layout signatures, no fastmath, pure (no clock, no I/O).
 """
 
 from __future__ import annotations
@@ -186,12 +186,36 @@ def guidance(pos, tgt, vel, tvx, tvy, gains, scale, v0, big_r, v_min, v_max, hei
                 no_root[bb, i] = False
 
 
+@_kernel(inline="always")
+def _cluster_w(f, k, j):
+    """Eq. (22)'s w_j over the first k entries of f (1-D): Π_{m<k, m≠j} g_m / (g_m + g_j)
+    (a 0/0 term ½), g = clip(1 − f, 0, 1)."""
+    gj = _min(_max(1.0 - f[j], 0.0), 1.0)
+    p = 1.0
+    for m in range(k):
+        if m == j:
+            continue
+        gm = _min(_max(1.0 - f[m], 0.0), 1.0)
+        den = gm + gj
+        p *= gm / den if den > 0 else 0.5
+    return p
+
+
+@_kernel(lambda: _void(_ro(2), _rw(2)))
+def cluster_w(f, out):  # pragma: no cover - compiled
+    """Eq. (22) per row (cooperation.cluster_weights): f (M, K) the switch of a follower's
+    K earlier UAVs → w (M, K) (1 when K = 1)."""
+    m_rows, k = f.shape
+    for r in range(m_rows):
+        for j in range(k):
+            out[r, j] = _cluster_w(f[r], k, j)
+
+
 @_kernel(lambda: _void(_ro(2), _rw(2), _rw(1)))
 def cluster_weights(f, wf, rest):  # pragma: no cover - compiled
     """Eq. (22) × f for every follower over the earlier UAVs (Planner._cluster_weights):
-    f (N, N) the switch f(d_ij); wf (N, N) = w_ij f_ij for j < i, 0 for j ≥ i, with
-    w_ij = Π_{k<i, k≠j} g_ik / (g_ik + g_ij) (a 0/0 term ½), g = clip(1 − f, 0, 1);
-    rest (N,) = 1 − clip(Σ_j w_ij f_ij, 0, 1)."""
+    f (N, N) the switch f(d_ij); wf (N, N) = w_ij f_ij for j < i (`_cluster_w` over
+    f[i, :i]), 0 for j ≥ i; rest (N,) = 1 − clip(Σ_j w_ij f_ij, 0, 1)."""
     n = f.shape[0]
     for i in range(n):
         tot = 0.0
@@ -199,15 +223,7 @@ def cluster_weights(f, wf, rest):  # pragma: no cover - compiled
             if j >= i:
                 wf[i, j] = 0.0
                 continue
-            gj = _min(_max(1.0 - f[i, j], 0.0), 1.0)
-            p = 1.0
-            for k in range(i):
-                if k == j:
-                    continue
-                gk = _min(_max(1.0 - f[i, k], 0.0), 1.0)
-                den = gk + gj
-                p *= gk / den if den > 0 else 0.5
-            wf[i, j] = p * f[i, j]
+            wf[i, j] = _cluster_w(f[i], i, j) * f[i, j]
             tot += wf[i, j]
         rest[i] = 1.0 - _min(_max(tot, 0.0), 1.0)
 
