@@ -455,6 +455,7 @@ def modulate(
     omega = (weights(gam) if virt.any() or approach_floor == 1.0 else approach_weights(
         gam, n_hat, u[..., None, :] - field.velocity_mps, approach_floor))
     # v = Σ ω̃ exp(−(Γ−1)/λ_m) v_w  (the paper's exp(−Γ/λ_m) shifted, see module doc)
+    v: NDArray[np.float64] | float
     if field.velocity_mps.any():
         v = moving_velocity(gam, omega, field.velocity_mps, moving_decay)[1]
         rel = u - v  # (..., 3)

@@ -26,6 +26,7 @@ outputs are written into arrays the callers allocate.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -54,7 +55,12 @@ def _registrar(pending: list, names: set):  # type: ignore[no-untyped-def]
 
 _kernel = _registrar(_PENDING, _NAMES)
 # the signature helpers, bound by `_types` when the kernels are compiled
-_F8 = _B1 = _I8 = _ro = _rw = _void = None  # type: ignore[assignment]
+_F8: Any = None
+_B1: Any = None
+_I8: Any = None
+_ro: Any = None
+_rw: Any = None
+_void: Any = None
 
 
 def _compile(namespace: dict, pending: list) -> None:
@@ -65,11 +71,11 @@ def _compile(namespace: dict, pending: list) -> None:
     for name, fn, sig, options in pending:
         args = () if sig is None else (sig(),)
         try:
-            namespace[name] = njit(*args, cache=True, **options)(fn)
+            namespace[name] = njit(*args, cache=True, **options)(fn)  # type: ignore[call-overload]
         except RuntimeError as exc:
             if "cannot cache" not in str(exc):
                 raise
-            namespace[name] = njit(*args, **options)(fn)
+            namespace[name] = njit(*args, **options)(fn)  # type: ignore[call-overload]
 
 
 def _types(namespace: dict) -> None:

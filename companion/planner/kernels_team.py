@@ -13,6 +13,7 @@ per-obstacle kernels of `kernels` (one implementation per formula). Same rules a
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -28,9 +29,21 @@ _kernel = _kk._registrar(_PENDING, _NAMES)
 _SHARED = ("_eq20_sum", "_max", "_min", "_mod2pi", "apply_eq20", "lean_flip",
            "moving_velocity", "terms", "weights")
 # bound by `_load`
-_F8 = _B1 = _I8 = _ro = _rw = _void = None  # type: ignore[assignment]
-_eq20_sum = _max = _min = _mod2pi = apply_eq20 = lean_flip = None  # type: ignore[assignment]
-moving_velocity = terms = weights = None  # type: ignore[assignment]
+_F8: Any = None
+_B1: Any = None
+_I8: Any = None
+_ro: Any = None
+_rw: Any = None
+_void: Any = None
+_eq20_sum: Any = None
+_max: Any = None
+_min: Any = None
+_mod2pi: Any = None
+apply_eq20: Any = None
+lean_flip: Any = None
+moving_velocity: Any = None
+terms: Any = None
+weights: Any = None
 
 
 def _load() -> None:

@@ -267,7 +267,7 @@ class Planner:
             out = np.empty((n, 3))
             lean = False
             if w and pp.method == "iifds" and real.velocity_mps.any():
-                moving = real.velocity_mps.any(axis=-1)
+                moving = np.asarray(real.velocity_mps.any(axis=-1))
                 lean = True
             if _kt.plan_rows(gam, n_hat, w, u0, real.velocity_mps[None],
                             self._no_moving if moving is None else moving[None], lean,
@@ -363,8 +363,9 @@ class Planner:
                             _kt.follower_real(u_i, v, om, n_i, cap_i, m_i, self._no_t1,
                                              self._no_flip, self._no_flip, False, out_i)
                         else:
-                            _kt.follower_real(u_i, v, om, n_i, cap_i, m_i, t1_b[i],
-                                             flip_b[i], moving, True, out_i)
+                            _kt.follower_real(u_i, v, om, n_i, cap_i, m_i,
+                                             t1_b[i], flip_b[i],  # type: ignore[index]
+                                             moving, True, out_i)
                     if near_list[i]:
                         out_i = flyable(out_i, v, gam[i, :w], n_i, self._gamma_limits,
                                         snap.velocities_mps[i], v_min_mps=v_min)

@@ -116,6 +116,7 @@ def eq20_pre(field: ObstacleField, center_m: FloatArray, vel_mps: FloatArray,
     rollout's virtual stage."""
     gam, n_hat = _gamma_normal_at(field, center_m, pos_m)
     omega = weights(gam)
+    v: FloatArray | float
     if vel_mps.any():
         v = moving_velocity(gam, omega, vel_mps, moving_decay)[1]
         rel = u - v

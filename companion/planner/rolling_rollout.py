@@ -158,11 +158,12 @@ class _RealGeometry:
         self.lean = self.any_vel and bool(self.moving.any()) and method == "iifds"
         # iifds._terms_pre (t̂1 = (cx, cy, 0) from n̂ alone: u is not read), and with t̂1
         # reversed everywhere for the lean rule (the flow picks per obstacle)
-        self.cap, m, deg = _terms_pre(gam, n_hat, n_hat[..., 0, :], *pre, method)
+        nir, nis, c, s = pre
+        self.cap, m, deg = _terms_pre(gam, n_hat, n_hat[..., 0, :], nir, nis, c, s, method)
         self.ok = deg is None
         self.m_flip = None
         if self.ok and self.lean:
-            self.m_flip = _terms_pre(gam, n_hat, n_hat[..., 0, :], *pre, method,
+            self.m_flip = _terms_pre(gam, n_hat, n_hat[..., 0, :], nir, nis, c, s, method,
                                      flip=np.ones(gam.shape, dtype=bool))[1]
         self.m = m
 
@@ -182,7 +183,7 @@ class _RealGeometry:
         if self.any_vel:
             rel = u - v
         else:
-            v, rel = 0.0, u
+            v, rel = 0.0, u                                   # type: ignore[assignment]
         m = self.m[:, i]
         if self.lean:
             flip = _lean_flip(n_hat, rel, self.moving)
