@@ -111,7 +111,7 @@ def limit_velocity(v_prev_mps: ArrayLike, v_des_mps: ArrayLike, dt_s: float,
 def _limit_finite(v_prev: FloatArray, v_des: FloatArray, dt_s: float, limits: FlightLimits,
                   z: FloatArray) -> FloatArray:
     """`limit_velocity` for inputs known to be finite arrays (the planner's: validated
-    snapshot, finite guidance field) and dt_s > 0. The loop is `kernels.limit`:
+    snapshot, finite guidance field) and dt_s > 0. The loop is `kernels_team.limit`:
 
     heading turned toward ψ_des by ≤ ω_max·dt (wrap(Δψ) = mod(Δψ + π, 2π) − π), then the
     nearest flyable speed on the reachable heading, ‖ū_xy‖ cos(what is left of the turn),

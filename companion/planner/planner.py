@@ -114,7 +114,6 @@ class Planner:
                                  ObstacleField] | None = None
         self._arange = np.arange(params.n_uavs)
         self._phi_d = 2.0 * np.pi / params.n_uavs
-        self._own = np.arange(params.n_uavs - 1)
         nu = params.n_uavs
         self._lower = np.tri(nu, nu, -1, dtype=bool)                  # j < i
         self._pre_cache: dict[int, tuple[FloatArray, FloatArray, FloatArray, FloatArray]] = {}
@@ -160,14 +159,13 @@ class Planner:
         """u_b of every UAV (N, 3): LGVF at the phase speeds (times speed_scale, clipped
         again), moving-target corrected."""
         pp = self.params
-        rel = snap.positions_m - snap.target_position_m
-        n = rel.shape[0]
+        n = snap.positions_m.shape[0]
         if pp.guidance == "goal":
             speeds = np.full(n, pp.v0_mps)
-            return goal_velocity(rel, speeds), {
+            return goal_velocity(snap.positions_m - snap.target_position_m, speeds), {
                 "phase_errors_rad": np.zeros(max(n - 1, 0)), "speeds_mps": speeds,
                 "alpha": np.zeros(n), "target_no_root": np.zeros(n, dtype=bool)}
-        # eqs. (12)–(15), (7), (9)/(10) fused in `kernels.guidance`: phase.phase_speeds,
+        # eqs. (12)–(15), (7), (9)/(10) fused in `kernels_team.guidance`: phase.phase_speeds,
         # lgvf.lgvf_velocity and lgvf.moving_target_correction per UAV
         u = np.empty((1, n, 3))
         err = np.empty((1, max(n - 1, 0)))
@@ -249,7 +247,7 @@ class Planner:
             # radius d_safe at P_0 … P_{N−2} (used only where active, j < i)
             cen = np.concatenate([real.center_m, p[:n - 1]])
             gam, n_hat = _gamma_normal_at(full, cen, p)  # (N, K), (N, K, 3)
-            # the batch of rows in one kernel (kernels.plan_rows): decay, ω̃, v, the lean
+            # the batch of rows in one kernel (kernels_team.plan_rows): decay, ω̃, v, the lean
             # rule, the eq. (20) terms of every column and the real obstacles' ū of u0
             decay = np.empty((n, w))
             om_real = np.empty((n, w))
@@ -357,7 +355,7 @@ class Planner:
                         out_i = apply_eq20(rel, v, om, n_i, cap_i, m_i)
                     else:
                         # the lean rule on this follower's own u_i − v: t̂1 reversed where
-                        # it differs from the batch row's (kernels.follower_real)
+                        # it differs from the batch row's (kernels_team.follower_real)
                         out_i = np.empty(3)
                         if moving is None:
                             _kt.follower_real(u_i, v, om, n_i, cap_i, m_i, self._no_t1,

@@ -305,7 +305,7 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
         tvel = pred.target_vel_mps[j]
         ocen = (1 - a) * pred.obstacle_m[j] + a * pred.obstacle_m[j + 1]     # (W, 3)
         ovel = pred.obstacle_vel_mps[j]
-        # eqs. (12)–(15), (7), (9)/(10) for every candidate (kernels.guidance, as
+        # eqs. (12)–(15), (7), (9)/(10) for every candidate (kernels_team.guidance, as
         # Planner._guidance): the phase law for the first U of the team, the speed scale,
         # v_max where eq. (10) has no positive root (at or below the target's speed)
         goal = p.guidance == "goal"
