@@ -6,8 +6,9 @@ integration of the modulated field, for tests and the section 6.2 comparison), a
 planner's departures near obstacles: `flyable` (flyable tangent, reversal, flyable speed),
 `_escape` (leaving a virtual sphere) and `_keep_clear` (the spacing guard: the real
 obstacles' stage may not add closing on an earlier UAV's sphere), applied by `modulate`
-only when given limits. Pure
-numpy, broadcast over any leading batch shape; no Python loop over points or obstacles.
+only when given limits. Pure;
+broadcast over any leading batch shape; no Python loop over points or obstacles (the
+loops are the compiled kernels of `companion.planner.kernels`, called with flattened rows).
 
 Per obstacle w (n = ∇Γ_w, unit vectors throughout):
     t = cos θ t̂1 + sin θ t̂2,  t1 = [Γy, −Γx, 0],  t2 = n × t1 = [Γx Γz, Γy Γz, −(Γx²+Γy²)]
