@@ -6,8 +6,9 @@ integration of the modulated field, for tests and the section 6.2 comparison), a
 planner's departures near obstacles: `flyable` (flyable tangent, reversal, flyable speed),
 `_escape` (leaving a virtual sphere) and `_keep_clear` (the spacing guard: the real
 obstacles' stage may not add closing on an earlier UAV's sphere), applied by `modulate`
-only when given limits. Pure
-numpy, broadcast over any leading batch shape; no Python loop over points or obstacles.
+only when given limits. Pure;
+broadcast over any leading batch shape; no Python loop over points or obstacles (the
+loops are the compiled kernels of `companion.planner.kernels`, called with flattened rows).
 
 Per obstacle w (n = ∇Γ_w, unit vectors throughout):
     t = cos θ t̂1 + sin θ t̂2,  t1 = [Γy, −Γx, 0],  t2 = n × t1 = [Γx Γz, Γy Γz, −(Γx²+Γy²)]
@@ -35,6 +36,7 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from companion.planner import kernels as _k
 from companion.planner.cooperation import VIRTUAL_PARK_M
 from companion.planner.handover import approach_weights
 from companion.planner.limits import FlightLimits
@@ -42,14 +44,15 @@ from companion.planner.obstacles import ObstacleField, gamma_normal
 from companion.planner.speed_keep import keep_speed, turn_cap_mps
 from companion.planner.virtual_rules import NEAR_GAMMA, _escape, _keep_clear
 
-__all__ = ["METHODS", "NEAR_GAMMA", "flyable", "keep_speed", "modulate", "streamline",
+__all__ = ["METHODS", "NEAR_GAMMA", "apply_eq20", "flyable", "keep_speed", "modulate", "streamline",
            "tangent_basis", "turn_cap_mps", "weights"]
 
 METHODS = ("iifds", "ifds")
 _PARK_UP = np.array([0.0, 0.0, VIRTUAL_PARK_M])  # where `guard_only` spheres are parked
-_EPS_G = 1e-300  # added to Γ − 1 in the weights, see `weights`
-_DEGENERATE = 1e-200  # n̂x² + n̂y² below this: the normal is vertical, eq. 16 undefined
+_EPS_G = _k.EPS_G  # added to Γ − 1 in the weights, see `weights`
+_DEGENERATE = _k.DEGENERATE  # n̂x² + n̂y² below this: the normal is vertical, eq. 16 undefined
 _NH_EPS = 1e-9  # ‖n̂_xy‖ below this: a (nearly) vertical normal has no inward heading
+_NO_HEADING = np.zeros((1, 3))  # `flyable` without a heading (the kernel reads none)
 
 
 def weights(gammas: ArrayLike) -> NDArray[np.float64]:
@@ -62,12 +65,13 @@ def weights(gammas: ArrayLike) -> NDArray[np.float64]:
     # resolves 0/0: two touched surfaces give each other 1/2, an obstacle not touched gets
     # ε/g_w ≈ 0 from a touched one. The diagonal i = w is not skipped: it is 1/2 in every
     # row, a common factor that cancels in ω/Σω.
-    g = np.maximum(np.asarray(gammas, dtype=np.float64) - 1.0, 0.0) + _EPS_G
-    if g.shape[-1] <= 1:
-        return np.ones_like(g)
-    gi = g[..., None, :]  # i along the last axis, w along the one before
-    omega = (gi / (gi + g[..., :, None])).prod(axis=-1)
-    return omega / omega.sum(axis=-1, keepdims=True)
+    gam = np.asarray(gammas, dtype=np.float64)
+    if gam.shape[-1] <= 1:
+        return np.ones_like(gam)
+    out = np.empty(gam.shape)
+    if gam.size:
+        _k.weights(gam.reshape(-1, gam.shape[-1]), out.reshape(-1, gam.shape[-1]))
+    return out
 
 
 def _horizontal_unit(
@@ -201,95 +205,67 @@ def flyable(
       sphere's equator). Instead ū − v is scaled (k ≥ 1, so n̂·(ū − v) = 0 stays 0) until
       ‖ū_xy‖ = v_min.
     """
-    if gam.shape[-1] == 0:
+    w = gam.shape[-1]
+    if w == 0:
         return ubar
-    k = np.argmin(gam, axis=-1)[..., None]
-    g = np.take_along_axis(gam, k, axis=-1)[..., 0]
-    near = g < near_gamma
-    if not near.any():
-        return ubar
+    lead = ubar.shape[:-1]
+    if not (gam.shape[:-1] == lead and n_hat.shape[:-1] == gam.shape):
+        lead = np.broadcast_shapes(lead, gam.shape[:-1], n_hat.shape[:-2])
+
+    def rows(x: ArrayLike, tail: tuple[int, ...]) -> NDArray[np.float64]:
+        x = np.asarray(x, dtype=np.float64)
+        if x.ndim == 0:                      # v = 0 (no moving obstacle)
+            return np.full((out.size // 3,) + tail, float(x))
+        return (x if x.shape == lead + tail else np.broadcast_to(x, lead + tail)).reshape(
+            (-1,) + tail)
+
     lo, hi = gamma_limits_rad
-    ux, uy, uz = ubar[..., 0], ubar[..., 1], ubar[..., 2]
-    uh = np.sqrt(ux * ux + uy * uy)
-    up = uz > math.tan(hi) * uh
-    down = uz < math.tan(lo) * uh
-    slow = uh < v_min_mps
-    back = None
-    if heading_mps is not None:
-        back = heading_mps[..., 0] * ux + heading_mps[..., 1] * uy < 0.0
-        if not ((up | down | back | slow) & near).any():
-            return ubar
-    elif not ((up | down | slow) & near).any():
-        return ubar
-    n = np.take_along_axis(n_hat, k[..., None], axis=-2)[..., 0, :]          # (..., 3)
-    nh = np.sqrt(n[..., 0] ** 2 + n[..., 1] ** 2)
-    near = near & (nh > _NH_EPS)
-    out = ubar
-    if back is not None:
-        out = _reversal(out, heading_mps, n, back & near, uh)   # type: ignore[arg-type]
-    need = ((up & (n[..., 2] > 0.0)) | (down & (n[..., 2] < 0.0))) & near
-    if need.any():
-        out = _tangent_rotation(out, v, n, nh, need,
-                                np.where(up, math.sin(hi), -math.sin(lo)))
-    slow = slow & near
-    if slow.any():
-        out = _lift_speed(out, v, slow, v_min_mps)
+    out = np.empty(lead + (3,))
+    hd = _NO_HEADING if heading_mps is None else rows(heading_mps, (3,))
+    if _k.flyable(rows(ubar, (3,)), rows(v, (3,)), rows(gam, (w,)), rows(n_hat, (w, 3)),
+                  math.tan(lo), math.tan(hi), math.sin(lo), math.sin(hi), hd,
+                  heading_mps is not None, float(near_gamma), float(v_min_mps), _NH_EPS,
+                  out.reshape(-1, 3)):
+        return out
+    return ubar
+
+
+def apply_eq20(rel: NDArray[np.float64], v: NDArray[np.float64] | float,
+               omega: NDArray[np.float64], n_hat: NDArray[np.float64],
+               cap: NDArray[np.float64], m: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Eq. (20) with the terms of `_terms_pre`: ū = (u − v) − Σ_w ω̃_w min(n̂_w·(u − v),
+    cap_w) m_w + v, (..., 3), from rel (..., 3) = u − v, v (..., 3) or a scalar, ω̃ / cap
+    (..., W), n̂ / m (..., W, 3) (`kernels.apply_eq20`; shared by `modulate`, `Planner`
+    and the rollout)."""
+    w = omega.shape[-1]
+    lead = omega.shape[:-1]
+    if (isinstance(v, np.ndarray) and rel.shape == v.shape and rel.shape[:-1] == lead
+            and n_hat.shape == m.shape and m.shape[:-2] == lead and cap.shape == omega.shape):
+        if omega.ndim == 2:            # the planner's rows: no copies, no broadcasting
+            out = np.empty(rel.shape)
+            _k.apply_eq20(rel, v, omega, n_hat, cap, m, out)
+            return out
+        if omega.ndim == 1:            # one row
+            out = np.empty((1, 3))
+            _k.apply_eq20(rel[None], v[None], omega[None], n_hat[None], cap[None], m[None],
+                          out)
+            return out[0]
+    lead = np.broadcast_shapes(np.shape(rel)[:-1], np.shape(v)[:-1], lead,
+                               n_hat.shape[:-2], cap.shape[:-1], m.shape[:-2])
+    out = np.empty(lead + (3,))
+    if out.size == 0:
+        return out
+
+    def rows(x: NDArray[np.float64] | float, tail: tuple[int, ...]) -> NDArray[np.float64]:
+        x = np.asarray(x, dtype=np.float64)
+        full = lead + tail
+        if x.ndim == 0:                      # v = 0 (no moving obstacle)
+            return np.full((out.size // 3,) + tail, float(x))
+        return (x if x.shape == full else np.broadcast_to(x, full)).reshape((-1,) + tail)
+
+    _k.apply_eq20(rows(rel, (3,)), rows(v, (3,)), rows(omega, (w,)), rows(n_hat, (w, 3)),
+                  rows(cap, (w,)), rows(m, (w, 3)), out.reshape(-1, 3))
     return out
-
-
-def _lift_speed(ubar: NDArray[np.float64], v: NDArray[np.float64] | float,
-                slow: NDArray[np.bool_], v_min_mps: float) -> NDArray[np.float64]:
-    """`flyable`'s flyable speed where `slow`: ū = v + k (ū − v), k ≥ 1 the root of
-    ‖(v + k w)_xy‖ = v_min (w = ū − v); unchanged where w has no horizontal part."""
-    vv = np.broadcast_to(np.asarray(v, dtype=np.float64), ubar.shape)
-    w = ubar - vv
-    a = w[..., 0] ** 2 + w[..., 1] ** 2
-    b = vv[..., 0] * w[..., 0] + vv[..., 1] * w[..., 1]
-    c = vv[..., 0] ** 2 + vv[..., 1] ** 2 - v_min_mps * v_min_mps
-    ok = slow & (a > 1e-12)
-    k = (np.sqrt(np.maximum(b * b - a * c, 0.0)) - b) / np.where(ok, a, 1.0)
-    k = np.where(ok & (k > 1.0), k, 1.0)
-    return vv + k[..., None] * w
-
-
-def _reversal(ubar: NDArray[np.float64], heading: NDArray[np.float64],
-              n: NDArray[np.float64], cand: NDArray[np.bool_],
-              uh: NDArray[np.float64]) -> NDArray[np.float64]:
-    """`flyable`'s reversal rule where `cand` (a turn of more than 90° near the dominant
-    obstacle, unit normal n (..., 3)); uh = ‖ū_xy‖."""
-    hx, hy = heading[..., 0], heading[..., 1]
-    s_out = hx * n[..., 1] - hy * n[..., 0]   # > 0: the outward side is counter-clockwise
-    s_turn = hx * ubar[..., 1] - hy * ubar[..., 0]   # > 0: the filter turns that way
-    rev = cand & (s_out != 0.0) & ((s_turn > 0.0) != (s_out > 0.0))
-    if not rev.any():
-        return ubar
-    hn = np.sqrt(hx * hx + hy * hy)
-    f = np.where(s_out > 0.0, 1.0, -1.0) * uh / np.where(hn > 0.0, hn, np.inf)
-    out = np.array(ubar, dtype=np.float64, copy=True)
-    out[..., 0] = np.where(rev, -f * hy, ubar[..., 0])
-    out[..., 1] = np.where(rev, f * hx, ubar[..., 1])
-    return out
-
-
-def _tangent_rotation(ubar: NDArray[np.float64], v: NDArray[np.float64] | float,
-                      n: NDArray[np.float64], nh: NDArray[np.float64],
-                      need: NDArray[np.bool_], sin_lim: NDArray[np.float64]
-                      ) -> NDArray[np.float64]:
-    """`flyable`'s flyable tangent where `need`: ū − v rotated in the tangent plane of the
-    unit normal n (..., 3) (nh = ‖n_xy‖) until its tangent part's |sin γ| ≤ sin_lim."""
-    w = ubar - v
-    nh1 = np.where(nh > _NH_EPS, nh, 1.0)
-    nx, ny, nz = n[..., 0], n[..., 1], n[..., 2]
-    t1x, t1y = ny / nh1, -nx / nh1
-    t2x, t2y, t2z = nz * nx / nh1, nz * ny / nh1, -nh
-    a = t1x * w[..., 0] + t1y * w[..., 1]
-    c = t2x * w[..., 0] + t2y * w[..., 1] + t2z * w[..., 2]
-    s = np.sqrt(a * a + c * c)
-    c_new = np.where(need, np.sign(c) * np.minimum(np.abs(c), s * sin_lim / nh1), c)
-    a_new = np.where(need, np.where(a >= 0.0, 1.0, -1.0)
-                     * np.sqrt(np.maximum(s * s - c_new * c_new, 0.0)), a)
-    da, dc = a_new - a, c_new - c
-    return ubar + np.stack([da * t1x + dc * t2x, da * t1y + dc * t2y, dc * t2z], axis=-1)
 
 
 def _lean_flip(n_hat: NDArray[np.float64], rel: NDArray[np.float64],
@@ -297,8 +273,44 @@ def _lean_flip(n_hat: NDArray[np.float64], rel: NDArray[np.float64],
     """Where the lean rule reverses t̂1 (..., W): a moving obstacle and a flow relative to
     it, rel (..., 3) = u − v, leaning along t̂1 ∝ [n̂y, −n̂x, 0], i.e. n̂y rel_x − n̂x rel_y
     > 0 (never where the normal is vertical: t̂1 then comes from u, eq. 16 has none)."""
-    lean = n_hat[..., 1] * rel[..., None, 0] - n_hat[..., 0] * rel[..., None, 1]
-    return moving & (lean > 0.0)
+    w = n_hat.shape[-2]
+    mv = np.asarray(moving, dtype=bool)
+    lead = n_hat.shape[:-2]
+    if not (rel.shape[:-1] == lead and mv.shape[:-1] in ((), lead)):
+        lead = np.broadcast_shapes(lead, rel.shape[:-1], mv.shape[:-1])
+    out = np.empty(lead + (w,), dtype=bool)
+    if out.size == 0:
+        return out
+    nn = n_hat if n_hat.shape[:-2] == lead else np.broadcast_to(n_hat, lead + (w, 3))
+    rr = rel if rel.shape[:-1] == lead else np.broadcast_to(rel, lead + (3,))
+    mm = mv.reshape(1, w) if mv.ndim == 1 else np.broadcast_to(mv, lead + (w,)).reshape(-1, w)
+    _k.lean_flip(nn.reshape(-1, w, 3), rr.reshape(-1, 3), mm, out.reshape(-1, w))
+    return out
+
+
+def moving_velocity(gam: NDArray[np.float64], omega: NDArray[np.float64],
+                    vel_mps: NDArray[np.float64], moving_decay: float
+                    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(decay (..., W) = exp(−(Γ − 1)/λ_m), v (..., 3) = Σ_w ω̃_w decay_w v_w): the moving
+    obstacles' term of eq. (20) (module docstring), from Γ / ω̃ (..., W) and the
+    obstacles' velocities (W, 3) or (..., W, 3) (`kernels.moving_velocity`)."""
+    w = gam.shape[-1]
+    lead = gam.shape[:-1]
+    if not (omega.shape == gam.shape and (vel_mps.ndim == 2 or vel_mps.shape[:-2] == lead)):
+        lead = np.broadcast_shapes(lead, omega.shape[:-1], vel_mps.shape[:-2])
+    decay = np.empty(lead + (w,))
+    v = np.empty(lead + (3,))
+    if decay.size == 0:
+        v[...] = 0.0
+        return decay, v
+    g = gam if gam.shape[:-1] == lead else np.broadcast_to(gam, lead + (w,))
+    om = omega if omega.shape[:-1] == lead else np.broadcast_to(omega, lead + (w,))
+    vv = vel_mps[None] if vel_mps.ndim == 2 else np.broadcast_to(
+        vel_mps, lead + (w, 3)).reshape(-1, w, 3)
+    _k.moving_velocity(g.reshape(-1, w), om.reshape(-1, w), vv, float(moving_decay),
+                       decay.reshape(-1, w), v.reshape(-1, 3))
+    return decay, v
+
 
 
 def _terms_pre(
@@ -318,30 +330,44 @@ def _terms_pre(
     (..., W' ≤ W): `_lean_flip` already computed for the first W' columns (the planner);
     t1_out (..., W', 2), if given, receives the t̂1 part of m there (m[..., :2] holds its
     negative), so that a caller can reverse t̂1 later by adding 2 t1_out."""
-    g1 = np.maximum(gam, 1.0)  # Γ clamped ≥ 1: Γ^{-1/ρ} ∈ (0, 1], never overflows
-    cap = np.where(gam < 1.0, 0.0, np.inf)
-    m = n_hat * np.power(g1, neg_inv_rho)[..., None]
-    if method != "iifds":
-        return cap, m, None
-    cx, cy, deg = _horizontal_unit_deg(n_hat, u[..., None, :])
-    nx, ny, nz = n_hat[..., 0], n_hat[..., 1], n_hat[..., 2]
+    # the loops are `kernels.terms`: Γ clamped ≥ 1 (Γ^{-1/ρ} ∈ (0, 1], never overflows),
     # t̂ = cos θ t̂1 + sin θ t̂2, t̂1 = (cx, cy, 0), t̂2 = n̂ × t̂1, scaled by Γ^{-1/σ}
-    ps = np.power(g1, neg_inv_sigma)
-    cps, sps = c * ps, s * ps
+    shape = gam.shape
+    if not (n_hat.shape[:-1] == shape and u.shape[:-1] == shape[:-1] and all(
+            isinstance(x, np.ndarray) and x.shape == shape
+            for x in (neg_inv_rho, neg_inv_sigma, c, s))):
+        shape = np.broadcast_shapes(shape, np.shape(neg_inv_rho), np.shape(neg_inv_sigma),
+                                    np.shape(c), np.shape(s), u.shape[:-1] + (1,))
+    kk = shape[-1] if shape else 0
+    cap = np.empty(shape)
+    m = np.empty(shape + (3,))
+    if gam.size == 0:
+        return cap, m, None
+    rows = (-1, kk)
+
+    def flat(x: NDArray[np.float64] | float) -> NDArray[np.float64]:
+        x = np.asarray(x, dtype=np.float64)
+        return (x if x.shape == shape else np.broadcast_to(x, shape)).reshape(rows)
+
+    iifds = method == "iifds"
+    fl = np.zeros(shape, dtype=bool)
     if flip is not None:
-        part = cps[..., : flip.shape[-1]]
-        np.negative(part, out=part, where=flip)
-    elif moving is not None and rel is not None and np.any(moving):
-        cps = np.where(_lean_flip(n_hat, rel, moving), -cps, cps)
+        fl[..., : flip.shape[-1]] = flip
+    elif iifds and moving is not None and rel is not None and np.any(moving):
+        fl[:] = _lean_flip(n_hat, rel, moving)
+    t1 = np.empty(shape + (2,))
+    deg = np.empty(shape, dtype=bool)
+    uu = u if u.shape[:-1] == shape[:-1] else np.broadcast_to(u, shape[:-1] + (3,))
+    nn = n_hat if n_hat.shape[:-1] == shape else np.broadcast_to(n_hat, shape + (3,))
+    any_deg = _k.terms(flat(gam), nn.reshape(rows + (3,)), uu.reshape(-1, 3),
+                       flat(neg_inv_rho), flat(neg_inv_sigma), flat(c), flat(s), iifds,
+                       fl.reshape(rows), cap.reshape(rows), m.reshape(rows + (3,)),
+                       t1.reshape(rows + (2,)), deg.reshape(rows))
+    if not iifds:
+        return cap, m, None
     if t1_out is not None:
-        wp = t1_out.shape[-2]
-        np.multiply(cps[..., :wp], cx[..., :wp], out=t1_out[..., 0])
-        np.multiply(cps[..., :wp], cy[..., :wp], out=t1_out[..., 1])
-    snz = sps * nz
-    m[..., 0] -= cps * cx - snz * cy
-    m[..., 1] -= cps * cy + snz * cx
-    m[..., 2] -= sps * (nx * cy - ny * cx)
-    return cap, m, deg
+        t1_out[...] = t1[..., : t1_out.shape[-2], :]
+    return cap, m, (deg if any_deg else None)
 
 
 def modulate(
@@ -430,9 +456,9 @@ def modulate(
     omega = (weights(gam) if virt.any() or approach_floor == 1.0 else approach_weights(
         gam, n_hat, u[..., None, :] - field.velocity_mps, approach_floor))
     # v = Σ ω̃ exp(−(Γ−1)/λ_m) v_w  (the paper's exp(−Γ/λ_m) shifted, see module doc)
+    v: NDArray[np.float64] | float
     if field.velocity_mps.any():
-        decay = np.exp((1.0 - np.maximum(gam, 1.0)) / moving_decay)
-        v = ((omega * decay)[..., None] * field.velocity_mps).sum(axis=-2)
+        v = moving_velocity(gam, omega, field.velocity_mps, moving_decay)[1]
         rel = u - v  # (..., 3)
     else:
         v, rel = 0.0, u
@@ -441,9 +467,8 @@ def modulate(
     # inside a model (Γ < 1, a discrete step overshot) an outward flow is let out instead of
     # being made tangent: otherwise a point that lands inside on the lee side is held at
     # the rear stagnation point for ever (docs/iifds.md, "lee-side rule")
-    n_rel = np.minimum((n_hat * rel[..., None, :]).sum(axis=-1), cap)  # n̂·(u − v)
-    # Σ ω M_w (u − v) = (u − v) − Σ ω (n̂·(u−v)) [Γ^{-1/ρ} n̂ − Γ^{-1/σ} t̂]
-    out = rel - ((omega * n_rel)[..., None] * m).sum(axis=-2) + v
+    # Σ ω M_w (u − v) = (u − v) − Σ ω min(n̂·(u−v), cap) [Γ^{-1/ρ} n̂ − Γ^{-1/σ} t̂]
+    out = apply_eq20(rel, v, omega, n_hat, cap, m)
     if limits is not None:
         if virt.any():
             out = _escape(out, gam, n_hat, omega, field.velocity_mps,

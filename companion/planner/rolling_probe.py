@@ -17,7 +17,15 @@ from numpy.typing import NDArray
 
 from companion.estimation.prediction import Prediction
 from companion.planner.cooperation import saturate
-from companion.planner.iifds import METHODS, _check_positive, _terms_pre, modulate, weights
+from companion.planner.iifds import (
+    METHODS,
+    _check_positive,
+    _terms_pre,
+    apply_eq20,
+    modulate,
+    moving_velocity,
+    weights,
+)
 from companion.planner.lgvf import goal_velocity, lgvf_velocity, moving_target_velocity
 from companion.planner.obstacles import ObstacleField, _gamma_normal_at, gamma
 from companion.planner.params import PlannerParams
@@ -108,15 +116,14 @@ def eq20_pre(field: ObstacleField, center_m: FloatArray, vel_mps: FloatArray,
     rollout's virtual stage."""
     gam, n_hat = _gamma_normal_at(field, center_m, pos_m)
     omega = weights(gam)
+    v: FloatArray | float
     if vel_mps.any():
-        decay = np.exp((1.0 - np.maximum(gam, 1.0)) / moving_decay)
-        v = ((omega * decay)[..., None] * vel_mps).sum(axis=-2)
+        v = moving_velocity(gam, omega, vel_mps, moving_decay)[1]
         rel = u - v
     else:
         v, rel = 0.0, u
     cap, m, _ = _terms_pre(gam, n_hat, u, *pre, method, rel, moving)
-    n_rel = np.minimum((n_hat * rel[..., None, :]).sum(axis=-1), cap)
-    return rel - ((omega * n_rel)[..., None] * m).sum(axis=-2) + v, gam, n_hat, omega
+    return apply_eq20(rel, v, omega, n_hat, cap, m), gam, n_hat, omega
 
 
 def _distance_to_go(p: PlannerParams, rel: FloatArray) -> FloatArray:
