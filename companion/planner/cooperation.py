@@ -21,6 +21,11 @@ motion comes near the sphere, Γ < NEAR_GAMMA, within a half turn at ω_max) ben
 by eq. (20); the others are read by the spacing guard alone (`iifds.modulate`'s
 guard_only): a follower passing wide of an earlier UAV was otherwise bent outward for
 minutes and locked behind it (docs/planner.md, "Deflect only a motion that comes near").
+**[decision]** `pass_sides`: with the scenario's settings (no search), a virtual sphere is
+passed over or under, θ = ±π/2 in eq. (16) by the sign of the follower's height above the
+earlier UAV: eq. (20)'s push with θ = 0 is horizontal, on the standoff circle radial, and
+a follower overtaking an earlier UAV was held 50–120 m off the circle for the whole pass
+(docs/planner.md, "Back on the circle at every team size").
 
 Decisions: Δd defaults to 0.1 d_inf (NOTES); in (22) 1 − f is clamped ≥ 0 and a 0/0
 term (two UAVs both beyond d_inf) counts ½; the weights are the paper's, not
@@ -41,6 +46,9 @@ FloatArray = NDArray[np.float64]
 
 #: Offset (m, straight up) at which an inactive virtual sphere is parked.
 VIRTUAL_PARK_M = 1e100
+
+#: θ of eq. (16) for the virtual spheres under the pass rule (`pass_sides` gives its sign)
+PASS_THETA_RAD = math.pi / 2
 
 
 def switch(d_m: ArrayLike, d_inf_m: float, delta_d_m: float) -> FloatArray:
@@ -152,3 +160,15 @@ def deflects(d2_m2: ArrayLike, closing_m2ps: ArrayLike, rel2_m2ps2: ArrayLike,
     motion that comes near")."""
     return hits_sphere(d2_m2, closing_m2ps, rel2_m2ps2, NEAR_GAMMA * radius2_m2,
                        math.pi / omega_max_rad_s)
+
+
+def pass_sides(z_m: ArrayLike) -> FloatArray:
+    """sin θ (N, N − 1) of the earlier UAVs' virtual spheres at each UAV under the pass rule
+    (θ = ±PASS_THETA_RAD): row i, column j < N − 1 is +1 where UAV i is at or above UAV j
+    (the push −(n̂·(u − ū_j)) Γ^{-1/σ} t̂ of eq. (20) on a closing flow then points along
+    −t̂2, up and over the sphere), −1 where it is below (+t̂2, down and under). z_m (N,) the
+    UAVs' altitudes (m). Columns j ≥ i are never used (only earlier UAVs are spheres)."""
+    z = np.asarray(z_m, dtype=np.float64)
+    if z.ndim != 1:
+        raise ValueError(f"pass_sides: z_m must be (N,), got shape {z.shape}")
+    return np.where(z[:, None] >= z[None, :-1], 1.0, -1.0)

@@ -45,7 +45,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.planner.cooperation import deflects, saturate, switch
+from companion.planner.cooperation import PASS_THETA_RAD, deflects, pass_sides, saturate, switch
 from companion.planner.handover import approach_weights
 from companion.planner.iifds import (
     NEAR_GAMMA,
@@ -227,7 +227,8 @@ class Planner:
     def _settings_rows(self, settings: AvoidanceSettings | None, n: int, w: int
                        ) -> FloatArray:
         """(ρ, σ, θ) as one (3, N, W + N − 1) array: the settings for the W real
-        obstacles, then the virtual spheres' (settings.virtual, else the scenario's)."""
+        obstacles, then the virtual spheres' (settings.virtual, else the scenario's;
+        settings None: θ = PASS_THETA_RAD, its sign set per step, cooperation.pass_sides)."""
         pp = self.params
         cols = w + max(n - 1, 0)
         default = np.array([pp.rho, pp.sigma, pp.theta_rad])[:, None, None]
@@ -235,6 +236,7 @@ class Planner:
             cached = self._rows_cache.get(w)
             if cached is None:
                 cached = np.broadcast_to(default, (3, n, cols)).copy()
+                cached[2, :, w:] = PASS_THETA_RAD          # the pass rule, see _plan
                 cached.flags.writeable = False
                 self._rows_cache[w] = cached
             return cached
@@ -263,6 +265,10 @@ class Planner:
         w = real.size
         k = w + n - 1                                    # real + virtual spheres
         pre = self._settings_pre(settings, n, w)         # −1/ρ, −1/σ, cos θ, sin θ (N, K)
+        if settings is None and n > 1:   # pass a virtual sphere over or under its UAV
+            sin_t = pre[3].copy()
+            sin_t[:, w:] *= pass_sides(p[:, 2])
+            pre = (pre[0], pre[1], pre[2], sin_t)
         ubar = np.empty((n, 3))
         active = np.zeros((n, n - 1), dtype=bool)
         nonfinite = 0

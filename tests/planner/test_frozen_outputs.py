@@ -8,7 +8,8 @@ f1014eb (before the speed-ups; the two moving-world cases were added later, gene
 running this file against f1014eb's companion/planner; all regenerated on branch wt-sizes
 for the intended change of the lean rule, iifds._terms_pre, and on wt-spacing4 for the
 spacing guard, virtual_rules._keep_clear, and the filter's turn speed, limits._limit_finite,
-and on wt-phase4 for the deflect-only rule of the virtual spheres, cooperation.deflects).
+and on wt-phase4 for the deflect-only rule of the virtual spheres, cooperation.deflects,
+and on wt-rad for the pass rule of the virtual spheres, cooperation.pass_sides).
 Each case is rebuilt here from its seed and compared at rtol 1e-12. Regenerate ONLY for an
 intended change of results:
 

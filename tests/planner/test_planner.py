@@ -357,8 +357,14 @@ def test_any_team_size(n):
 def test_parked_virtual_spheres_change_nothing():
     """UAV2 closing on UAV1 (its sphere active) in a 3-UAV team, where UAV2's field also
     holds a parked sphere in UAV3's slot: ū_2 equals IIFDS over the real obstacle plus
-    UAV1's sphere alone."""
-    from companion.planner.cooperation import cluster_velocity, saturate
+    UAV1's sphere alone (passed over: θ = +π/2, the pass rule for the scenario's settings,
+    UAV2 at UAV1's height)."""
+    from companion.planner.cooperation import (
+        PASS_THETA_RAD,
+        cluster_velocity,
+        pass_sides,
+        saturate,
+    )
     from companion.planner.iifds import modulate
     from companion.planner.obstacles import build_field, virtual_spheres
 
@@ -374,7 +380,8 @@ def test_parked_virtual_spheres_change_nothing():
     u = cluster_velocity(1, pos, d, u_b, PP.d_inf_m, PP.delta_d_m, PP.v0_mps, PP.v_max_mps)
     field = build_field(snap.obstacles, PP.expansion, PP.buffer_m).concat(
         virtual_spheres(pos[:1], d[:1], PP.virtual_radius_m, ["uav[0]"]))
-    one = saturate(modulate(pos[1], u, field, PP.rho, PP.sigma, PP.theta_rad, PP.method,
+    theta = np.array([PP.theta_rad, PASS_THETA_RAD * pass_sides(pos[:, 2])[1, 0]])
+    one = saturate(modulate(pos[1], u, field, PP.rho, PP.sigma, theta, PP.method,
                             PP.moving_decay), PP.v_max_mps)
     np.testing.assert_allclose(d[1], one, rtol=1e-12, atol=1e-12)
 
