@@ -233,10 +233,10 @@ def test_63_team_sizes_with_rolling_disabled(n_uavs):
 
 
 # Generated team starts, rolling off (the planner alone: no search seed to pick), every
-# size × start sets 0 … 5 (not chosen: all of them). The ones that fail today are listed
-# with what fails and are strict xfails, so a fix shows up as XPASS (docs/planner.md,
+# size 2 … 6 × start sets 0 … 5 (not chosen: all of them). The ones that fail today are
+# listed with what fails and are strict xfails, so a fix shows up as XPASS (docs/planner.md,
 # "Team sizes"); none of them starts infeasible (the generator's rule, checked below).
-GENERATED_SIZES, GENERATED_SETS = (2, 3, 4, 6), range(6)
+GENERATED_SIZES, GENERATED_SETS = (2, 3, 4, 5, 6), range(6)
 GENERATED_FAILING: dict[tuple[int, int], str] = {}
 
 
@@ -269,10 +269,12 @@ def test_generated_starts_follow_the_stated_rule():
 @pytest.mark.parametrize("n_uavs, start_set", list(_generated_cases()))
 def test_63_generated_team_starts_keep_every_constraint(n_uavs, start_set):
     """paper-6.3 (rolling off, 400 s) from generated start set `start_set`: buffer from
-    every true surface at every sample, spacing in [d_safe, d_inf], eq. (3), and for the
-    3-UAV team (as test_63_uavs_return_to_the_standoff_circle) back on the circle."""
+    every true surface at every sample, spacing in [d_safe, d_inf], eq. (3), and, at every
+    team size (as test_63_uavs_return_to_the_standoff_circle), back on the circle: every
+    UAV within 10 % of R over the last 10 % of the run (docs/planner.md, "Back on the
+    circle at every team size": followers overtaking an earlier UAV pass over or under
+    its virtual sphere instead of being pushed off the circle for the whole pass)."""
     sc = team_scenario(n_uavs, rolling=False, start_set=start_set, duration_s=RUN_63_S)
     run = simulate(sc)
     _assert_63_constraints(sc, run)
-    if n_uavs == 3:
-        _assert_back_on_the_circle(sc, run)
+    _assert_back_on_the_circle(sc, run)
