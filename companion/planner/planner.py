@@ -22,7 +22,8 @@ runs in the headless simulation and in a live run.
    straight relative motion comes near within a half turn (cooperation.deflects) modulate
    the flow — the others are read by the spacing guard alone (docs/planner.md, "Deflect
    only a motion that comes near"); inside a sphere the flow is made to leave it
-   (virtual_rules._escape);
+   (virtual_rules._escape); with the scenario's settings (settings None) a sphere is
+   passed over or under, θ = ±π/2 by height (cooperation.pass_sides);
    the real obstacles' result goes through iifds.flyable (docs/planner.md, "Flyable
    tangent and spacing margins"), then the spacing guard (virtual_rules._keep_clear):
    closing on an active sphere that the real obstacles' stage added is removed as
