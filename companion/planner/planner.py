@@ -22,7 +22,8 @@ runs in the headless simulation and in a live run.
    straight relative motion comes near within a half turn (cooperation.deflects) modulate
    the flow — the others are read by the spacing guard alone (docs/planner.md, "Deflect
    only a motion that comes near"); inside a sphere the flow is made to leave it
-   (virtual_rules._escape);
+   (virtual_rules._escape); with the scenario's settings (settings None) a sphere is
+   passed over or under, θ = ±π/2 by height (cooperation.pass_sides);
    the real obstacles' result goes through iifds.flyable (docs/planner.md, "Flyable
    tangent and spacing margins"), then the spacing guard (virtual_rules._keep_clear):
    closing on an active sphere that the real obstacles' stage added is removed as
@@ -46,7 +47,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.planner import kernels_team as _kt
-from companion.planner.cooperation import deflects, saturate, switch
+from companion.planner.cooperation import PASS_THETA_RAD, deflects, pass_sides, saturate, switch
 from companion.planner.handover import approach_weights
 from companion.planner.iifds import (
     NEAR_GAMMA,
@@ -187,7 +188,8 @@ class Planner:
     def _settings_rows(self, settings: AvoidanceSettings | None, n: int, w: int
                        ) -> FloatArray:
         """(ρ, σ, θ) as one (3, N, W + N − 1) array: the settings for the W real
-        obstacles, then the virtual spheres' (settings.virtual, else the scenario's)."""
+        obstacles, then the virtual spheres' (settings.virtual, else the scenario's;
+        settings None: θ = PASS_THETA_RAD, its sign set per step, cooperation.pass_sides)."""
         pp = self.params
         cols = w + max(n - 1, 0)
         default = np.array([pp.rho, pp.sigma, pp.theta_rad])[:, None, None]
@@ -195,6 +197,7 @@ class Planner:
             cached = self._rows_cache.get(w)
             if cached is None:
                 cached = np.broadcast_to(default, (3, n, cols)).copy()
+                cached[2, :, w:] = PASS_THETA_RAD          # the pass rule, see _plan
                 cached.flags.writeable = False
                 self._rows_cache[w] = cached
             return cached
@@ -223,6 +226,10 @@ class Planner:
         w = real.size
         k = w + n - 1                                    # real + virtual spheres
         pre = self._settings_pre(settings, n, w)         # −1/ρ, −1/σ, cos θ, sin θ (N, K)
+        if settings is None and n > 1:   # pass a virtual sphere over or under its UAV
+            sin_t = pre[3].copy()
+            sin_t[:, w:] *= pass_sides(p[:, 2])
+            pre = (pre[0], pre[1], pre[2], sin_t)
         ubar = np.empty((n, 3))
         active = np.zeros((n, n - 1), dtype=bool)
         nonfinite = 0
