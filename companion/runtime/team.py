@@ -236,6 +236,9 @@ class TeamRuntime:
             self.out_dir.mkdir(parents=True, exist_ok=True)
             self.tlog = TlogWriter(self.out_dir / "flight.tlog")
         self._create_links()
+        # build the team's planner now: its first construction compiles (or loads from
+        # numba's cache) the planner's kernels, seconds that must not fall in flight
+        self.planner(self.base_params.n_uavs)
         if self.rolling is not None:  # start the worker now, not mid-flight
             await self.rolling.start()
         try:
