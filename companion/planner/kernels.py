@@ -25,6 +25,7 @@ outputs are written into arrays the callers allocate.
 
 from __future__ import annotations
 
+import logging
 import math
 from typing import Any
 
@@ -37,6 +38,7 @@ import numpy as np
 # the dispatchers here (`_load`). Explicit signatures: one compiled version per kernel,
 # whatever the callers' arrays — C- or F-ordered, views, read-only — which numba converts
 # to these "any layout" types instead of compiling a version per kind.
+log = logging.getLogger(__name__)
 _PENDING: list[tuple[str, object, object, dict[str, object]]] = []
 _NAMES: set[str] = set()
 _LOADED = False
@@ -76,6 +78,17 @@ def _compile(namespace: dict, pending: list) -> None:
             if "cannot cache" not in str(exc):
                 raise
             namespace[name] = njit(*args, **options)(fn)  # type: ignore[call-overload]
+        except Exception as exc:  # noqa: BLE001 - an unreadable cache entry, see below
+            # numba raises (EOFError, UnpicklingError, …) on a truncated or corrupt cache
+            # file (an interrupted write; numba issue #10434) instead of recompiling. The
+            # bad entry may be a helper this kernel calls (compiled lazily, from its own
+            # entry), so empty the cache index of every kernel of both modules and compile
+            # once more (a real compile error raises again here)
+            log.warning("numba cache entry of kernel %s unreadable (%s: %s); rebuilding the "
+                        "kernels' cache", name, type(exc).__name__, exc)
+            for _, f, _, opts in (*_PENDING, *pending):
+                njit(cache=True, **opts)(f)._cache.flush()  # a lazy dispatcher: no compile
+            namespace[name] = njit(*args, cache=True, **options)(fn)  # type: ignore[call-overload]
 
 
 def _types(namespace: dict) -> None:
