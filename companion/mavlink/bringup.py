@@ -48,6 +48,10 @@ class BringUpConfig:
 class BringUpResult:
     path: str  # "takeoff" | "takeover"
     mode: str
+    # keep_streaming: the pre-stream, still sending, for the caller to cancel once its own
+    # setpoint stream has taken over (None otherwise, or for a dialect without velocity
+    # setpoints)
+    stream: asyncio.Task | None = None
 
 
 def is_airborne(landed_state: int | None, armed: bool, relative_alt_m: float | None,
@@ -76,8 +80,13 @@ async def _stream(link: VehicleLink, v_enu: VecEnu, rate_hz: float) -> None:
 
 
 async def bring_up(link: VehicleLink, cfg: BringUpConfig | None = None,
-                   initial_velocity_enu: VecEnu | None = None) -> BringUpResult:
-    """Bring one vehicle under offboard/guided control; VehicleError(step, reason) if not."""
+                   initial_velocity_enu: VecEnu | None = None, *,
+                   keep_streaming: bool = False) -> BringUpResult:
+    """Bring one vehicle under offboard/guided control; VehicleError(step, reason) if not.
+
+    keep_streaming: on success the pre-stream goes on (returned as `BringUpResult.stream`)
+    so that no gap opens between the mode switch and the caller's own stream — PX4 leaves
+    OFFBOARD after COM_OF_LOSS_T without setpoints (0.1 s of wall time at 10×)."""
     cfg = cfg or BringUpConfig()
     d, sys_, comp = link.dialect, link.sysid, link.compid
 
@@ -150,6 +159,7 @@ async def bring_up(link: VehicleLink, cfg: BringUpConfig | None = None,
     if d.has_velocity_control:
         stream = asyncio.create_task(_stream(link, v0, cfg.setpoint_rate_hz),
                                      name=f"prestream sys{sys_}")
+    up = False
     try:
         await link.clock.sleep(max(d.prestream_s, 0.0))
         await cmd(C.set_mode(sys_, comp, d, d.offboard_mode), f"switch to {d.offboard_mode}")
@@ -158,10 +168,18 @@ async def bring_up(link: VehicleLink, cfg: BringUpConfig | None = None,
                      "confirm mode", f"HEARTBEAT did not show {d.offboard_mode}")
         if not d.has_velocity_control:
             link.send_velocity_enu(v0)
+        up = True
     finally:
-        if stream is not None:
-            stream.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await stream
+        if stream is not None and not (up and keep_streaming):
+            await stop_stream(stream)
     log.info("vehicle %d: up (%s), mode %s", sys_, path, d.offboard_mode)
-    return BringUpResult(path, d.offboard_mode)
+    return BringUpResult(path, d.offboard_mode, stream if keep_streaming else None)
+
+
+async def stop_stream(stream: asyncio.Task | None) -> None:
+    """Cancel a pre-stream (`BringUpResult.stream`) and wait for it to end."""
+    if stream is None:
+        return
+    stream.cancel()
+    with contextlib.suppress(asyncio.CancelledError):
+        await stream

@@ -171,6 +171,11 @@ class SetpointStreamer:
             for action in self.core.on_tick(clock.now()):
                 self._execute(action)
 
+    @property
+    def in_own_hold(self) -> bool:
+        """The vehicle's hold mode is ours: held for a stale plan, or resuming from it."""
+        return self.core.state == "holding" or self._resume_pending
+
     def _execute(self, action: Action) -> None:
         link = self.link
         if isinstance(action, EnterHold):

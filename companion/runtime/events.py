@@ -61,3 +61,26 @@ def note_losses(rt: Any, t: float, fresh: dict[str, Any], lost: dict[str, Any]) 
             rt.events.append((t, "leader", leader or "-"))
             log.warning("t=%.1f s: %s leads now", t, leader)
         rt.leader = leader
+
+
+def note_modes(rt: Any, t: float) -> None:
+    """Record each vehicle of ours leaving OFFBOARD/GUIDED by someone else's hand — an
+    autopilot failsafe (PX4's offboard loss, a geofence), a pilot — once per departure,
+    and its return: its setpoints are then ignored, and the run folder must say so. Our
+    own hold (the streamer's stale-plan rule) is not a departure."""
+    for vid in rt.own:
+        link = rt.links[vid]
+        mode, d = link.telemetry.mode, link.dialect
+        if mode in (None, "UNKNOWN") or vid in rt.operator_hold:  # an operator's command
+            continue
+        ours = mode == d.offboard_mode or (mode == d.hold_mode and
+                                           rt.streamers[vid].in_own_hold)
+        if not ours and vid not in rt.mode_lost:
+            rt.mode_lost.add(vid)
+            rt.events.append((t, f"mode {mode}", vid))
+            log.warning("t=%.1f s: %s in %s, not set by the companion (an autopilot "
+                        "failsafe or a pilot): its setpoints are ignored", t, vid, mode)
+        elif ours and vid in rt.mode_lost and mode == d.offboard_mode:
+            rt.mode_lost.discard(vid)
+            rt.events.append((t, f"mode {mode}", vid))
+            log.warning("t=%.1f s: %s back in %s", t, vid, mode)

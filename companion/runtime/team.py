@@ -48,6 +48,7 @@ from companion.mavlink import (
     dialect_for,
 )
 from companion.mavlink import codec as C
+from companion.mavlink.bringup import stop_stream
 from companion.planner.params import PlannerParams
 from companion.planner.planner import Planner, TeamSnapshot
 from companion.runtime.config import RunConfig
@@ -120,6 +121,7 @@ class TeamRuntime:
         self.recorder = Recorder(sc, self.order)
         self.base_params = PlannerParams.from_scenario(sc)
         self._planners: dict[int, Planner] = {}
+        self._bridges: list[asyncio.Task] = []  # bring-up pre-streams, until the first plan
         # the paper's rolling optimisation is centralised (5.2): a distributed process
         # (one per airframe) flies the scenario's ρ, σ, θ
         self.rolling = RollingWorker.create(sc) if not self.distributed else None
@@ -141,6 +143,7 @@ class TeamRuntime:
         self._sent_prev: dict[str, tuple[float, int]] = {}
         self.lost_at: dict[str, float] = {}
         self.operator_hold: set[str] = set()
+        self.mode_lost: set[str] = set()  # out of OFFBOARD/GUIDED by someone else's hand
         self.commands_done: set[str] = set()
         self.events: list[tuple[float, str, str]] = []
         self.leader: str | None = None
@@ -235,10 +238,11 @@ class TeamRuntime:
         if self.out_dir is not None:
             self.out_dir.mkdir(parents=True, exist_ok=True)
             self.tlog = TlogWriter(self.out_dir / "flight.tlog")
-        self._create_links()
-        # build the team's planner now: its first construction compiles (or loads from
-        # numba's cache) the planner's kernels, seconds that must not fall in flight
+        # build the team's planner first: its first construction compiles (or loads from
+        # numba's cache) the planner's kernels — seconds that must fall neither in flight
+        # nor after the links are open (their sockets would queue seconds of telemetry)
         self.planner(self.base_params.n_uavs)
+        self._create_links()
         if self.rolling is not None:  # start the worker now, not mid-flight
             await self.rolling.start()
         try:
@@ -248,8 +252,11 @@ class TeamRuntime:
                 link_tasks = [asyncio.create_task(link.run(), name=f"link {vid}")
                               for vid, link in self.links.items()]
                 try:
-                    await self._bring_up_all()
+                    # collect and freeze before bring-up: the collection walks the whole
+                    # heap (≈ 60 ms after a first kernel compile), a gap in the setpoint
+                    # stream that PX4's 1 s offboard-loss timeout does not survive at 10×
                     stack.enter_context(frozen_heap())  # no full-GC stalls in flight
+                    await self._bring_up_all()
                     stack.enter_context(cpu_latency_request(self.cfg.cpu_latency_us))
                     self._start_mission_clock()
                     self._create_buses()
@@ -257,6 +264,7 @@ class TeamRuntime:
                         await stack.enter_async_context(bus)
                     await self._fly()
                 finally:
+                    await self._stop_bridges()
                     await self._hold_all()
                     for task in link_tasks:
                         task.cancel()
@@ -272,10 +280,13 @@ class TeamRuntime:
 
     async def _bring_up_all(self) -> None:
         async def one(vid: str) -> None:
-            try:
-                result = await bring_up(self.links[vid], self.bringup_cfg)
+            try:  # each keeps its pre-stream until the first plan is out (_stop_bridges)
+                result = await bring_up(self.links[vid], self.bringup_cfg,
+                                        keep_streaming=True)
             except VehicleError as err:
                 raise VehicleError(f"{vid}: {err}") from err
+            if result.stream is not None:
+                self._bridges.append(result.stream)
             log.info("%s: up by %s, mode %s", vid, result.path, result.mode)
 
         async with asyncio.TaskGroup() as tg:
@@ -352,6 +363,13 @@ class TeamRuntime:
                 raise
             except Exception:  # one bad tick must not end the flight: the streamer holds
                 log.exception("planner tick at t = %.2f s failed", last)
+            await self._stop_bridges()  # the streamers carry the plans from here on
+
+    async def _stop_bridges(self) -> None:
+        """End the bring-up pre-streams that bridged the mode switch to the first plan."""
+        bridges, self._bridges = self._bridges, []
+        for stream in bridges:
+            await stop_stream(stream)
 
     def _tracks(self, t: float) -> tuple[dict[str, Track], dict[str, Track]]:
         """(fresh, lost) tracks of every vehicle this process knows, in mission time."""
@@ -392,6 +410,7 @@ class TeamRuntime:
                 self.holding = True
                 return
         self._note_losses(t, fresh, lost)
+        self._note_modes(t)
         team = [vid for vid in self.order if vid in fresh]
         self._operator_commands(t)
         mine = [vid for vid in team if vid in self.own and vid not in self.operator_hold]
@@ -446,6 +465,10 @@ class TeamRuntime:
     def _note_losses(self, t: float, fresh: dict[str, Track], lost: dict[str, Track]) -> None:
         from companion.runtime.events import note_losses
         note_losses(self, t, fresh, lost)
+
+    def _note_modes(self, t: float) -> None:
+        from companion.runtime.events import note_modes
+        note_modes(self, t)
 
     def _bus_target(self) -> Any:
         if not self.buses:

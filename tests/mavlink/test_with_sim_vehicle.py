@@ -24,6 +24,7 @@ from companion.mavlink import (
     dialect_for,
     running,
 )
+from companion.mavlink.bringup import stop_stream
 
 sim_fleet = pytest.importorskip("sim_vehicle.fleet")
 sim_config = pytest.importorskip("sim_vehicle.config")
@@ -114,6 +115,23 @@ async def test_fixed_wing_team_taken_over_in_the_air(autopilot):
         finally:
             for t in tasks:
                 t.cancel()
+
+
+async def test_kept_pre_stream_bridges_the_mode_switch_to_the_caller_stream():
+    """bring_up(keep_streaming=True) leaves OFFBOARD fed until the caller takes over (a
+    team waits for its slowest vehicle before its streamers start); without the stream
+    PX4's offboard-loss failsafe (COM_OF_LOSS_T = 1 s) takes the vehicle out of OFFBOARD."""
+    async with fleet_and_links(1, "px4", "fixed-wing", SCENARIO) as (fleet, (link,), clock):
+        result = await bring_up(link, keep_streaming=True)
+        assert result.stream is not None and not result.stream.done()
+        v = fleet.vehicles[0]
+        n = v.counters.setpoints
+        await clock.sleep(3.0)                  # three loss timeouts, no stream of ours
+        assert v.status()["mode"] == "OFFBOARD", v.status()["mode"]
+        assert v.counters.setpoints >= n + 20   # the pre-stream at 10 Hz went on
+        await stop_stream(result.stream)
+        assert result.stream.done()
+        await wait_mode(v, "AUTO.LOITER", clock)  # now the failsafe acts (bounded wait)
 
 
 async def test_tlog_holds_every_setpoint_sent_to_the_emulator(tmp_path):

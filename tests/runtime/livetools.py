@@ -38,12 +38,14 @@ def free_udp_block(n: int, *, lo: int = 20000, hi: int = 60000, tries: int = 200
     raise RuntimeError(f"no block of {n} free UDP ports in {tries} tries")
 
 
-def companion(*args: str, log: Path | None = None) -> subprocess.Popen:
-    """`companion ARGS` as a child process (its output to `log`)."""
+def companion(*args: str, log: Path | None = None,
+              env: dict[str, str] | None = None) -> subprocess.Popen:
+    """`companion ARGS` as a child process (its output to `log`; `env` added to ours)."""
     out = open(log, "wb") if log is not None else subprocess.DEVNULL  # noqa: SIM115
     try:
         return subprocess.Popen([sys.executable, "-m", "companion", *args], stdout=out,
-                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=ROOT)
+                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=ROOT,
+                                env=None if env is None else {**os.environ, **env})
     finally:
         if log is not None:
             out.close()  # type: ignore[union-attr]

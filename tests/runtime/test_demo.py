@@ -86,6 +86,9 @@ def test_demo_keeps_every_constraint(fly, autopilot: str) -> None:
     for pair, (lo, hi) in metrics["spacing_m"].items():
         assert sc.cooperation.d_safe_m <= lo and hi <= sc.cooperation.d_inf_m, pair
     live = metrics["live"]
+    # never out of OFFBOARD/GUIDED by the autopilot's hand (e.g. PX4's offboard-loss
+    # failsafe after a gap in the setpoint stream): its setpoints would be ignored
+    assert not [e for e in live["events"] if e[1].startswith("mode ")], live["events"]
     for u in sc.uavs:  # telemetry at its stream rate for the whole mission
         assert live[u.id]["samples"] >= 0.8 * 10 * DURATION_S, live[u.id]
         assert live[u.id]["bad_frames"] == 0 and live[u.id]["spoofed"] == 0
@@ -125,3 +128,22 @@ def test_flight_tlog_holds_every_setpoint_sent(fly) -> None:
         assert sent[i] >= live[uid]["setpoints_sent"] > 0, (uid, sent, live[uid])
         assert sent[i] - live[uid]["setpoints_sent"] < 100
     assert heard >= sum(live[u]["samples"] for u in ("uav1", "uav2", "uav3"))
+
+
+def test_first_demo_at_10x_with_an_empty_kernel_cache_keeps_offboard(tmp_path: Path) -> None:
+    """A new user's first `companion demo`: the planner's kernels compile first (numba
+    cache empty), then the vehicles are taken over at the demo's 10×, where PX4's 1 s
+    offboard-loss timeout is 0.1 s of wall time: no gap in the setpoint stream may open
+    (a full garbage collection after the compile once did, and the team loitered)."""
+    out = tmp_path / "demo"
+    base, api = free_udp_block(3), free_udp_block(3)
+    proc = companion("demo", "--duration", "40", "--out", str(out), "--quiet", "--no-plots",
+                     "--base-port", str(base), "--api-port", str(api), "--gcs-port", "0",
+                     log=tmp_path / "demo.log",
+                     env={"NUMBA_CACHE_DIR": str(tmp_path / "numba-cache")})
+    rc = wait(proc, 180)
+    assert rc == 0, tail(tmp_path / "demo.log") + "\n" + tail(out / "sim-vehicle.log")
+    assert any((tmp_path / "numba-cache").rglob("*.nbi"))  # it did compile, into there
+    events = json.loads((out / "metrics.json").read_text())["live"]["events"]
+    assert not [e for e in events if e[1].startswith("mode ")], events
+    assert "offboard loss" not in (out / "sim-vehicle.log").read_text()
