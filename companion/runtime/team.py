@@ -239,8 +239,8 @@ class TeamRuntime:
             self.out_dir.mkdir(parents=True, exist_ok=True)
             self.tlog = TlogWriter(self.out_dir / "flight.tlog")
         # build the team's planner first: its first construction compiles (or loads from
-        # numba's cache) the planner's kernels — seconds that must fall neither in flight
-        # nor after the links are open (their sockets would queue seconds of telemetry)
+        # numba's cache) the planner's kernels — seconds that must not fall in flight, nor
+        # between opening the links and bring-up
         self.planner(self.base_params.n_uavs)
         self._create_links()
         if self.rolling is not None:  # start the worker now, not mid-flight
