@@ -147,6 +147,7 @@ class SetpointStreamer:
         self._tasks: set[asyncio.Task] = set()
         self._resume_pending = False  # we put the vehicle in hold and want it back
         self._resume_task: asyncio.Task | None = None
+        self._hold_task: asyncio.Task | None = None  # our hold command, until it lands
 
     def submit(self, velocity_enu_mps: VecEnu, valid_for_s: float, tag: Any = None) -> bool:
         now = self.link.clock.now()
@@ -174,14 +175,19 @@ class SetpointStreamer:
     @property
     def in_own_hold(self) -> bool:
         """The vehicle's hold mode is ours: held for a stale plan, or resuming from it."""
-        return self.core.state == "holding" or self._resume_pending
+        return self.core.state == "holding" or self._resume_pending or self._hold_in_flight
+
+    @property
+    def _hold_in_flight(self) -> bool:
+        return self._hold_task is not None and not self._hold_task.done()
 
     def _execute(self, action: Action) -> None:
         link = self.link
         if isinstance(action, EnterHold):
             log.warning("vehicle %d: hold: %s", link.sysid, action.reason)
             if self.core.hold_policy == "mode":
-                self._background(C.hold(link.sysid, link.compid, link.dialect), "hold")
+                self._hold_task = self._background(
+                    C.hold(link.sysid, link.compid, link.dialect), "hold")
             return
         if link.send_velocity_enu(action.velocity_enu_mps):
             self.sent += 1
@@ -208,7 +214,9 @@ class SetpointStreamer:
         d = self.link.dialect
         mode = self.link.telemetry.mode
         if mode == d.offboard_mode:
-            self._resume_pending = False
+            # a fresh plan can come while our hold command is still on its way: the
+            # vehicle will enter hold after this, so keep wanting it back
+            self._resume_pending = self._hold_in_flight
         elif mode not in (d.hold_mode, "UNKNOWN"):
             self._resume_pending = False
             log.warning("vehicle %d: mode %s was not set by the companion: not resuming "

@@ -25,6 +25,7 @@ class FakeLink:
     dialect: Px4Dialect = field(default_factory=Px4Dialect)
     telemetry: _Tel = field(default_factory=_Tel)
     refuse: bool = False
+    hold_delay_s: float = 0.0  # mission time our hold command takes to land
     commands: list = field(default_factory=list)
 
     def send_velocity_enu(self, v: VecEnu) -> bool:
@@ -35,6 +36,7 @@ class FakeLink:
         if self.refuse:
             raise VehicleError(f"vehicle 1: {step}: command 176 not accepted")
         if step == "hold":
+            await self.clock.sleep(self.hold_delay_s)
             self.telemetry.mode = self.dialect.hold_mode
         elif step == "resume offboard":
             self.telemetry.mode = self.dialect.offboard_mode
@@ -80,3 +82,26 @@ async def test_a_pilots_mode_is_not_fought() -> None:
     await _drive(st, link, range(0, 40), 40)
     assert link.telemetry.mode == "POSCTL"
     assert st.resume_attempts <= 1
+
+
+async def test_a_plan_back_before_the_hold_lands_still_gets_offboard_back() -> None:
+    """CI, ArduPilot demo at 5x: a plan went stale, the hold command left, a fresh plan
+    came before the vehicle showed LOITER; the streamer took the vehicle for resumed,
+    and it loitered to the end of the run with its setpoints ignored."""
+    link = FakeLink(MissionClock(50.0), hold_delay_s=0.3)
+    st = SetpointStreamer(link, StreamerCore(20.0))
+    await _drive(st, link, range(0, 5), 11, step_s=0.1)  # stale at ≈ 0.9 s: hold sent
+    assert link.commands == ["hold"] and link.telemetry.mode == "OFFBOARD"
+    seen_hold_ours = []
+
+    async def watch() -> None:  # what the runtime's note_modes sees, every 50 ms
+        for _ in range(60):
+            if link.telemetry.mode == link.dialect.hold_mode:
+                seen_hold_ours.append(st.in_own_hold)
+            await link.clock.sleep(0.05)
+    watcher = asyncio.create_task(watch())
+    await _drive(st, link, range(0, 30), 30)  # fresh plans from now on
+    await watcher
+    assert link.telemetry.mode == "OFFBOARD", link.commands
+    assert "resume offboard" in link.commands
+    assert seen_hold_ours and all(seen_hold_ours)  # our hold, never someone else's
