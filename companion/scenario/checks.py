@@ -16,7 +16,10 @@ run but a limit will be hit or a guarantee does not hold.
   target (error); a start altitude outside [h_min, h_max] (warning);
 - UAVs starting closer than d_safe to each other (warning);
 - a moving obstacle not slower than v0 (warning: section 4.1 assumes threats slower
-  than the UAV).
+  than the UAV);
+- two static obstacles whose planner models (buffer and λ_d included) overlap while both
+  are present (warning: in the crease between them Table 1's blend of the two IIFDS
+  modulations is not impenetrable; docs/iifds.md, "Overlapping models").
 With `guidance = "goal"` the target is a destination: the LGVF conditions do not apply.
 """
 
@@ -101,6 +104,7 @@ def check_scenario(sc: Scenario) -> list[Finding]:
                                f"obstacle {ob.id!r} moves at {s_o[k]:.1f} m/s at t = {t[k]:g} s, "
                                f"not slower than v0 = {lim.v0_mps:g}: section 4.1 "
                                "assumes threats slower than the UAV"))
+    out += _overlap_checks(sc, t)
     v_t = sc.target.motion.velocity_mps(t)
     speed = np.hypot(v_t[:, 0], v_t[:, 1])
     k = int(np.argmax(speed))
@@ -143,3 +147,52 @@ def _lgvf_checks(sc: Scenario, t: np.ndarray) -> list[Finding]:
                            f"λ = {tr.height_gain:g}: converging in height may need a "
                            "flight-path angle beyond γ limits (the limiter clips it)"))
     return out
+
+
+def overlapping_models(sc: Scenario, t: np.ndarray | None = None) -> list[tuple[str, str]]:
+    """Pairs (ids) of static obstacles present at a common time of `t` (default: the
+    run's check times) whose planner models — `build_field` with the scenario's λ_d and
+    buffer — intersect: some point of the vertical strip over the segment between their
+    reference points (heights 0 … 1.2 × the highest top) is inside both models."""
+    from companion.planner.obstacles import ObstacleState, build_field, gamma_normal
+
+    t = _times(sc) if t is None else t
+    static = [ob for ob in sc.obstacles if ob.is_static]
+    present = [np.array([ob.active(float(tk)) for tk in t]) for ob in static]
+    states = [ObstacleState(id=ob.id, shape=ob.shape,
+                            reference_m=np.asarray(ob.motion.position_m(0.0), dtype=float),
+                            velocity_mps=np.zeros(3), radius_m=ob.radius_m,
+                            height_m=ob.height_m, size_m=ob.size_m, exponents=ob.exponents)
+              for ob in static]
+    top = max([float(s.reference_m[2]) + (s.height_m or s.radius_m or max(s.size_m or (0,)))
+               for s in states] + [sc.limits.h_max_m])
+    s_line = np.linspace(0.0, 1.0, 201)[:, None]
+    heights = np.linspace(0.0, 1.2 * top, 31)
+    pairs = []
+    for i, a in enumerate(states):
+        for j in range(i + 1, len(states)):
+            b = states[j]
+            reach = sum(max(s.radius_m or 0.0, max(s.size_m or (0.0,)), s.height_m or 0.0)
+                        for s in (a, b))    # generous: 2 × (size + buffer) each
+            gap = float(np.linalg.norm(a.reference_m - b.reference_m))
+            if gap > 2.0 * (reach + 2.0 * sc.avoidance.buffer_m) or not (
+                    present[i] & present[j]).any():
+                continue
+            field = build_field([a, b], sc.avoidance.expansion, sc.avoidance.buffer_m)
+            line = a.reference_m[None] * (1.0 - s_line) + b.reference_m[None] * s_line
+            pts = (line[None, :, :] + heights[:, None, None] * np.array([0.0, 0.0, 1.0])
+                   ).reshape(-1, 3)
+            gam = gamma_normal(field, pts)[0]
+            if ((gam[:, 0] < 1.0) & (gam[:, 1] < 1.0)).any():
+                pairs.append((a.id, b.id))
+    return pairs
+
+
+def _overlap_checks(sc: Scenario, t: np.ndarray) -> list[Finding]:
+    return [Finding("warning", "obstacles",
+                    f"obstacles {a!r} and {b!r}: their planner models (buffer_m = "
+                    f"{sc.avoidance.buffer_m:g}, λ_d = {sc.avoidance.expansion:g}) overlap; "
+                    "in the crease between them the IIFDS blend of the two is not "
+                    "impenetrable and a UAV may pass inside either (docs/iifds.md, "
+                    "'Overlapping models')")
+            for a, b in overlapping_models(sc, t)]

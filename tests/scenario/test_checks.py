@@ -198,3 +198,34 @@ def test_paper_64_matches_paper() -> None:
     assert sc.target.motion.position_m(100.0) == pytest.approx(
         [5000 * math.cos(0.4), 5000 * math.sin(0.4), 0])
     assert sum(o.id.startswith("random") for o in sc.obstacles) == 8
+
+
+def _cyl(i: str, x: float, r: float = 300.0) -> dict:
+    return {"id": i, "shape": "cylinder", "base": [x, 2000, 0], "radius_m": r,
+            "height_m": 2000}
+
+
+@pytest.mark.parametrize("gap_m, warns", [(-50.0, True), (60.0, True), (600.0, False)])
+def test_obstacles_whose_models_overlap_are_a_warning(gap_m: float, warns: bool) -> None:
+    """Two cylinders of radius 300 m: crossing, 60 m apart (the buffered models, each
+    grown by ≥ buffer 100 m, intersect), 600 m apart (clear)."""
+    found = _findings(obstacle=[_cyl("left", 1000.0), _cyl("right", 1600.0 + gap_m)])
+    hits = [f for f in found if f.path == "obstacles"]
+    assert bool(hits) == warns, found
+    if warns:
+        assert hits[0].level == "warning"
+        assert "'left' and 'right'" in hits[0].message and "crease" in hits[0].message
+
+
+def test_a_moving_obstacle_is_not_an_overlap_pair() -> None:
+    moving = dict(_cyl("right", 1550.0), base=["1550 + 5*t", 2000, 0])
+    assert not [f for f in _findings(obstacle=[_cyl("left", 1000.0), moving])
+                if f.path == "obstacles"]
+
+
+def test_the_shipped_6_4_field_has_overlapping_models() -> None:
+    """What the warning tells a user of paper-6.4 (the ψ̇ spike's pair, docs/rolling.md)."""
+    from companion.scenario.checks import overlapping_models
+
+    sc = load_scenario(Path(__file__).parents[2] / "configs" / "scenarios" / "paper-6.4.toml")
+    assert ("random4", "random7") in overlapping_models(sc)

@@ -1,0 +1,78 @@
+"""Whole generated worlds (tests/worlds.py: other team sizes, starts, target motions,
+random fields and threats, none of them a paper scenario): the rule itself, and whether
+every run keeps every constraint. The worlds known to fail are strict xfails with what
+fails, so a fix shows up as XPASS (docs/iifds.md, "Overlapping models")."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from companion import metrics as M
+from companion.scenario.checks import check_scenario
+from companion.sim import simulate
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))   # --import-mode=importlib
+from worlds import generated_world, overlapping_models  # noqa: E402
+
+WORLDS = range(12)
+#: (world, rolling) → what breaks, measured on this code (scripts/sweep_worlds.py)
+FAILING: dict[tuple[int, bool], str] = {
+    (2, True): "uav1 77 m inside the buffer of random2 (random2/random8 models overlap)",
+    (2, False): "uav1 48 m inside random8 (the crease between overlapping random2/random8)",
+    (7, False): "uav1 31 m inside the buffer of random2 (random2/random7 overlap)",
+    (8, True): "uav2 11 m inside the buffer of random4 (random4/random7 models overlap)",
+    (8, False): "uav2 15 m inside random4 (random4/random7 models overlap)",
+    (10, False): "uav2 18 m inside the buffer of random7",
+    (11, True): "uav1 inside the buffer of random4 (10 overlapping pairs)",
+    (11, False): "uav1 inside the buffer of random2 (10 overlapping pairs)",
+}
+
+
+def _cases():
+    for w in WORLDS:
+        for rolling in (False, True):
+            why = FAILING.get((w, rolling))
+            marks = [pytest.mark.xfail(strict=True, reason=why)] if why else []
+            yield pytest.param(w, rolling, marks=marks,
+                               id=f"world{w}-{'rolling' if rolling else 'off'}")
+
+
+def test_the_rule_draws_valid_varied_worlds_reproducibly() -> None:
+    seen_sizes, seen_kinds, draws = set(), set(), []
+    for w in range(30):
+        sc, n_draws, data = generated_world(w)
+        again = generated_world(w)[2]
+        assert data == again                                    # the seed is the world
+        assert not [f for f in check_scenario(sc) if f.level == "error"]
+        starts = np.array([u.start_m for u in sc.uavs])
+        d = np.linalg.norm(starts[:, None] - starts[None], axis=-1)[np.triu_indices(len(starts), 1)]
+        assert d.min() >= sc.cooperation.d_safe_m and d.max() <= sc.cooperation.d_inf_m
+        seen_sizes.add(len(sc.uavs))
+        pos = data["target"]["position"][0]
+        seen_kinds.add("circle" if "cos" in str(pos) else "line" if "*t" in str(pos)
+                       else "static")
+        draws.append(n_draws)
+    assert seen_sizes == {2, 3, 4, 5} and seen_kinds == {"static", "line", "circle"}
+    assert np.mean(draws) < 1.5, draws                          # the rule rejected little
+
+
+def test_most_worlds_hold_overlapping_obstacle_models() -> None:
+    """What the overlap warning finds in the generated fields (the failures' cause)."""
+    counts = [len(overlapping_models(generated_world(w)[0])) for w in WORLDS]
+    assert sum(c > 0 for c in counts) >= len(counts) // 2, counts
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("world, rolling", list(_cases()))
+def test_generated_world_keeps_every_constraint(world: int, rolling: bool) -> None:
+    sc = generated_world(world, rolling=rolling)[0]
+    m = M.run_metrics(simulate(sc))
+    for uid, u in m["uav"].items():
+        assert u["min_clearance_m"] >= sc.avoidance.buffer_m, (uid, u["violations"][:3])
+        assert u["feasible"], (uid, u["violations"][:3])
+    assert not m["spacing_violations"], m["spacing_violations"][:3]
+    assert m["feasible"]
