@@ -2,6 +2,7 @@
 
     .venv/bin/python scripts/sweep_worlds.py                       # worlds 0-19, rolling on and off
     .venv/bin/python scripts/sweep_worlds.py --worlds 20-59 --rolling on
+    .venv/bin/python scripts/sweep_worlds.py --set avoidance.approach_floor=0.1
 
 Per run: feasible (companion.metrics), min clearance − buffer over the team (m), the
 worst spacing margin min(min spacing − d_safe, d_inf − max spacing) (m), the first
@@ -15,6 +16,7 @@ import argparse
 import importlib.util
 import sys
 import time
+import tomllib
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -34,8 +36,8 @@ def _worlds():
 
 
 def one(job):
-    seed, rolling = job
-    sc, draws, data = _worlds().generated_world(seed, rolling=rolling)
+    seed, rolling, sets = job
+    sc, draws, data = _worlds().generated_world(seed, rolling=rolling, overrides=sets)
     t0 = time.perf_counter()
     run = simulate(sc)
     wall = time.perf_counter() - t0
@@ -73,9 +75,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--worlds", default="0-19", help="e.g. 0-19 or 3,7,10-12")
     ap.add_argument("--rolling", choices=["on", "off", "both"], default="both")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                    help="set a scenario key on every world (TOML value), e.g. "
+                         "avoidance.approach_floor=0.1")
     args = ap.parse_args(argv)
+    sets = {k: tomllib.loads(f"v = {v}")["v"]
+            for k, _, v in (s.partition("=") for s in args.set)}
     modes = {"on": [True], "off": [False], "both": [True, False]}[args.rolling]
-    jobs = [(w, r) for w in _range(args.worlds) for r in modes]
+    jobs = [(w, r, sets) for w in _range(args.worlds) for r in modes]
     with ProcessPoolExecutor(args.workers) as ex:
         results = list(ex.map(one, jobs))
     for seed, rolling, draws, desc, ok, clear, margin, r_err, wall, first in results:

@@ -112,8 +112,11 @@ def _clear_at_start(sc: Any) -> bool:
                >= 2.0 * sc.avoidance.buffer_m for o in sc.obstacles)
 
 
-def generated_world(seed: int, rolling: bool = True) -> tuple[Any, int, dict[str, Any]]:
-    """(scenario, draws, the dict it was built from) of world `seed`."""
+def generated_world(seed: int, rolling: bool = True,
+                    overrides: dict[str, Any] | None = None
+                    ) -> tuple[Any, int, dict[str, Any]]:
+    """(scenario, draws, the dict it was built from) of world `seed`; `overrides`
+    {"section.key": value} are set on the accepted draw (the world stays the same)."""
     rng = np.random.default_rng(seed)
     for draw in range(1, MAX_DRAWS + 1):
         data = _draw(rng, seed, rolling)
@@ -122,6 +125,11 @@ def generated_world(seed: int, rolling: bool = True) -> tuple[Any, int, dict[str
         except ScenarioError:
             continue
         if _clear_at_start(sc) and not any(f.level == "error" for f in check_scenario(sc)):
+            for key, value in (overrides or {}).items():
+                section, _, name = key.partition(".")
+                data.setdefault(section, {})[name] = value
+            if overrides:
+                sc = scenario_from_dict(data, source=f"world {seed} (overridden)")
             return sc, draw, data
     raise RuntimeError(f"world {seed}: no valid draw in {MAX_DRAWS}")
 
