@@ -1,6 +1,6 @@
 """Generated worlds (tests/worlds.py): does every run keep every constraint?
 
-    .venv/bin/python scripts/sweep_worlds.py                       # worlds 0-19, rolling on and off
+    .venv/bin/python scripts/sweep_worlds.py        # worlds 0-39, rolling on and off (≈ 2 min)
     .venv/bin/python scripts/sweep_worlds.py --worlds 20-59 --rolling on
     .venv/bin/python scripts/sweep_worlds.py --set avoidance.approach_floor=0.1
 
@@ -72,7 +72,7 @@ def _range(text: str) -> list[int]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--worlds", default="0-19", help="e.g. 0-19 or 3,7,10-12")
+    ap.add_argument("--worlds", default="0-39", help="e.g. 0-19 or 3,7,10-12")
     ap.add_argument("--rolling", choices=["on", "off", "both"], default="both")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
