@@ -147,6 +147,10 @@ def _obstacle_states(sc: Any, t_s: float, prev_ref: dict[str, np.ndarray],
                                     velocity_mps=vel, radius_m=spec.radius_m,
                                     height_m=spec.height_m, size_m=spec.size_m,
                                     exponents=spec.exponents))
+    if getattr(sc.avoidance, "merge_overlaps", False):
+        from companion.planner.merge import merge_overlapping
+
+        return merge_overlapping(states, sc.avoidance.expansion, sc.avoidance.buffer_m), refs
     return tuple(states), refs
 
 

@@ -76,3 +76,14 @@ def test_generated_world_keeps_every_constraint(world: int, rolling: bool) -> No
         assert u["feasible"], (uid, u["violations"][:3])
     assert not m["spacing_violations"], m["spacing_violations"][:3]
     assert m["feasible"]
+
+
+@pytest.mark.slow
+def test_merging_overlaps_keeps_world_2_clear() -> None:
+    """World 2, rolling off: uav1 slides along random2 into random8 (their models
+    overlap) and ends 48 m inside random8 (the strict xfail above); with
+    `avoidance.merge_overlaps` the pair is one convex model and every constraint holds."""
+    sc = generated_world(2, rolling=False, overrides={"avoidance.merge_overlaps": True})[0]
+    m = M.run_metrics(simulate(sc))
+    assert m["feasible"], {u: x["violations"][:2] for u, x in m["uav"].items()}
+    assert min(u["min_clearance_m"] for u in m["uav"].values()) >= sc.avoidance.buffer_m

@@ -152,9 +152,10 @@ def _lgvf_checks(sc: Scenario, t: np.ndarray) -> list[Finding]:
 def overlapping_models(sc: Scenario, t: np.ndarray | None = None) -> list[tuple[str, str]]:
     """Pairs (ids) of static obstacles present at a common time of `t` (default: the
     run's check times) whose planner models — `build_field` with the scenario's λ_d and
-    buffer — intersect: some point of the vertical strip over the segment between their
-    reference points (heights 0 … 1.2 × the highest top) is inside both models."""
-    from companion.planner.obstacles import ObstacleState, build_field, gamma_normal
+    buffer — intersect (`planner.merge.models_overlap`: some point of the vertical strip
+    over the segment between their reference points is inside both)."""
+    from companion.planner.merge import models_overlap
+    from companion.planner.obstacles import ObstacleState
 
     t = _times(sc) if t is None else t
     static = [ob for ob in sc.obstacles if ob.is_static]
@@ -166,26 +167,10 @@ def overlapping_models(sc: Scenario, t: np.ndarray | None = None) -> list[tuple[
               for ob in static]
     top = max([float(s.reference_m[2]) + (s.height_m or s.radius_m or max(s.size_m or (0,)))
                for s in states] + [sc.limits.h_max_m])
-    s_line = np.linspace(0.0, 1.0, 201)[:, None]
-    heights = np.linspace(0.0, 1.2 * top, 31)
-    pairs = []
-    for i, a in enumerate(states):
-        for j in range(i + 1, len(states)):
-            b = states[j]
-            reach = sum(max(s.radius_m or 0.0, max(s.size_m or (0.0,)), s.height_m or 0.0)
-                        for s in (a, b))    # generous: 2 × (size + buffer) each
-            gap = float(np.linalg.norm(a.reference_m - b.reference_m))
-            if gap > 2.0 * (reach + 2.0 * sc.avoidance.buffer_m) or not (
-                    present[i] & present[j]).any():
-                continue
-            field = build_field([a, b], sc.avoidance.expansion, sc.avoidance.buffer_m)
-            line = a.reference_m[None] * (1.0 - s_line) + b.reference_m[None] * s_line
-            pts = (line[None, :, :] + heights[:, None, None] * np.array([0.0, 0.0, 1.0])
-                   ).reshape(-1, 3)
-            gam = gamma_normal(field, pts)[0]
-            if ((gam[:, 0] < 1.0) & (gam[:, 1] < 1.0)).any():
-                pairs.append((a.id, b.id))
-    return pairs
+    return [(a.id, states[j].id) for i, a in enumerate(states)
+            for j in range(i + 1, len(states))
+            if (present[i] & present[j]).any()
+            and models_overlap(a, states[j], sc.avoidance.expansion, sc.avoidance.buffer_m, top)]
 
 
 def _overlap_checks(sc: Scenario, t: np.ndarray) -> list[Finding]:

@@ -74,6 +74,9 @@ class Avoidance:
     # project extension: the approach-weighted hand-over (PlannerParams.approach_floor;
     # 1: the paper's Table 1 weights, off)
     approach_floor: float = 1.0
+    # project extension: overlapping static cylinders as one model for the planner
+    # (companion/planner/merge.py; off: every obstacle its own model, as the paper)
+    merge_overlaps: bool = False
 
 
 @dataclass(frozen=True)
