@@ -23,7 +23,8 @@ import numpy as np
 
 from companion.planner.obstacles import ObstacleState, build_field, gamma_normal
 
-_CACHE: dict[tuple, tuple[tuple[str, ...], ...]] = {}
+#: cylinders' signature → (ids merged, the merged models): static, the same every step
+_CACHE: dict[tuple, tuple[frozenset[str], tuple[ObstacleState, ...]]] = {}
 _CACHE_MAX = 64
 
 
@@ -93,26 +94,27 @@ def merge_overlapping(states: Sequence[ObstacleState], expansion: float, buffer_
                       ) -> tuple[ObstacleState, ...]:
     """`states` with every cluster of static cylinders whose models overlap replaced by
     `merged_cylinder` of the cluster (appended after the others, in cluster order); the
-    input tuple itself when nothing merges. Clusters are cached on the cylinders' ids,
-    positions and sizes (static: the same every step)."""
+    input tuple's states when nothing merges. Clusters and their merged models are cached
+    on the cylinders' ids, positions and sizes (built once, not every sub-step)."""
     cyl = [s for s in states if s.shape == "cylinder" and not s.velocity_mps.any()]
     if len(cyl) < 2:
         return tuple(states)
     key = (expansion, buffer_m) + tuple(
         (s.id, *map(float, s.reference_m), float(s.radius_m or 0.0), float(s.height_m or 0.0))
         for s in cyl)
-    groups = _CACHE.get(key)
-    if groups is None:
+    hit = _CACHE.get(key)
+    if hit is None:
         groups = _fixpoint(cyl, expansion, buffer_m)
+        by_id = {s.id: s for s in cyl}
+        hit = (frozenset(i for g in groups for i in g),
+               tuple(merged_cylinder([by_id[i] for i in g]) for g in groups))
         if len(_CACHE) >= _CACHE_MAX:
             _CACHE.clear()
-        _CACHE[key] = groups
-    if not groups:
+        _CACHE[key] = hit
+    merged, models = hit
+    if not models:
         return tuple(states)
-    by_id = {s.id: s for s in cyl}
-    merged = {i for g in groups for i in g}
-    kept = tuple(s for s in states if s.id not in merged)
-    return kept + tuple(merged_cylinder([by_id[i] for i in g]) for g in groups)
+    return tuple(s for s in states if s.id not in merged) + models
 
 
 def _fixpoint(cyl: list[ObstacleState], expansion: float, buffer_m: float
