@@ -82,6 +82,9 @@ class PlannerParams:
     # passes tangentially or leaves as up to 1/approach_floor times farther
     # (handover.approach_weights; 1: the paper's weights, off; docs/iifds.md)
     approach_floor: float = 1.0
+    # project extension: the escape-circle guard on what `step` sends (escape_guard.py;
+    # False: the paper's planner alone; docs/iifds.md, "Escape-circle guard")
+    escape_guard: bool = False
     limits: FlightLimits = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -183,6 +186,7 @@ class PlannerParams:
                              if getattr(av, "speed_keep", False) else None),
             speed_keep_turn_cap=bool(getattr(av, "speed_keep_turn_cap", False)),
             approach_floor=float(getattr(av, "approach_floor", 1.0)),
+            escape_guard=bool(getattr(av, "escape_guard", False)),
         )
 
 

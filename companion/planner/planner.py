@@ -48,6 +48,7 @@ from numpy.typing import NDArray
 
 from companion.planner import kernels_team as _kt
 from companion.planner.cooperation import PASS_THETA_RAD, deflects, pass_sides, saturate, switch
+from companion.planner.escape_guard import guard_commands
 from companion.planner.handover import approach_weights
 from companion.planner.iifds import (
     NEAR_GAMMA,
@@ -149,8 +150,13 @@ class Planner:
             raise ValueError(f"Planner.step: dt_s must be a finite number > 0, got {dt_s!r}")
         # limit_velocity without its NaN/inf fallbacks: the snapshot is validated and the
         # guidance field is finite (a non-finite modulation falls back to the flow)
-        flyable = _limit_finite(snap.velocities_mps, desired, dt_s, self.params.limits,
+        pp = self.params
+        flyable = _limit_finite(snap.velocities_mps, desired, dt_s, pp.limits,
                                 snap.positions_m[:, 2])
+        if pp.escape_guard and snap.obstacles:
+            flyable, guarded = guard_commands(snap.positions_m, snap.velocities_mps, flyable,
+                                              dt_s, snap.obstacles, pp.limits, pp.buffer_m)
+            info["escape_guard"] = guarded
         return PlanStep(flyable, desired, info)
 
     # -- internals ---------------------------------------------------------------

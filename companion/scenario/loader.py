@@ -296,6 +296,7 @@ def _avoidance(rd: _Reader, data: dict[str, Any]) -> Avoidance:
         speed_keep_turn_cap=rd.boolean(s, "speed_keep_turn_cap", p, d.speed_keep_turn_cap),
         approach_floor=rd.number(s, "approach_floor", p, d.approach_floor, gt=0, le=1),
         merge_overlaps=rd.boolean(s, "merge_overlaps", p, d.merge_overlaps),
+        escape_guard=rd.boolean(s, "escape_guard", p, d.escape_guard),
     )
 
 

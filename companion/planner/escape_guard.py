@@ -1,0 +1,225 @@
+"""The escape guard: a command is sent only if the UAV can still get away after it.
+
+Owns `guard_commands` (the option `PlannerParams.escape_guard`, scenario key
+`avoidance.escape_guard`; docs/iifds.md, "Escape guard"). It acts after the eq. (3)
+filter, on what `Planner.step` is about to send, and sees the obstacles' *true* shapes
+(companion.geometry, the shapes runs are judged on), not the IIFDS models. The rolling
+optimiser's rollout does not model it.
+
+Why: eq. (20) keeps the flow out of each model, but a blend of per-obstacle modulations
+is not impenetrable where two models overlap (the concave crease of docs/iifds.md,
+"Overlapping models"), and a fixed wing held at v ≥ v_min and ω ≤ ω_max has to turn away
+before it gets there. The rule, per UAV and step (dt), with thr = buffer_m + MARGIN_M:
+
+- an *escape* after a command c (flown for dt) is j straight chords of v_min·dt at c's
+  heading, level (j = 0 … STRAIGHT_M / (v_min·dt)), then a level turn at v_min and
+  ω_max, left or right, for ever — the chords the eq. (3) filter would let it fly, whose
+  vertices all lie on one circle; each circle is checked at N_CIRCLE fixed angles about
+  its centre, less the most a point between two samples can lie nearer (lip);
+- c is *viable* when one escape keeps every sample at least thr from every near static
+  obstacle's true surface (moving threats are left to the IIFDS flow: guarding them too,
+  on their current velocity over the escape's time, `moving=True`, lost 28 of 36 runs of
+  6.3 to its threat; docs/iifds.md);
+- a viable c is sent unchanged (the usual case: nothing near, or room to get away);
+- otherwise the viable candidate nearest to c (‖·‖ of the difference) among the headings
+  ψ_prev + δ, |δ| ≤ ω_max·dt (N_HEADINGS of them), at c's horizontal speed or at v_min,
+  and c's own heading at v_min, all with c's flight-path angle;
+- if none is, the candidate whose best escape comes least near (largest worst margin).
+
+For static obstacles this is invariant: a command was only sent if one of its escapes
+was clear, and flying on along that escape (one straight chord fewer, or the extreme
+heading at v_min on the circle, whose samples do not move) stays viable, so a UAV that
+starts viable never goes below the buffer of a static obstacle whatever the guidance
+asks. A threat can still push a UAV where no escape is left (then the least-bad
+candidate is sent), and a vehicle that does not fly what it was sent breaks it. The
+candidates obey eq. (3) relative to the UAV's velocity as the filter does (turn ≤
+ω_max·dt, speed in [v_min, c's], γ kept, so the altitude band too).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.geometry import signed_distance_m
+
+FloatArray = NDArray[np.float64]
+
+#: the longest straight run (m) flown at v_min before an escape turn
+STRAIGHT_M = 600.0
+#: at most this many straight samples (fewer than STRAIGHT_M / (v_min·dt) when dt is small)
+MAX_STRAIGHT = 160
+#: samples round an escape circle, at fixed angles about its centre
+N_CIRCLE = 24
+#: the escape keeps this much more than the buffer (m)
+MARGIN_M = 1.0
+#: headings tried between ψ_prev − ω_max·dt and ψ_prev + ω_max·dt
+N_HEADINGS = 9
+_HEADING_EPS_MPS = 1e-6
+_ANGLES = 2.0 * math.pi * np.arange(N_CIRCLE) / N_CIRCLE
+
+
+def _distances(obstacles: Sequence[Any], points: FloatArray, times: FloatArray
+               ) -> FloatArray:
+    """Signed true-surface distance (W, ...) of points (..., 3) reached at times (...)
+    (from now) to each obstacle, moving ones shifted by their velocity × time."""
+    out = np.empty((len(obstacles),) + points.shape[:-1])
+    for k, ob in enumerate(obstacles):
+        q = points
+        if ob.velocity_mps.any():
+            q = points - times[..., None] * ob.velocity_mps
+        out[k] = signed_distance_m(ob, ob.reference_m, q)
+    return out
+
+
+def _escapes(p: FloatArray, vel: FloatArray, dt: float, v_min: float, omega: float,
+             straight: bool) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, float]:
+    """The escapes after candidates vel (C, 3) from p (3,).
+
+    Escape j: after the candidate (to p1 = p + vel·dt), j straight chords of v_min·dt at
+    the candidate's heading, level, then a level turn at v_min and ω_max, left or right,
+    for ever: chords of v_min·dt each turned ω_max·dt further, whose vertices all lie on
+    one circle (the circumcircle of a regular polygon, radius v_min·dt / (2 sin(ω_max·dt
+    / 2))). Returns the straight samples line (C, J + 1, 3) and their times (J + 1,);
+    the circles' samples circ (C, J + 1, 2, N_CIRCLE, 3) at fixed angles about their
+    centres (the same circle gives the same samples whatever vertex it is seen from,
+    so a sent escape stays viable) and their times (C, J + 1, 2, N_CIRCLE); and lip, the
+    most any point of a circle can lie nearer an obstacle than its nearest sample.
+    straight False: j = 0 only (turn at once)."""
+    p1 = p + vel * dt
+    a = omega * dt
+    chord = v_min * dt
+    r_p = chord / (2.0 * math.sin(0.5 * a))
+    if straight:
+        n_line = math.ceil(STRAIGHT_M / chord - 1e-9)
+        step = chord
+        if n_line > MAX_STRAIGHT:
+            n_line, step = MAX_STRAIGHT, STRAIGHT_M / MAX_STRAIGHT
+    else:
+        n_line, step = 0, chord
+    psi = np.arctan2(vel[:, 1], vel[:, 0])
+    e = np.stack([np.cos(psi), np.sin(psi)], axis=1)                 # (C, 2)
+    k = np.arange(n_line + 1)
+    line = np.empty((vel.shape[0], n_line + 1, 3))
+    line[..., :2] = p1[:, None, :2] + (step * k)[None, :, None] * e[:, None, :]
+    line[..., 2] = p1[:, None, 2]
+    t_line = dt + k * (step / v_min)
+    circ = np.empty((vel.shape[0], n_line + 1, 2, N_CIRCLE, 3))
+    t_circ = np.empty((vel.shape[0], n_line + 1, 2, N_CIRCLE))
+    for s, sign in enumerate((1.0, -1.0)):                      # left (CCW), right
+        beta = psi + sign * a                                   # the turn's first chord
+        off = np.stack([0.5 * chord * np.cos(beta) - sign * r_p * math.cos(0.5 * a) * np.sin(beta),
+                        0.5 * chord * np.sin(beta) + sign * r_p * math.cos(0.5 * a) * np.cos(beta)],
+                       axis=1)                                   # tangent point → centre
+        cen = line[..., :2] + off[:, None, :]                    # (C, J + 1, 2)
+        circ[:, :, s, :, 0] = cen[..., 0:1] + r_p * np.cos(_ANGLES)
+        circ[:, :, s, :, 1] = cen[..., 1:2] + r_p * np.sin(_ANGLES)
+        circ[:, :, s, :, 2] = line[..., None, 2]
+        phi0 = np.arctan2(-off[:, 1], -off[:, 0])                # the tangent point's angle
+        turned = np.mod(sign * (_ANGLES[None, :] - phi0[:, None]), 2.0 * math.pi)
+        t_circ[:, :, s, :] = t_line[None, :, None] + (turned / omega)[:, None, :]
+    return line, t_line, circ, t_circ, r_p * math.sin(math.pi / N_CIRCLE)
+
+
+#: escapes j are scored in these chunks, stopping at the first chunk with a viable one
+_CHUNKS = (0, 1, 9, 41)
+
+
+def _scores(p: FloatArray, vel: FloatArray, dt: float, v_min: float, omega: float,
+            near: Sequence[Any], thr: float, straight: bool = True) -> FloatArray:
+    """Per candidate (C,), its best escape's worst margin: over the escapes j, the least
+    of (true distance − thr) on the straight up to j and (less lip) on the circle at j,
+    over the near obstacles; ≥ 0 is viable. The escapes are scored in chunks of j
+    (_CHUNKS), stopping after the first chunk where every candidate has a viable one
+    (then a score ≥ 0, not necessarily the largest) or where every straight has come
+    nearer than thr (no later escape can be viable; the first such j is still scored)."""
+    line, t_line, circ, t_circ, lip = _escapes(p, vel, dt, v_min, omega, straight)
+    n_j = line.shape[1]
+    best = np.full(vel.shape[0], -np.inf)
+    run_min = np.full(vel.shape[0], np.inf)
+    for lo, hi in zip(_CHUNKS, _CHUNKS[1:] + (n_j,), strict=True):
+        hi = min(hi, n_j)
+        if lo >= hi:
+            break
+        d_line = _distances(near, line[:, lo:hi],
+                            np.broadcast_to(t_line[lo:hi], line[:, lo:hi].shape[:-1])).min(axis=0)
+        prefix = np.minimum(run_min[:, None], np.minimum.accumulate(d_line, axis=1))
+        run_min = prefix[:, -1]
+        alive = int((prefix >= thr).any(axis=0).sum())          # prefix-shaped per row
+        top = lo + min(alive + 1, hi - lo)
+        d_circ = (_distances(near, circ[:, lo:top], t_circ[:, lo:top]).min(axis=(0, 4))
+                  .max(axis=2) - lip)
+        best = np.maximum(best, np.minimum(prefix[:, :top - lo], d_circ).max(axis=1) - thr)
+        if (best >= 0.0).all() or alive < hi - lo:
+            break
+    return best
+
+
+def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray, dt_s: float,
+                   obstacles: Sequence[Any], limits: Any, buffer_m: float,
+                   moving: bool = False) -> tuple[FloatArray, NDArray[np.bool_]]:
+    """The commands to send (N, 3) and which of them the guard changed (N,).
+
+    p_m, v_prev_mps: the UAVs' positions and velocities now (N, 3) ENU; cmd_mps (N, 3)
+    the eq. (3)-filtered commands; obstacles: `ObstacleState`s (true shapes, velocity);
+    limits: `FlightLimits`. moving False (the planner's): obstacles with a velocity are
+    left to the IIFDS flow; True: they are guarded too, at constant velocity (measured
+    worse, docs/iifds.md). Pure: no state is kept between calls.
+    """
+    out = np.array(cmd_mps, dtype=np.float64, copy=True)
+    changed = np.zeros(out.shape[0], dtype=bool)
+    if not moving:
+        obstacles = [o for o in obstacles if not np.any(o.velocity_mps)]
+    if not obstacles:
+        return out, changed
+    v_min, omega = limits.v_min_mps, limits.omega_max_rad_s
+    r = v_min / omega
+    thr = buffer_m + MARGIN_M
+    lap_s = dt_s + 2.0 * math.pi / omega
+    now = _distances(obstacles, p_m, np.zeros(p_m.shape[0]))          # (W, N)
+    speeds = np.array([float(np.linalg.norm(o.velocity_mps)) for o in obstacles])
+    # every sample of the turn-at-once escape lies within ‖c‖·dt + 2 r_p of p (and a
+    # moving obstacle comes at most speed × lap nearer): true distances are 1-Lipschitz,
+    # so an obstacle farther than thr + lip plus that leaves c viable as `_scores` judges
+    r_p = v_min * dt_s / (2.0 * math.sin(0.5 * omega * dt_s))
+    quick_m = 2.0 * r_p + r_p * math.sin(math.pi / N_CIRCLE)
+    for i in range(out.shape[0]):
+        c = out[i]
+        s_c = math.hypot(c[0], c[1])
+        s_prev = math.hypot(v_prev_mps[i, 0], v_prev_mps[i, 1])
+        if s_c < _HEADING_EPS_MPS or s_prev < _HEADING_EPS_MPS:
+            continue
+        if np.all(now[:, i] - speeds * lap_s >= thr + float(np.linalg.norm(c)) * dt_s + quick_m):
+            continue
+        reach = s_c * dt_s + STRAIGHT_M + 2.1 * r + speeds * (lap_s + STRAIGHT_M / v_min) + MARGIN_M
+        sel = np.flatnonzero(now[:, i] < thr + reach)
+        if sel.size == 0:
+            continue
+        near = [obstacles[k] for k in sel]
+        if _scores(p_m[i], c[None], dt_s, v_min, omega, near, thr)[0] >= 0.0:
+            continue
+        psi0 = math.atan2(v_prev_mps[i, 1], v_prev_mps[i, 0])
+        psi_c = math.atan2(c[1], c[0])
+        tan_g = c[2] / s_c
+        turn = omega * dt_s
+        heads = np.concatenate([psi0 + np.linspace(-turn, turn, N_HEADINGS), [psi_c]])
+        spd = np.concatenate([np.full(N_HEADINGS, s_c), np.full(N_HEADINGS, v_min),
+                              [v_min]])
+        hh = np.concatenate([heads[:N_HEADINGS], heads[:N_HEADINGS], [psi_c]])
+        cand = np.stack([spd * np.cos(hh), spd * np.sin(hh), spd * tan_g], axis=1)
+        score = np.full(cand.shape[0], -np.inf)
+        pick = -1
+        for k in np.argsort(np.linalg.norm(cand - c, axis=1), kind="stable"):
+            score[k] = _scores(p_m[i], cand[k][None], dt_s, v_min, omega, near, thr)[0]
+            if score[k] >= 0.0:                 # the nearest viable candidate
+                pick = int(k)
+                break
+        if pick < 0:
+            pick = int(np.argmax(score))
+        out[i] = cand[pick]
+        changed[i] = True
+    return out, changed

@@ -1,0 +1,187 @@
+"""The escape-circle guard (companion/planner/escape_guard.py, `avoidance.escape_guard`):
+what it sends is flyable, it leaves a command alone where there is room, and a UAV that
+starts with room to turn never goes below the buffer of a static field, whatever the
+guidance asks."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from companion.geometry import signed_distance_m
+from companion.planner.escape_guard import MARGIN_M, STRAIGHT_M, _escapes, _scores, guard_commands
+from companion.planner.limits import FlightLimits, limit_velocity
+from companion.planner.obstacles import ObstacleState
+from companion.planner.params import PlannerParams
+from companion.planner.planner import Planner, TeamSnapshot
+
+LIM = FlightLimits()
+BUF = 60.0
+DT = 0.125
+
+
+def _cyl(i: str, x: float, y: float, r: float = 300.0, h: float = 2000.0,
+         v: tuple = (0.0, 0.0, 0.0)) -> ObstacleState:
+    return ObstacleState(id=i, shape="cylinder", reference_m=[x, y, 0.0], velocity_mps=v,
+                         radius_m=r, height_m=h)
+
+
+def _clearance(obstacles, p: np.ndarray) -> float:
+    return min(float(signed_distance_m(o, o.reference_m, p)) for o in obstacles)
+
+
+def _fly(obstacles, p0, psi0_rad, goal, steps: int, guard: bool = True):
+    """A UAV whose guidance is 'straight at the goal at 50 m/s' (blind to obstacles),
+    through the eq. (3) filter and (optionally) the guard; returns positions, velocities."""
+    p = np.array(p0, dtype=float)
+    v = 50.0 * np.array([math.cos(psi0_rad), math.sin(psi0_rad), 0.0])
+    ps, vs = [p.copy()], [v.copy()]
+    for _ in range(steps):
+        want = np.asarray(goal, float) - p
+        want = 50.0 * want / max(np.linalg.norm(want), 1e-9)
+        c = limit_velocity(v[None], want[None], DT, LIM, p[None, 2])
+        if guard:
+            c = guard_commands(p[None], v[None], c, DT, obstacles, LIM, BUF)[0]
+        v = c[0]
+        p = p + v * DT
+        ps.append(p.copy())
+        vs.append(v.copy())
+    return np.array(ps), np.array(vs)
+
+
+def test_the_escapes_are_what_the_vehicle_would_fly() -> None:
+    """j straight chords at v_min, then the extreme heading at v_min every step: the
+    straight vertices are the line samples, and every turn vertex lies on the circle
+    whose samples are checked (within the lip of one)."""
+    p = np.array([10.0, -20.0, 900.0])
+    cand = np.array([[40.0, 25.0, 3.0]])
+    line, t_line, circ, t_circ, lip = _escapes(p, cand, DT, LIM.v_min_mps,
+                                                LIM.omega_max_rad_s, True)
+    chord = LIM.v_min_mps * DT
+    psi0 = math.atan2(cand[0, 1], cand[0, 0])
+    for j in (0, 1, 7, line.shape[1] - 1):
+        q = p + cand[0] * DT
+        for _ in range(j):
+            q = q + chord * np.array([math.cos(psi0), math.sin(psi0), 0.0])
+        np.testing.assert_allclose(line[0, j], [q[0], q[1], (p + cand[0] * DT)[2]], atol=1e-6)
+        assert t_line[j] == pytest.approx((j + 1) * DT)
+        for s, sign in enumerate((1.0, -1.0)):
+            cen = circ[0, j, s, :, :2].mean(axis=0)
+            r_p = np.linalg.norm(circ[0, j, s, 0, :2] - cen)
+            v, psi = q.copy(), psi0
+            for _ in range(200):
+                psi += sign * LIM.omega_max_rad_s * DT
+                v = v + chord * np.array([math.cos(psi), math.sin(psi), 0.0])
+                assert np.linalg.norm(v[:2] - cen) == pytest.approx(r_p, abs=1e-6)
+                assert np.linalg.norm(circ[0, j, s, :, :2] - v[:2], axis=1).min() <= lip + 1e-6
+    assert line.shape[1] - 1 == math.ceil(STRAIGHT_M / chord - 1e-9)
+
+
+def test_nothing_near_leaves_the_commands_unchanged() -> None:
+    obs = (_cyl("far", 5000.0, 0.0),)
+    p = np.array([[0.0, 0.0, 800.0], [0.0, 300.0, 900.0]])
+    v = np.array([[50.0, 0.0, 0.0], [0.0, 50.0, 0.0]])
+    c = np.array([[49.0, 5.0, 1.0], [3.0, 60.0, -2.0]])
+    out, changed = guard_commands(p, v, c, DT, obs, LIM, BUF)
+    assert not changed.any()
+    assert np.array_equal(out, c)
+
+
+def test_moving_threats_are_left_to_the_iifds_flow_unless_asked() -> None:
+    """A threat 200 m ahead coming at the UAV: the default guard leaves the command alone
+    (moving obstacles are the IIFDS moving-obstacle flow's); moving=True guards it."""
+    obs = (_cyl("threat", 500.0, 0.0, r=300.0, v=(-15.0, 0.0, 0.0)),)
+    p = np.array([[0.0, 0.0, 800.0]])
+    v = np.array([[50.0, 0.0, 0.0]])
+    out, changed = guard_commands(p, v, v.copy(), DT, obs, LIM, BUF)
+    assert not changed.any() and np.array_equal(out, v)
+    _, changed = guard_commands(p, v, v.copy(), DT, obs, LIM, BUF, moving=True)
+    assert changed.all()
+
+
+@settings(max_examples=150, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1))
+def test_a_command_left_alone_is_viable_on_every_obstacle(seed: int) -> None:
+    """The shortcuts (obstacles too far to matter skipped, the turn-at-once bound) never
+    pass a command that the full escape scoring over every obstacle would refuse."""
+    rng = np.random.default_rng(seed)
+    obs = [_cyl(f"c{k}", *rng.uniform(-1500.0, 1500.0, 2), r=rng.uniform(50.0, 500.0))
+           for k in range(int(rng.integers(1, 6)))]
+    p = np.array([[*rng.uniform(-1500.0, 1500.0, 2), 900.0]])
+    psi = rng.uniform(-math.pi, math.pi)
+    v = rng.uniform(LIM.v_min_mps, LIM.v_max_mps) * np.array([[math.cos(psi), math.sin(psi), 0.0]])
+    c = limit_velocity(v, rng.normal(0.0, 50.0, (1, 3)), DT, LIM, p[:, 2])
+    out, changed = guard_commands(p, v, c, DT, obs, LIM, BUF)
+    if not changed[0]:
+        assert np.array_equal(out, c)
+        assert _scores(p[0], c, DT, LIM.v_min_mps, LIM.omega_max_rad_s, obs,
+                       BUF + MARGIN_M)[0] >= 0.0
+
+
+def test_a_wall_ahead_turns_the_uav_before_it_and_the_buffer_holds() -> None:
+    """Guidance straight through a cylinder: without the guard the UAV flies in; with it
+    every sample keeps the buffer, and every step obeys eq. (3)."""
+    obs = (_cyl("wall", 1500.0, 0.0, r=400.0),)
+    blind, _ = _fly(obs, [0.0, 0.0, 800.0], 0.0, [3000.0, 0.0, 800.0], 400, guard=False)
+    assert min(_clearance(obs, q) for q in blind) < 0.0
+    ps, vs = _fly(obs, [0.0, 0.0, 800.0], 0.0, [3000.0, 0.0, 800.0], 400)
+    assert min(_clearance(obs, q) for q in ps) >= BUF
+    psi = np.arctan2(vs[:, 1], vs[:, 0])
+    turn = np.abs(np.mod(np.diff(psi) + math.pi, 2 * math.pi) - math.pi)
+    assert turn.max() <= LIM.omega_max_rad_s * DT + 1e-9
+    sp = np.hypot(vs[:, 0], vs[:, 1])
+    assert sp.min() >= LIM.v_min_mps - 1e-9 and sp.max() <= LIM.v_max_mps + 1e-9
+
+
+def test_a_crease_between_two_overlapping_cylinders_is_not_entered() -> None:
+    """The generated worlds' failure: guidance into the concave seam of two cylinders."""
+    obs = (_cyl("a", 1200.0, 350.0, r=300.0), _cyl("b", 1200.0, -350.0, r=300.0))
+    ps, _ = _fly(obs, [0.0, 0.0, 800.0], 0.0, [1200.0, 0.0, 800.0], 600)
+    assert min(_clearance(obs, q) for q in ps) >= BUF
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1))
+def test_a_uav_that_starts_with_room_to_turn_never_goes_below_the_buffer(seed: int) -> None:
+    """Random static fields (cylinders, spheres, boxes), random starts with room to turn,
+    guidance blind to the obstacles: the buffer holds at every step."""
+    rng = np.random.default_rng(seed)
+    obs = []
+    for k in range(int(rng.integers(1, 7))):
+        x, y = rng.uniform(300.0, 2500.0), rng.uniform(-1200.0, 1200.0)
+        kind = rng.choice(["cylinder", "sphere", "box"])
+        if kind == "cylinder":
+            obs.append(_cyl(f"c{k}", x, y, r=rng.uniform(100.0, 400.0)))
+        elif kind == "sphere":
+            obs.append(ObstacleState(id=f"s{k}", shape="sphere", reference_m=[x, y, 900.0],
+                                     velocity_mps=[0, 0, 0], radius_m=rng.uniform(100, 400)))
+        else:
+            obs.append(ObstacleState(id=f"b{k}", shape="box", reference_m=[x, y, 900.0],
+                                     velocity_mps=[0, 0, 0],
+                                     size_m=tuple(rng.uniform(80.0, 400.0, 3))))
+    p0 = [0.0, rng.uniform(-300.0, 300.0), 900.0]
+    if _clearance(obs, np.array(p0)) < BUF + 2.5 * LIM.v_min_mps / LIM.omega_max_rad_s:
+        return                                      # no room to turn at the start
+    goal = [rng.uniform(2000.0, 3500.0), rng.uniform(-1500.0, 1500.0), 900.0]
+    ps, _ = _fly(obs, p0, rng.uniform(-0.5, 0.5), goal, 500)
+    assert min(_clearance(obs, q) for q in ps) >= BUF
+
+
+def test_the_planner_applies_it_only_when_asked() -> None:
+    obs = (_cyl("wall", 600.0, 0.0, r=400.0),)
+    snap = TeamSnapshot(t_s=0.0, positions_m=np.array([[0.0, 0.0, 800.0]]),
+                        velocities_mps=np.array([[50.0, 0.0, 0.0]]),
+                        target_position_m=np.array([5000.0, 0.0, 0.0]),
+                        target_velocity_mps=np.zeros(3), obstacles=obs)
+    off = Planner(PlannerParams(n_uavs=1, buffer_m=BUF)).step(snap, DT)
+    on = Planner(PlannerParams(n_uavs=1, buffer_m=BUF, escape_guard=True)).step(snap, DT)
+    assert "escape_guard" not in off.info
+    assert on.info["escape_guard"].shape == (1,)
+    if on.info["escape_guard"][0]:
+        assert not np.array_equal(on.velocity_mps, off.velocity_mps)
+    else:
+        assert np.array_equal(on.velocity_mps, off.velocity_mps)
