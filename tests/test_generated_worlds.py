@@ -87,3 +87,27 @@ def test_merging_overlaps_keeps_world_2_clear() -> None:
     m = M.run_metrics(simulate(sc))
     assert m["feasible"], {u: x["violations"][:2] for u, x in m["uav"].items()}
     assert min(u["min_clearance_m"] for u in m["uav"].values()) >= sc.avoidance.buffer_m
+
+
+#: failing runs of main the escape guard fixes outright (scripts/sweep_worlds.py
+#: --set avoidance.escape_guard=true; the rest fail on spacing or a moving threat)
+GUARD_FIXES = {(7, False), (8, False), (8, True), (10, False), (11, True)}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("world, rolling", sorted(FAILING),
+                         ids=[f"world{w}-{'rolling' if r else 'off'}" for w, r in sorted(FAILING)])
+def test_the_escape_guard_keeps_every_failing_world_off_the_static_obstacles(
+        world: int, rolling: bool) -> None:
+    """Every run above that enters a static obstacle's buffer keeps it with
+    `avoidance.escape_guard` (the static invariance of companion/planner/escape_guard.py),
+    and the runs in GUARD_FIXES keep every constraint."""
+    sc = generated_world(world, rolling=rolling,
+                         overrides={"avoidance.escape_guard": True})[0]
+    m = M.run_metrics(simulate(sc))
+    static = [o.id for o in sc.obstacles if o.is_static]
+    for uid, u in m["uav"].items():
+        worst = min(u["min_clearance_by_obstacle_m"][oid] for oid in static)
+        assert worst >= sc.avoidance.buffer_m, (uid, u["violations"][:3])
+    assert m["feasible"] == ((world, rolling) in GUARD_FIXES), (
+        [u["violations"][:2] for u in m["uav"].values()], m["spacing_violations"][:2])
