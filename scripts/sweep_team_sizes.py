@@ -4,6 +4,7 @@ every constraint?
     .venv/bin/python scripts/sweep_team_sizes.py                  # N 2,3,4,6 × seeds 0-3 + off
     .venv/bin/python scripts/sweep_team_sizes.py --sizes 4 --seeds 0,1,2,3,4,5,6,7
     .venv/bin/python scripts/sweep_team_sizes.py --starts 4 --seeds off   # generated starts
+    .venv/bin/python scripts/sweep_team_sizes.py --set avoidance.escape_guard=true
 
 The team is the scenario's UAVs plus the starts of tests/test_paper_scenarios.py
 (EXTRA_STARTS), as `test_63_with_other_team_sizes` builds it; "off" is rolling disabled.
@@ -20,6 +21,7 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import sys
+import tomllib
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -38,9 +40,12 @@ def _tests():
     return mod
 
 
-def one(job: tuple[int, int | None, int | None]) -> tuple:
-    n, seed, start_set = job
-    sc = _tests().team_scenario(n, seed is not None, start_set)
+def one(job: tuple[int, int | None, int | None, dict]) -> tuple:
+    n, seed, start_set, sets = job
+    tests = _tests()
+    sc = tests.team_scenario(n, seed is not None, start_set)
+    if sets:
+        sc = tests._edit(sc, **{k.replace(".", "__", 1): v for k, v in sets.items()})
     if seed is None:
         run = simulate(sc)
     else:
@@ -67,13 +72,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--starts", type=int, default=0,
                     help="K > 0: run on generated start sets 0 … K−1 instead of the test's")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                    help="set a scenario key on every run (TOML value), e.g. "
+                         "avoidance.escape_guard=true")
     args = ap.parse_args(argv)
+    overrides = {k: tomllib.loads(f"v = {v}")["v"]
+                 for k, _, v in (s.partition("=") for s in args.set)}
     sizes = [int(x) for x in args.sizes.split(",")]
     seeds: list[int | None] = [None if x == "off" else int(x) for x in args.seeds.split(",")]
     if not args.no_off and None not in seeds:
         seeds.append(None)
     sets: list[int | None] = list(range(args.starts)) if args.starts else [None]
-    jobs = [(n, s, k) for n in sizes for s in seeds for k in sets]
+    jobs = [(n, s, k, overrides) for n in sizes for s in seeds for k in sets]
     with ProcessPoolExecutor(args.workers) as ex:
         results = list(ex.map(one, jobs))
     for n, s, k, ok, clear, margin, first in results:

@@ -3,10 +3,12 @@
     .venv/bin/python scripts/sweep_worlds.py        # worlds 0-39, rolling on and off (≈ 2 min)
     .venv/bin/python scripts/sweep_worlds.py --worlds 20-59 --rolling on
     .venv/bin/python scripts/sweep_worlds.py --set avoidance.approach_floor=0.1
+    .venv/bin/python scripts/sweep_worlds.py --set avoidance.escape_guard=true
 
 Per run: feasible (companion.metrics), min clearance − buffer over the team (m), the
-worst spacing margin min(min spacing − d_safe, d_inf − max spacing) (m), the first
-violation, and the final radius error (the worst UAV's |r − R| at the last sample).
+same for the static obstacles alone, the worst spacing margin min(min spacing − d_safe,
+d_inf − max spacing) (m), the first violation, and the final radius error (the worst
+UAV's |r − R| at the last sample).
 Two worker processes.
 """
 
@@ -43,6 +45,9 @@ def one(job):
     wall = time.perf_counter() - t0
     m = metrics.run_metrics(run)
     clear = min(u["min_clearance_m"] for u in m["uav"].values()) - sc.avoidance.buffer_m
+    static = [o.id for o in sc.obstacles if o.is_static]
+    clear_static = min((u["min_clearance_by_obstacle_m"][oid] for u in m["uav"].values()
+                        for oid in static), default=float("inf")) - sc.avoidance.buffer_m
     c = sc.cooperation
     margin = min(min(lo - c.d_safe_m, c.d_inf_m - hi) for lo, hi in m["spacing_m"].values())
     first = ""
@@ -59,7 +64,8 @@ def one(job):
     ov = len(_worlds().overlapping_models(sc))
     desc = (f"N {len(sc.uavs)}  {len(sc.obstacles):>2} obst  {ov} overlaps  "
             f"target {data['target']['position'][0][:6]!s:>6}")
-    return seed, rolling, draws, desc, m["feasible"], clear, margin, r_err, wall, first
+    return (seed, rolling, draws, desc, m["feasible"], clear, clear_static, margin, r_err, wall,
+            first)
 
 
 def _range(text: str) -> list[int]:
@@ -85,11 +91,13 @@ def main(argv: list[str] | None = None) -> int:
     jobs = [(w, r, sets) for w in _range(args.worlds) for r in modes]
     with ProcessPoolExecutor(args.workers) as ex:
         results = list(ex.map(one, jobs))
-    for seed, rolling, draws, desc, ok, clear, margin, r_err, wall, first in results:
+    for seed, rolling, draws, desc, ok, clear, c_st, margin, r_err, wall, first in results:
         print(f"world {seed:>3}  rolling {'on ' if rolling else 'off'}  {desc}  draws {draws}  "
-              f"feasible {'yes' if ok else 'NO '}  clear−buf {clear:7.1f}  spacing margin "
-              f"{margin:7.1f}  final |r−R| {r_err:7.1f} m  {wall:5.1f} s  {first}")
-    print(f"feasible: {sum(r[4] for r in results)} of {len(results)}")
+              f"feasible {'yes' if ok else 'NO '}  clear−buf {clear:7.1f}  static {c_st:7.1f}  "
+              f"spacing margin {margin:7.1f}  final |r−R| {r_err:7.1f} m  {wall:5.1f} s  {first}")
+    print(f"feasible: {sum(r[4] for r in results)} of {len(results)}; static obstacles' "
+          f"buffer kept: {sum(r[6] >= 0 for r in results)} of {len(results)}; "
+          f"{sum(r[9] for r in results):.0f} s simulated wall time")
     return 0
 
 
