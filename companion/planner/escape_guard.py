@@ -1,10 +1,10 @@
 """The escape guard: a command is sent only if the UAV can still get away after it.
 
 Owns `guard_commands` (the option `PlannerParams.escape_guard`, scenario key
-`avoidance.escape_guard`; docs/iifds.md, "Escape guard"). It acts after the eq. (3)
-filter, on what `Planner.step` is about to send, and sees the obstacles' *true* shapes
-(companion.geometry, the shapes runs are judged on), not the IIFDS models. The rolling
-optimiser's rollout does not model it.
+`avoidance.escape_guard`; docs/iifds.md, "Overlapping models", the escape guard). It
+acts after the eq. (3) filter, on what `Planner.step` is about to send, and sees the
+obstacles' *true* shapes (companion.geometry, the shapes runs are judged on), not the
+IIFDS models. The rolling optimiser's rollout does not model it.
 
 Why: eq. (20) keeps the flow out of each model, but a blend of per-obstacle modulations
 is not impenetrable where two models overlap (the concave crease of docs/iifds.md,

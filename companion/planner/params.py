@@ -82,8 +82,8 @@ class PlannerParams:
     # passes tangentially or leaves as up to 1/approach_floor times farther
     # (handover.approach_weights; 1: the paper's weights, off; docs/iifds.md)
     approach_floor: float = 1.0
-    # project extension: the escape-circle guard on what `step` sends (escape_guard.py;
-    # False: the paper's planner alone; docs/iifds.md, "Escape-circle guard")
+    # project extension: the escape guard on what `step` sends (escape_guard.py;
+    # False: the paper's planner alone; docs/iifds.md, "Overlapping models")
     escape_guard: bool = False
     limits: FlightLimits = field(init=False, repr=False, compare=False)
 

@@ -77,7 +77,7 @@ class Avoidance:
     # project extension: overlapping static cylinders as one model for the planner
     # (companion/planner/merge.py; off: every obstacle its own model, as the paper)
     merge_overlaps: bool = False
-    # project extension: the escape-circle guard (companion/planner/escape_guard.py;
+    # project extension: the escape guard (companion/planner/escape_guard.py;
     # off: the paper's planner alone)
     escape_guard: bool = False
 

@@ -1,4 +1,4 @@
-"""The escape-circle guard (companion/planner/escape_guard.py, `avoidance.escape_guard`):
+"""The escape guard (companion/planner/escape_guard.py, `avoidance.escape_guard`):
 what it sends is flyable, it leaves a command alone where there is room, and a UAV that
 starts with room to turn never goes below the buffer of a static field, whatever the
 guidance asks."""
