@@ -21,12 +21,12 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import sys
-import tomllib
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from companion import metrics
 from companion.planner.rolling import RollingConfig, make_settings_fn
+from companion.scenario.overrides import parse_override
 from companion.sim import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -76,8 +76,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="set a scenario key on every run (TOML value), e.g. "
                          "avoidance.escape_guard=true")
     args = ap.parse_args(argv)
-    overrides = {k: tomllib.loads(f"v = {v}")["v"]
-                 for k, _, v in (s.partition("=") for s in args.set)}
+    overrides = dict(parse_override(s) for s in args.set)
     sizes = [int(x) for x in args.sizes.split(",")]
     seeds: list[int | None] = [None if x == "off" else int(x) for x in args.seeds.split(",")]
     if not args.no_off and None not in seeds:

@@ -18,13 +18,13 @@ import argparse
 import importlib.util
 import sys
 import time
-import tomllib
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
 from companion import metrics
+from companion.scenario.overrides import parse_override
 from companion.sim import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -85,8 +85,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="set a scenario key on every world (TOML value), e.g. "
                          "avoidance.approach_floor=0.1")
     args = ap.parse_args(argv)
-    sets = {k: tomllib.loads(f"v = {v}")["v"]
-            for k, _, v in (s.partition("=") for s in args.set)}
+    sets = dict(parse_override(s) for s in args.set)
     modes = {"on": [True], "off": [False], "both": [True, False]}[args.rolling]
     jobs = [(w, r, sets) for w in _range(args.worlds) for r in modes]
     with ProcessPoolExecutor(args.workers) as ex:
