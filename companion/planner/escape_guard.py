@@ -76,8 +76,8 @@ def _distances(obstacles: Sequence[Any], points: FloatArray, times: FloatArray
     return out
 
 
-def _escapes(p: FloatArray, vel: FloatArray, dt: float, v_min: float, omega: float,
-             straight: bool) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, float]:
+def _escapes(p: FloatArray, vel: FloatArray, dt: float, v_min: float, omega: float
+             ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, float]:
     """The escapes after candidates vel (C, 3) from p (3,).
 
     Escape j: after the candidate (to p1 = p + vel·dt), j straight chords of v_min·dt at
@@ -88,19 +88,14 @@ def _escapes(p: FloatArray, vel: FloatArray, dt: float, v_min: float, omega: flo
     the circles' samples circ (C, J + 1, 2, N_CIRCLE, 3) at fixed angles about their
     centres (the same circle gives the same samples whatever vertex it is seen from,
     so a sent escape stays viable) and their times (C, J + 1, 2, N_CIRCLE); and lip, the
-    most any point of a circle can lie nearer an obstacle than its nearest sample.
-    straight False: j = 0 only (turn at once)."""
+    most any point of a circle can lie nearer an obstacle than its nearest sample."""
     p1 = p + vel * dt
     a = omega * dt
     chord = v_min * dt
     r_p = chord / (2.0 * math.sin(0.5 * a))
-    if straight:
-        n_line = math.ceil(STRAIGHT_M / chord - 1e-9)
-        step = chord
-        if n_line > MAX_STRAIGHT:
-            n_line, step = MAX_STRAIGHT, STRAIGHT_M / MAX_STRAIGHT
-    else:
-        n_line, step = 0, chord
+    n_line, step = math.ceil(STRAIGHT_M / chord - 1e-9), chord
+    if n_line > MAX_STRAIGHT:
+        n_line, step = MAX_STRAIGHT, STRAIGHT_M / MAX_STRAIGHT
     psi = np.arctan2(vel[:, 1], vel[:, 0])
     e = np.stack([np.cos(psi), np.sin(psi)], axis=1)                 # (C, 2)
     k = np.arange(n_line + 1)
@@ -130,14 +125,14 @@ _CHUNKS = (0, 1, 9, 41)
 
 
 def _scores(p: FloatArray, vel: FloatArray, dt: float, v_min: float, omega: float,
-            near: Sequence[Any], thr: float, straight: bool = True) -> FloatArray:
+            near: Sequence[Any], thr: float) -> FloatArray:
     """Per candidate (C,), its best escape's worst margin: over the escapes j, the least
     of (true distance − thr) on the straight up to j and (less lip) on the circle at j,
     over the near obstacles; ≥ 0 is viable. The escapes are scored in chunks of j
     (_CHUNKS), stopping after the first chunk where every candidate has a viable one
     (then a score ≥ 0, not necessarily the largest) or where every straight has come
     nearer than thr (no later escape can be viable; the first such j is still scored)."""
-    line, t_line, circ, t_circ, lip = _escapes(p, vel, dt, v_min, omega, straight)
+    line, t_line, circ, t_circ, lip = _escapes(p, vel, dt, v_min, omega)
     n_j = line.shape[1]
     best = np.full(vel.shape[0], -np.inf)
     run_min = np.full(vel.shape[0], np.inf)

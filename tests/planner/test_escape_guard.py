@@ -60,7 +60,7 @@ def test_the_escapes_are_what_the_vehicle_would_fly() -> None:
     p = np.array([10.0, -20.0, 900.0])
     cand = np.array([[40.0, 25.0, 3.0]])
     line, t_line, circ, t_circ, lip = _escapes(p, cand, DT, LIM.v_min_mps,
-                                                LIM.omega_max_rad_s, True)
+                                                LIM.omega_max_rad_s)
     chord = LIM.v_min_mps * DT
     psi0 = math.atan2(cand[0, 1], cand[0, 0])
     for j in (0, 1, 7, line.shape[1] - 1):
