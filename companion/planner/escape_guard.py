@@ -201,10 +201,10 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
         psi_c = math.atan2(c[1], c[0])
         tan_g = c[2] / s_c
         turn = omega * dt_s
-        heads = np.concatenate([psi0 + np.linspace(-turn, turn, N_HEADINGS), [psi_c]])
+        heads = psi0 + np.linspace(-turn, turn, N_HEADINGS)
         spd = np.concatenate([np.full(N_HEADINGS, s_c), np.full(N_HEADINGS, v_min),
                               [v_min]])
-        hh = np.concatenate([heads[:N_HEADINGS], heads[:N_HEADINGS], [psi_c]])
+        hh = np.concatenate([heads, heads, [psi_c]])
         cand = np.stack([spd * np.cos(hh), spd * np.sin(hh), spd * tan_g], axis=1)
         score = np.full(cand.shape[0], -np.inf)
         pick = -1
