@@ -147,11 +147,28 @@ def _obstacle_states(sc: Any, t_s: float, prev_ref: dict[str, np.ndarray],
                                     velocity_mps=vel, radius_m=spec.radius_m,
                                     height_m=spec.height_m, size_m=spec.size_m,
                                     exponents=spec.exponents))
+    return tuple(states), refs
+
+
+def crease_closures(sc: Any) -> Any:
+    """A fresh `CreaseClosures` for one run when `avoidance.close_creases`, else None."""
+    if not getattr(sc.avoidance, "close_creases", False):
+        return None
+    from companion.planner.closures import CreaseClosures
+
+    return CreaseClosures(sc.avoidance.expansion, sc.avoidance.buffer_m)
+
+
+def guidance_obstacles(sc: Any, states: tuple[Any, ...], closures: Any = None
+                       ) -> tuple[Any, ...]:
+    """The obstacles as the guidance sees them: `states` (the true shapes, which the
+    escape guard judges) with `avoidance.merge_overlaps` applied, then the creases
+    `closures` (a `CreaseClosures` or None) has closed."""
     if getattr(sc.avoidance, "merge_overlaps", False):
         from companion.planner.merge import merge_overlapping
 
-        return merge_overlapping(states, sc.avoidance.expansion, sc.avoidance.buffer_m), refs
-    return tuple(states), refs
+        states = merge_overlapping(states, sc.avoidance.expansion, sc.avoidance.buffer_m)
+    return closures.view(states) if closures is not None else states
 
 
 def simulate(sc: Any, *, horizon: int | None = None,
@@ -176,6 +193,7 @@ def simulate(sc: Any, *, horizon: int | None = None,
     if settings_fn is None:
         settings_fn = default_settings_fn(sc, estimator)
     planner = Planner(PlannerParams.from_scenario(sc))
+    closures = crease_closures(sc)
 
     dt = float(sc.dt_s)
     n_samples = int(math.floor(sc.duration_s / dt + 1e-9)) + 1
@@ -221,7 +239,8 @@ def simulate(sc: Any, *, horizon: int | None = None,
         settings_ids: tuple[str, ...] = ()
         for j in range(k_sub):
             t_j = t_k + j * h
-            obstacles, _ = _obstacle_states(sc, t_j, step_prev, step_prev_t)
+            true_obstacles, _ = _obstacle_states(sc, t_j, step_prev, step_prev_t)
+            obstacles = guidance_obstacles(sc, true_obstacles, closures)
             snap = TeamSnapshot(t_s=t_j, positions_m=pos.copy(), velocities_mps=vel.copy(),
                                 target_position_m=est_p + est_v * (t_j - t_k),
                                 target_velocity_mps=est_v.copy(), obstacles=obstacles)
@@ -229,10 +248,12 @@ def simulate(sc: Any, *, horizon: int | None = None,
             ids_j = tuple(o.id for o in obstacles)
             if settings_fn is not None and (j == 0 or ids_j != settings_ids):
                 # once per ΔT, and again if an obstacle appears / leaves inside the ΔT
-                # (the settings are per obstacle of the snapshot)
+                # (the settings are per obstacle of the snapshot) or a crease closes
                 settings, settings_ids = settings_fn(snap), ids_j
-            step = planner.step(snap, h, settings)
+            step = planner.step(snap, h, settings, guard_obstacles=true_obstacles)
             spent += time.perf_counter() - t0
+            if closures is not None and "escape_guard" in step.info:
+                closures.note(true_obstacles, snap.positions_m, step.info["escape_guard"])
             vel = np.asarray(step.velocity_mps, dtype=float).reshape(n, 3)
             if not np.all(np.isfinite(vel)):
                 raise FloatingPointError(f"simulate: planner returned a non-finite velocity "

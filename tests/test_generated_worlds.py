@@ -111,3 +111,44 @@ def test_the_escape_guard_keeps_every_failing_world_off_the_static_obstacles(
         assert worst >= sc.avoidance.buffer_m, (uid, u["violations"][:3])
     assert m["feasible"] == ((world, rolling) in GUARD_FIXES), (
         [u["violations"][:2] for u in m["uav"].values()], m["spacing_violations"][:2])
+
+
+#: failing runs above that the escape guard with `avoidance.close_creases` fixes outright
+#: (the sweep with both `--set`s; (2, True) and (8, True) then fail on d_inf)
+CLOSE_FIXES = {(2, False), (7, False), (8, False), (10, False), (11, False), (11, True)}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("world, rolling", sorted(FAILING),
+                         ids=[f"world{w}-{'rolling' if r else 'off'}" for w, r in sorted(FAILING)])
+def test_closing_the_creases_keeps_the_guards_invariant_and_fixes_more_worlds(
+        world: int, rolling: bool) -> None:
+    """With the guard's refused creases closed for the guidance (closures.py) the static
+    buffers still hold in every run (the guard judges the true shapes), and exactly the
+    runs in CLOSE_FIXES keep every constraint."""
+    sc = generated_world(world, rolling=rolling, overrides={
+        "avoidance.escape_guard": True, "avoidance.close_creases": True})[0]
+    m = M.run_metrics(simulate(sc))
+    static = [o.id for o in sc.obstacles if o.is_static]
+    for uid, u in m["uav"].items():
+        worst = min(u["min_clearance_by_obstacle_m"][oid] for oid in static)
+        assert worst >= sc.avoidance.buffer_m, (uid, u["violations"][:3])
+    assert m["feasible"] == ((world, rolling) in CLOSE_FIXES), (
+        [u["violations"][:2] for u in m["uav"].values()], m["spacing_violations"][:2])
+
+
+@pytest.mark.slow
+def test_closing_the_crease_ends_the_team_splitting_stall_of_world_59() -> None:
+    """World 59, rolling off: with the guard alone uav3 is turned away from the seam
+    between random5 and random6 (127 m apart, models overlapping) and comes back to it
+    until the end, 1.7 km beyond d_inf from uav1; with the crease closed it goes round
+    with the team and every constraint holds."""
+    guard = {"avoidance.escape_guard": True}
+    alone = M.run_metrics(simulate(generated_world(59, rolling=False, overrides=guard)[0]))
+    assert [v["what"] for v in alone["spacing_violations"]][:1] == ["spacing(uav1-uav3) > d_inf"]
+    assert alone["spacing_violations"][0]["by"] > 1000.0
+    sc = generated_world(59, rolling=False,
+                         overrides={**guard, "avoidance.close_creases": True})[0]
+    m = M.run_metrics(simulate(sc))
+    assert m["feasible"], (m["spacing_violations"][:2],
+                           [u["violations"][:2] for u in m["uav"].values()])

@@ -133,7 +133,8 @@ class Planner:
         return self._plan(snap, settings, want_info=False)[0]
 
     def step(self, snap: TeamSnapshot, dt_s: float,
-             settings: AvoidanceSettings | None = None) -> PlanStep:
+             settings: AvoidanceSettings | None = None,
+             guard_obstacles: tuple[ObstacleState, ...] | None = None) -> PlanStep:
         """desired_velocities, then `limit_velocity` against each UAV's velocity now.
 
         info: "phase_errors_rad" (N−1,), "speeds_mps" (N,) commanded horizontal speeds,
@@ -144,6 +145,8 @@ class Planner:
         avoided), "dominant" per UAV the id of the heaviest weight (None if nothing was
         avoided), "virtual_active" (N, N − 1), "batched" (N,) the UAVs no earlier UAV
         could affect (planned in one batch), "nonfinite" count of fallbacks.
+        guard_obstacles: the true shapes the escape guard judges (default snap.obstacles;
+        differs when the guidance sees merged models: merge_overlaps, closures.py).
         """
         desired, info = self._plan(snap, settings, want_info=True)
         if not (dt_s > 0 and math.isfinite(dt_s)):
@@ -153,9 +156,10 @@ class Planner:
         pp = self.params
         flyable = _limit_finite(snap.velocities_mps, desired, dt_s, pp.limits,
                                 snap.positions_m[:, 2])
-        if pp.escape_guard and snap.obstacles:
+        judged = snap.obstacles if guard_obstacles is None else guard_obstacles
+        if pp.escape_guard and judged:
             flyable, guarded = guard_commands(snap.positions_m, snap.velocities_mps, flyable,
-                                              dt_s, snap.obstacles, pp.limits, pp.buffer_m)
+                                              dt_s, judged, pp.limits, pp.buffer_m)
             info["escape_guard"] = guarded
         return PlanStep(flyable, desired, info)
 

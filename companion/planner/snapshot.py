@@ -136,7 +136,8 @@ class LazyInfo(dict):  # type: ignore[type-arg]
         return dict.__getitem__(self._full(), key)
 
     def __contains__(self, key: object) -> bool:
-        return dict.__contains__(self._full(), key)
+        # a key set at construction or since ("escape_guard") is answered without filling
+        return dict.__contains__(self, key) or dict.__contains__(self._full(), key)
 
     def __iter__(self) -> Any:
         return dict.__iter__(self._full())
@@ -153,6 +154,8 @@ class LazyInfo(dict):  # type: ignore[type-arg]
     __hash__ = None  # type: ignore[assignment]  # a dict: unhashable
 
     def get(self, key: str, default: Any = None) -> Any:
+        if dict.__contains__(self, key):
+            return dict.__getitem__(self, key)
         return dict.get(self._full(), key, default)
 
     def keys(self) -> Any:

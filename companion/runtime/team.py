@@ -59,6 +59,7 @@ from companion.runtime.recorder import Recorder
 from companion.runtime.rolling_worker import RollingWorker
 from companion.runtime.status import VehicleStatus
 from companion.runtime.world import World
+from companion.sim import crease_closures, guidance_obstacles
 
 log = logging.getLogger(__name__)
 
@@ -125,6 +126,7 @@ class TeamRuntime:
         # the paper's rolling optimisation is centralised (5.2): a distributed process
         # (one per airframe) flies the scenario's ρ, σ, θ
         self.rolling = RollingWorker.create(sc) if not self.distributed else None
+        self._closures = crease_closures(sc)   # avoidance.close_creases (closures.py)
         self.links: dict[str, VehicleLink] = {}
         self.streamers: dict[str, SetpointStreamer] = {}
         self.buses: dict[str, Any] = {}
@@ -435,7 +437,8 @@ class TeamRuntime:
         snap = TeamSnapshot(t_s=t, positions_m=pos, velocities_mps=vel,
                             target_position_m=target.position_m,
                             target_velocity_mps=target.velocity_mps,
-                            obstacles=obstacles + lost_obstacles)
+                            obstacles=guidance_obstacles(self.sc, obstacles, self._closures)
+                            + lost_obstacles)
         t_start = time.perf_counter()
         settings = None
         if self.rolling is not None and len(team) == len(self.order) and not lost_obstacles:
@@ -443,7 +446,12 @@ class TeamRuntime:
         # eq. (3) over the planning step ΔT, not over one tick: the vehicle follows the
         # command with its own lag, so a command limited to what is flyable in 50 ms
         # (1.5° of heading) would make it turn at a fraction of ω_max (docs/runtime.md)
-        step = self.planner(len(team)).step(snap, float(self.sc.dt_s), settings)
+        step = self.planner(len(team)).step(snap, float(self.sc.dt_s), settings,
+                                            guard_obstacles=obstacles + lost_obstacles)
+        if (self._closures is not None and "escape_guard" in step.info
+                and self._closures.note(obstacles, pos, step.info["escape_guard"])):
+            log.info("t=%.1f s: crease closed for the guidance: %s", t,
+                     "+".join(sorted(self._closures.groups[-1])))
         self.last_plan_ms = (time.perf_counter() - t_start) * 1e3
         self.planning_ms.append(self.last_plan_ms)
         deadline = self.cfg.failsafe.plan_deadline_s

@@ -280,6 +280,11 @@ def _cooperation(rd: _Reader, data: dict[str, Any]) -> Cooperation:
 
 def _avoidance(rd: _Reader, data: dict[str, Any]) -> Avoidance:
     s, p, d = _section(rd, data, "avoidance"), "avoidance", Avoidance()
+    guard = rd.boolean(s, "escape_guard", p, d.escape_guard)
+    close = rd.boolean(s, "close_creases", p, d.close_creases)
+    if close and not guard:
+        raise rd.error(_join(p, "close_creases"), "needs avoidance.escape_guard = true (the "
+                       "creases closed are the ones the escape guard refused)")
     return Avoidance(
         expansion=rd.number(s, "expansion", p, d.expansion, ge=1),
         buffer_m=rd.number(s, "buffer_m", p, d.buffer_m, ge=0),
@@ -296,7 +301,8 @@ def _avoidance(rd: _Reader, data: dict[str, Any]) -> Avoidance:
         speed_keep_turn_cap=rd.boolean(s, "speed_keep_turn_cap", p, d.speed_keep_turn_cap),
         approach_floor=rd.number(s, "approach_floor", p, d.approach_floor, gt=0, le=1),
         merge_overlaps=rd.boolean(s, "merge_overlaps", p, d.merge_overlaps),
-        escape_guard=rd.boolean(s, "escape_guard", p, d.escape_guard),
+        escape_guard=guard,
+        close_creases=close,
     )
 
 

@@ -80,6 +80,9 @@ class Avoidance:
     # project extension: the escape guard (companion/planner/escape_guard.py;
     # off: the paper's planner alone)
     escape_guard: bool = False
+    # project extension: creases the escape guard refused are closed in what the guidance
+    # sees (companion/planner/closures.py; needs escape_guard; off: never merged)
+    close_creases: bool = False
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,7 @@ from companion.errors import ScenarioError
 from companion.planner.merge import merge_overlapping, merged_cylinder, models_overlap
 from companion.planner.obstacles import ObstacleState
 from companion.scenario import scenario_from_dict
-from companion.sim import _obstacle_states
+from companion.sim import _obstacle_states, guidance_obstacles
 
 EXP, BUF = 1.12, 60.0
 
@@ -80,9 +80,11 @@ def _scenario(merge: bool) -> object:
 
 def test_the_option_changes_what_the_planner_sees_not_the_scenario() -> None:
     off, on = _scenario(False), _scenario(True)
-    assert [s.id for s in _obstacle_states(off, 0.0, {}, None)[0]] == ["a", "b"]
+    true_off = _obstacle_states(off, 0.0, {}, None)[0]
+    assert [s.id for s in guidance_obstacles(off, true_off)] == ["a", "b"]
     states, refs = _obstacle_states(on, 0.0, {}, None)
-    assert [s.id for s in states] == ["a+b"] and set(refs) == {"a", "b"}
+    assert [s.id for s in states] == ["a", "b"] and set(refs) == {"a", "b"}  # the guard's
+    assert [s.id for s in guidance_obstacles(on, states)] == ["a+b"]         # the field's
     assert [o.id for o in on.obstacles] == ["a", "b"]          # clearance: the true shapes
 
 
