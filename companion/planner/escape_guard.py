@@ -11,24 +11,29 @@ is not impenetrable where two models overlap (the concave crease of docs/iifds.m
 "Overlapping models"), and a fixed wing held at v ≥ v_min and ω ≤ ω_max has to turn away
 before it gets there. The rule, per UAV and step (dt), with thr = buffer_m + MARGIN_M:
 
-- an *escape* after a command c (flown for dt) is j straight chords of v_min·dt at c's
-  heading, level (j = 0 … STRAIGHT_M / (v_min·dt)), then a level turn at v_min and
-  ω_max, left or right, for ever — the chords the eq. (3) filter would let it fly, whose
-  vertices all lie on one circle; each circle is checked at N_CIRCLE fixed angles about
-  its centre, less the most a point between two samples can lie nearer (lip);
+- an *escape* after a command c (flown for dt) is j straight chords of v_min·dt (in the
+  horizontal) at c's heading and flight-path angle, the height held at the altitude
+  band's edge once it gets there (j = 0 … STRAIGHT_M / (v_min·dt)), then a level turn at
+  v_min and ω_max, left or right, for ever — the chords the eq. (3) filter would let it
+  fly, whose vertices all lie on one circle; each circle is checked at N_CIRCLE fixed
+  angles about its centre, less the most a point between two samples can lie nearer
+  (lip). (Level straights, the first version, refused a UAV climbing over a sphere
+  every step: the level line ran into the cap it was climbing over.)
 - c is *viable* when one escape keeps every sample at least thr from every near static
   obstacle's true surface (moving threats are left to the IIFDS flow: guarding them too,
   on their current velocity over the escape's time, `moving=True`, lost 28 of 36 runs of
   6.3 to its threat; docs/iifds.md);
 - a viable c is sent unchanged (the usual case: nothing near, or room to get away);
 - otherwise the viable candidate nearest to c (‖·‖ of the difference) among the headings
-  ψ_prev + δ, |δ| ≤ ω_max·dt (N_HEADINGS of them), at c's horizontal speed or at v_min,
-  and c's own heading at v_min, all with c's flight-path angle;
+  ψ_prev + δ, |δ| ≤ ω_max·dt (N_HEADINGS of them), at c's horizontal speed or at v_min
+  with c's flight-path angle, and at v_min level; c's own heading at v_min with c's
+  angle; and ψ_prev at v_min with the UAV's angle now (level if that leaves the band);
 - if none is, the candidate whose best escape comes least near (largest worst margin).
 
 For static obstacles this is invariant: a command was only sent if one of its escapes
-was clear, and flying on along that escape (one straight chord fewer, or the extreme
-heading at v_min on the circle, whose samples do not move) stays viable, so a UAV that
+was clear, and flying on along that escape (one straight chord fewer: ψ_prev at v_min
+with the UAV's angle; or the extreme heading at v_min, level, on the circle, whose
+samples do not move) is a candidate and stays viable, so a UAV that
 starts viable never goes below the buffer of a static obstacle whatever the guidance
 asks. A threat can still push a UAV where no escape is left (then the least-bad
 candidate is sent), and a vehicle that does not fly what it was sent breaks it. The
@@ -76,12 +81,14 @@ def _distances(obstacles: Sequence[Any], points: FloatArray, times: FloatArray
     return out
 
 
-def _escapes(p: FloatArray, vel: FloatArray, dt: float, v_min: float, omega: float
+def _escapes(p: FloatArray, vel: FloatArray, dt: float, v_min: float, omega: float,
+             z_band: tuple[float, float] = (-math.inf, math.inf)
              ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, float]:
     """The escapes after candidates vel (C, 3) from p (3,).
 
     Escape j: after the candidate (to p1 = p + vel·dt), j straight chords of v_min·dt at
-    the candidate's heading, level, then a level turn at v_min and ω_max, left or right,
+    the candidate's heading and flight-path angle (the height held in z_band once it
+    reaches an edge), then a level turn at v_min and ω_max, left or right,
     for ever: chords of v_min·dt each turned ω_max·dt further, whose vertices all lie on
     one circle (the circumcircle of a regular polygon, radius v_min·dt / (2 sin(ω_max·dt
     / 2))). Returns the straight samples line (C, J + 1, 3) and their times (J + 1,);
@@ -101,7 +108,11 @@ def _escapes(p: FloatArray, vel: FloatArray, dt: float, v_min: float, omega: flo
     k = np.arange(n_line + 1)
     line = np.empty((vel.shape[0], n_line + 1, 3))
     line[..., :2] = p1[:, None, :2] + (step * k)[None, :, None] * e[:, None, :]
-    line[..., 2] = p1[:, None, 2]
+    h = np.hypot(vel[:, 0], vel[:, 1])
+    tan_g = np.divide(vel[:, 2], h, out=np.zeros_like(h), where=h > _HEADING_EPS_MPS)
+    line[..., 2] = np.clip(p1[:, None, 2] + tan_g[:, None] * (step * k)[None, :],
+                           np.minimum(z_band[0], p1[:, 2])[:, None],
+                           np.maximum(z_band[1], p1[:, 2])[:, None])
     t_line = dt + k * (step / v_min)
     circ = np.empty((vel.shape[0], n_line + 1, 2, N_CIRCLE, 3))
     t_circ = np.empty((vel.shape[0], n_line + 1, 2, N_CIRCLE))
@@ -125,14 +136,15 @@ _CHUNKS = (0, 1, 9, 41)
 
 
 def _scores(p: FloatArray, vel: FloatArray, dt: float, v_min: float, omega: float,
-            near: Sequence[Any], thr: float) -> FloatArray:
+            near: Sequence[Any], thr: float,
+            z_band: tuple[float, float] = (-math.inf, math.inf)) -> FloatArray:
     """Per candidate (C,), its best escape's worst margin: over the escapes j, the least
     of (true distance − thr) on the straight up to j and (less lip) on the circle at j,
     over the near obstacles; ≥ 0 is viable. The escapes are scored in chunks of j
     (_CHUNKS), stopping after the first chunk where every candidate has a viable one
     (then a score ≥ 0, not necessarily the largest) or where every straight has come
     nearer than thr (no later escape can be viable; the first such j is still scored)."""
-    line, t_line, circ, t_circ, lip = _escapes(p, vel, dt, v_min, omega)
+    line, t_line, circ, t_circ, lip = _escapes(p, vel, dt, v_min, omega, z_band)
     n_j = line.shape[1]
     best = np.full(vel.shape[0], -np.inf)
     run_min = np.full(vel.shape[0], np.inf)
@@ -172,6 +184,7 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
     if not obstacles:
         return out, changed
     v_min, omega = limits.v_min_mps, limits.omega_max_rad_s
+    band = (limits.h_min_m, limits.h_max_m)
     r = v_min / omega
     thr = buffer_m + MARGIN_M
     lap_s = dt_s + 2.0 * math.pi / omega
@@ -190,26 +203,37 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
             continue
         if np.all(now[:, i] - speeds * lap_s >= thr + float(np.linalg.norm(c)) * dt_s + quick_m):
             continue
-        reach = s_c * dt_s + STRAIGHT_M + 2.1 * r + speeds * (lap_s + STRAIGHT_M / v_min) + MARGIN_M
+        # the straights climb or sink at c's γ or the UAV's: 3-D length STRAIGHT_M · sec γ
+        sec = math.sqrt(1.0 + max(c[2] / s_c, v_prev_mps[i, 2] / s_prev) ** 2
+                        + min(c[2] / s_c, v_prev_mps[i, 2] / s_prev) ** 2)
+        reach = (float(np.linalg.norm(c)) * dt_s + STRAIGHT_M * sec + 2.1 * r
+                 + speeds * (lap_s + STRAIGHT_M / v_min) + MARGIN_M)
         sel = np.flatnonzero(now[:, i] < thr + reach)
         if sel.size == 0:
             continue
         near = [obstacles[k] for k in sel]
-        if _scores(p_m[i], c[None], dt_s, v_min, omega, near, thr)[0] >= 0.0:
+        if _scores(p_m[i], c[None], dt_s, v_min, omega, near, thr, band)[0] >= 0.0:
             continue
         psi0 = math.atan2(v_prev_mps[i, 1], v_prev_mps[i, 0])
         psi_c = math.atan2(c[1], c[0])
         tan_g = c[2] / s_c
+        tan_prev = v_prev_mps[i, 2] / s_prev
+        if not band[0] <= p_m[i, 2] + v_min * tan_prev * dt_s <= band[1]:
+            tan_prev = 0.0
         turn = omega * dt_s
         heads = psi0 + np.linspace(-turn, turn, N_HEADINGS)
-        spd = np.concatenate([np.full(N_HEADINGS, s_c), np.full(N_HEADINGS, v_min),
-                              [v_min]])
-        hh = np.concatenate([heads, heads, [psi_c]])
-        cand = np.stack([spd * np.cos(hh), spd * np.sin(hh), spd * tan_g], axis=1)
+        # c's γ at c's speed and at v_min; c's heading at v_min; then, level at v_min, the
+        # continuations of a turning escape, and the straight one at the UAV's γ now
+        spd = np.concatenate([np.full(N_HEADINGS, s_c), np.full(2 * N_HEADINGS + 2, v_min)])
+        hh = np.concatenate([heads, heads, [psi_c], heads, [psi0]])
+        tg = np.concatenate([np.full(2 * N_HEADINGS + 1, tan_g), np.zeros(N_HEADINGS),
+                             [tan_prev]])
+        cand = np.stack([spd * np.cos(hh), spd * np.sin(hh), spd * tg], axis=1)
         score = np.full(cand.shape[0], -np.inf)
         pick = -1
         for k in np.argsort(np.linalg.norm(cand - c, axis=1), kind="stable"):
-            score[k] = _scores(p_m[i], cand[k][None], dt_s, v_min, omega, near, thr)[0]
+            score[k] = _scores(p_m[i], cand[k][None], dt_s, v_min, omega, near, thr,
+                               band)[0]
             if score[k] >= 0.0:                 # the nearest viable candidate
                 pick = int(k)
                 break

@@ -54,20 +54,23 @@ def _fly(obstacles, p0, psi0_rad, goal, steps: int, guard: bool = True):
 
 
 def test_the_escapes_are_what_the_vehicle_would_fly() -> None:
-    """j straight chords at v_min, then the extreme heading at v_min every step: the
-    straight vertices are the line samples, and every turn vertex lies on the circle
-    whose samples are checked (within the lip of one)."""
+    """j straight chords at v_min (climbing at the candidate's flight-path angle),
+    then the extreme heading at v_min every step, level: the straight vertices are the
+    line samples, and every turn vertex lies on the circle whose samples are checked
+    (within the lip of one)."""
     p = np.array([10.0, -20.0, 900.0])
     cand = np.array([[40.0, 25.0, 3.0]])
     line, t_line, circ, t_circ, lip = _escapes(p, cand, DT, LIM.v_min_mps,
                                                 LIM.omega_max_rad_s)
     chord = LIM.v_min_mps * DT
     psi0 = math.atan2(cand[0, 1], cand[0, 0])
+    tan_g = cand[0, 2] / math.hypot(cand[0, 0], cand[0, 1])
     for j in (0, 1, 7, line.shape[1] - 1):
         q = p + cand[0] * DT
         for _ in range(j):
-            q = q + chord * np.array([math.cos(psi0), math.sin(psi0), 0.0])
-        np.testing.assert_allclose(line[0, j], [q[0], q[1], (p + cand[0] * DT)[2]], atol=1e-6)
+            q = q + chord * np.array([math.cos(psi0), math.sin(psi0), tan_g])
+        np.testing.assert_allclose(line[0, j], q, atol=1e-6)
+        assert np.all(circ[0, j, :, :, 2] == line[0, j, 2])       # the turn is level
         assert t_line[j] == pytest.approx((j + 1) * DT)
         for s, sign in enumerate((1.0, -1.0)):
             cen = circ[0, j, s, :, :2].mean(axis=0)
@@ -145,10 +148,12 @@ def test_a_crease_between_two_overlapping_cylinders_is_not_entered() -> None:
 
 
 @settings(max_examples=40, deadline=None)
-@given(seed=st.integers(0, 2**31 - 1))
-def test_a_uav_that_starts_with_room_to_turn_never_goes_below_the_buffer(seed: int) -> None:
+@given(seed=st.integers(0, 2**31 - 1), climbing=st.booleans())
+def test_a_uav_that_starts_with_room_to_turn_never_goes_below_the_buffer(
+        seed: int, climbing: bool) -> None:
     """Random static fields (cylinders, spheres, boxes), random starts with room to turn,
-    guidance blind to the obstacles: the buffer holds at every step."""
+    guidance blind to the obstacles (level, or climbing / sinking at up to γ_max to a
+    goal 300–2500 m up): the buffer holds at every step."""
     rng = np.random.default_rng(seed)
     obs = []
     for k in range(int(rng.integers(1, 7))):
@@ -166,9 +171,28 @@ def test_a_uav_that_starts_with_room_to_turn_never_goes_below_the_buffer(seed: i
     p0 = [0.0, rng.uniform(-300.0, 300.0), 900.0]
     if _clearance(obs, np.array(p0)) < BUF + 2.5 * LIM.v_min_mps / LIM.omega_max_rad_s:
         return                                      # no room to turn at the start
-    goal = [rng.uniform(2000.0, 3500.0), rng.uniform(-1500.0, 1500.0), 900.0]
+    goal = [rng.uniform(2000.0, 3500.0), rng.uniform(-1500.0, 1500.0),
+            rng.uniform(300.0, 2500.0) if climbing else 900.0]
     ps, _ = _fly(obs, p0, rng.uniform(-0.5, 0.5), goal, 500)
     assert min(_clearance(obs, q) for q in ps) >= BUF
+
+
+def test_a_climb_that_clears_a_sphere_is_left_alone() -> None:
+    """uav1 of a 6.3 team (N = 3, generated starts 1) climbing at 29° over the static
+    sphere, 134 m from it (buffer 100 m): flown straight on, the command keeps 108 m, so
+    it is viable and sent unchanged. (The level escapes of the first version ran into the
+    cap and refused it, 76 times over 11 s, and the team later broke d_inf.)"""
+    sphere = ObstacleState(id="sphere", shape="sphere", reference_m=[2500.0, 1000.0, 600.0],
+                           velocity_mps=[0, 0, 0], radius_m=1000.0)
+    p = np.array([3242.3, 1163.7, 1441.7])
+    v_prev = np.array([-29.79, 3.547, 16.438])
+    cmd = np.array([-29.97, 1.311, 16.498])
+    ahead = p + np.arange(0.0, 60.0, 0.1)[:, None] * cmd
+    assert float(signed_distance_m(sphere, sphere.reference_m, ahead).min()) >= 100.0 + MARGIN_M
+    out, changed = guard_commands(p[None], v_prev[None], cmd[None], 1.0 / 7.0, (sphere,),
+                                  LIM, 100.0)
+    assert not changed[0]
+    np.testing.assert_array_equal(out[0], cmd)
 
 
 def test_the_planner_applies_it_only_when_asked() -> None:
