@@ -127,6 +127,10 @@ class TeamRuntime:
         # (one per airframe) flies the scenario's ρ, σ, θ
         self.rolling = RollingWorker.create(sc) if not self.distributed else None
         self._closures = crease_closures(sc)   # avoidance.close_creases (closures.py)
+        if getattr(sc.avoidance, "escape_guard", False):
+            log.warning("avoidance.escape_guard assumes each vehicle flies its command at "
+                        "once; against emulated vehicles with lag it was measured to let a "
+                        "UAV through an obstacle (docs/runtime.md, Known limits)")
         self.links: dict[str, VehicleLink] = {}
         self.streamers: dict[str, SetpointStreamer] = {}
         self.buses: dict[str, Any] = {}
