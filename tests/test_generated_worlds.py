@@ -94,6 +94,20 @@ def test_merging_overlaps_keeps_world_2_clear() -> None:
 GUARD_FIXES = {(7, False), (8, False), (8, True), (10, False), (11, True)}
 
 
+def _static_buffers_kept_and_feasible_iff(world: int, rolling: bool, overrides: dict,
+                                          fixes: set[tuple[int, bool]]) -> None:
+    """World `world` with `overrides`: every UAV keeps every static obstacle's buffer, and
+    the run keeps every constraint exactly when (world, rolling) is in `fixes`."""
+    sc = generated_world(world, rolling=rolling, overrides=overrides)[0]
+    m = M.run_metrics(simulate(sc))
+    static = [o.id for o in sc.obstacles if o.is_static]
+    for uid, u in m["uav"].items():
+        worst = min(u["min_clearance_by_obstacle_m"][oid] for oid in static)
+        assert worst >= sc.avoidance.buffer_m, (uid, u["violations"][:3])
+    assert m["feasible"] == ((world, rolling) in fixes), (
+        [u["violations"][:2] for u in m["uav"].values()], m["spacing_violations"][:2])
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("world, rolling", sorted(FAILING),
                          ids=[f"world{w}-{'rolling' if r else 'off'}" for w, r in sorted(FAILING)])
@@ -102,15 +116,8 @@ def test_the_escape_guard_keeps_every_failing_world_off_the_static_obstacles(
     """Every run above that enters a static obstacle's buffer keeps it with
     `avoidance.escape_guard` (the static invariance of companion/planner/escape_guard.py),
     and the runs in GUARD_FIXES keep every constraint."""
-    sc = generated_world(world, rolling=rolling,
-                         overrides={"avoidance.escape_guard": True})[0]
-    m = M.run_metrics(simulate(sc))
-    static = [o.id for o in sc.obstacles if o.is_static]
-    for uid, u in m["uav"].items():
-        worst = min(u["min_clearance_by_obstacle_m"][oid] for oid in static)
-        assert worst >= sc.avoidance.buffer_m, (uid, u["violations"][:3])
-    assert m["feasible"] == ((world, rolling) in GUARD_FIXES), (
-        [u["violations"][:2] for u in m["uav"].values()], m["spacing_violations"][:2])
+    _static_buffers_kept_and_feasible_iff(world, rolling, {"avoidance.escape_guard": True},
+                                          GUARD_FIXES)
 
 
 #: failing runs above that the escape guard with `avoidance.close_creases` fixes outright
@@ -126,15 +133,9 @@ def test_closing_the_creases_keeps_the_guards_invariant_and_fixes_more_worlds(
     """With the guard's refused creases closed for the guidance (closures.py) the static
     buffers still hold in every run (the guard judges the true shapes), and exactly the
     runs in CLOSE_FIXES keep every constraint."""
-    sc = generated_world(world, rolling=rolling, overrides={
-        "avoidance.escape_guard": True, "avoidance.close_creases": True})[0]
-    m = M.run_metrics(simulate(sc))
-    static = [o.id for o in sc.obstacles if o.is_static]
-    for uid, u in m["uav"].items():
-        worst = min(u["min_clearance_by_obstacle_m"][oid] for oid in static)
-        assert worst >= sc.avoidance.buffer_m, (uid, u["violations"][:3])
-    assert m["feasible"] == ((world, rolling) in CLOSE_FIXES), (
-        [u["violations"][:2] for u in m["uav"].values()], m["spacing_violations"][:2])
+    _static_buffers_kept_and_feasible_iff(
+        world, rolling, {"avoidance.escape_guard": True, "avoidance.close_creases": True},
+        CLOSE_FIXES)
 
 
 @pytest.mark.slow

@@ -203,9 +203,8 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
             continue
         if np.all(now[:, i] - speeds * lap_s >= thr + float(np.linalg.norm(c)) * dt_s + quick_m):
             continue
-        # the straights climb or sink at c's γ or the UAV's: 3-D length STRAIGHT_M · sec γ
-        sec = math.sqrt(1.0 + max(c[2] / s_c, v_prev_mps[i, 2] / s_prev) ** 2
-                        + min(c[2] / s_c, v_prev_mps[i, 2] / s_prev) ** 2)
+        # the straights climb or sink at c's γ or the UAV's: 3-D length ≤ STRAIGHT_M · sec
+        sec = math.sqrt(1.0 + (c[2] / s_c) ** 2 + (v_prev_mps[i, 2] / s_prev) ** 2)
         reach = (float(np.linalg.norm(c)) * dt_s + STRAIGHT_M * sec + 2.1 * r
                  + speeds * (lap_s + STRAIGHT_M / v_min) + MARGIN_M)
         sel = np.flatnonzero(now[:, i] < thr + reach)
