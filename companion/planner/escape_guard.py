@@ -51,6 +51,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.geometry import signed_distance_m
+from companion.planner import kernels_distance
+from companion.planner.escape_lagged import (
+    MAX_TURN_STARTS,
+    SHALLOW_STARTS,
+    VehicleResponse,
+    escape_duration_s,
+    escape_reach_m,
+    lagged_scores,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -79,6 +88,15 @@ def _distances(obstacles: Sequence[Any], points: FloatArray, times: FloatArray
             q = points - times[..., None] * ob.velocity_mps
         out[k] = signed_distance_m(ob, ob.reference_m, q)
     return out
+
+
+def _min_distances(obstacles: Sequence[Any], points: FloatArray, times: FloatArray
+                   ) -> FloatArray:
+    """The least of `_distances` over the obstacles (...): compiled for static spheres,
+    boxes and cylinders (kernels_distance), else in numpy."""
+    if kernels_distance.compiled(obstacles):
+        return kernels_distance.static_min_distance_m(obstacles, points)
+    return _distances(obstacles, points, times).min(axis=0)
 
 
 def _escapes(p: FloatArray, vel: FloatArray, dt: float, v_min: float, omega: float,
@@ -131,6 +149,8 @@ def _escapes(p: FloatArray, vel: FloatArray, dt: float, v_min: float, omega: flo
     return line, t_line, circ, t_circ, r_p * math.sin(math.pi / N_CIRCLE)
 
 
+#: lagged candidates are scored this many at a time, nearest first
+_BLOCK = 6
 #: escapes j are scored in these chunks, stopping at the first chunk with a viable one
 _CHUNKS = (0, 1, 9, 41)
 
@@ -168,14 +188,19 @@ def _scores(p: FloatArray, vel: FloatArray, dt: float, v_min: float, omega: floa
 
 def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray, dt_s: float,
                    obstacles: Sequence[Any], limits: Any, buffer_m: float,
-                   moving: bool = False) -> tuple[FloatArray, NDArray[np.bool_]]:
+                   moving: bool = False, response: VehicleResponse | None = None
+                   ) -> tuple[FloatArray, NDArray[np.bool_]]:
     """The commands to send (N, 3) and which of them the guard changed (N,).
 
     p_m, v_prev_mps: the UAVs' positions and velocities now (N, 3) ENU; cmd_mps (N, 3)
     the eq. (3)-filtered commands; obstacles: `ObstacleState`s (true shapes, velocity);
     limits: `FlightLimits`. moving False (the planner's): obstacles with a velocity are
     left to the IIFDS flow; True: they are guarded too, at constant velocity (measured
-    worse, docs/iifds.md). Pure: no state is kept between calls.
+    worse, docs/iifds.md). response None (the headless simulation's): the vehicle flies
+    each command at once for dt_s, and the escapes are the analytic ones above; a
+    `VehicleResponse` (live runs): a command is flown for one tick with the vehicle's
+    lags and the escapes slow down and turn as that vehicle would (escape_lagged.py).
+    Pure: no state is kept between calls.
     """
     out = np.array(cmd_mps, dtype=np.float64, copy=True)
     changed = np.zeros(out.shape[0], dtype=bool)
@@ -195,23 +220,44 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
     # so an obstacle farther than thr + lip plus that leaves c viable as `_scores` judges
     r_p = v_min * dt_s / (2.0 * math.sin(0.5 * omega * dt_s))
     quick_m = 2.0 * r_p + r_p * math.sin(math.pi / N_CIRCLE)
+    if response is not None:
+        response.turn_rate_rad_s(omega, dt_s)                  # refuses a ΔT it cannot use
     for i in range(out.shape[0]):
         c = out[i]
         s_c = math.hypot(c[0], c[1])
         s_prev = math.hypot(v_prev_mps[i, 0], v_prev_mps[i, 1])
         if s_c < _HEADING_EPS_MPS or s_prev < _HEADING_EPS_MPS:
             continue
-        if np.all(now[:, i] - speeds * lap_s >= thr + float(np.linalg.norm(c)) * dt_s + quick_m):
-            continue
-        # the straights climb or sink at c's γ or the UAV's: 3-D length ≤ STRAIGHT_M · sec
-        sec = math.sqrt(1.0 + (c[2] / s_c) ** 2 + (v_prev_mps[i, 2] / s_prev) ** 2)
-        reach = (float(np.linalg.norm(c)) * dt_s + STRAIGHT_M * sec + 2.1 * r
-                 + speeds * (lap_s + STRAIGHT_M / v_min) + MARGIN_M)
+        if response is None:
+            if np.all(now[:, i] - speeds * lap_s
+                      >= thr + float(np.linalg.norm(c)) * dt_s + quick_m):
+                continue
+            # the straights climb or sink at c's γ or the UAV's: 3-D length ≤ STRAIGHT_M·sec
+            sec = math.sqrt(1.0 + (c[2] / s_c) ** 2 + (v_prev_mps[i, 2] / s_prev) ** 2)
+            reach = (float(np.linalg.norm(c)) * dt_s + STRAIGHT_M * sec + 2.1 * r
+                     + speeds * (lap_s + STRAIGHT_M / v_min) + MARGIN_M)
+        else:                   # the tick at ≤ v_max, then the lagged escapes' extent
+            reach = (limits.v_max_mps * (response.latency_s + response.tick_s)
+                     / math.cos(limits.gamma_max_rad)
+                     + escape_reach_m(max(s_prev, s_c), dt_s, limits, response) + MARGIN_M
+                     + speeds * escape_duration_s(limits.v_max_mps, dt_s, limits, response))
         sel = np.flatnonzero(now[:, i] < thr + reach)
         if sel.size == 0:
             continue
         near = [obstacles[k] for k in sel]
-        if _scores(p_m[i], c[None], dt_s, v_min, omega, near, thr, band)[0] >= 0.0:
+
+        def score_of(cv: FloatArray, i: int = i, near: list = near,
+                     starts: int = MAX_TURN_STARTS + 1) -> float:
+            if response is None:
+                return float(_scores(p_m[i], cv[None], dt_s, v_min, omega, near, thr,
+                                     band)[0])
+            return float(lagged_scores(p_m[i], v_prev_mps[i], cv[None], dt_s, limits, near,
+                                       thr, _min_distances, response, starts)[0])
+
+        # lagged: c's escapes turning within SHALLOW_STARTS ticks first (cheap); c's later
+        # turns only once no candidate turns that soon (below)
+        if score_of(c, starts=SHALLOW_STARTS if response is not None
+                    else MAX_TURN_STARTS + 1) >= 0.0:
             continue
         psi0 = math.atan2(v_prev_mps[i, 1], v_prev_mps[i, 0])
         psi_c = math.atan2(c[1], c[0])
@@ -228,14 +274,38 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
         tg = np.concatenate([np.full(2 * N_HEADINGS + 1, tan_g), np.zeros(N_HEADINGS),
                              [tan_prev]])
         cand = np.stack([spd * np.cos(hh), spd * np.sin(hh), spd * tg], axis=1)
+        if response is not None:        # hold γ: the vehicle reads v_z against its speed
+            cand[-1, 2] = s_prev * tan_prev
         score = np.full(cand.shape[0], -np.inf)
         pick = -1
-        for k in np.argsort(np.linalg.norm(cand - c, axis=1), kind="stable"):
-            score[k] = _scores(p_m[i], cand[k][None], dt_s, v_min, omega, near, thr,
-                               band)[0]
-            if score[k] >= 0.0:                 # the nearest viable candidate
-                pick = int(k)
-                break
+        order = np.argsort(np.linalg.norm(cand - c, axis=1), kind="stable")
+        if response is None:
+            for k in order:
+                score[k] = score_of(cand[k])
+                if score[k] >= 0.0:             # the nearest viable candidate
+                    pick = int(k)
+                    break
+        else:
+            # lagged, all candidates at once: first on the escapes turning within
+            # SHALLOW_STARTS ticks (a sent escape's continuation turns one tick sooner,
+            # so it is found in the same pass), then on every turn start
+            for starts in (SHALLOW_STARTS, MAX_TURN_STARTS + 1):
+                if starts > SHALLOW_STARTS and score_of(c) >= 0.0:
+                    break                       # c itself, turning later
+                for block in (order[:_BLOCK], order[_BLOCK:]):   # the nearest, the rest
+                    score[block] = lagged_scores(p_m[i], v_prev_mps[i], cand[block], dt_s,
+                                                 limits, near, thr, _min_distances,
+                                                 response, starts)
+                    viable = block[score[block] >= 0.0]
+                    if viable.size:
+                        pick = int(viable[0])   # the nearest viable candidate
+                        break
+                if pick >= 0:
+                    break
+            else:
+                pick = int(np.argmax(score))
+            if pick < 0:                         # c was viable on a later turn: sent
+                continue
         if pick < 0:
             pick = int(np.argmax(score))
         out[i] = cand[pick]

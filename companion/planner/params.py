@@ -13,6 +13,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from companion.planner.escape_lagged import VehicleResponse
 from companion.planner.limits import FlightLimits
 
 _GUIDANCE = ("lgvf", "goal")
@@ -85,6 +86,10 @@ class PlannerParams:
     # project extension: the escape guard on what `step` sends (escape_guard.py;
     # False: the paper's planner alone; docs/iifds.md, "Overlapping models")
     escape_guard: bool = False
+    # how the vehicles follow a command, for the escape guard (escape_lagged.py): None,
+    # the headless simulation's (flown at once for ΔT); the live runtime sets the run
+    # config's [response] at its plan rate (docs/runtime.md)
+    guard_response: VehicleResponse | None = None
     limits: FlightLimits = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:

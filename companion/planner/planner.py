@@ -159,7 +159,8 @@ class Planner:
         judged = snap.obstacles if guard_obstacles is None else guard_obstacles
         if pp.escape_guard and judged:
             flyable, guarded = guard_commands(snap.positions_m, snap.velocities_mps, flyable,
-                                              dt_s, judged, pp.limits, pp.buffer_m)
+                                              dt_s, judged, pp.limits, pp.buffer_m,
+                                              response=pp.guard_response)
             info["escape_guard"] = guarded
         return PlanStep(flyable, desired, info)
 

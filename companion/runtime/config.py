@@ -2,9 +2,9 @@
 
 Owns the schema of `configs/field/*.toml` — the mission (a scenario file), each vehicle
 (connection URL, sysid, autopilot dialect, airframe), the companion's own MAVLink identity,
-the bus, the failsafe timeouts — and its validation at one boundary: every error names
-the file, the dotted key path and the reason (`ConfigError`). The runtime receives plain
-frozen values.
+the bus, the failsafe timeouts, how the airframes follow a setpoint (`[response]`) — and
+its validation at one boundary: every error names the file, the dotted key path and the
+reason (`ConfigError`). The runtime receives plain frozen values.
 """
 
 from __future__ import annotations
@@ -74,6 +74,22 @@ class FailsafeConfig:
 
 
 @dataclass(frozen=True)
+class ResponseConfig:
+    """How the airframes follow a velocity setpoint: the escape guard's vehicle model
+    (companion/planner/escape_lagged.py; the tick is 1 / plan_rate_hz). Defaults: the
+    bundled emulator's fixed wing (sim_vehicle/dynamics.py); fit them to a real airframe."""
+
+    accel_max_mps2: float = 5.0
+    tau_v_s: float = 1.0
+    tau_psi_s: float = 0.5
+    tau_gamma_s: float = 0.5
+    # telemetry sample → its answer in effect at the vehicle (telemetry age, planning,
+    # setpoint stream, autopilot), wall seconds: measured 0.15–0.2 s for the demo's 5
+    # emulators on 2 cores (docs/runtime.md)
+    latency_s: float = 0.25
+
+
+@dataclass(frozen=True)
 class RunConfig:
     source: str
     scenario_path: Path
@@ -81,6 +97,7 @@ class RunConfig:
     vehicles: tuple[VehicleConfig, ...]
     bus: BusConfig = field(default_factory=BusConfig)
     failsafe: FailsafeConfig = field(default_factory=FailsafeConfig)
+    response: ResponseConfig = field(default_factory=ResponseConfig)
     companion_sysid: int = 245
     companion_compid: int = 191
     setpoint_rate_hz: float = 20.0
@@ -223,6 +240,15 @@ def run_config_from_dict(data: Mapping[str, Any], *, source: str = "<string>",
                                  for name in defaults.__dataclass_fields__})
     fs_r.finish()
 
+    rs_r = _Reader(source, top.get("response", dict, {}), "response")
+    rdef = ResponseConfig()
+    response = ResponseConfig(**{name: rs_r.positive(name, getattr(rdef, name))
+                                 for name in rdef.__dataclass_fields__ if name != "latency_s"},
+                              latency_s=rs_r.get("latency_s", float, rdef.latency_s))
+    if response.latency_s < 0:
+        raise rs_r.error("latency_s", f"must be ≥ 0, got {response.latency_s}")
+    rs_r.finish()
+
     raw_vehicles = top.get("vehicle", list, required=True)
     if not raw_vehicles:
         raise top.error("vehicle", "at least one [[vehicle]] is needed")
@@ -257,7 +283,7 @@ def run_config_from_dict(data: Mapping[str, Any], *, source: str = "<string>",
             raise top.error(f"vehicle[{i}].sysid", f"sysid {v.sysid} is the companion's own")
     top.finish()
     return RunConfig(source=source, scenario_path=scenario_path, mission=mission_name,
-                     vehicles=tuple(vehicles), bus=bus, failsafe=failsafe,
+                     vehicles=tuple(vehicles), bus=bus, failsafe=failsafe, response=response,
                      companion_sysid=sysid, companion_compid=compid, setpoint_rate_hz=rate,
                      plan_rate_hz=plan_rate, speed_factor=speed_factor, duration_s=duration,
                      out=out, cpu_latency_us=cpu_latency_us)

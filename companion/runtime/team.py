@@ -49,6 +49,7 @@ from companion.mavlink import (
 )
 from companion.mavlink import codec as C
 from companion.mavlink.bringup import stop_stream
+from companion.planner.escape_lagged import VehicleResponse
 from companion.planner.params import PlannerParams
 from companion.planner.planner import Planner, TeamSnapshot
 from companion.runtime.config import RunConfig
@@ -121,16 +122,17 @@ class TeamRuntime:
         self.world = World(sc, self.fs, np.random.default_rng(sc.sensing.seed))
         self.recorder = Recorder(sc, self.order)
         self.base_params = PlannerParams.from_scenario(sc)
+        if self.base_params.escape_guard:   # the guard models the vehicles' lag live
+            rs = dataclasses.asdict(cfg.response)   # the latency is wall time: in mission
+            rs["latency_s"] *= cfg.speed_factor     # time it grows with the speed factor
+            self.base_params = dataclasses.replace(self.base_params, guard_response=(
+                VehicleResponse(tick_s=1.0 / cfg.plan_rate_hz, **rs)))
         self._planners: dict[int, Planner] = {}
         self._bridges: list[asyncio.Task] = []  # bring-up pre-streams, until the first plan
         # the paper's rolling optimisation is centralised (5.2): a distributed process
         # (one per airframe) flies the scenario's ρ, σ, θ
         self.rolling = RollingWorker.create(sc) if not self.distributed else None
         self._closures = crease_closures(sc)   # avoidance.close_creases (closures.py)
-        if getattr(sc.avoidance, "escape_guard", False):
-            log.warning("avoidance.escape_guard assumes each vehicle flies its command at "
-                        "once; against emulated vehicles with lag it was measured to let a "
-                        "UAV through an obstacle (docs/runtime.md, Known limits)")
         self.links: dict[str, VehicleLink] = {}
         self.streamers: dict[str, SetpointStreamer] = {}
         self.buses: dict[str, Any] = {}

@@ -44,6 +44,22 @@ def test_cpu_latency_request(tmp_path: Path) -> None:
     assert run_config_from_dict(data, base_dir=tmp_path).cpu_latency_us == 0
 
 
+def test_the_vehicle_response_defaults_to_the_emulators_and_is_read(tmp_path: Path) -> None:
+    """[response] (the escape guard's vehicle model) defaults to the bundled fixed wing's
+    lags and limit, and a field config's values arrive as given."""
+    from sim_vehicle.dynamics import DynamicsParams
+
+    emu = DynamicsParams()
+    cfg = run_config_from_dict(_base(tmp_path), base_dir=tmp_path)
+    assert (cfg.response.accel_max_mps2, cfg.response.tau_v_s, cfg.response.tau_psi_s,
+            cfg.response.tau_gamma_s) == (emu.accel_max_mps2, emu.tau_v_s, emu.tau_psi_s,
+                                          emu.tau_gamma_s)
+    data = _base(tmp_path) | {"response": {"accel_max_mps2": 3, "tau_psi_s": 0.8}}
+    cfg = run_config_from_dict(data, base_dir=tmp_path)
+    assert cfg.response.accel_max_mps2 == 3.0 and cfg.response.tau_psi_s == 0.8
+    assert cfg.response.tau_v_s == emu.tau_v_s
+
+
 def test_mqtt_host_port(tmp_path: Path) -> None:
     data = _base(tmp_path) | {"bus": {"url": "mqtt://127.0.0.1:18830"}}
     cfg = run_config_from_dict(data, base_dir=tmp_path)
@@ -71,6 +87,10 @@ def test_mqtt_host_port(tmp_path: Path) -> None:
         (lambda d: d.update(failsafe={"link_timeout_s": "3"}), "failsafe.link_timeout_s",
          "number"),
         (lambda d: d.pop("vehicle"), "vehicle", "missing"),
+        (lambda d: d.update(response={"tau_psi_s": 0}), "response.tau_psi_s", "> 0"),
+        (lambda d: d.update(response={"tau_roll_s": 1.0}), "response.tau_roll_s",
+         "unknown key"),
+        (lambda d: d.update(response={"latency_s": -0.1}), "response.latency_s", "≥ 0"),
     ],
 )
 def test_errors_name_path_and_reason(tmp_path: Path, edit, path: str, reason: str) -> None:
