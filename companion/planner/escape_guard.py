@@ -151,6 +151,10 @@ def _escapes(p: FloatArray, vel: FloatArray, dt: float, v_min: float, omega: flo
 
 #: lagged candidates are scored this many at a time, nearest first
 _BLOCK = 6
+#: the lagged deep pass over the candidates tries every DEEP_STRIDE-th later turn start
+#: (c itself is tried on all of them; a sent escape's continuation may then be missed by
+#: one tick, so that pass is approximate)
+DEEP_STRIDE = 4
 #: escapes j are scored in these chunks, stopping at the first chunk with a viable one
 _CHUNKS = (0, 1, 9, 41)
 
@@ -254,10 +258,7 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
             return float(lagged_scores(p_m[i], v_prev_mps[i], cv[None], dt_s, limits, near,
                                        thr, _min_distances, response, starts)[0])
 
-        # lagged: c's escapes turning within SHALLOW_STARTS ticks first (cheap); c's later
-        # turns only once no candidate turns that soon (below)
-        if score_of(c, starts=SHALLOW_STARTS if response is not None
-                    else MAX_TURN_STARTS + 1) >= 0.0:
+        if score_of(c) >= 0.0:                  # c, on every turn start (chunked)
             continue
         psi0 = math.atan2(v_prev_mps[i, 1], v_prev_mps[i, 0])
         psi_c = math.atan2(c[1], c[0])
@@ -289,23 +290,17 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
             # lagged, all candidates at once: first on the escapes turning within
             # SHALLOW_STARTS ticks (a sent escape's continuation turns one tick sooner,
             # so it is found in the same pass), then on every turn start
-            for starts in (SHALLOW_STARTS, MAX_TURN_STARTS + 1):
-                if starts > SHALLOW_STARTS and score_of(c) >= 0.0:
-                    break                       # c itself, turning later
+            for starts, stride in ((SHALLOW_STARTS, 1), (MAX_TURN_STARTS + 1, DEEP_STRIDE)):
                 for block in (order[:_BLOCK], order[_BLOCK:]):   # the nearest, the rest
                     score[block] = lagged_scores(p_m[i], v_prev_mps[i], cand[block], dt_s,
                                                  limits, near, thr, _min_distances,
-                                                 response, starts)
+                                                 response, starts, stride)
                     viable = block[score[block] >= 0.0]
                     if viable.size:
                         pick = int(viable[0])   # the nearest viable candidate
                         break
                 if pick >= 0:
                     break
-            else:
-                pick = int(np.argmax(score))
-            if pick < 0:                         # c was viable on a later turn: sent
-                continue
         if pick < 0:
             pick = int(np.argmax(score))
         out[i] = cand[pick]

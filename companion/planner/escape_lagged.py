@@ -175,7 +175,7 @@ def escape_duration_s(v0: float, dt_s: float, limits: Any, resp: VehicleResponse
 def lagged_scores(p: FloatArray, v_now: FloatArray, cands: FloatArray, dt_s: float,
                   limits: Any, near: Sequence[Any], thr: float,
                   distances: Any, resp: VehicleResponse,
-                  starts: int = MAX_TURN_STARTS + 1) -> FloatArray:
+                  starts: int = MAX_TURN_STARTS + 1, stride: int = 1) -> FloatArray:
     """Per candidate (C,), its best lagged escape's worst margin (true distance − thr,
     less the sampling lip); ≥ 0 is viable.
 
@@ -185,7 +185,9 @@ def lagged_scores(p: FloatArray, v_now: FloatArray, cands: FloatArray, dt_s: flo
     round the circle it then flies (so the continuation of an escape, one tick later, is
     judged on the same circle). Escapes are scored in chunks of turn starts; a candidate
     leaves the chunks once it has a viable escape or its straight has come nearer than
-    thr. starts: only the turn starts 0 … starts − 1 (the guard's shallow first pass).
+    thr. starts: only the turn starts 0 … starts − 1 (the guard's shallow first pass);
+    stride: beyond SHALLOW_STARTS, only every stride-th turn start (the guard's deep pass
+    over all candidates, which is the costly one when nothing is viable).
     """
     n_c = cands.shape[0]
     pos1, v1, psi1, g1 = fly_tick(p, v_now, cands, limits, resp)
@@ -228,7 +230,11 @@ def lagged_scores(p: FloatArray, v_now: FloatArray, cands: FloatArray, dt_s: flo
         if lo >= hi or not live.any():
             break
         cs = np.flatnonzero(live)
-        m = np.arange(lo, hi) * m_tick
+        js = np.arange(lo, hi)
+        js = js[(js < SHALLOW_STARTS) | ((js - SHALLOW_STARTS) % stride == 0)]
+        if js.size == 0:
+            continue
+        m = js * m_tick
         ok = (prefix[cs][:, m] >= thr) | (m == 0)[None, :]       # j = 0 scores the least bad
         got = _turn_scores(m, line[cs], t_line, ds[cs], spd[cs], ang, np.tan(g_turn[cs]),
                            psi1[cs], omega, hs, lo_z[cs], hi_z[cs], near, distances,
