@@ -250,13 +250,12 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
             continue
         near = [obstacles[k] for k in sel]
 
-        def score_of(cv: FloatArray, i: int = i, near: list = near,
-                     starts: int = MAX_TURN_STARTS + 1) -> float:
+        def score_of(cv: FloatArray, i: int = i, near: list = near) -> float:
             if response is None:
                 return float(_scores(p_m[i], cv[None], dt_s, v_min, omega, near, thr,
                                      band)[0])
             return float(lagged_scores(p_m[i], v_prev_mps[i], cv[None], dt_s, limits, near,
-                                       thr, _min_distances, response, starts)[0])
+                                       thr, _min_distances, response)[0])
 
         if score_of(c) >= 0.0:                  # c, on every turn start (chunked)
             continue
