@@ -125,8 +125,12 @@ class TeamRuntime:
         if self.base_params.escape_guard:   # the guard models the vehicles' lag live
             rs = dataclasses.asdict(cfg.response)   # the latency is wall time: in mission
             rs["latency_s"] *= cfg.speed_factor     # time it grows with the speed factor
-            self.base_params = dataclasses.replace(self.base_params, guard_response=(
-                VehicleResponse(tick_s=1.0 / cfg.plan_rate_hz, **rs)))
+            resp = VehicleResponse(tick_s=1.0 / cfg.plan_rate_hz, **rs)
+            try:                            # a tick the vehicle cannot turn within
+                resp.turn_rate_rad_s(self.base_params.limits.omega_max_rad_s, float(sc.dt_s))
+            except ValueError as err:
+                raise ConfigError(cfg.source, "companion.plan_rate_hz", str(err)) from err
+            self.base_params = dataclasses.replace(self.base_params, guard_response=resp)
         self._planners: dict[int, Planner] = {}
         self._bridges: list[asyncio.Task] = []  # bring-up pre-streams, until the first plan
         # the paper's rolling optimisation is centralised (5.2): a distributed process

@@ -117,3 +117,31 @@ def test_bad_toml(tmp_path: Path) -> None:
     bad.write_text("[mission\n")
     with pytest.raises(ConfigError, match="not valid TOML"):
         load_run_config(bad)
+
+
+def test_a_plan_rate_the_guards_vehicle_model_cannot_use_is_refused(tmp_path: Path) -> None:
+    """With avoidance.escape_guard, a plan tick so long that a turn command is spent before
+    the vehicle turns (tick ≥ ΔT − τ_ψ/20) stops the run before take-off, naming
+    companion.plan_rate_hz; the default rate gives the guard the configured response."""
+    import dataclasses
+
+    from companion.runtime.team import TeamRuntime
+    from companion.scenario import load_scenario
+
+    sc = load_scenario(ROOT / "configs" / "scenarios" / "paper-6.3.toml")
+    sc = dataclasses.replace(sc, avoidance=dataclasses.replace(sc.avoidance,
+                                                               escape_guard=True))
+    ids = [{"id": u.id, "url": f"udpin://127.0.0.1:{14600 + k}", "sysid": k + 1}
+           for k, u in enumerate(sc.uavs)]
+    data = _base(tmp_path) | {"vehicle": ids, "response": {"latency_s": 0.1}}
+    cfg = run_config_from_dict(data, base_dir=tmp_path)
+    rt = TeamRuntime(cfg, sc)
+    resp = rt.base_params.guard_response
+    assert resp is not None and resp.tick_s == 1.0 / cfg.plan_rate_hz
+    assert resp.latency_s == pytest.approx(0.1 * cfg.speed_factor)
+    slow = run_config_from_dict(data | {"companion": {"plan_rate_hz": 1.0}},
+                                base_dir=tmp_path)
+    with pytest.raises(ConfigError) as info:
+        TeamRuntime(slow, sc)
+    assert info.value.path == "companion.plan_rate_hz"
+    assert "ΔT" in info.value.reason
