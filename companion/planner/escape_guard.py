@@ -249,13 +249,15 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
         if sel.size == 0:
             continue
         near = [obstacles[k] for k in sel]
+        field = kernels_distance.pack(near) if response is not None else None
 
-        def score_of(cv: FloatArray, i: int = i, near: list = near) -> float:
+        def score_of(cv: FloatArray, i: int = i, near: list = near,
+                     field: kernels_distance.StaticField | None = field) -> float:
             if response is None:
                 return float(_scores(p_m[i], cv[None], dt_s, v_min, omega, near, thr,
                                      band)[0])
             return float(lagged_scores(p_m[i], v_prev_mps[i], cv[None], dt_s, limits, near,
-                                       thr, _min_distances, response)[0])
+                                       thr, _min_distances, response, field=field)[0])
 
         if score_of(c) >= 0.0:                  # c, on every turn start (chunked)
             continue
@@ -289,11 +291,14 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
             # lagged, all candidates at once: first on the escapes turning within
             # SHALLOW_STARTS ticks (a sent escape's continuation turns one tick sooner,
             # so it is found in the same pass), then on every turn start
-            for starts, stride in ((SHALLOW_STARTS, 1), (MAX_TURN_STARTS + 1, DEEP_STRIDE)):
+            for deep in (False, True):
                 for block in (order[:_BLOCK], order[_BLOCK:]):   # the nearest, the rest
-                    score[block] = lagged_scores(p_m[i], v_prev_mps[i], cand[block], dt_s,
-                                                 limits, near, thr, _min_distances,
-                                                 response, starts, stride)
+                    score[block] = lagged_scores(
+                        p_m[i], v_prev_mps[i], cand[block], dt_s, limits, near, thr,
+                        _min_distances, response,
+                        MAX_TURN_STARTS + 1 if deep else SHALLOW_STARTS,
+                        DEEP_STRIDE if deep else 1, field,
+                        shallow_best=score[block] if deep else None)
                     viable = block[score[block] >= 0.0]
                     if viable.size:
                         pick = int(viable[0])   # the nearest viable candidate

@@ -38,6 +38,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from companion.planner import kernels_distance
+
 FloatArray = NDArray[np.float64]
 
 #: turn starts tried after 0 … MAX_TURN_STARTS ticks of straight flight
@@ -48,6 +50,7 @@ SETTLED_MPS = 0.05
 #: samples round that circle, at fixed angles about its centre
 N_CIRCLE = 48
 _ANGLES = 2.0 * math.pi * np.arange(N_CIRCLE) / N_CIRCLE
+_COS, _SIN = np.cos(_ANGLES), np.sin(_ANGLES)
 #: the guard's first pass scores the candidates on the turn starts below this only
 SHALLOW_STARTS = 9
 #: escape turn starts are scored in these chunks (as escape_guard._CHUNKS)
@@ -175,7 +178,9 @@ def escape_duration_s(v0: float, dt_s: float, limits: Any, resp: VehicleResponse
 def lagged_scores(p: FloatArray, v_now: FloatArray, cands: FloatArray, dt_s: float,
                   limits: Any, near: Sequence[Any], thr: float,
                   distances: Any, resp: VehicleResponse,
-                  starts: int = MAX_TURN_STARTS + 1, stride: int = 1) -> FloatArray:
+                  starts: int = MAX_TURN_STARTS + 1, stride: int = 1,
+                  field: kernels_distance.StaticField | None = None,
+                  shallow_best: FloatArray | None = None) -> FloatArray:
     """Per candidate (C,), its best lagged escape's worst margin (true distance − thr,
     less the sampling lip); ≥ 0 is viable.
 
@@ -187,7 +192,12 @@ def lagged_scores(p: FloatArray, v_now: FloatArray, cands: FloatArray, dt_s: flo
     leaves the chunks once it has a viable escape or its straight has come nearer than
     thr. starts: only the turn starts 0 … starts − 1 (the guard's shallow first pass);
     stride: beyond SHALLOW_STARTS, only every stride-th turn start (the guard's deep pass
-    over all candidates, which is the costly one when nothing is viable).
+    over all candidates, which is the costly one when nothing is viable). field: near
+    packed (`kernels_distance.pack`, static spheres, boxes and cylinders only): then the
+    turns are scored by the compiled `kernels_distance.escape_best` (the same samples,
+    each escape left once it cannot beat its candidate's best), `distances` unused.
+    shallow_best: these candidates' scores from a pass with starts ≤ SHALLOW_STARTS;
+    those turn starts are not scored again (the result is the same).
     """
     n_c = cands.shape[0]
     pos1, v1, psi1, g1 = fly_tick(p, v_now, cands, limits, resp)
@@ -220,27 +230,42 @@ def lagged_scores(p: FloatArray, v_now: FloatArray, cands: FloatArray, dt_s: flo
     lip_c = (r_c * math.sin(math.pi / N_CIRCLE) + SETTLED_MPS / omega
              + np.tan(g_end) * 2.0 * math.pi * r_c)
     lip = np.maximum(0.5 * ds.max(axis=1) / np.cos(g1) + 0.5, lip_c)     # (C,)
-    d_line = distances(near, line, np.broadcast_to(t_line, line.shape[:-1])) - lip[:, None]
+    if field is not None:
+        d_line = kernels_distance.static_min_distance_m(field, line) - lip[:, None]
+    else:
+        d_line = distances(near, line, np.broadcast_to(t_line, line.shape[:-1])) - lip[:, None]
     prefix = np.minimum.accumulate(d_line, axis=1)                         # (C, n_line + 1)
-    best = np.full(n_c, -np.inf)
-    live = np.ones(n_c, dtype=bool)
+    best = (np.full(n_c, -np.inf) if shallow_best is None
+            else np.array(shallow_best, dtype=np.float64, copy=True))
+    live = best < 0.0
     ang = omega * (i + 0.5) * hs
+    tan_turn = np.tan(g_turn)
+    if field is not None:
+        hd = psi1[None, :, None] + np.array([1.0, -1.0])[:, None, None] * ang[None, None, :]
+        cos_hd, sin_hd = np.cos(hd), np.sin(hd)                          # (2, C, L)
+        escape_best = kernels_distance.kernel("escape_best")
     for lo, hi in zip(_CHUNKS, _CHUNKS[1:] + (n_j,), strict=True):
         hi = min(hi, n_j)
         if lo >= hi or not live.any():
             break
         cs = np.flatnonzero(live)
         js = np.arange(lo, hi)
-        js = js[(js < SHALLOW_STARTS) | ((js - SHALLOW_STARTS) % stride == 0)]
+        js = js[((js < SHALLOW_STARTS) & (shallow_best is None))
+                | ((js >= SHALLOW_STARTS) & ((js - SHALLOW_STARTS) % stride == 0))]
         if js.size == 0:
             continue
         m = js * m_tick
-        ok = (prefix[cs][:, m] >= thr) | (m == 0)[None, :]       # j = 0 scores the least bad
-        got = _turn_scores(m, line[cs], t_line, ds[cs], spd[cs], ang, np.tan(g_turn[cs]),
-                           psi1[cs], omega, hs, lo_z[cs], hi_z[cs], near, distances,
-                           lip[cs])                                    # (Ca, J)
-        score = np.where(ok, np.minimum(prefix[cs][:, m], got) - thr, -np.inf)
-        best[cs] = np.maximum(best[cs], score.max(axis=1))
+        if field is not None:
+            escape_best(cs, m, line, ds, cos_hd, sin_hd, tan_turn, psi1, spd, lo_z[:, 0],
+                        hi_z[:, 0], lip, prefix, omega, hs, thr, _COS, _SIN, field.kind,
+                        field.ref, field.dims, best)
+        else:
+            ok = (prefix[cs][:, m] >= thr) | (m == 0)[None, :]   # j = 0 scores the least bad
+            got = _turn_scores(m, line[cs], t_line, ds[cs], spd[cs], ang, tan_turn[cs],
+                               psi1[cs], omega, hs, lo_z[cs], hi_z[cs], near, distances,
+                               lip[cs])                                # (Ca, J)
+            score = np.where(ok, np.minimum(prefix[cs][:, m], got) - thr, -np.inf)
+            best[cs] = np.maximum(best[cs], score.max(axis=1))
         live &= (best < 0.0) & (prefix[:, min(hi, n_j - 1) * m_tick] >= thr)
     return best
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -33,6 +34,9 @@ _ro: Any = None
 _rw: Any = None
 _void: Any = None
 
+#: a point is skipped only when its Lipschitz bound beats the running minimum by this (m):
+#: rounding cannot make a skip change the result
+_SKIP_EPS_M = 1e-6
 #: the shapes the kernel computes, by code
 SHAPES = {"sphere": 0, "box": 1, "cylinder": 2}
 
@@ -54,45 +58,129 @@ def __getattr__(name: str) -> object:
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
+@_kernel(lambda: _F8(_F8, _F8, _F8, _ro(1, _I8), _ro(2), _ro(2)))
+def point_distance(x, y, z, kind, ref, dims):  # pragma: no cover - compiled
+    """The least signed distance of the point (x, y, z) to the true surfaces of the
+    obstacles kind[w] 0 sphere (ref centre, dims[w, 0] radius), 1 box (ref centre, dims
+    half sizes), 2 cylinder (ref base point, dims[w, 0] radius, dims[w, 1] height)."""
+    best = math.inf
+    for w in range(kind.shape[0]):
+        dx, dy, dz = x - ref[w, 0], y - ref[w, 1], z - ref[w, 2]
+        k = kind[w]
+        if k == 0:
+            d = math.sqrt(dx * dx + dy * dy + dz * dz) - dims[w, 0]
+        elif k == 1:
+            qx = abs(dx) - dims[w, 0]
+            qy = abs(dy) - dims[w, 1]
+            qz = abs(dz) - dims[w, 2]
+            ox, oy, oz = max(qx, 0.0), max(qy, 0.0), max(qz, 0.0)
+            d = math.sqrt(ox * ox + oy * oy + oz * oz) + min(max(qx, max(qy, qz)), 0.0)
+        else:
+            qr = math.hypot(dx, dy) - dims[w, 0]
+            qh = max(-dz, dz - dims[w, 1])
+            orr, oh = max(qr, 0.0), max(qh, 0.0)
+            d = math.sqrt(orr * orr + oh * oh) + min(max(qr, qh), 0.0)
+        if d < best:
+            best = d
+    return best
+
+
 @_kernel(lambda: _void(_ro(2), _ro(1, _I8), _ro(2), _ro(2), _rw(1)))
 def min_distance(points, kind, ref, dims, out):  # pragma: no cover - compiled
-    """out[p] = min over obstacles w of the signed distance of points[p] (P, 3) to w's
-    true surface: kind[w] 0 sphere (ref centre, dims[w, 0] radius), 1 box (ref centre,
-    dims half sizes), 2 cylinder (ref base point, dims[w, 0] radius, dims[w, 1] height)."""
+    """out[p] = `point_distance` of points[p] (P, 3)."""
     for p in range(points.shape[0]):
-        x, y, z = points[p, 0], points[p, 1], points[p, 2]
-        best = math.inf
-        for w in range(kind.shape[0]):
-            dx, dy, dz = x - ref[w, 0], y - ref[w, 1], z - ref[w, 2]
-            k = kind[w]
-            if k == 0:
-                d = math.sqrt(dx * dx + dy * dy + dz * dz) - dims[w, 0]
-            elif k == 1:
-                qx = abs(dx) - dims[w, 0]
-                qy = abs(dy) - dims[w, 1]
-                qz = abs(dz) - dims[w, 2]
-                ox, oy, oz = max(qx, 0.0), max(qy, 0.0), max(qz, 0.0)
-                d = math.sqrt(ox * ox + oy * oy + oz * oz) + min(max(qx, max(qy, qz)), 0.0)
-            else:
-                qr = math.hypot(dx, dy) - dims[w, 0]
-                qh = max(-dz, dz - dims[w, 1])
-                orr, oh = max(qr, 0.0), max(qh, 0.0)
-                d = math.sqrt(orr * orr + oh * oh) + min(max(qr, qh), 0.0)
-            if d < best:
-                best = d
-        out[p] = best
+        out[p] = point_distance(points[p, 0], points[p, 1], points[p, 2], kind, ref, dims)
 
 
-def compiled(obstacles: Sequence[Any]) -> bool:
-    """Whether every obstacle is static and of a shape the kernel computes."""
-    return all(o.shape in SHAPES and not np.any(o.velocity_mps) for o in obstacles)
+@_kernel(lambda: _void(_ro(1, _I8), _ro(1, _I8), _ro(3), _ro(2), _ro(3), _ro(3), _ro(2),
+                       _ro(1), _ro(2), _ro(1), _ro(1), _ro(1), _ro(2), _F8, _F8, _F8,
+                       _ro(1), _ro(1), _ro(1, _I8), _ro(2), _ro(2), _rw(1)))
+def escape_best(cs, m, line, ds, cos_hd, sin_hd, tan_turn, psi1, spd, lo_z, hi_z, lip,
+                prefix, omega, hs, thr, circ_cos, circ_sin, kind, ref, dims,
+                best):  # pragma: no cover - compiled
+    """best[c] = max(best[c], the lagged escapes' scores) for the candidates cs and the
+    turn starts at straight samples m (escape_lagged._turn_scores, the same samples in
+    the same order): per escape (c, j, side), min(prefix[c, m_j], the least distance less
+    lip[c] over the turn's L spiral samples and the circle after them) − thr. An escape
+    is left as soon as its running minimum is no more than best[c] (it cannot raise the
+    maximum: the result is the same as scoring it in full), and skipped when j > 0 and
+    its straight already came nearer than thr (escape_lagged's rule). Points that cannot
+    lower an escape's minimum (by the Lipschitz bound from the last point computed) are
+    not computed."""
+    n_turn = tan_turn.shape[1]
+    n_circ = circ_cos.shape[0]
+    for ci in range(cs.shape[0]):
+        c = cs[ci]
+        for jj in range(m.shape[0]):
+            jm = m[jj]
+            pm = prefix[c, jm]
+            if jm > 0 and not pm >= thr:
+                continue
+            for s in range(2):
+                sign = 1.0 - 2.0 * s
+                run = pm - thr
+                if run <= best[c]:
+                    continue
+                bx, by, bz = line[c, jm, 0], line[c, jm, 1], line[c, jm, 2]
+                ax, ay, az = 0.0, 0.0, 0.0
+                x, y, z = bx, by, bz
+                # the last point whose distance was computed, and that distance: true
+                # distances are 1-Lipschitz, so a point q' with D − |q' − q| − lip − thr
+                # > run cannot lower run and is not computed (the same minimum)
+                ex, ey, ez, de = x, y, z, -math.inf
+                for q in range(n_turn):
+                    seg = ds[c, jm + q]
+                    ax += seg * cos_hd[s, c, q]
+                    ay += seg * sin_hd[s, c, q]
+                    az += seg * tan_turn[c, q]
+                    x, y = bx + ax, by + ay
+                    z = min(max(bz + az, lo_z[c]), hi_z[c])
+                    gap = math.sqrt((x - ex) ** 2 + (y - ey) ** 2 + (z - ez) ** 2)
+                    if de - gap - lip[c] - thr > run + _SKIP_EPS_M:
+                        continue
+                    de = point_distance(x, y, z, kind, ref, dims)
+                    ex, ey, ez = x, y, z
+                    d = de - lip[c] - thr
+                    if d < run:
+                        run = d
+                        if run <= best[c]:
+                            break
+                if run <= best[c]:
+                    continue
+                r = spd[c, jm + n_turn - 1] / omega
+                psi_end = psi1[c] + sign * omega * n_turn * hs
+                cx = x - sign * r * math.sin(psi_end)
+                cy = y + sign * r * math.cos(psi_end)
+                for q in range(n_circ):
+                    px, py = cx + r * circ_cos[q], cy + r * circ_sin[q]
+                    gap = math.sqrt((px - ex) ** 2 + (py - ey) ** 2 + (z - ez) ** 2)
+                    if de - gap - lip[c] - thr > run + _SKIP_EPS_M:
+                        continue
+                    de = point_distance(px, py, z, kind, ref, dims)
+                    ex, ey, ez = px, py, z
+                    d = de - lip[c] - thr
+                    if d < run:
+                        run = d
+                        if run <= best[c]:
+                            break
+                if run > best[c]:
+                    best[c] = run
 
 
-def static_min_distance_m(obstacles: Sequence[Any], points_m: NDArray[np.float64]
-                          ) -> NDArray[np.float64]:
-    """min over `obstacles` (static; `compiled(obstacles)`) of the signed true-surface
-    distance (m) of points (..., 3); +inf with no obstacle."""
-    pts = np.ascontiguousarray(points_m, dtype=np.float64).reshape(-1, 3)
+@dataclass(frozen=True, slots=True)
+class StaticField:
+    """Static obstacles packed for the kernels (`pack`): shape codes, reference points,
+    dimensions."""
+
+    kind: NDArray[np.int64]
+    ref: NDArray[np.float64]
+    dims: NDArray[np.float64]
+
+
+def pack(obstacles: Sequence[Any]) -> StaticField | None:
+    """The obstacles as a `StaticField`, or None unless `compiled(obstacles)`."""
+    if not compiled(obstacles):
+        return None
     n = len(obstacles)
     kind = np.empty(n, dtype=np.int64)
     ref = np.empty((n, 3))
@@ -106,11 +194,28 @@ def static_min_distance_m(obstacles: Sequence[Any], points_m: NDArray[np.float64
             dims[w, 0] = o.radius_m
             if o.shape == "cylinder":
                 dims[w, 1] = o.height_m
+    return StaticField(kind, ref, dims)
+
+
+def compiled(obstacles: Sequence[Any]) -> bool:
+    """Whether every obstacle is static and of a shape the kernel computes."""
+    return all(o.shape in SHAPES and not np.any(o.velocity_mps) for o in obstacles)
+
+
+def static_min_distance_m(obstacles: Sequence[Any] | StaticField,
+                          points_m: NDArray[np.float64]) -> NDArray[np.float64]:
+    """min over `obstacles` (static; `compiled(obstacles)`, or packed) of the signed
+    true-surface distance (m) of points (..., 3); +inf with no obstacle."""
+    field = obstacles if isinstance(obstacles, StaticField) else pack(obstacles)
+    if field is None:
+        raise ValueError("static_min_distance_m: only static spheres, boxes and cylinders")
+    pts = np.ascontiguousarray(points_m, dtype=np.float64).reshape(-1, 3)
     out = np.empty(pts.shape[0])
-    _kernel_fn()(pts, kind, ref, dims, out)
+    kernel("min_distance")(pts, field.kind, field.ref, field.dims, out)
     return out.reshape(np.shape(points_m)[:-1])
 
 
-def _kernel_fn() -> Any:
+def kernel(name: str) -> Any:
+    """The compiled kernel `name` (compiled or loaded from the cache on first use)."""
     _load()
-    return globals()["min_distance"]
+    return globals()[name]

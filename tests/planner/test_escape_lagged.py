@@ -146,3 +146,75 @@ def test_a_late_command_is_modelled_too() -> None:
 def test_a_crease_is_not_entered_by_a_lagging_vehicle() -> None:
     obs = [_cyl("a", 1200.0, 350.0, 300.0), _cyl("b", 1200.0, -350.0, 300.0)]
     assert _fly(obs, [0.0, 0.0, 900.0], 0.0, [2400.0, 0.0, 900.0], 80.0, RESP) >= BUF
+
+
+def _mixed_field(rng: np.random.Generator) -> list[ObstacleState]:
+    """A few cylinders, spheres and boxes within a kilometre of the origin."""
+    out = []
+    for k in range(int(rng.integers(1, 7))):
+        x, y = rng.uniform(-900.0, 900.0, 2)
+        kind = ("cylinder", "sphere", "box")[k % 3]
+        if kind == "cylinder":
+            out.append(_cyl(f"c{k}", x, y, float(rng.uniform(80.0, 300.0))))
+        elif kind == "sphere":
+            out.append(ObstacleState(id=f"s{k}", shape="sphere",
+                                     reference_m=[x, y, float(rng.uniform(500.0, 1300.0))],
+                                     velocity_mps=(0.0, 0.0, 0.0),
+                                     radius_m=float(rng.uniform(80.0, 300.0))))
+        else:
+            out.append(ObstacleState(id=f"b{k}", shape="box",
+                                     reference_m=[x, y, float(rng.uniform(600.0, 1200.0))],
+                                     velocity_mps=(0.0, 0.0, 0.0),
+                                     size_m=tuple(rng.uniform(50.0, 250.0, 3))))
+    return out
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_the_compiled_escape_scores_are_the_numpy_ones(seed: int) -> None:
+    """kernels_distance.escape_best (pruned, points skipped by the Lipschitz bound) gives
+    the scores of the numpy path on the same samples, for every candidate, on the
+    shallow pass, the deep pass and the deep pass after a shallow one."""
+    from companion.planner import kernels_distance
+    from companion.planner.escape_guard import _min_distances
+    from companion.planner.escape_lagged import SHALLOW_STARTS, lagged_scores
+    rng = np.random.default_rng(seed)
+    field = _mixed_field(rng)
+    packed = kernels_distance.pack(field)
+    assert packed is not None
+    p = np.array([*rng.uniform(-300.0, 300.0, 2), rng.uniform(700.0, 1100.0)])
+    spd, psi, gam = rng.uniform(30.0, 70.0), rng.uniform(-math.pi, math.pi), rng.uniform(-0.2, 0.2)
+    v = spd * np.array([math.cos(psi), math.sin(psi), math.tan(gam)])
+    heads = psi + rng.uniform(-0.5, 0.5, 8)
+    s = rng.uniform(30.0, 70.0, 8)
+    cands = np.stack([s * np.cos(heads), s * np.sin(heads), rng.uniform(-10, 10, 8)], axis=1)
+    thr = BUF + 1.0
+    for starts, stride in ((SHALLOW_STARTS, 1), (81, 4), (81, 1)):
+        want = lagged_scores(p, v, cands, DT, LIM, field, thr, _min_distances, RESP,
+                             starts, stride)
+        got = lagged_scores(p, v, cands, DT, LIM, field, thr, _min_distances, RESP,
+                            starts, stride, packed)
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-6)
+    shallow = lagged_scores(p, v, cands, DT, LIM, field, thr, _min_distances, RESP,
+                            SHALLOW_STARTS, 1, packed)
+    both = lagged_scores(p, v, cands, DT, LIM, field, thr, _min_distances, RESP, 81, 4,
+                         packed, shallow_best=shallow)
+    full = lagged_scores(p, v, cands, DT, LIM, field, thr, _min_distances, RESP, 81, 4)
+    # the deep pass after a shallow one stops where the shallow one was viable already
+    np.testing.assert_allclose(both[shallow < 0], full[shallow < 0], rtol=0, atol=1e-6)
+    assert np.all(both[shallow >= 0] == shallow[shallow >= 0])
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1))
+def test_the_compiled_distance_is_geometrys(seed: int) -> None:
+    """kernels_distance.static_min_distance_m equals companion.geometry's signed distance
+    (the shapes runs are judged on), inside and outside, for spheres, boxes, cylinders."""
+    from companion.planner import kernels_distance
+    rng = np.random.default_rng(seed)
+    field = _mixed_field(rng)
+    pts = np.concatenate([rng.uniform(-1200.0, 1200.0, (200, 2)),
+                          rng.uniform(0.0, 2500.0, (200, 1))], axis=1)
+    pts[:20] = field[0].reference_m            # on its reference point (a surface or centre)
+    want = np.min([signed_distance_m(o, o.reference_m, pts) for o in field], axis=0)
+    np.testing.assert_allclose(kernels_distance.static_min_distance_m(field, pts), want,
+                               rtol=0, atol=1e-9)
