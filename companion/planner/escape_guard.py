@@ -59,6 +59,7 @@ from companion.planner.escape_lagged import (
     escape_duration_s,
     escape_reach_m,
     lagged_scores,
+    latency_state,
 )
 
 FloatArray = NDArray[np.float64]
@@ -192,7 +193,8 @@ def _scores(p: FloatArray, vel: FloatArray, dt: float, v_min: float, omega: floa
 
 def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray, dt_s: float,
                    obstacles: Sequence[Any], limits: Any, buffer_m: float,
-                   moving: bool = False, response: VehicleResponse | None = None
+                   moving: bool = False, response: VehicleResponse | None = None,
+                   in_flight: Sequence[FloatArray | None] | None = None
                    ) -> tuple[FloatArray, NDArray[np.bool_]]:
     """The commands to send (N, 3) and which of them the guard changed (N,).
 
@@ -204,7 +206,10 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
     each command at once for dt_s, and the escapes are the analytic ones above; a
     `VehicleResponse` (live runs): a command is flown for one tick with the vehicle's
     lags and the escapes slow down and turn as that vehicle would (escape_lagged.py).
-    Pure: no state is kept between calls.
+    in_flight (with a response): per UAV, None or the commands sent to it within the
+    latency, (K, 4) rows [age_s, vx, vy, vz] newest last (`escape_lagged.fly_tick`):
+    the vehicle flies those before the new command takes effect; without them it is
+    modelled flying on as it is. Pure: no state is kept between calls.
     """
     out = np.array(cmd_mps, dtype=np.float64, copy=True)
     changed = np.zeros(out.shape[0], dtype=bool)
@@ -251,13 +256,18 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
         near = [obstacles[k] for k in sel]
         field = kernels_distance.pack(near) if response is not None else None
 
+        start = None if response is None else latency_state(
+            p_m[i], v_prev_mps[i], limits, response, None if in_flight is None else in_flight[i])
+
         def score_of(cv: FloatArray, i: int = i, near: list = near,
-                     field: kernels_distance.StaticField | None = field) -> float:
+                     field: kernels_distance.StaticField | None = field,
+                     start: tuple | None = start) -> float:
             if response is None:
                 return float(_scores(p_m[i], cv[None], dt_s, v_min, omega, near, thr,
                                      band)[0])
             return float(lagged_scores(p_m[i], v_prev_mps[i], cv[None], dt_s, limits, near,
-                                       thr, _min_distances, response, field=field)[0])
+                                       thr, _min_distances, response, field=field,
+                                       start=start)[0])
 
         if score_of(c) >= 0.0:                  # c, on every turn start (chunked)
             continue
@@ -298,7 +308,7 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
                         _min_distances, response,
                         MAX_TURN_STARTS + 1 if deep else SHALLOW_STARTS,
                         DEEP_STRIDE if deep else 1, field,
-                        shallow_best=score[block] if deep else None)
+                        shallow_best=score[block] if deep else None, start=start)
                     viable = block[score[block] >= 0.0]
                     if viable.size:
                         pick = int(viable[0])   # the nearest viable candidate

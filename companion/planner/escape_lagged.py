@@ -26,6 +26,13 @@ straights keep the flight-path angle reached, the height held inside the altitud
 the turns level off with τ_γ. Escape j + 1 flown one tick is escape j from the next
 state, so, as with the instant escapes, a sent command's escape stays a candidate
 (`guard_commands` offers "hold the heading at v_min" and the extreme turns).
+
+The latency (state measured → command in effect) is flown with the commands already
+sent and not yet replaced (`in_flight`, kept by the runtime in a `SentLog`): modelled as
+"the vehicle flies on as it is" instead, a sent escape's continuation was judged from a
+state a tick's turn short of the real one and lost its viability (measured in
+benchmarks/bench_guard.py: 52–61 m against a 60 m buffer on 6 of 8 dense fields; with
+the commands in flight ≥ 64.6 m on all 8).
 """
 
 from __future__ import annotations
@@ -98,41 +105,139 @@ class VehicleResponse:
         return omega_max_rad_s * min(1.0, frac)
 
 
+class SentLog:
+    """The commands sent to each vehicle recently, for the guard's `in_flight` (a live
+    runtime's bookkeeping; times are the caller's mission seconds)."""
+
+    def __init__(self, keep: int = 16) -> None:
+        self._keep = keep
+        self._sent: dict[str, list[tuple[float, FloatArray]]] = {}
+
+    def note(self, key: str, t_s: float, cmd_mps: ArrayLike) -> None:
+        """cmd_mps (3,) ENU was sent to `key` at t_s (not earlier than its last)."""
+        log = self._sent.setdefault(key, [])
+        if log and t_s < log[-1][0]:
+            raise ValueError(f"SentLog.note: {key}: t_s {t_s!r} before the last command's "
+                             f"{log[-1][0]!r}")
+        log.append((float(t_s), np.array(cmd_mps, dtype=np.float64).reshape(3)))
+        del log[:-self._keep]
+
+    def rows(self, key: str, t_s: float, window_s: float) -> FloatArray | None:
+        """(K, 4) [age_s, vx, vy, vz] of the commands to `key` sent within window_s
+        before t_s, plus the one before them (it may still be in effect), newest last;
+        None if none was."""
+        log = self._sent.get(key)
+        if not log:
+            return None
+        recent = [k for k, (t, _) in enumerate(log) if t_s - t <= window_s]
+        first = max((recent[0] - 1) if recent else len(log) - 1, 0)
+        return np.array([[max(t_s - t, 0.0), *c] for t, c in log[first:]])
+
+
 def _wrap(a: FloatArray) -> FloatArray:
     return np.mod(a + np.pi, 2.0 * np.pi) - np.pi
 
 
-def fly_tick(p: FloatArray, v: FloatArray, cmd: FloatArray, limits: Any,
-             resp: VehicleResponse) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    """latency_s of the vehicle's own velocity held (the command before, approximated:
-    the vehicle flies on as it is), then one tick of commands cmd (C, 3), from the state
-    p (3,), v (3,) ENU; the emulator's Euler steps (airborne fixed wing, no wind).
-    Returns position (C, 3), horizontal speed, heading and flight-path angle (C,)."""
-    n = cmd.shape[0]
-    vh0 = math.hypot(v[0], v[1])
-    spd = np.full(n, min(max(vh0, limits.v_min_mps), limits.v_max_mps))
-    psi = np.full(n, math.atan2(v[1], v[0]))
-    gam = np.full(n, math.atan2(v[2], max(vh0, 1e-6)))
-    pos = np.repeat(np.asarray(p, dtype=np.float64)[None], n, axis=0)
+def _law(pos: FloatArray, spd: FloatArray, psi: FloatArray, gam: FloatArray,
+         cmd: FloatArray, duration_s: float, limits: Any, resp: VehicleResponse) -> None:
+    """Fly commands cmd (C, 3) for duration_s from the states (C,) in place: the
+    emulator's law (sim_vehicle.dynamics.step, airborne fixed wing, no wind) in Euler
+    steps of at most substep_s."""
+    steps = max(1, math.ceil(duration_s / resp.substep_s - 1e-9))
+    h = duration_s / steps
+    a, w = resp.accel_max_mps2, limits.omega_max_rad_s
     ch = np.hypot(cmd[:, 0], cmd[:, 1])
     v_cmd = np.clip(ch, limits.v_min_mps, limits.v_max_mps)
     psi_cmd = np.where(ch > 1e-6, np.arctan2(cmd[:, 1], cmd[:, 0]), psi)
-    if resp.latency_s > 0.0:              # the vehicle's own motion, straight on
-        pos += np.array([v[0], v[1], v[2]]) * resp.latency_s
-    steps = max(1, math.ceil(resp.tick_s / resp.substep_s - 1e-9))
-    h = resp.tick_s / steps
-    a, w = resp.accel_max_mps2, limits.omega_max_rad_s
     for _ in range(steps):
-        spd = np.clip(spd + np.clip((v_cmd - spd) / resp.tau_v_s, -a, a) * h,
-                      limits.v_min_mps, limits.v_max_mps)
-        psi = _wrap(psi + np.clip(_wrap(psi_cmd - psi) / resp.tau_psi_s, -w, w) * h)
+        spd[:] = np.clip(spd + np.clip((v_cmd - spd) / resp.tau_v_s, -a, a) * h,
+                         limits.v_min_mps, limits.v_max_mps)
+        psi[:] = _wrap(psi + np.clip(_wrap(psi_cmd - psi) / resp.tau_psi_s, -w, w) * h)
         g_cmd = np.clip(np.arctan2(cmd[:, 2], np.maximum(spd, 1e-6)), limits.gamma_min_rad,
                         limits.gamma_max_rad)
-        gam = np.clip(gam + (g_cmd - gam) * min(1.0, h / resp.tau_gamma_s),
-                      limits.gamma_min_rad, limits.gamma_max_rad)
+        gam[:] = np.clip(gam + (g_cmd - gam) * min(1.0, h / resp.tau_gamma_s),
+                         limits.gamma_min_rad, limits.gamma_max_rad)
         pos[:, 0] += spd * np.cos(psi) * h
         pos[:, 1] += spd * np.sin(psi) * h
         pos[:, 2] += spd * np.tan(gam) * h
+
+
+def in_flight_segments(in_flight: FloatArray | None, latency_s: float
+                       ) -> list[tuple[float, FloatArray]]:
+    """The latency window [0, latency_s] from now as (duration_s, command (3,)) segments,
+    oldest first: in_flight (K, 4) rows [age_s, vx, vy, vz] ENU, the commands sent
+    age_s ago (newest last), each in effect from latency_s − age_s until the next one's
+    start. Uncovered time before the oldest is returned as a segment with command None
+    (the vehicle flies on as it is)."""
+    if latency_s <= 0.0:
+        return []
+    rows = np.zeros((0, 4)) if in_flight is None else np.asarray(in_flight, dtype=np.float64)
+    if rows.ndim != 2 or rows.shape[1] != 4 or not np.all(np.isfinite(rows)):
+        raise ValueError(f"in_flight: need finite (K, 4) rows [age_s, vx, vy, vz], got "
+                         f"shape {rows.shape}")
+    if np.any(np.diff(rows[:, 0]) > 0.0) or np.any(rows[:, 0] < 0.0):
+        raise ValueError("in_flight: ages must be ≥ 0 and not increasing (newest last)")
+    starts = np.clip(latency_s - rows[:, 0], 0.0, latency_s)
+    ends = np.append(starts[1:], latency_s)
+    segs: list[tuple[float, Any]] = []
+    first = float(starts[0]) if rows.shape[0] else latency_s
+    if first > 0.0:
+        segs.append((first, None))
+    for k in range(rows.shape[0]):
+        if ends[k] - starts[k] > 1e-9:
+            segs.append((float(ends[k] - starts[k]), rows[k, 1:]))
+    return segs
+
+
+def latency_state(p: FloatArray, v: FloatArray, limits: Any, resp: VehicleResponse,
+                  in_flight: FloatArray | None = None
+                  ) -> tuple[FloatArray, float, float, float]:
+    """The vehicle when a command sent now takes effect, from the state p (3,), v (3,)
+    ENU: latency_s of the commands already sent (`in_flight`, see `in_flight_segments`;
+    without them, or before the oldest, the vehicle flies on as it is: its own velocity
+    held). Returns position (3,), horizontal speed, heading, flight-path angle."""
+    vh0 = math.hypot(v[0], v[1])
+    spd = min(max(vh0, limits.v_min_mps), limits.v_max_mps)
+    psi = math.atan2(v[1], v[0])
+    gam = math.atan2(v[2], max(vh0, 1e-6))
+    x, y, z = (float(c) for c in p)
+    a, w = resp.accel_max_mps2, limits.omega_max_rad_s
+    g_lo, g_hi = limits.gamma_min_rad, limits.gamma_max_rad
+    for duration, sent in in_flight_segments(in_flight, resp.latency_s):
+        if sent is None:                  # the vehicle's own motion, straight on
+            x, y, z = x + v[0] * duration, y + v[1] * duration, z + v[2] * duration
+            continue
+        # `_law` for one state, in scalars (the same steps; tested against the emulator)
+        steps = max(1, math.ceil(duration / resp.substep_s - 1e-9))
+        h = duration / steps
+        ch = math.hypot(sent[0], sent[1])
+        v_cmd = min(max(ch, limits.v_min_mps), limits.v_max_mps)
+        psi_cmd = math.atan2(sent[1], sent[0]) if ch > 1e-6 else psi
+        for _ in range(steps):
+            spd = min(max(spd + min(max((v_cmd - spd) / resp.tau_v_s, -a), a) * h,
+                          limits.v_min_mps), limits.v_max_mps)
+            psi = math.remainder(psi + min(max(math.remainder(psi_cmd - psi, 2 * math.pi)
+                                               / resp.tau_psi_s, -w), w) * h, 2 * math.pi)
+            g_cmd = min(max(math.atan2(sent[2], max(spd, 1e-6)), g_lo), g_hi)
+            gam = min(max(gam + (g_cmd - gam) * min(1.0, h / resp.tau_gamma_s), g_lo), g_hi)
+            x += spd * math.cos(psi) * h
+            y += spd * math.sin(psi) * h
+            z += spd * math.tan(gam) * h
+    return np.array([x, y, z]), spd, psi, gam
+
+
+def fly_tick(p: FloatArray, v: FloatArray, cmd: FloatArray, limits: Any,
+             resp: VehicleResponse, in_flight: FloatArray | None = None,
+             start: tuple[FloatArray, float, float, float] | None = None
+             ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """`latency_state` (or `start`, its result computed once), then one tick of commands
+    cmd (C, 3); the emulator's Euler steps (airborne fixed wing, no wind).
+    Returns position (C, 3), horizontal speed, heading and flight-path angle (C,)."""
+    n = cmd.shape[0]
+    p0, s0, h0, g0 = latency_state(p, v, limits, resp, in_flight) if start is None else start
+    pos = np.repeat(np.asarray(p0, dtype=np.float64).reshape(1, 3), n, axis=0)
+    spd, psi, gam = np.full(n, s0), np.full(n, h0), np.full(n, g0)
+    _law(pos, spd, psi, gam, cmd, resp.tick_s, limits, resp)
     return pos, spd, psi, gam
 
 
@@ -180,7 +285,9 @@ def lagged_scores(p: FloatArray, v_now: FloatArray, cands: FloatArray, dt_s: flo
                   distances: Any, resp: VehicleResponse,
                   starts: int = MAX_TURN_STARTS + 1, stride: int = 1,
                   field: kernels_distance.StaticField | None = None,
-                  shallow_best: FloatArray | None = None) -> FloatArray:
+                  shallow_best: FloatArray | None = None,
+                  in_flight: FloatArray | None = None,
+                  start: tuple[FloatArray, float, float, float] | None = None) -> FloatArray:
     """Per candidate (C,), its best lagged escape's worst margin (true distance − thr,
     less the sampling lip); ≥ 0 is viable.
 
@@ -197,10 +304,12 @@ def lagged_scores(p: FloatArray, v_now: FloatArray, cands: FloatArray, dt_s: flo
     turns are scored by the compiled `kernels_distance.escape_best` (the same samples,
     each escape left once it cannot beat its candidate's best), `distances` unused.
     shallow_best: these candidates' scores from a pass with starts ≤ SHALLOW_STARTS;
-    those turn starts are not scored again (the result is the same).
+    those turn starts are not scored again (the result is the same). in_flight: the
+    commands already sent and not yet in effect, or start: `latency_state` of them
+    (`fly_tick`).
     """
     n_c = cands.shape[0]
-    pos1, v1, psi1, g1 = fly_tick(p, v_now, cands, limits, resp)
+    pos1, v1, psi1, g1 = fly_tick(p, v_now, cands, limits, resp, in_flight, start)
     omega = resp.turn_rate_rad_s(limits.omega_max_rad_s, dt_s)
     v_min = limits.v_min_mps
     m_tick = max(1, math.ceil(resp.tick_s / resp.sample_s - 1e-9))

@@ -41,6 +41,7 @@ UAV's current velocity.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -134,7 +135,8 @@ class Planner:
 
     def step(self, snap: TeamSnapshot, dt_s: float,
              settings: AvoidanceSettings | None = None,
-             guard_obstacles: tuple[ObstacleState, ...] | None = None) -> PlanStep:
+             guard_obstacles: tuple[ObstacleState, ...] | None = None,
+             in_flight: Sequence[FloatArray | None] | None = None) -> PlanStep:
         """desired_velocities, then `limit_velocity` against each UAV's velocity now.
 
         info: "phase_errors_rad" (N−1,), "speeds_mps" (N,) commanded horizontal speeds,
@@ -147,6 +149,8 @@ class Planner:
         could affect (planned in one batch), "nonfinite" count of fallbacks.
         guard_obstacles: the true shapes the escape guard judges (default snap.obstacles;
         differs when the guidance sees merged models: merge_overlaps, closures.py).
+        in_flight: per UAV, the commands sent and not yet in effect, for the guard's
+        vehicle model (`escape_guard.guard_commands`; live runs, `SentLog.rows`).
         """
         desired, info = self._plan(snap, settings, want_info=True)
         if not (dt_s > 0 and math.isfinite(dt_s)):
@@ -160,7 +164,8 @@ class Planner:
         if pp.escape_guard and judged:
             flyable, guarded = guard_commands(snap.positions_m, snap.velocities_mps, flyable,
                                               dt_s, judged, pp.limits, pp.buffer_m,
-                                              response=pp.guard_response)
+                                              response=pp.guard_response,
+                                              in_flight=in_flight)
             info["escape_guard"] = guarded
         return PlanStep(flyable, desired, info)
 

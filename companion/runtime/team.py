@@ -49,7 +49,7 @@ from companion.mavlink import (
 )
 from companion.mavlink import codec as C
 from companion.mavlink.bringup import stop_stream
-from companion.planner.escape_lagged import VehicleResponse
+from companion.planner.escape_lagged import SentLog, VehicleResponse
 from companion.planner.params import PlannerParams
 from companion.planner.planner import Planner, TeamSnapshot
 from companion.runtime.config import RunConfig
@@ -149,6 +149,7 @@ class TeamRuntime:
         self._fresh_telemetry: set[str] = set()
         self._telemetry_event = asyncio.Event()
         self._planned: dict[str, np.ndarray] = {}  # ū per vehicle, for the plan messages
+        self._sent = SentLog()     # the setpoints in flight, for the guard's vehicle model
         self.last_plan_ms: float | None = None
         self.holding = False
         self.tick_count = 0
@@ -456,8 +457,12 @@ class TeamRuntime:
         # eq. (3) over the planning step ΔT, not over one tick: the vehicle follows the
         # command with its own lag, so a command limited to what is flyable in 50 ms
         # (1.5° of heading) would make it turn at a fraction of ω_max (docs/runtime.md)
+        resp = self.base_params.guard_response
+        in_flight = None if resp is None else [
+            self._sent.rows(v, t, resp.latency_s + resp.tick_s) for v in team]
         step = self.planner(len(team)).step(snap, float(self.sc.dt_s), settings,
-                                            guard_obstacles=obstacles + lost_obstacles)
+                                            guard_obstacles=obstacles + lost_obstacles,
+                                            in_flight=in_flight)
         if (self._closures is not None and "escape_guard" in step.info
                 and self._closures.note(obstacles, pos, step.info["escape_guard"])):
             log.info("t=%.1f s: crease closed for the guidance: %s", t,
@@ -472,6 +477,7 @@ class TeamRuntime:
             self.streamers[vid].submit(VecEnu(float(v[0]), float(v[1]), float(v[2])),
                                        valid_for_s=deadline,
                                        tag=self.links[vid].telemetry.position_rx_perf_s)
+            self._sent.note(vid, t, v)
             self._planned[vid] = step.desired_mps[i]
         self.holding = False
         self.recorder.world(t, target.true_position_m, target.position_m, obstacles)

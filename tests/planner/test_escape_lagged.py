@@ -6,6 +6,8 @@ dynamics in the loop), where the instant escapes of the headless model do not.""
 from __future__ import annotations
 
 import math
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,26 +15,25 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from companion.geometry import signed_distance_m
-from companion.planner.escape_guard import guard_commands
-from companion.planner.escape_lagged import VehicleResponse, fly_tick, slowing_speed
-from companion.planner.limits import FlightLimits, limit_velocity
+from companion.planner.escape_lagged import (
+    SentLog,
+    VehicleResponse,
+    fly_tick,
+    in_flight_segments,
+    slowing_speed,
+)
+from companion.planner.limits import FlightLimits
 from companion.planner.obstacles import ObstacleState
 from sim_vehicle.dynamics import Command, DynamicsParams, VehicleState, step
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))   # --import-mode=importlib
+from guarded_flight import clearance_m, cylinder, dense_field, fly_guarded  # noqa: E402
 
 LIM = FlightLimits()
 EMU = DynamicsParams()
 RESP = VehicleResponse()
 BUF = 60.0
 DT = 1.0          # the planning step ΔT the runtime limits eq. (3) over
-
-
-def _cyl(i: str, x: float, y: float, r: float) -> ObstacleState:
-    return ObstacleState(id=i, shape="cylinder", reference_m=[x, y, 0.0],
-                         velocity_mps=(0.0, 0.0, 0.0), radius_m=r, height_m=2000.0)
-
-
-def _clearance(obstacles, p) -> float:
-    return min(float(signed_distance_m(o, o.reference_m, np.asarray(p))) for o in obstacles)
 
 
 @settings(max_examples=60, deadline=None)
@@ -52,6 +53,65 @@ def test_a_tick_is_flown_as_the_emulator_flies_it(v, psi, gam, dpsi, spd, vz) ->
     assert sp[0] == pytest.approx(s.v_mps, abs=1e-9)
     assert math.remainder(hd[0] - s.psi_rad, 2 * math.pi) == pytest.approx(0.0, abs=1e-9)
     assert gm[0] == pytest.approx(s.gamma_rad, abs=1e-9)
+
+
+@settings(max_examples=40, deadline=None)
+@given(v=st.floats(30.0, 70.0), psi=st.floats(-math.pi, math.pi),
+       sent=st.lists(st.tuples(st.floats(-1.0, 1.0), st.floats(20.0, 80.0),
+                               st.floats(-30.0, 30.0)), min_size=3, max_size=3),
+       dpsi=st.floats(-0.6, 0.6))
+def test_the_commands_in_flight_are_flown_as_the_emulator_flies_them(v, psi, sent, dpsi
+                                                                     ) -> None:
+    """Three commands sent a tick apart, the newest a tick ago, taking effect 0.24 s
+    after they were sent: the model flies the latency window with them, then the new
+    command's tick, to 1e-6 m of the emulator flying its queue."""
+    cmds = [np.array([sp * math.cos(psi + d), sp * math.sin(psi + d), vz])
+            for d, sp, vz in sent]
+    resp = VehicleResponse(latency_s=0.24)
+    s = VehicleState(0.0, 0.0, 1000.0, v_mps=v, psi_rad=psi, on_ground=False)
+    # effect windows from now: [0, 0.04] the oldest, [0.04, 0.14], [0.14, 0.24]
+    for cmd, n in zip(cmds, (2, 5, 5), strict=True):
+        for _ in range(n):
+            s = step(s, Command(*cmd), 0.02, EMU)
+    new = np.array([50.0 * math.cos(psi + dpsi), 50.0 * math.sin(psi + dpsi), 5.0])
+    for _ in range(5):
+        s = step(s, Command(*new), 0.02, EMU)
+    rows = np.array([[0.3, *cmds[0]], [0.2, *cmds[1]], [0.1, *cmds[2]]])
+    pos, sp, hd, gm = fly_tick(np.array([0.0, 0.0, 1000.0]),
+                               np.array([v * math.cos(psi), v * math.sin(psi), 0.0]),
+                               new[None], LIM, resp, rows)
+    np.testing.assert_allclose(pos[0], s.position_enu_m, atol=1e-6)
+    assert sp[0] == pytest.approx(s.v_mps, abs=1e-9)
+    assert math.remainder(hd[0] - s.psi_rad, 2 * math.pi) == pytest.approx(0.0, abs=1e-9)
+
+
+def test_the_latency_window_is_covered_once_by_the_commands_in_flight() -> None:
+    a, b = np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
+    segs = in_flight_segments(np.array([[0.4, *a], [0.1, *b]]), 0.25)
+    assert [d for d, _ in segs] == pytest.approx([0.15, 0.1])
+    np.testing.assert_array_equal(segs[0][1], a)
+    # nothing old enough to be in effect yet: the vehicle flies on as it is until then
+    segs = in_flight_segments(np.array([[0.1, *b]]), 0.25)
+    assert segs[0][0] == pytest.approx(0.15) and segs[0][1] is None
+    assert [d for d, _ in in_flight_segments(None, 0.25)] == [0.25]
+    assert in_flight_segments(np.array([[0.1, *b]]), 0.0) == []
+    with pytest.raises(ValueError, match="newest last"):
+        in_flight_segments(np.array([[0.1, *a], [0.3, *b]]), 0.25)
+    with pytest.raises(ValueError, match="finite"):
+        in_flight_segments(np.array([[0.1, np.nan, 0.0, 0.0]]), 0.25)
+
+
+def test_the_sent_log_gives_the_recent_commands_and_the_one_before() -> None:
+    log = SentLog(keep=4)
+    assert log.rows("uav1", 1.0, 0.35) is None
+    for k in range(6):
+        log.note("uav1", 0.1 * k, [float(k), 0.0, 0.0])
+    rows = log.rows("uav1", 0.55, 0.35)       # sent at 0.2 … 0.5, and 0.1 before them
+    np.testing.assert_allclose(rows[:, 0], [0.35, 0.25, 0.15, 0.05])
+    np.testing.assert_allclose(rows[:, 1], [2.0, 3.0, 4.0, 5.0])      # kept: the last 4
+    assert log.rows("uav2", 0.55, 0.35) is None
+    with pytest.raises(ValueError, match="before the last"):
+        log.note("uav1", 0.2, [0.0, 0.0, 0.0])
 
 
 @pytest.mark.parametrize("v0", [30.0, 33.0, 50.0, 70.0])
@@ -82,32 +142,15 @@ def test_bad_responses_and_too_short_a_step_are_refused() -> None:
 
 
 def _fly(obstacles, p0, psi0, goal, secs: float, response, speed: float = 70.0,
-         latency_s: float = 0.0) -> float:
-    """The emulator's fixed wing, guidance 'straight at the goal at `speed`' (blind to the
-    obstacles), eq. (3) over ΔT, the guard, a new command every tick, which takes effect
-    latency_s after the state it answers was measured: the least clearance."""
-    s = VehicleState(*p0, v_mps=speed, psi_rad=psi0, on_ground=False)
-    worst = math.inf
-    per_tick = round(RESP.tick_s / RESP.substep_s)
-    late = round(latency_s / RESP.substep_s)
-    queue = [Command(*s.velocity_enu_mps)] * late      # commands in flight, oldest first
-    for _ in range(round(secs / RESP.tick_s)):
-        p, v = np.array(s.position_enu_m), np.array(s.velocity_enu_mps)
-        want = np.asarray(goal, float) - p
-        want = speed * want / max(float(np.linalg.norm(want)), 1e-9)
-        c = limit_velocity(v[None], want[None], DT, LIM, p[None, 2])
-        c, _ = guard_commands(p[None], v[None], c, DT, obstacles, LIM, BUF, response=response)
-        queue += [Command(*c[0])] * per_tick
-        for _ in range(per_tick):
-            s = step(s, queue.pop(0), RESP.substep_s, EMU)
-            worst = min(worst, _clearance(obstacles, s.position_enu_m))
-    return worst
+         latency_s: float = 0.0, in_flight: bool = False) -> float:
+    return fly_guarded(obstacles, p0, psi0, goal, secs, response, speed, latency_s,
+                       in_flight)
 
 
 def _field(seed: int):
     rng = np.random.default_rng(seed)
-    obs = [_cyl(f"c{k}", rng.uniform(600, 2500), rng.uniform(-1000, 1000), rng.uniform(100, 400))
-           for k in range(int(rng.integers(1, 6)))]
+    obs = [cylinder(f"c{k}", rng.uniform(600, 2500), rng.uniform(-1000, 1000),
+                    rng.uniform(100, 400)) for k in range(int(rng.integers(1, 6)))]
     p0 = [0.0, rng.uniform(-300, 300), 900.0]
     goal = [rng.uniform(2000, 3500), rng.uniform(-1500, 1500), 900.0]
     return obs, p0, rng.uniform(-0.5, 0.5), goal
@@ -116,7 +159,7 @@ def _field(seed: int):
 # fields whose start leaves room to turn at 70 m/s (clearance ≥ buffer + 2.5 v/ω + 300 m);
 # found by drawing seeds 0–40 once, before any outcome was looked at
 ROOMY = [s for s in range(41)
-         if _clearance(_field(s)[0], _field(s)[1]) >= BUF + 2.5 * 70.0 / LIM.omega_max_rad_s + 300]
+         if clearance_m(_field(s)[0], _field(s)[1]) >= BUF + 2.5 * 70.0 / LIM.omega_max_rad_s + 300]
 
 
 @pytest.mark.slow
@@ -143,8 +186,20 @@ def test_a_late_command_is_modelled_too() -> None:
 
 
 @pytest.mark.slow
+def test_told_the_commands_in_flight_the_guard_keeps_the_buffer_of_a_dense_field() -> None:
+    """Dense fields (gaps narrower than the turn circle), commands in effect 0.24 s after
+    the state they answer: told the commands in flight (as the runtime tells it), the
+    guard keeps the buffer; modelling the latency as "flying on as it is" it does not."""
+    told = {s: _fly(*dense_field(s), 60.0, RESP, latency_s=0.24, in_flight=True)
+            for s in range(4)}
+    assert min(told.values()) >= BUF, told
+    as_is = {s: _fly(*dense_field(s), 60.0, RESP, latency_s=0.24) for s in range(4)}
+    assert min(as_is.values()) < BUF, as_is
+
+
+@pytest.mark.slow
 def test_a_crease_is_not_entered_by_a_lagging_vehicle() -> None:
-    obs = [_cyl("a", 1200.0, 350.0, 300.0), _cyl("b", 1200.0, -350.0, 300.0)]
+    obs = [cylinder("a", 1200.0, 350.0, 300.0), cylinder("b", 1200.0, -350.0, 300.0)]
     assert _fly(obs, [0.0, 0.0, 900.0], 0.0, [2400.0, 0.0, 900.0], 80.0, RESP) >= BUF
 
 
@@ -155,7 +210,7 @@ def _mixed_field(rng: np.random.Generator) -> list[ObstacleState]:
         x, y = rng.uniform(-900.0, 900.0, 2)
         kind = ("cylinder", "sphere", "box")[k % 3]
         if kind == "cylinder":
-            out.append(_cyl(f"c{k}", x, y, float(rng.uniform(80.0, 300.0))))
+            out.append(cylinder(f"c{k}", x, y, float(rng.uniform(80.0, 300.0))))
         elif kind == "sphere":
             out.append(ObstacleState(id=f"s{k}", shape="sphere",
                                      reference_m=[x, y, float(rng.uniform(500.0, 1300.0))],
