@@ -5,7 +5,7 @@ dense static field, the compiled lagged scoring against the numpy one it replace
 through seeded dense fields of cylinders (tests/guarded_flight.py: 8 cylinders with gaps
 narrower than the turn circle, the kind of field generated world 12 flew into), with a
 guidance blind to them, eq. (3) over ΔT = 1 s and the guard with the live vehicle model
-(`VehicleResponse()`) on every 0.1 s tick, each command taking effect 0.24 s after the
+(`VehicleResponse(latency_s=0.25)`) on every 0.1 s tick, each command taking effect 0.24 s after the
 state it answers and the guard told the commands in flight (as the runtime tells it).
 Every guard call is recorded, then replayed twice, interleaved call by call (which
 path goes first alternates): the compiled path (`kernels_distance.escape_best`, what
@@ -32,7 +32,7 @@ from companion.planner.escape_guard import guard_commands
 from companion.planner.escape_lagged import VehicleResponse
 
 ROOT = Path(__file__).resolve().parents[1]
-RESP = VehicleResponse()
+RESP = VehicleResponse(latency_s=0.25)    # the model of the flights' 0.24 s
 LATENCY_S = 0.24          # the flights' real latency (a multiple of the emulator's step)
 
 

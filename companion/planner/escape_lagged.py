@@ -78,7 +78,7 @@ class VehicleResponse:
     tau_v_s: float = 1.0          # speed lag
     tau_psi_s: float = 0.5        # heading lag (rate = error / τ_ψ, ≤ ω_max)
     tau_gamma_s: float = 0.5      # flight-path-angle lag
-    latency_s: float = 0.25       # state measured → command in effect (planning, link)
+    latency_s: float = 0.01       # state measured → command in effect (planning, link)
     substep_s: float = 0.02       # integration step of the candidate's tick (emulator: 50 Hz)
     sample_s: float = 0.1         # escape sampling (the lip grows with it)
 
@@ -103,6 +103,18 @@ class VehicleResponse:
                              f"a twentieth of τ_ψ ({self.tau_psi_s:g} s): a turn command "
                              f"would be spent before the vehicle turns")
         return omega_max_rad_s * min(1.0, frac)
+
+
+def live_latency_s(base_s: float, recent_ms: Sequence[float], speed_factor: float,
+                   quantile: float = 0.9) -> float:
+    """The latency (mission s) the guard models for a live plan: the link and autopilot
+    part `base_s` (already in mission s) plus the companion's own delay, telemetry
+    arrival → setpoint sent (`recent_ms`, wall ms, the last plans'), at its `quantile`,
+    times the speed factor; base_s alone before any plan was timed."""
+    if not recent_ms:
+        return base_s
+    return base_s + float(np.quantile(np.asarray(recent_ms, dtype=np.float64), quantile)
+                          ) * 1e-3 * speed_factor
 
 
 class SentLog:

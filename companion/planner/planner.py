@@ -50,6 +50,7 @@ from numpy.typing import NDArray
 from companion.planner import kernels_team as _kt
 from companion.planner.cooperation import PASS_THETA_RAD, deflects, pass_sides, saturate, switch
 from companion.planner.escape_guard import guard_commands
+from companion.planner.escape_lagged import VehicleResponse
 from companion.planner.handover import approach_weights
 from companion.planner.iifds import (
     NEAR_GAMMA,
@@ -136,7 +137,8 @@ class Planner:
     def step(self, snap: TeamSnapshot, dt_s: float,
              settings: AvoidanceSettings | None = None,
              guard_obstacles: tuple[ObstacleState, ...] | None = None,
-             in_flight: Sequence[FloatArray | None] | None = None) -> PlanStep:
+             in_flight: Sequence[FloatArray | None] | None = None,
+             guard_response: VehicleResponse | None = None) -> PlanStep:
         """desired_velocities, then `limit_velocity` against each UAV's velocity now.
 
         info: "phase_errors_rad" (N−1,), "speeds_mps" (N,) commanded horizontal speeds,
@@ -150,7 +152,9 @@ class Planner:
         guard_obstacles: the true shapes the escape guard judges (default snap.obstacles;
         differs when the guidance sees merged models: merge_overlaps, closures.py).
         in_flight: per UAV, the commands sent and not yet in effect, for the guard's
-        vehicle model (`escape_guard.guard_commands`; live runs, `SentLog.rows`).
+        vehicle model (`escape_guard.guard_commands`; live runs, `SentLog.rows`);
+        guard_response: this step's vehicle model instead of params.guard_response (the
+        live runtime's, with the latency it measured, `escape_lagged.live_latency_s`).
         """
         desired, info = self._plan(snap, settings, want_info=True)
         if not (dt_s > 0 and math.isfinite(dt_s)):
@@ -164,7 +168,7 @@ class Planner:
         if pp.escape_guard and judged:
             flyable, guarded = guard_commands(snap.positions_m, snap.velocities_mps, flyable,
                                               dt_s, judged, pp.limits, pp.buffer_m,
-                                              response=pp.guard_response,
+                                              response=guard_response or pp.guard_response,
                                               in_flight=in_flight)
             info["escape_guard"] = guarded
         return PlanStep(flyable, desired, info)

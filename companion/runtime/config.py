@@ -83,10 +83,11 @@ class ResponseConfig:
     tau_v_s: float = 1.0
     tau_psi_s: float = 0.5
     tau_gamma_s: float = 0.5
-    # telemetry sample → its answer in effect at the vehicle (telemetry age, planning,
-    # setpoint stream, autopilot), wall seconds: measured 0.15–0.2 s for the demo's 5
-    # emulators on 2 cores (docs/runtime.md)
-    latency_s: float = 0.25
+    # telemetry sample → its answer in effect at the vehicle, outside the companion
+    # (telemetry age, link, autopilot), wall seconds; the runtime adds its own measured
+    # delay (telemetry → setpoint sent, p90 of the last plans). The demo's emulators on
+    # 2 cores: 0–0.012 s in all, fitted by scripts/fit_latency.py (docs/runtime.md)
+    latency_s: float = 0.01
 
 
 @dataclass(frozen=True)

@@ -31,25 +31,20 @@ from typing import Any
 
 import numpy as np
 
-from companion.bus import MemoryBus, MemoryHub, MqttBus, MqttSettings, PlanMsg, StateMsg, Topics
+from companion.bus import MemoryHub, PlanMsg, StateMsg
 from companion.errors import ConfigError, VehicleError
 from companion.mavlink import (
     BringUpConfig,
-    Codec,
-    Geodetic,
     MissionClock,
-    SetpointLimits,
     SetpointStreamer,
-    StreamerCore,
     TlogWriter,
     VecEnu,
     VehicleLink,
     bring_up,
-    dialect_for,
 )
 from companion.mavlink import codec as C
 from companion.mavlink.bringup import stop_stream
-from companion.planner.escape_lagged import SentLog, VehicleResponse
+from companion.planner.escape_lagged import SentLog, VehicleResponse, live_latency_s
 from companion.planner.params import PlannerParams
 from companion.planner.planner import Planner, TeamSnapshot
 from companion.runtime.config import RunConfig
@@ -59,10 +54,14 @@ from companion.runtime.latency import cpu_latency_request
 from companion.runtime.recorder import Recorder
 from companion.runtime.rolling_worker import RollingWorker
 from companion.runtime.status import VehicleStatus
+from companion.runtime.wiring import create_buses, create_links
 from companion.runtime.world import World
 from companion.sim import crease_closures, guidance_obstacles
 
 log = logging.getLogger(__name__)
+#: live, the escape guard kept every static buffer on the generated worlds measured up
+#: to this speed factor on a 2-core machine, not at 4× (docs/runtime.md, Known limits)
+GUARD_SPEED_FACTOR_MAX = 2.0
 
 
 @dataclass(frozen=True)
@@ -131,6 +130,10 @@ class TeamRuntime:
             except ValueError as err:
                 raise ConfigError(cfg.source, "companion.plan_rate_hz", str(err)) from err
             self.base_params = dataclasses.replace(self.base_params, guard_response=resp)
+            if cfg.speed_factor > GUARD_SPEED_FACTOR_MAX:
+                log.warning("the escape guard was validated live up to speed factor %g "
+                            "(docs/runtime.md, Known limits); at %g it can let a UAV into "
+                            "an obstacle", GUARD_SPEED_FACTOR_MAX, cfg.speed_factor)
         self._planners: dict[int, Planner] = {}
         self._bridges: list[asyncio.Task] = []  # bring-up pre-streams, until the first plan
         # the paper's rolling optimisation is centralised (5.2): a distributed process
@@ -175,46 +178,6 @@ class TeamRuntime:
         assert self.t0 is not None
         return self.clock.now() - self.t0
 
-    def _create_links(self) -> None:
-        o = self.sc.origin
-        origin = Geodetic(o.lat_deg, o.lon_deg, o.alt_m)
-        lim = self.sc.limits
-        limits = SetpointLimits(v_max_mps=lim.v_max_mps / math.cos(math.radians(
-            max(abs(lim.gamma_min_deg), abs(lim.gamma_max_deg)))) + 1.0,
-            vz_max_mps=lim.v_max_mps * math.tan(math.radians(max(
-                abs(lim.gamma_min_deg), abs(lim.gamma_max_deg)))) + 1.0)
-        for vid in self.own:
-            v = self.cfg.vehicle(vid)
-            dialect = dialect_for(v.autopilot, "plane" if v.airframe == "fixed-wing"
-                                  else "copter")
-            link = VehicleLink(v.url, vehicle_sysid=v.sysid, vehicle_compid=v.compid,
-                               dialect=dialect, origin=origin,
-                               codec=Codec(self.cfg.companion_sysid, self.cfg.companion_compid),
-                               clock=self.clock, tlog=self.tlog,
-                               timeout_s=self.cfg.failsafe.link_timeout_s, limits=limits)
-            link.add_listener(self._telemetry_listener(vid, link))
-            self.links[vid] = link
-            hold_policy = "zero_velocity" if v.airframe == "multirotor" else "mode"
-            self.streamers[vid] = SetpointStreamer(
-                link, StreamerCore(max(10.0, self.cfg.setpoint_rate_hz), hold_policy),
-                on_sent=self._latency_recorder(vid))
-
-    def _create_buses(self) -> None:
-        topics = Topics(self.cfg.mission or self.sc.name)
-        vehicles = self.order
-        for vid in self.own:
-            if self.cfg.bus.kind == "memory":
-                bus = MemoryBus(self.hub, vid, topics, clock=self._bus_clock,
-                                vehicles=vehicles)
-            else:
-                host, port = self.cfg.bus.host_port
-                settings = MqttSettings(host=host, port=port, username=self.cfg.bus.username,
-                                        password=self.cfg.bus.resolve_password(),
-                                        keepalive_s=max(1, int(self.cfg.bus.keepalive_s)),
-                                        tcp_nodelay=self.cfg.bus.tcp_nodelay)
-                bus = MqttBus(vid, topics, settings, clock=self._bus_clock, vehicles=vehicles)
-            self.buses[vid] = bus
-
     def _bus_clock(self) -> float:
         return self.mission_t() if self.t0 is not None else 0.0
 
@@ -255,7 +218,7 @@ class TeamRuntime:
         # numba's cache) the planner's kernels — seconds that must not fall in flight, nor
         # between opening the links and bring-up
         self.planner(self.base_params.n_uavs)
-        self._create_links()
+        create_links(self)
         if self.rolling is not None:  # start the worker now, not mid-flight
             await self.rolling.start()
         try:
@@ -272,7 +235,7 @@ class TeamRuntime:
                     await self._bring_up_all()
                     stack.enter_context(cpu_latency_request(self.cfg.cpu_latency_us))
                     self._start_mission_clock()
-                    self._create_buses()
+                    create_buses(self)
                     for bus in self.buses.values():
                         await stack.enter_async_context(bus)
                     await self._fly()
@@ -458,11 +421,15 @@ class TeamRuntime:
         # command with its own lag, so a command limited to what is flyable in 50 ms
         # (1.5° of heading) would make it turn at a fraction of ω_max (docs/runtime.md)
         resp = self.base_params.guard_response
-        in_flight = None if resp is None else [
-            self._sent.rows(v, t, resp.latency_s + resp.tick_s) for v in team]
+        in_flight = None
+        if resp is not None:      # the link's latency plus the companion's own, measured
+            recent = [ms for vid in mine for ms in self.latency_ms.get(vid, [])[-20:]]
+            resp = dataclasses.replace(resp, latency_s=live_latency_s(
+                resp.latency_s, recent, self.cfg.speed_factor))
+            in_flight = [self._sent.rows(v, t, resp.latency_s + resp.tick_s) for v in team]
         step = self.planner(len(team)).step(snap, float(self.sc.dt_s), settings,
                                             guard_obstacles=obstacles + lost_obstacles,
-                                            in_flight=in_flight)
+                                            in_flight=in_flight, guard_response=resp)
         if (self._closures is not None and "escape_guard" in step.info
                 and self._closures.note(obstacles, pos, step.info["escape_guard"])):
             log.info("t=%.1f s: crease closed for the guidance: %s", t,

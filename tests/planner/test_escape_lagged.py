@@ -20,6 +20,7 @@ from companion.planner.escape_lagged import (
     VehicleResponse,
     fly_tick,
     in_flight_segments,
+    live_latency_s,
     slowing_speed,
 )
 from companion.planner.limits import FlightLimits
@@ -32,6 +33,7 @@ from guarded_flight import clearance_m, cylinder, dense_field, fly_guarded  # no
 LIM = FlightLimits()
 EMU = DynamicsParams()
 RESP = VehicleResponse()
+LATE = VehicleResponse(latency_s=0.25)   # the model for a vehicle 0.2–0.24 s late
 BUF = 60.0
 DT = 1.0          # the planning step ΔT the runtime limits eq. (3) over
 
@@ -99,6 +101,13 @@ def test_the_latency_window_is_covered_once_by_the_commands_in_flight() -> None:
         in_flight_segments(np.array([[0.1, *a], [0.3, *b]]), 0.25)
     with pytest.raises(ValueError, match="finite"):
         in_flight_segments(np.array([[0.1, np.nan, 0.0, 0.0]]), 0.25)
+
+
+def test_the_live_latency_adds_the_companions_own_delay_in_mission_time() -> None:
+    assert live_latency_s(0.04, [], 4.0) == 0.04          # nothing timed yet
+    # p90 of 1…10 ms is 9.1 ms wall, 36.4 ms of mission time at 4×
+    got = live_latency_s(0.04, [float(k) for k in range(1, 11)], 4.0)
+    assert got == pytest.approx(0.04 + 0.0364)
 
 
 def test_the_sent_log_gives_the_recent_commands_and_the_one_before() -> None:
@@ -178,7 +187,7 @@ def test_with_the_vehicles_lag_modelled_a_lagging_vehicle_keeps_the_buffer() -> 
 def test_a_late_command_is_modelled_too() -> None:
     """Commands taking effect 0.2 s after the state they answer (the model allows
     0.25 s): the buffer holds; with the latency left out of the model it does not."""
-    late = {s: _fly(*_field(s), 60.0, RESP, latency_s=0.2) for s in ROOMY[:6]}
+    late = {s: _fly(*_field(s), 60.0, LATE, latency_s=0.2) for s in ROOMY[:6]}
     assert min(late.values()) >= BUF, late
     prompt = VehicleResponse(latency_s=0.0)    # the same vehicle, the latency not modelled
     unmodelled = {s: _fly(*_field(s), 60.0, prompt, latency_s=0.2) for s in ROOMY[:6]}
@@ -190,10 +199,10 @@ def test_told_the_commands_in_flight_the_guard_keeps_the_buffer_of_a_dense_field
     """Dense fields (gaps narrower than the turn circle), commands in effect 0.24 s after
     the state they answer: told the commands in flight (as the runtime tells it), the
     guard keeps the buffer; modelling the latency as "flying on as it is" it does not."""
-    told = {s: _fly(*dense_field(s), 60.0, RESP, latency_s=0.24, in_flight=True)
+    told = {s: _fly(*dense_field(s), 60.0, LATE, latency_s=0.24, in_flight=True)
             for s in range(4)}
     assert min(told.values()) >= BUF, told
-    as_is = {s: _fly(*dense_field(s), 60.0, RESP, latency_s=0.24) for s in range(4)}
+    as_is = {s: _fly(*dense_field(s), 60.0, LATE, latency_s=0.24) for s in range(4)}
     assert min(as_is.values()) < BUF, as_is
 
 

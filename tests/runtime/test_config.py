@@ -54,6 +54,8 @@ def test_the_vehicle_response_defaults_to_the_emulators_and_is_read(tmp_path: Pa
     assert (cfg.response.accel_max_mps2, cfg.response.tau_v_s, cfg.response.tau_psi_s,
             cfg.response.tau_gamma_s) == (emu.accel_max_mps2, emu.tau_v_s, emu.tau_psi_s,
                                           emu.tau_gamma_s)
+    from companion.planner.escape_lagged import VehicleResponse
+    assert cfg.response.latency_s == VehicleResponse().latency_s     # one default
     data = _base(tmp_path) | {"response": {"accel_max_mps2": 3, "tau_psi_s": 0.8}}
     cfg = run_config_from_dict(data, base_dir=tmp_path)
     assert cfg.response.accel_max_mps2 == 3.0 and cfg.response.tau_psi_s == 0.8
@@ -145,3 +147,23 @@ def test_a_plan_rate_the_guards_vehicle_model_cannot_use_is_refused(tmp_path: Pa
         TeamRuntime(slow, sc)
     assert info.value.path == "companion.plan_rate_hz"
     assert "ΔT" in info.value.reason
+
+
+def test_a_guarded_run_faster_than_validated_is_warned_of(tmp_path: Path, caplog) -> None:
+    import dataclasses
+
+    from companion.runtime.team import GUARD_SPEED_FACTOR_MAX, TeamRuntime
+    from companion.scenario import load_scenario
+
+    sc = load_scenario(ROOT / "configs" / "scenarios" / "paper-6.3.toml")
+    guarded = dataclasses.replace(sc, avoidance=dataclasses.replace(sc.avoidance,
+                                                                    escape_guard=True))
+    ids = [{"id": u.id, "url": f"udpin://127.0.0.1:{14600 + k}", "sysid": k + 1}
+           for k, u in enumerate(sc.uavs)]
+    for factor, scenario, warned in ((GUARD_SPEED_FACTOR_MAX, guarded, False),
+                                     (4.0, guarded, True), (4.0, sc, False)):
+        caplog.clear()
+        data = _base(tmp_path) | {"vehicle": ids,
+                                  "mission": {"scenario": "s.toml", "speed_factor": factor}}
+        TeamRuntime(run_config_from_dict(data, base_dir=tmp_path), scenario)
+        assert ("validated live up to speed factor" in caplog.text) is warned, factor
