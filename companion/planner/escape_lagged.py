@@ -298,7 +298,6 @@ def lagged_scores(p: FloatArray, v_now: FloatArray, cands: FloatArray, dt_s: flo
                   starts: int = MAX_TURN_STARTS + 1, stride: int = 1,
                   field: kernels_distance.StaticField | None = None,
                   shallow_best: FloatArray | None = None,
-                  in_flight: FloatArray | None = None,
                   start: tuple[FloatArray, float, float, float] | None = None) -> FloatArray:
     """Per candidate (C,), its best lagged escape's worst margin (true distance − thr,
     less the sampling lip); ≥ 0 is viable.
@@ -316,12 +315,12 @@ def lagged_scores(p: FloatArray, v_now: FloatArray, cands: FloatArray, dt_s: flo
     turns are scored by the compiled `kernels_distance.escape_best` (the same samples,
     each escape left once it cannot beat its candidate's best), `distances` unused.
     shallow_best: these candidates' scores from a pass with starts ≤ SHALLOW_STARTS;
-    those turn starts are not scored again (the result is the same). in_flight: the
-    commands already sent and not yet in effect, or start: `latency_state` of them
-    (`fly_tick`).
+    those turn starts are not scored again (the result is the same). start: the
+    vehicle when the command takes effect, `latency_state` of the commands in flight
+    (default: none in flight; `fly_tick`).
     """
     n_c = cands.shape[0]
-    pos1, v1, psi1, g1 = fly_tick(p, v_now, cands, limits, resp, in_flight, start)
+    pos1, v1, psi1, g1 = fly_tick(p, v_now, cands, limits, resp, start=start)
     omega = resp.turn_rate_rad_s(limits.omega_max_rad_s, dt_s)
     v_min = limits.v_min_mps
     m_tick = max(1, math.ceil(resp.tick_s / resp.sample_s - 1e-9))
