@@ -191,12 +191,55 @@ def _scores(p: FloatArray, vel: FloatArray, dt: float, v_min: float, omega: floa
     return best
 
 
+def spacing_horizon_s(dt_s: float, omega_max_rad_s: float) -> float:
+    """How far ahead a guarded UAV's candidates are judged against its team-mates: the
+    step plus a quarter lap at ω_max (the time to turn off a head-on course)."""
+    return dt_s + 0.5 * math.pi / omega_max_rad_s
+
+
+def spacing_scores(i: int, cand: FloatArray, p_m: FloatArray, mates_mps: FloatArray,
+                   spacing_m: float, horizon_s: float, v_max_mps: float) -> FloatArray | None:
+    """Per candidate (K,) of UAV i: the least distance to any team-mate j over the next
+    horizon_s, both flying straight (i at the candidate, j at mates_mps[j]: its decided or
+    planned command), less spacing_m (the closest point of approach, clipped to the
+    horizon); None if no team-mate can come within spacing_m in that time."""
+    r = p_m[i] - np.delete(p_m, i, axis=0)                       # (M, 3)
+    w = np.delete(mates_mps, i, axis=0)
+    near = np.linalg.norm(r, axis=1) < spacing_m + 2.0 * v_max_mps * horizon_s
+    if not near.any():
+        return None
+    r, w = r[near], w[near]
+    rel = cand[:, None, :] - w[None]                             # (K, M, 3)
+    rr = np.einsum("kmd,kmd->km", rel, rel)
+    t = np.clip(np.divide(-np.einsum("md,kmd->km", r, rel), rr, out=np.zeros_like(rr),
+                          where=rr > 1e-12), 0.0, horizon_s)
+    d = np.linalg.norm(r[None] + rel * t[..., None], axis=2)
+    return d.min(axis=1) - spacing_m
+
+
+def _candidate_order(cand: FloatArray, c: FloatArray, sp: FloatArray | None
+                     ) -> tuple[NDArray[np.int64], int]:
+    """The candidates in the order they are tried, and how many keep the spacing: those
+    that do (sp ≥ 0) nearest to c first, then the others, the most spacing first (with
+    no team-mate near, nearest to c first, as without team-mates)."""
+    near = np.linalg.norm(cand - c, axis=1)
+    if sp is None:
+        return np.argsort(near, kind="stable"), cand.shape[0]
+    ok = np.flatnonzero(sp >= 0.0)
+    bad = np.flatnonzero(sp < 0.0)
+    return (np.concatenate([ok[np.argsort(near[ok], kind="stable")],
+                            bad[np.argsort(-sp[bad], kind="stable")]]), ok.size)
+
+
 def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray, dt_s: float,
                    obstacles: Sequence[Any], limits: Any, buffer_m: float,
                    moving: bool = False, response: VehicleResponse | None = None,
-                   in_flight: Sequence[FloatArray | None] | None = None
+                   in_flight: Sequence[FloatArray | None] | None = None,
+                   spacing_m: float | None = None
                    ) -> tuple[FloatArray, NDArray[np.bool_]]:
-    """The commands to send (N, 3) and which of them the guard changed (N,).
+    """The commands to send (N, 3) and which of them the guard changed because the
+    obstacles left c no escape (N,); a command changed to give way to a team-mate
+    (spacing_m, below) is not flagged.
 
     p_m, v_prev_mps: the UAVs' positions and velocities now (N, 3) ENU; cmd_mps (N, 3)
     the eq. (3)-filtered commands; obstacles: `ObstacleState`s (true shapes, velocity);
@@ -209,7 +252,16 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
     in_flight (with a response): per UAV, None or the commands sent to it within the
     latency, (K, 4) rows [age_s, vx, vy, vz] newest last (`escape_lagged.fly_tick`):
     the vehicle flies those before the new command takes effect; without them it is
-    modelled flying on as it is. Pure: no state is kept between calls.
+    modelled flying on as it is. spacing_m (the team's d_safe; None: team-mates
+    ignored): among the viable candidates of a guarded UAV, those that keep spacing_m
+    from every team-mate over `spacing_horizon_s` (`spacing_scores`; the UAVs before it
+    at the commands decided for them, the later ones at theirs) are preferred, then the
+    one that keeps the most; the obstacles' viability is never traded for spacing. Then
+    a UAV left alone whose command would come within spacing_m over that horizon of a
+    UAV before it or of a guarded one (at their decided commands) gives way: the viable
+    candidate that keeps the spacing, nearest c (else the one that keeps the most, if
+    more than c).
+    Pure: no state is kept between calls.
     """
     out = np.array(cmd_mps, dtype=np.float64, copy=True)
     changed = np.zeros(out.shape[0], dtype=bool)
@@ -231,16 +283,14 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
     quick_m = 2.0 * r_p + r_p * math.sin(math.pi / N_CIRCLE)
     if response is not None:
         response.turn_rate_rad_s(omega, dt_s)                  # refuses a ΔT it cannot use
-    for i in range(out.shape[0]):
-        c = out[i]
-        s_c = math.hypot(c[0], c[1])
-        s_prev = math.hypot(v_prev_mps[i, 0], v_prev_mps[i, 1])
-        if s_c < _HEADING_EPS_MPS or s_prev < _HEADING_EPS_MPS:
-            continue
+    horizon_s = spacing_horizon_s(dt_s, omega)
+
+    def near_of(i: int, c: FloatArray, s_c: float, s_prev: float) -> list | None:
+        """The obstacles that can matter to UAV i after c (None: none can)."""
         if response is None:
             if np.all(now[:, i] - speeds * lap_s
                       >= thr + float(np.linalg.norm(c)) * dt_s + quick_m):
-                continue
+                return None
             # the straights climb or sink at c's γ or the UAV's: 3-D length ≤ STRAIGHT_M·sec
             sec = math.sqrt(1.0 + (c[2] / s_c) ** 2 + (v_prev_mps[i, 2] / s_prev) ** 2)
             reach = (float(np.linalg.norm(c)) * dt_s + STRAIGHT_M * sec + 2.1 * r
@@ -251,72 +301,154 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
                      + escape_reach_m(max(s_prev, s_c), dt_s, limits, response) + MARGIN_M
                      + speeds * escape_duration_s(limits.v_max_mps, dt_s, limits, response))
         sel = np.flatnonzero(now[:, i] < thr + reach)
-        if sel.size == 0:
-            continue
-        near = [obstacles[k] for k in sel]
-        field = kernels_distance.pack(near) if response is not None else None
+        return [obstacles[k] for k in sel] if sel.size else None
 
-        start = None if response is None else latency_state(
-            p_m[i], v_prev_mps[i], limits, response, None if in_flight is None else in_flight[i])
-
-        def score_of(cv: FloatArray, i: int = i, near: list = near,
-                     field: kernels_distance.StaticField | None = field,
-                     start: tuple | None = start) -> float:
-            if response is None:
-                return float(_scores(p_m[i], cv[None], dt_s, v_min, omega, near, thr,
-                                     band)[0])
-            return float(lagged_scores(p_m[i], v_prev_mps[i], cv[None], dt_s, limits, near,
-                                       thr, _min_distances, response, field=field,
-                                       start=start)[0])
-
-        if score_of(c) >= 0.0:                  # c, on every turn start (chunked)
-            continue
-        psi0 = math.atan2(v_prev_mps[i, 1], v_prev_mps[i, 0])
-        psi_c = math.atan2(c[1], c[0])
-        tan_g = c[2] / s_c
-        tan_prev = v_prev_mps[i, 2] / s_prev
-        if not band[0] <= p_m[i, 2] + v_min * tan_prev * dt_s <= band[1]:
-            tan_prev = 0.0
-        turn = omega * dt_s
-        heads = psi0 + np.linspace(-turn, turn, N_HEADINGS)
-        # c's γ at c's speed and at v_min; c's heading at v_min; then, level at v_min, the
-        # continuations of a turning escape, and the straight one at the UAV's γ now
-        spd = np.concatenate([np.full(N_HEADINGS, s_c), np.full(2 * N_HEADINGS + 2, v_min)])
-        hh = np.concatenate([heads, heads, [psi_c], heads, [psi0]])
-        tg = np.concatenate([np.full(2 * N_HEADINGS + 1, tan_g), np.zeros(N_HEADINGS),
-                             [tan_prev]])
-        cand = np.stack([spd * np.cos(hh), spd * np.sin(hh), spd * tg], axis=1)
-        if response is not None:        # hold γ: the vehicle reads v_z against its speed
-            cand[-1, 2] = s_prev * tan_prev
-        score = np.full(cand.shape[0], -np.inf)
-        pick = -1
-        order = np.argsort(np.linalg.norm(cand - c, axis=1), kind="stable")
+    def lag_of(i: int, near: list) -> tuple[Any, Any]:
+        """The packed field and the state after the latency (lagged guard), else None."""
         if response is None:
-            for k in order:
-                score[k] = score_of(cand[k])
-                if score[k] >= 0.0:             # the nearest viable candidate
-                    pick = int(k)
-                    break
+            return None, None
+        return kernels_distance.pack(near), latency_state(
+            p_m[i], v_prev_mps[i], limits, response,
+            None if in_flight is None else in_flight[i])
+
+    def choose(i: int, cand: FloatArray, order: NDArray[np.int64], n_ok: int,
+               near: list, lag: tuple[Any, Any]) -> tuple[int, FloatArray]:
+        """The first viable candidate of `order` (a spacing-keeping one, of the first
+        n_ok, if any is viable; else the first viable), -1 if none; and the scores."""
+        score = np.full(cand.shape[0], -np.inf)
+        if response is None:
+            reserve = -1
+            for rank, k in enumerate(order):
+                score[k] = _scores(p_m[i], cand[k][None], dt_s, v_min, omega, near, thr,
+                                   band)[0]
+                if score[k] >= 0.0:
+                    if rank < n_ok or n_ok == 0:
+                        return int(k), score
+                    if reserve < 0:
+                        reserve = int(k)
+            return reserve, score
+        field, start = lag
+        return _lagged_pick(score, order, n_ok, lambda block, deep: lagged_scores(
+            p_m[i], v_prev_mps[i], cand[block], dt_s, limits, near, thr, _min_distances,
+            response, MAX_TURN_STARTS + 1 if deep else SHALLOW_STARTS,
+            DEEP_STRIDE if deep else 1, field,
+            shallow_best=score[block] if deep else None, start=start)), score
+
+    for i in range(out.shape[0]):
+        c = out[i]
+        s_c = math.hypot(c[0], c[1])
+        s_prev = math.hypot(v_prev_mps[i, 0], v_prev_mps[i, 1])
+        if s_c < _HEADING_EPS_MPS or s_prev < _HEADING_EPS_MPS:
+            continue
+        near = near_of(i, c, s_c, s_prev)
+        if near is None:
+            continue
+        lag = lag_of(i, near)
+        if response is None:                    # c, on every turn start (chunked)
+            viable = _scores(p_m[i], c[None], dt_s, v_min, omega, near, thr, band)[0] >= 0
         else:
-            # lagged, all candidates at once: first on the escapes turning within
-            # SHALLOW_STARTS ticks (a sent escape's continuation turns one tick sooner,
-            # so it is found in the same pass), then on every turn start
-            for deep in (False, True):
-                for block in (order[:_BLOCK], order[_BLOCK:]):   # the nearest, the rest
-                    score[block] = lagged_scores(
-                        p_m[i], v_prev_mps[i], cand[block], dt_s, limits, near, thr,
-                        _min_distances, response,
-                        MAX_TURN_STARTS + 1 if deep else SHALLOW_STARTS,
-                        DEEP_STRIDE if deep else 1, field,
-                        shallow_best=score[block] if deep else None, start=start)
-                    viable = block[score[block] >= 0.0]
-                    if viable.size:
-                        pick = int(viable[0])   # the nearest viable candidate
-                        break
-                if pick >= 0:
-                    break
-        if pick < 0:
-            pick = int(np.argmax(score))
-        out[i] = cand[pick]
+            viable = lagged_scores(p_m[i], v_prev_mps[i], c[None], dt_s, limits, near, thr,
+                                   _min_distances, response, field=lag[0],
+                                   start=lag[1])[0] >= 0
+        if viable:
+            continue
+        cand = _candidates(p_m[i], v_prev_mps[i], c, dt_s, limits, response is not None)
+        sp = None if spacing_m is None else spacing_scores(
+            i, cand, p_m, np.concatenate([out[:i], cmd_mps[i:]]), spacing_m,
+            horizon_s, limits.v_max_mps)
+        order, n_ok = _candidate_order(cand, c, sp)
+        pick, score = choose(i, cand, order, n_ok, near, lag)
+        out[i] = cand[pick if pick >= 0 else int(np.argmax(score))]
         changed[i] = True
+    if spacing_m is None or out.shape[0] < 2:
+        return out, changed
+    # a UAV the guard left alone gives way, over the horizon, to the UAVs before it (its
+    # IIFDS leaders: their virtual spheres are soft beside a real obstacle) and to every
+    # guarded one (a UAV held to its escape cannot give way itself; the leaders' IIFDS
+    # does not see their followers), at the commands decided for them
+    for i in np.flatnonzero(~changed):
+        c = out[i]
+        s_c = math.hypot(c[0], c[1])
+        s_prev = math.hypot(v_prev_mps[i, 0], v_prev_mps[i, 1])
+        if s_c < _HEADING_EPS_MPS or s_prev < _HEADING_EPS_MPS:
+            continue
+        yields = np.flatnonzero(changed | (np.arange(out.shape[0]) < i))
+        rows = np.concatenate([[i], yields[yields != i]])
+        if rows.size < 2:
+            continue
+        sp_c = spacing_scores(0, c[None], p_m[rows], out[rows], spacing_m, horizon_s,
+                              limits.v_max_mps)
+        if sp_c is None or sp_c[0] >= 0.0:
+            continue
+        cand = _candidates(p_m[i], v_prev_mps[i], c, dt_s, limits, response is not None)
+        sp = spacing_scores(0, cand, p_m[rows], out[rows], spacing_m, horizon_s,
+                            limits.v_max_mps)
+        better = sp > sp_c[0]                   # only what keeps more than c does
+        if not better.any():
+            continue
+        order, n_ok = _candidate_order(cand[better], c, sp[better])
+        order = np.flatnonzero(better)[order]
+        near = near_of(i, c, s_c, s_prev)
+        pick = (int(order[0]) if near is None
+                else choose(i, cand, order, n_ok, near, lag_of(i, near))[0])
+        if pick >= 0:                           # else c: viable, the nearest to itself
+            out[i] = cand[pick]                 # (not `changed`: no obstacle refused c)
     return out, changed
+
+
+def _lagged_pick(score: FloatArray, order: NDArray[np.int64], n_ok: int, scores_of: Any
+                 ) -> int:
+    """The lagged guard's choice: the first viable candidate in `order`, all candidates
+    at once in two blocks (the nearest _BLOCK, the rest) — first on the escapes turning
+    within SHALLOW_STARTS ticks (a sent escape's continuation turns one tick sooner, so
+    it is found in the same pass), then on every turn start. A viable candidate beyond
+    the first n_ok (it does not keep the team's spacing) is kept in reserve while the
+    deep pass looks for one of the first n_ok; -1 if none is viable. score (K,) is filled
+    in place by scores_of(block, deep)."""
+    reserve = -1
+    for deep in (False, True):
+        blocks = (order[:_BLOCK], order[_BLOCK:])
+        if deep and reserve >= 0:                     # only the spacing-keeping ones left
+            blocks = (order[:min(_BLOCK, n_ok)], order[min(_BLOCK, n_ok):n_ok])
+        for block in blocks:
+            if block.size == 0:
+                continue
+            score[block] = scores_of(block, deep)
+            viable = block[score[block] >= 0.0]
+            if viable.size == 0:
+                continue
+            first = int(viable[0])
+            if n_ok == 0 or first in order[:n_ok]:
+                return first
+            if reserve < 0:
+                reserve = first
+    return reserve
+
+
+def _candidates(p: FloatArray, v_prev: FloatArray, c: FloatArray, dt_s: float, limits: Any,
+                lagged: bool) -> FloatArray:
+    """The guard's candidate commands (K, 3) for a UAV at p flying v_prev, asked for c:
+    the headings ψ_prev ± up to ω_max·dt at c's speed with c's γ, then at v_min with c's
+    γ; c's heading at v_min with c's γ; then, level at v_min, the continuations of a
+    turning escape, and the straight one at the UAV's γ now (level if that leaves the
+    altitude band; lagged: v_z held against the UAV's speed, as the vehicle reads it)."""
+    v_min, omega = limits.v_min_mps, limits.omega_max_rad_s
+    band = (limits.h_min_m, limits.h_max_m)
+    s_c = math.hypot(c[0], c[1])
+    s_prev = math.hypot(v_prev[0], v_prev[1])
+    psi0 = math.atan2(v_prev[1], v_prev[0])
+    psi_c = math.atan2(c[1], c[0])
+    tan_g = c[2] / s_c
+    tan_prev = v_prev[2] / s_prev
+    if not band[0] <= p[2] + v_min * tan_prev * dt_s <= band[1]:
+        tan_prev = 0.0
+    turn = omega * dt_s
+    heads = psi0 + np.linspace(-turn, turn, N_HEADINGS)
+    spd = np.concatenate([np.full(N_HEADINGS, s_c), np.full(2 * N_HEADINGS + 2, v_min)])
+    hh = np.concatenate([heads, heads, [psi_c], heads, [psi0]])
+    tg = np.concatenate([np.full(2 * N_HEADINGS + 1, tan_g), np.zeros(N_HEADINGS),
+                         [tan_prev]])
+    cand = np.stack([spd * np.cos(hh), spd * np.sin(hh), spd * tg], axis=1)
+    if lagged:
+        cand[-1, 2] = s_prev * tan_prev
+    return cand

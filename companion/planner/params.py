@@ -86,6 +86,9 @@ class PlannerParams:
     # project extension: the escape guard on what `step` sends (escape_guard.py;
     # False: the paper's planner alone; docs/iifds.md, "Overlapping models")
     escape_guard: bool = False
+    # with the guard: its escapes prefer keeping d_safe from the team-mates
+    # (escape_guard.spacing_scores; False: team-mates ignored by the guard)
+    guard_spacing: bool = True
     # how the vehicles follow a command, for the escape guard (escape_lagged.py): None,
     # the headless simulation's (flown at once for ΔT); the live runtime sets the run
     # config's [response] at its plan rate (docs/runtime.md)
@@ -192,6 +195,7 @@ class PlannerParams:
             speed_keep_turn_cap=bool(getattr(av, "speed_keep_turn_cap", False)),
             approach_floor=float(getattr(av, "approach_floor", 1.0)),
             escape_guard=bool(getattr(av, "escape_guard", False)),
+            guard_spacing=bool(getattr(av, "guard_spacing", True)),
         )
 
 

@@ -148,7 +148,10 @@ class Planner:
         "gamma" / "weights" (N, W + N − 1) Γ and ω̃ at each UAV (weight 0 where not
         avoided), "dominant" per UAV the id of the heaviest weight (None if nothing was
         avoided), "virtual_active" (N, N − 1), "batched" (N,) the UAVs no earlier UAV
-        could affect (planned in one batch), "nonfinite" count of fallbacks.
+        could affect (planned in one batch), "nonfinite" count of fallbacks; with the
+        escape guard, "escape_guard" (N,) the UAVs it turned from their command (the
+        obstacles left it no escape) and "guard_gave_way" (N,) those it turned to give
+        way to a guarded team-mate (`guard_commands`, spacing_m = d_safe).
         guard_obstacles: the true shapes the escape guard judges (default snap.obstacles;
         differs when the guidance sees merged models: merge_overlaps, closures.py).
         in_flight: per UAV, the commands sent and not yet in effect, for the guard's
@@ -166,11 +169,15 @@ class Planner:
                                 snap.positions_m[:, 2])
         judged = snap.obstacles if guard_obstacles is None else guard_obstacles
         if pp.escape_guard and judged:
+            asked = flyable
             flyable, guarded = guard_commands(snap.positions_m, snap.velocities_mps, flyable,
                                               dt_s, judged, pp.limits, pp.buffer_m,
                                               response=guard_response or pp.guard_response,
-                                              in_flight=in_flight)
+                                              in_flight=in_flight,
+                                              spacing_m=pp.d_safe_m if pp.guard_spacing
+                                              else None)
             info["escape_guard"] = guarded
+            info["guard_gave_way"] = ~guarded & np.any(flyable != asked, axis=1)
         return PlanStep(flyable, desired, info)
 
     # -- internals ---------------------------------------------------------------

@@ -303,6 +303,7 @@ def _avoidance(rd: _Reader, data: dict[str, Any]) -> Avoidance:
         merge_overlaps=rd.boolean(s, "merge_overlaps", p, d.merge_overlaps),
         escape_guard=guard,
         close_creases=close,
+        guard_spacing=rd.boolean(s, "guard_spacing", p, d.guard_spacing),
     )
 
 

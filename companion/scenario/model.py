@@ -83,6 +83,10 @@ class Avoidance:
     # project extension: creases the escape guard refused are closed in what the guidance
     # sees (companion/planner/closures.py; needs escape_guard; off: never merged)
     close_creases: bool = False
+    # project extension: a guarded UAV prefers the escapes that keep d_safe from its
+    # team-mates (escape_guard.spacing_scores; only with escape_guard; off: team-mates
+    # ignored by the guard)
+    guard_spacing: bool = True
 
 
 @dataclass(frozen=True)
