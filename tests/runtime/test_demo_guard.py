@@ -46,7 +46,7 @@ def test_the_guard_live_keeps_the_static_buffers_of_world_59(tmp_path: Path) -> 
         near = {k: m["min_clearance_by_obstacle_m"][k] for k in static}
         assert min(near.values()) >= sc.avoidance.buffer_m, (uid, near)
     # the guard keeps the team's spacing too (avoidance.guard_spacing, on with the guard):
-    # measured 101.5–104.2 m least spacing over 5 runs of these 60 s, against 69.9 m with
+    # measured 101.5 and 102.3 m least spacing in two runs of these 60 s, against 69.9 m with
     # guard_spacing = false (uav4–uav5 at t ≈ 31.6 s); asserted with a tenth of d_safe
     # for the live timing's spread
     d_safe = sc.cooperation.d_safe_m
