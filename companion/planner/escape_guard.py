@@ -29,6 +29,11 @@ before it gets there. The rule, per UAV and step (dt), with thr = buffer_m + MAR
   with c's flight-path angle, and at v_min level; c's own heading at v_min with c's
   angle; and ψ_prev at v_min with the UAV's angle now (level if that leaves the band);
 - if none is, the candidate whose best escape comes least near (largest worst margin).
+- with the team's spacing (spacing_m = d_safe, `avoidance.guard_spacing`): among the
+  viable candidates those that keep d_safe from every team-mate over ΔT plus a quarter
+  lap (`spacing_scores`, closest approach flying straight) come first, and a UAV left
+  alone gives way to the UAVs before it and to guarded ones (docs/iifds.md, "The guard
+  and the team's spacing"); viability is never traded for spacing.
 
 For static obstacles this is invariant: a command was only sent if one of its escapes
 was clear, and flying on along that escape (one straight chord fewer: ψ_prev at v_min
