@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from companion.planner.planner import TeamSnapshot
-from companion.planner.rolling import RollingConfig, make_settings_fn
+from companion.planner.rolling import make_settings_fn, scenario_config
 from companion.scenario import load_scenario, scenario_from_dict
 from companion.sim import simulate
 
@@ -68,7 +68,7 @@ def record_rolling_snapshots(sc) -> list[TeamSnapshot]:
 
 
 def time_horizon(sc, snaps, n: int, repeat: int = 3) -> tuple[np.ndarray, np.ndarray]:
-    fn = make_settings_fn(sc, horizon=n, config=RollingConfig(horizon=n))
+    fn = make_settings_fn(sc, horizon=n, config=scenario_config(sc, n))
     all_ms, hit = [], []
     for snap in snaps:
         best = np.inf
@@ -118,8 +118,8 @@ def against(rev: str, n: int) -> int:
         import importlib
 
         old_rolling = importlib.import_module("bench_old.planner.rolling")
-        fns = (old_rolling.make_settings_fn(sc, horizon=n, config=RollingConfig(horizon=n)),
-               make_settings_fn(sc, horizon=n, config=RollingConfig(horizon=n)))
+        fns = (old_rolling.make_settings_fn(sc, horizon=n, config=scenario_config(sc, n)),
+               make_settings_fn(sc, horizon=n, config=scenario_config(sc, n)))
         t = np.zeros((2, len(snaps)))
         hit = np.zeros(len(snaps), dtype=bool)
         same = 0
@@ -183,7 +183,7 @@ def check() -> int:
     rolling.rollout, rolling.probe = both, both_probe
     try:
         sc = load_scenario(SCENARIO)
-        fn = make_settings_fn(sc, horizon=5, config=RollingConfig(horizon=5))
+        fn = make_settings_fn(sc, horizon=5, config=scenario_config(sc, 5))
         for snap in record_snapshots(sc):
             fn(snap)
         trap = load_scenario(TRAP)

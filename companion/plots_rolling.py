@@ -41,8 +41,8 @@ class TrapRun:
 def trap_runs(sc: Any, seed: int = 0, labels: tuple[str, ...] = tuple(PLANNERS)
               ) -> dict[str, TrapRun]:
     """Fly `sc` with each planner of `labels` (PLANNERS); the rolling one with the
-    scenario's horizon and `RollingConfig(seed=seed)`."""
-    from companion.planner.rolling import RollingConfig, make_settings_fn
+    scenario's horizon and `scenario_config(s, seed=seed)`."""
+    from companion.planner.rolling import make_settings_fn, scenario_config
     from companion.sim import simulate
 
     out: dict[str, TrapRun] = {}
@@ -54,8 +54,7 @@ def trap_runs(sc: Any, seed: int = 0, labels: tuple[str, ...] = tuple(PLANNERS)
             out[label] = TrapRun(simulate(s, settings_fn=None))
             continue
         rec = TrapRun(run=None)  # type: ignore[arg-type]
-        inner = make_settings_fn(s, config=RollingConfig(horizon=s.rolling.horizon,
-                                                         seed=seed))
+        inner = make_settings_fn(s, config=scenario_config(s, seed=seed))
 
         def settings_fn(snap: Any, inner: Any = inner, rec: TrapRun = rec) -> Any:
             got = inner(snap)

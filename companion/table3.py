@@ -61,14 +61,14 @@ def run_horizon(sc: Any, n: int, out_dir: Path | None, mode: str | None = None,
     from dataclasses import replace
 
     from companion.metrics import run_metrics
-    from companion.planner.rolling import RollingConfig, make_settings_fn
+    from companion.planner.rolling import make_settings_fn, scenario_config
     from companion.runfiles import write_run
     from companion.sim import default_target_estimator, simulate
 
     sc = replace(sc, rolling=replace(sc.rolling, horizon=int(n), enabled=True))
     rng = np.random.default_rng(sc.sensing.seed)
     estimator = default_target_estimator(sc, rng)
-    cfg = RollingConfig(horizon=n)
+    cfg = scenario_config(sc, n)
     if mode is not None:
         cfg = replace(cfg, mode=mode)
     if seed is not None:

@@ -25,7 +25,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from companion import metrics
-from companion.planner.rolling import RollingConfig, make_settings_fn
+from companion.planner.rolling import make_settings_fn, scenario_config
 from companion.scenario.overrides import parse_override
 from companion.sim import simulate
 
@@ -49,7 +49,7 @@ def one(job: tuple[int, int | None, int | None, dict]) -> tuple:
     if seed is None:
         run = simulate(sc)
     else:
-        cfg = RollingConfig(horizon=sc.rolling.horizon, seed=seed)
+        cfg = scenario_config(sc, seed=seed)
         run = simulate(sc, settings_fn=make_settings_fn(sc, config=cfg))
     m = metrics.run_metrics(run)
     clear = min(u["min_clearance_m"] for u in m["uav"].values()) - sc.avoidance.buffer_m

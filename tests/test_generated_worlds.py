@@ -121,8 +121,11 @@ def test_the_escape_guard_keeps_every_failing_world_off_the_static_obstacles(
 
 
 #: failing runs above that the escape guard with `avoidance.close_creases` fixes outright
-#: (the sweep with both `--set`s; (2, True) and (8, True) then fail on d_inf)
-CLOSE_FIXES = {(2, False), (7, False), (8, False), (10, False), (11, False), (11, True)}
+#: (the sweep with both `--set`s; (2, True) and (8, True), which split past d_inf before,
+#: keep it since the rolling search hands released obstacles back gradually,
+#: docs/rolling.md "Releasing an obstacle")
+CLOSE_FIXES = {(2, False), (2, True), (7, False), (8, False), (8, True), (10, False),
+               (11, False), (11, True)}
 
 
 @pytest.mark.slow

@@ -23,6 +23,8 @@ Decisions (docs/rolling.md):
   defaults (never worse than either), while probing a coarse θ grid, the rest Gaussian
   with a spread carried between steps; each Gaussian candidate moves one UAV's entries
   (`blockwise`), so its cost change is that UAV's doing. No obstacle in reach: no search.
+  An obstacle that leaves the search relaxes to the defaults with τ = `release_s`
+  (`companion.planner.rolling_release`), a jump there turned the flow by up to ω_max.
 - Optional variables (off by default, docs/rolling.md "Speed scale and virtual
   spheres"): a per-UAV scale on the phase-law speed in `speed_scale_range`
   (AvoidanceSettings.speed_scale; J's w4 term still compares with the phase law, plus
@@ -62,12 +64,13 @@ from companion.planner.params import PlannerParams
 from companion.planner.rolling_cohesion import NO_IDX, cohesion_term, shared_theta
 from companion.planner.rolling_cost import rollout_cost
 from companion.planner.rolling_probe import probe
+from companion.planner.rolling_release import release
 from companion.planner.rolling_rollout import Rollout, rollout
 
 FloatArray = NDArray[np.float64]
 MODES = ("leader_first", "joint")
 __all__ = ["MODES", "RollingConfig", "Rollout", "RollingOptimizer", "make_settings_fn",
-           "rolling_settings_fn", "rollout", "rollout_cost"]
+           "rolling_settings_fn", "rollout", "rollout_cost", "scenario_config"]
 
 
 @dataclass(frozen=True)
@@ -101,6 +104,8 @@ class RollingConfig:
     theta_grid: int = 8
     hold_margin: float = 0.0
     follow_lead: bool = True
+    # τ of the hand-back to the defaults of an obstacle no longer searched (rolling_release)
+    release_s: float = 5.0
     init_std: float = 0.25
     min_std: float = 0.03
     blockwise: bool = True
@@ -140,6 +145,8 @@ class RollingConfig:
                              f"{self.cohesion_lookahead_s}")
         if self.hold_margin < 0:
             raise ValueError(f"RollingConfig.hold_margin must be ≥ 0, got {self.hold_margin}")
+        if not self.release_s >= 0:
+            raise ValueError(f"RollingConfig.release_s must be ≥ 0, got {self.release_s}")
 
 
 def _relevance(pos: FloatArray, field: ObstacleField, pred: Prediction, reach_m: float,
@@ -171,6 +178,8 @@ class RollingOptimizer:
         self._rng = np.random.default_rng(self.config.seed)
         self._warm: dict[tuple[int, str], tuple[FloatArray, FloatArray]] = {}
         self._warm_speed: dict[int, tuple[FloatArray, FloatArray]] = {}
+        # the last scaled (ρ, σ, θ) flown per (UAV, obstacle id) searched or being released
+        self._held: dict[tuple[int, str], FloatArray] = {}
         # AvoidanceSettings.speed_scale of the last `settings` call (None: the phase law)
         self.last_speed_scale: FloatArray | None = None
         lo_v, hi_v = self.config.speed_scale_range
@@ -286,6 +295,14 @@ class RollingOptimizer:
         # team-shared θ (share_theta): the earliest UAV (planning order) that searches an
         # obstacle owns its θ; every later UAV searching it flies the owner's θ
         ti, tk, t_own = shared_theta(tune) if cfg.share_theta else (NO_IDX,) * 3
+        # pairs no longer searched relax to the defaults (rolling_release), not jump back
+        col = {o.id: k for k, o in enumerate(obs)}
+        searched = {(int(i), obs[k].id) for i, k in zip(*np.nonzero(tune), strict=True)}
+        released = release(self._held, searched, set(col), self._default_z, dt_s,
+                           cfg.release_s, self._theta_wraps)
+        released = {key: zr for key, zr in released.items() if key[0] < u_n}
+        for (i, oid), zr in released.items():
+            z_full[i, col[oid]] = zr
         for i in range(u_n):
             mine = [v[0] for (j, _), v in self._warm.items() if j == i]
             for k, o in enumerate(obs):
@@ -295,6 +312,8 @@ class RollingOptimizer:
                     continue   # near but not searched: follows the UAV's lead obstacle
                 if (i, o.id) in self._warm:
                     z_full[i, k], std_full[i, k] = self._warm[(i, o.id)]
+                elif (i, o.id) in self._held:   # searched again: from where it was released
+                    z_full[i, k] = self._held[(i, o.id)]
                 elif mine:   # a newcomer starts from what works on its neighbours
                     z_full[i, k] = np.mean(mine, axis=0)
                 if cfg.share_theta and (i, o.id) not in self._warm:
@@ -310,6 +329,7 @@ class RollingOptimizer:
             self._warm.clear()
             self._warm_speed.clear()
             self._warm_virtual.clear()
+            self._held = released
             return self._from_z(z_full)
         # the probe sees the obstacles within its reach of some UAV, the N-step rollout
         # those within the rollout's own reach (the others' influence there is nil)
@@ -451,7 +471,15 @@ class RollingOptimizer:
         self.last_info.update(evaluations=evals, best_cost=best)
         self._warm = {(i, o.id): (z_full[i, k].copy(), std_full[i, k].copy())
                       for i in range(u_n) for k, o in enumerate(obs) if tune[i, k]}
+        self._held = released | {key: v[0] for key, v in self._warm.items()}
         return self._from_z(z_full)
+
+def scenario_config(sc: Any, horizon: int | None = None, **fields: Any) -> RollingConfig:
+    """`RollingConfig` of the scenario's `[rolling]` keys (horizon, release_s), `horizon`
+    and `fields` overriding them."""
+    return RollingConfig(horizon=int(horizon if horizon is not None else sc.rolling.horizon),
+                         release_s=float(sc.rolling.release_s), **fields)
+
 
 def make_settings_fn(sc: Any, *, horizon: int | None = None,
                      config: RollingConfig | None = None,
@@ -469,7 +497,7 @@ def make_settings_fn(sc: Any, *, horizon: int | None = None,
 
     prm = params or PlannerParams.from_scenario(sc)
     n = int(horizon if horizon is not None else sc.rolling.horizon)
-    cfg = config or RollingConfig(horizon=n)
+    cfg = config or scenario_config(sc, n)
     if cfg.horizon != n:
         cfg = replace(cfg, horizon=n)
     opt = RollingOptimizer(prm, cfg)

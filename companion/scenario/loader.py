@@ -310,7 +310,8 @@ def _avoidance(rd: _Reader, data: dict[str, Any]) -> Avoidance:
 def _rolling(rd: _Reader, data: dict[str, Any]) -> Rolling:
     s, p, d = _section(rd, data, "rolling"), "rolling", Rolling()
     return Rolling(rd.integer(s, "horizon", p, d.horizon, ge=1),
-                   rd.boolean(s, "enabled", p, d.enabled))
+                   rd.boolean(s, "enabled", p, d.enabled),
+                   rd.number(s, "release_s", p, d.release_s, ge=0))
 
 
 def _sensing(rd: _Reader, data: dict[str, Any]) -> Sensing:

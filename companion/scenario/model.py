@@ -93,6 +93,9 @@ class Avoidance:
 class Rolling:
     horizon: int = 5
     enabled: bool = True
+    # project extension: τ (s) of the hand-back to the defaults of an obstacle no longer
+    # searched (RollingConfig.release_s; docs/scenario-extensions.md)
+    release_s: float = 5.0
 
 
 @dataclass(frozen=True)

@@ -194,10 +194,10 @@ def fly_seed(sc, n: int, seed: int):
     """`fly` with the rolling search seeded `seed` (RollingConfig.seed), the target
     predicted on its known motion as `companion sim` does."""
     from companion.estimation import known_motion_path
-    from companion.planner.rolling import make_settings_fn
+    from companion.planner.rolling import make_settings_fn, scenario_config
 
     assert sc.target.known
-    fn = make_settings_fn(sc, horizon=n, config=RollingConfig(horizon=n, seed=seed),
+    fn = make_settings_fn(sc, horizon=n, config=scenario_config(sc, n, seed=seed),
                           target_predictor=lambda t, k, dt: known_motion_path(
                               sc.target.motion, t, k, dt))
     return simulate(sc, horizon=n, settings_fn=fn)

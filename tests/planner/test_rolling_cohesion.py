@@ -15,7 +15,12 @@ from companion.metrics import run_metrics
 from companion.planner.obstacles import ObstacleState, build_field
 from companion.planner.params import PlannerParams
 from companion.planner.planner import TeamSnapshot
-from companion.planner.rolling import RollingConfig, RollingOptimizer, make_settings_fn
+from companion.planner.rolling import (
+    RollingConfig,
+    RollingOptimizer,
+    make_settings_fn,
+    scenario_config,
+)
 from companion.planner.rolling_cohesion import (
     cohesion_cost,
     cohesion_term,
@@ -88,7 +93,7 @@ def test_63_team_keeps_together_round_the_obstacles(n_uavs, seed, start_set):
     """6.3 with the rolling search: every pair within [d_safe, d_inf] and the buffer kept;
     with the cohesion term off (w_cohesion = 0) these runs broke the spacing."""
     sc = _paper_scenarios().team_scenario(n_uavs, True, start_set)
-    cfg = RollingConfig(horizon=sc.rolling.horizon, seed=seed)
+    cfg = scenario_config(sc, seed=seed)
     m = run_metrics(simulate(sc, settings_fn=make_settings_fn(sc, config=cfg)))
     bad = [v for u in m["uav"].values() for v in u["violations"]]
     assert not m["spacing_violations"], m["spacing_violations"]
