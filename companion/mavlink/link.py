@@ -23,6 +23,7 @@ from companion.mavlink import codec as C
 from companion.mavlink.clock import MissionClock
 from companion.mavlink.dialects import MAV_MODE_FLAG_SAFETY_ARMED, Dialect
 from companion.mavlink.frames import Geodetic, VecEnu, VecNed, global_position_int_to_enu
+from companion.mavlink.sample_time import SampleClock
 from companion.mavlink.tlog import TlogWriter
 from companion.mavlink.transport import Transport, create_transport
 
@@ -54,6 +55,9 @@ class VehicleTelemetry:
     home: Geodetic | None = None
     position_time_boot_ms: int | None = None
     position_rx_perf_s: float | None = None  # perf_counter at arrival (latency figures)
+    # when the newest position was taken, on the link clock: its time_boot_ms mapped by
+    # `SampleClock` (≤ its arrival in last_heard_s; a backlog shows as the difference)
+    position_sample_s: float | None = None
     last_heard_s: dict[str, float] = field(default_factory=dict)
 
     def ages(self, now_s: float) -> dict[str, float]:
@@ -114,6 +118,7 @@ class VehicleLink:
         self._confirmation = 0
         self._lost_reported = False
         self._plane_last: dict[int, tuple[float, tuple[float, float]]] = {}
+        self._sample_clock = SampleClock()
 
     # ---- lifecycle -----------------------------------------------------------------
     async def open(self) -> None:
@@ -193,7 +198,9 @@ class VehicleLink:
             vel = VecEnu(east=m.vy / 100.0, north=m.vx / 100.0, up=-m.vz / 100.0)
             ch.update(position_enu_m=pos, velocity_enu_mps=vel, alt_amsl_m=m.alt / 1000.0,
                       relative_alt_m=m.relative_alt / 1000.0,
-                      position_time_boot_ms=m.time_boot_ms, position_rx_perf_s=rx_perf)
+                      position_time_boot_ms=m.time_boot_ms, position_rx_perf_s=rx_perf,
+                      position_sample_s=self._sample_clock.sample_s(m.time_boot_ms / 1000.0,
+                                                                    heard[name]))
             if m.hdg != 65535:
                 ch["heading_deg"] = m.hdg / 100.0
         elif name == "SYS_STATUS":

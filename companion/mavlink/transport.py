@@ -2,7 +2,8 @@
 
 Owns `parse_url` (udpin://host:port, udpout://host:port, tcp://host:port,
 serial:///dev/ttyX:baud) and one asyncio transport per scheme. They only move bytes:
-`send(data)` out, `on_data(data, datagram)` in. UDP uses a DatagramProtocol (udpin
+`send(data)` out, `on_data(data, datagram)` in. UDP uses a DatagramProtocol that drains
+the queued datagrams on each wake-up (`DRAIN_MAX`; asyncio reads one) (udpin
 learns its peer from the first datagram it receives; udpout sends to a fixed peer),
 TCP reconnects with a pure backoff policy, serial uses serial_asyncio_fast.
 """
@@ -13,6 +14,7 @@ import asyncio
 import contextlib
 import logging
 import random
+import socket
 from collections.abc import Callable
 from dataclasses import dataclass
 from urllib.parse import urlsplit
@@ -20,6 +22,9 @@ from urllib.parse import urlsplit
 log = logging.getLogger(__name__)
 
 OnData = Callable[[bytes, bool], None]  # (data, is_datagram)
+#: datagrams a UDP transport reads per readiness event beyond asyncio's one (`_drain`)
+DRAIN_MAX = 256
+MAX_DATAGRAM = 65536
 SCHEMES = ("udpin", "udpout", "tcp", "serial")
 
 
@@ -120,6 +125,7 @@ class _UdpProtocol(asyncio.DatagramProtocol):
 
     def datagram_received(self, data: bytes, addr) -> None:
         self.owner._received(data, addr)
+        self.owner._drain()
 
     def error_received(self, exc: Exception) -> None:  # ICMP unreachable etc.
         log.debug("udp %s: %s", self.owner.endpoint, exc)
@@ -133,6 +139,7 @@ class UdpTransport(Transport):
     def __init__(self, endpoint: Endpoint, on_data: OnData) -> None:
         super().__init__(endpoint, on_data)
         self._tr: asyncio.DatagramTransport | None = None
+        self._sock: socket.socket | None = None
         self.peer: tuple[str, int] | None = None
         self.other_peers = 0  # datagrams from addresses other than the learned peer
         # udpin: when True the peer is learned only via confirm_peer() (the owner checks
@@ -143,13 +150,42 @@ class UdpTransport(Transport):
     async def open(self) -> None:
         loop = asyncio.get_running_loop()
         ep = self.endpoint
-        if ep.scheme == "udpin":
-            self._tr, _ = await loop.create_datagram_endpoint(
-                lambda: _UdpProtocol(self), local_addr=(ep.host, ep.port))
-        else:
-            self.peer = (ep.host, ep.port)
-            self._tr, _ = await loop.create_datagram_endpoint(
-                lambda: _UdpProtocol(self), remote_addr=(ep.host, ep.port))
+        infos = await loop.getaddrinfo(ep.host, ep.port, type=socket.SOCK_DGRAM)
+        if not infos:
+            raise OSError(f"udp {ep}: no address for {ep.host!r}")
+        family, _, proto, _, addr = infos[0]
+        sock = socket.socket(family, socket.SOCK_DGRAM, proto)
+        try:
+            sock.setblocking(False)
+            if ep.scheme == "udpin":
+                sock.bind(addr)
+            else:
+                sock.connect(addr)
+                self.peer = (ep.host, ep.port)
+            self._tr, _ = await loop.create_datagram_endpoint(lambda: _UdpProtocol(self),
+                                                              sock=sock)
+        except BaseException:
+            sock.close()
+            raise
+        self._sock = sock
+
+    def _drain(self) -> None:
+        """Read the datagrams already queued (at most DRAIN_MAX), after the one asyncio
+        handed over: its datagram transport reads one per readiness event, so a busy loop
+        (4 × mission speed, five vehicles) fell seconds behind its vehicles while every
+        timer ran on time (docs/runtime.md, "Telemetry age")."""
+        sock = self._sock
+        for _ in range(DRAIN_MAX):
+            if sock is None or self._tr is None:
+                return
+            try:
+                data, addr = sock.recvfrom(MAX_DATAGRAM)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as exc:   # ICMP unreachable on a connected socket, closed, …
+                log.debug("udp %s: %s", self.endpoint, exc)
+                return
+            self._received(data, addr)
 
     @property
     def local_address(self) -> tuple[str, int]:
@@ -190,6 +226,7 @@ class UdpTransport(Transport):
         if self._tr is not None:
             self._tr.close()
             self._tr = None
+        self._sock = None
 
 
 class _StreamProtocol(asyncio.Protocol):

@@ -1,6 +1,7 @@
 """Events of a live run: operator commands from the bus, vehicles lost and recovered,
-leadership changes. Each acts on a running `TeamRuntime` and records what happened
-(`rt.events`, logged) so the run folder's metrics tell it afterwards.
+leadership changes, positions arriving late. Each acts on a running `TeamRuntime` and
+records what happened (`rt.events`, logged) so the run folder's metrics tell it
+afterwards.
 """
 
 from __future__ import annotations
@@ -12,6 +13,8 @@ from typing import Any
 from companion.mavlink import codec as C
 
 log = logging.getLogger("companion.runtime.team")
+#: a position arriving this late (mission s) is warned of (`note_delays`)
+LATE_WARN_S = 0.5
 
 
 def operator_commands(rt: Any, t: float) -> None:
@@ -84,3 +87,22 @@ def note_modes(rt: Any, t: float) -> None:
             rt.mode_lost.discard(vid)
             rt.events.append((t, f"mode {mode}", vid))
             log.warning("t=%.1f s: %s back in %s", t, vid, mode)
+
+
+def note_delays(rt: Any, t: float) -> None:
+    """Record (`rt.telemetry_delay_s`) how late each own vehicle's newest position
+    arrived after it was taken (`VehicleTelemetry.position_sample_s`); warn once per
+    vehicle when over LATE_WARN_S: the process is not keeping up with its vehicles."""
+    for vid in rt.own:
+        tel = rt.links[vid].telemetry
+        heard = tel.last_heard_s.get("GLOBAL_POSITION_INT")
+        if heard is None or tel.position_sample_s is None:
+            continue
+        delay = heard - tel.position_sample_s
+        rt.telemetry_delay_s.setdefault(vid, []).append(delay)
+        if delay > LATE_WARN_S and vid not in rt._late_warned:
+            rt._late_warned.add(vid)
+            log.warning("t=%.1f s: %s's position arrived %.2f s after it was taken: the "
+                        "companion is not keeping up (planned from its real age; at "
+                        "--speed-factor %g try a lower one)", t, vid, delay,
+                        rt.cfg.speed_factor)

@@ -95,15 +95,20 @@ def run_counters(rt: Any) -> dict[str, Any]:
     for name in ("planning_ms", "loop_lag_ms"):
         values = getattr(rt, name)
         if values:
-            a = np.asarray(values)
-            counters[name] = {"p50": float(np.percentile(a, 50)),
-                              "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+            counters[name] = _spread(values)
+            del counters[name]["n"]
     for vid, values in rt.latency_ms.items():
-        a = np.asarray(values)
-        counters[vid]["telemetry_to_setpoint_ms"] = {
-            "p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
-            "max": float(a.max()), "n": int(a.size)}
+        counters[vid]["telemetry_to_setpoint_ms"] = _spread(values)
+    for vid, values in rt.telemetry_delay_s.items():
+        counters[vid]["telemetry_delay_ms"] = _spread(values, scale=1e3)
     if rt.rolling is not None:
         counters["rolling"] = {"searches": rt.rolling.searches,
                                "failures": rt.rolling.failures}
     return counters
+
+
+def _spread(values: Any, scale: float = 1.0) -> dict[str, float | int]:
+    """p50, p99, max and count of `values` × `scale` (a non-empty sequence)."""
+    a = np.asarray(values, dtype=float) * scale
+    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
+            "max": float(a.max()), "n": int(a.size)}

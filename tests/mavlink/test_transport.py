@@ -130,3 +130,35 @@ async def test_serial_over_a_pseudo_terminal():
         with contextlib.suppress(OSError):
             os.close(master)
             os.close(slave)
+
+
+@pytest.mark.parametrize("scheme", ["udpin", "udpout"])
+async def test_udp_reads_every_queued_datagram_when_the_loop_wakes(scheme):
+    """100 datagrams queue while the loop is busy: the next wake-up reads them all
+    (asyncio's datagram transport alone reads one per wake-up, so a busy loop fell
+    seconds behind its vehicles; docs/runtime.md, "Telemetry age")."""
+    import socket
+
+    got = []
+    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    peer.bind(("127.0.0.1", 0))
+    if scheme == "udpin":
+        tr = create_transport("udpin://127.0.0.1:0", lambda d, dg: got.append(d))
+        await tr.open()
+        dest = ("127.0.0.1", tr.local_address[1])
+    else:
+        tr = create_transport(f"udpout://127.0.0.1:{peer.getsockname()[1]}",
+                              lambda d, dg: got.append(d))
+        await tr.open()
+        dest = ("127.0.0.1", tr.local_address[1])
+    try:
+        for k in range(100):            # no await: the loop cannot read in between
+            peer.sendto(b"%03d" % k, dest)
+        for _ in range(3):
+            await asyncio.sleep(0)
+            if len(got) == 100:
+                break
+        assert got == [b"%03d" % k for k in range(100)]
+    finally:
+        peer.close()
+        await tr.close()

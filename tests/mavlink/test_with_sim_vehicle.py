@@ -235,3 +235,28 @@ async def test_bring_up_and_stream_over_serial_to_the_emulator():
                 v = fleet.vehicles[0]
                 assert v.counters.setpoint_rate_hz >= 10.0 and v.counters.malformed == 0
                 assert link.codec.stats.bad_frames == 0
+
+
+async def test_a_late_position_is_stamped_when_it_was_taken_not_when_it_arrived():
+    """The vehicle's datagrams start arriving 0.4 wall s late (a backlog): the link's
+    `position_sample_s` (its time_boot_ms on our clock) trails the arrival by that delay,
+    so the runtime extrapolates the position over its real age (docs/runtime.md)."""
+    from sim_vehicle.faults import LinkFaults
+
+    async with fleet_and_links(1, "px4", "fixed-wing") as (fleet, (link,), clock):
+        async def newest(after_s: float):
+            async with asyncio.timeout(clock.wall_s(10.0)):
+                while True:
+                    tel = link.telemetry
+                    heard = tel.last_heard_s.get("GLOBAL_POSITION_INT")
+                    if heard is not None and heard > after_s and tel.position_sample_s:
+                        return heard, tel.position_sample_s
+                    await asyncio.sleep(0.01)
+
+        heard, sample = await newest(clock.now() + 1.0)      # a second of timely samples
+        assert 0.0 <= heard - sample < 0.1
+        fleet.vehicles[0].set_faults(LinkFaults(delay_out_s=0.4))
+        heard, sample = await newest(clock.now() + clock.speed_factor * 1.0)
+        late = heard - sample
+        assert late == pytest.approx(0.4 * clock.speed_factor, abs=0.25 * clock.speed_factor)
+        fleet.vehicles[0].set_faults(None)
