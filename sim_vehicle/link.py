@@ -5,7 +5,8 @@ number and, when configured, MAVLink 2 signing): it encodes message specs as MAV
 frames and decodes one datagram at a time, counting malformed frames (bad CRC, truncated,
 bad prefix) and unknown message ids instead of raising. `UdpEndpoint` is an asyncio
 DatagramProtocol bound to a fixed port that sends to fixed remotes and to learned peers
-(peers expire after `peer_timeout_s` of silence); `SerialEndpoint` is the same over a
+(peers expire after `peer_timeout_s` of silence) and reads every queued datagram on a
+wake-up (`drain`; asyncio reads one); `SerialEndpoint` is the same over a
 serial port (pyserial-asyncio-fast). No blocking `mavutil` connection.
 """
 
@@ -13,6 +14,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import socket
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -109,12 +111,17 @@ class Codec:
         return out
 
 
+#: datagrams an endpoint reads per wake-up beyond asyncio's one (`UdpEndpoint.drain`)
+DRAIN_MAX = 256
+
+
 class _Protocol(asyncio.DatagramProtocol):
     def __init__(self, owner: UdpEndpoint) -> None:
         self.owner = owner
 
     def datagram_received(self, data: bytes, addr) -> None:
         self.owner.on_datagram(data, (addr[0], addr[1]))
+        self.owner.drain()
 
     def error_received(self, exc: Exception) -> None:
         self.owner.send_errors += 1
@@ -134,15 +141,45 @@ class UdpEndpoint:
         self.transport: asyncio.DatagramTransport | None = None
         self.send_errors = 0
         self.local: Address | None = None
+        self._sock: socket.socket | None = None
 
     async def open(self, host: str, port: int) -> Address:
         loop = asyncio.get_running_loop()
-        transport, _ = await loop.create_datagram_endpoint(
-            lambda: _Protocol(self), local_addr=(host, port))
+        infos = await loop.getaddrinfo(host, port, type=socket.SOCK_DGRAM)
+        if not infos:
+            raise OSError(f"udp {host}:{port}: no address")
+        family, _, proto, _, addr = infos[0]
+        sock = socket.socket(family, socket.SOCK_DGRAM, proto)
+        try:
+            sock.setblocking(False)
+            sock.bind(addr)
+            transport, _ = await loop.create_datagram_endpoint(lambda: _Protocol(self),
+                                                               sock=sock)
+        except BaseException:
+            sock.close()
+            raise
+        self._sock = sock
         self.transport = transport  # type: ignore[assignment]
-        sock = transport.get_extra_info("sockname")
-        self.local = (sock[0], sock[1])
+        name = transport.get_extra_info("sockname")
+        self.local = (name[0], name[1])
         return self.local
+
+    def drain(self) -> None:
+        """Read the datagrams already queued (at most DRAIN_MAX) after the one asyncio
+        handed over: its datagram transport reads one per wake-up, and a burst (a GCS
+        listing every parameter, setpoints of a busy companion) would queue behind it."""
+        for _ in range(DRAIN_MAX):
+            sock = self._sock
+            if sock is None or self.transport is None or self.transport.is_closing():
+                return
+            try:
+                data, addr = sock.recvfrom(65536)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                self.send_errors += 1   # ICMP unreachable reported on the next read
+                return
+            self.on_datagram(data, (addr[0], addr[1]))
 
     def learn(self, addr: Address, now_s: float) -> None:
         if addr not in self.remotes:

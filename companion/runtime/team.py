@@ -60,8 +60,9 @@ from companion.sim import crease_closures, guidance_obstacles
 
 log = logging.getLogger(__name__)
 #: live, the escape guard kept every static buffer on the generated worlds measured up
-#: to this speed factor on a 2-core machine, not at 4× (docs/runtime.md, Known limits)
-GUARD_SPEED_FACTOR_MAX = 2.0
+#: to this speed factor on a 2-core machine (since the UDP transports drain their
+#: sockets; one run at 8×, docs/runtime.md, Known limits)
+GUARD_SPEED_FACTOR_MAX = 4.0
 
 
 @dataclass(frozen=True)
@@ -148,6 +149,9 @@ class TeamRuntime:
         self.planning_ms: list[float] = []
         self.loop_lag_ms: list[float] = []
         self.latency_ms: dict[str, list[float]] = {}  # telemetry → setpoint, per vehicle
+        # per tick and own vehicle: how late its newest position arrived (mission s)
+        self.telemetry_delay_s: dict[str, list[float]] = {}
+        self._late_warned: set[str] = set()
         self._last_sent_plan: dict[str, Any] = {}
         self._fresh_telemetry: set[str] = set()
         self._telemetry_event = asyncio.Event()
@@ -355,7 +359,10 @@ class TeamRuntime:
             tel = link.telemetry
             if tel.position_enu_m is None or tel.velocity_enu_mps is None:
                 continue
-            heard = tel.last_heard_s.get("GLOBAL_POSITION_INT", -math.inf)
+            # stamped when the vehicle took it, not when it reached us (docs/runtime.md,
+            # "Telemetry age"): a late sample is extrapolated over its real age
+            heard = (tel.position_sample_s if tel.position_sample_s is not None
+                     else tel.last_heard_s.get("GLOBAL_POSITION_INT", -math.inf))
             track = Track(heard - (self.t0 or 0.0), np.array(tuple(tel.position_enu_m)),
                           np.array(tuple(tel.velocity_enu_mps)))
             # the planner needs positions: a vehicle is lost when its position stream is
@@ -376,6 +383,7 @@ class TeamRuntime:
     async def _tick(self, t: float, period: float) -> None:
         self.tick_count += 1
         fresh, lost = self._tracks(t)
+        self._note_delays(t)
         if self.distributed:
             bus = self.buses[self.own[0]]
             decision = bus_lost(bus.connected, bus.receiver.ages_s(
@@ -448,6 +456,10 @@ class TeamRuntime:
             self._planned[vid] = step.desired_mps[i]
         self.holding = False
         self.recorder.world(t, target.true_position_m, target.position_m, obstacles)
+
+    def _note_delays(self, t: float) -> None:
+        from companion.runtime.events import note_delays
+        note_delays(self, t)
 
     def _operator_commands(self, t: float) -> None:
         from companion.runtime.events import operator_commands

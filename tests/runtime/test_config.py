@@ -161,7 +161,8 @@ def test_a_guarded_run_faster_than_validated_is_warned_of(tmp_path: Path, caplog
     ids = [{"id": u.id, "url": f"udpin://127.0.0.1:{14600 + k}", "sysid": k + 1}
            for k, u in enumerate(sc.uavs)]
     for factor, scenario, warned in ((GUARD_SPEED_FACTOR_MAX, guarded, False),
-                                     (4.0, guarded, True), (4.0, sc, False)):
+                                     (2 * GUARD_SPEED_FACTOR_MAX, guarded, True),
+                                     (2 * GUARD_SPEED_FACTOR_MAX, sc, False)):
         caplog.clear()
         data = _base(tmp_path) | {"vehicle": ids,
                                   "mission": {"scenario": "s.toml", "speed_factor": factor}}

@@ -349,3 +349,27 @@ async def test_an_error_in_one_vehicle_does_not_stop_the_others():
         await fleet.wait_mission_time(t + 1.0, timeout_s=5)
         assert fleet.vehicles[0].handler_errors >= 10
         assert fleet.vehicles[1].handler_errors == 0 and fleet.vehicles[1].autopilot.now_s > t
+
+
+async def test_the_endpoint_reads_every_queued_datagram_when_the_loop_wakes():
+    """100 datagrams queue while the loop is busy (a GCS burst): the next wake-up reads
+    them all, not one (asyncio's datagram transport alone reads one per wake-up)."""
+    import socket
+
+    from sim_vehicle.link import UdpEndpoint
+
+    got = []
+    ep = UdpEndpoint((), lambda data, addr: got.append(data))
+    host, port = await ep.open("127.0.0.1", 0)
+    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        for k in range(100):            # no await: the loop cannot read in between
+            peer.sendto(b"%03d" % k, (host, port))
+        for _ in range(3):
+            await asyncio.sleep(0)
+            if len(got) == 100:
+                break
+        assert got == [b"%03d" % k for k in range(100)]
+    finally:
+        peer.close()
+        ep.close()
