@@ -33,7 +33,9 @@ before it gets there. The rule, per UAV and step (dt), with thr = buffer_m + MAR
   viable candidates those that keep d_safe from every team-mate over ΔT plus a quarter
   lap (`spacing_scores`, closest approach flying straight) come first, and a UAV left
   alone gives way to the UAVs before it and to guarded ones (docs/iifds.md, "The guard
-  and the team's spacing"); viability is never traded for spacing.
+  and the team's spacing"), but not with a command that lets a moving threat nearer
+  than thr over a lap (`mover_margins`) unless c does too, and then no nearer than c;
+  viability is never traded for spacing.
 
 For static obstacles this is invariant: a command was only sent if one of its escapes
 was clear, and flying on along that escape (one straight chord fewer: ψ_prev at v_min
@@ -80,6 +82,8 @@ MARGIN_M = 1.0
 #: headings tried between ψ_prev − ω_max·dt and ψ_prev + ω_max·dt
 N_HEADINGS = 9
 _HEADING_EPS_MPS = 1e-6
+#: instants over a lap (ΔT + 2π/ω_max) at which a give-way is judged against moving threats
+MOVER_SAMPLES = 14
 _ANGLES = 2.0 * math.pi * np.arange(N_CIRCLE) / N_CIRCLE
 
 
@@ -222,6 +226,21 @@ def spacing_scores(i: int, cand: FloatArray, p_m: FloatArray, mates_mps: FloatAr
     return d.min(axis=1) - spacing_m
 
 
+def mover_margins(p: FloatArray, cand: FloatArray, movers: Sequence[Any], horizon_s: float,
+                  thr: float, v_max_mps: float) -> FloatArray | None:
+    """Per candidate (K,) of a UAV at p: the least true-surface distance to any moving
+    obstacle over the next horizon_s, the UAV flying straight at the candidate and each
+    obstacle at its velocity (MOVER_SAMPLES instants); None if none can come within thr."""
+    speeds = np.array([float(np.linalg.norm(o.velocity_mps)) for o in movers])
+    now = _distances(movers, p[None], np.zeros(1))[:, 0]
+    if np.all(now - (speeds + v_max_mps) * horizon_s >= thr):
+        return None
+    times = np.linspace(0.0, horizon_s, MOVER_SAMPLES)
+    points = p + cand[:, None, :] * times[None, :, None]            # (K, T, 3)
+    return _distances(movers, points, np.broadcast_to(times, points.shape[:-1])
+                      ).min(axis=(0, 2))
+
+
 def _candidate_order(cand: FloatArray, c: FloatArray, sp: FloatArray | None
                      ) -> tuple[NDArray[np.int64], int]:
     """The candidates in the order they are tried, and how many keep the spacing: those
@@ -270,6 +289,7 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
     """
     out = np.array(cmd_mps, dtype=np.float64, copy=True)
     changed = np.zeros(out.shape[0], dtype=bool)
+    movers = [o for o in obstacles if np.any(o.velocity_mps)]
     if not moving:
         obstacles = [o for o in obstacles if not np.any(o.velocity_mps)]
     if not obstacles:
@@ -389,6 +409,11 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
         sp = spacing_scores(0, cand, p_m[rows], out[rows], spacing_m, horizon_s,
                             limits.v_max_mps)
         better = sp > sp_c[0]                   # only what keeps more than c does
+        if movers:              # and no nearer a moving threat than thr, or than c goes
+            mv = mover_margins(p_m[i], np.concatenate([c[None], cand]), movers,
+                               lap_s, thr, limits.v_max_mps)
+            if mv is not None:
+                better &= mv[1:] >= min(thr, mv[0])
         if not better.any():
             continue
         order, n_ok = _candidate_order(cand[better], c, sp[better])

@@ -19,6 +19,7 @@ from companion.planner.escape_guard import (
     _min_distances,
     _scores,
     guard_commands,
+    mover_margins,
     spacing_horizon_s,
     spacing_scores,
 )
@@ -106,6 +107,29 @@ def test_a_uav_left_alone_gives_way_to_a_guarded_team_mate() -> None:
     assert not np.array_equal(told[0], v[0])
     assert spacing_scores(0, told[:1], p[rows], told, D_SAFE, H, LIM.v_max_mps)[0] >= 0.0
     assert _viable(p[0], told[0], (WALL,))
+
+
+def test_a_give_way_does_not_slow_a_uav_into_a_moving_threat() -> None:
+    """The give-way above with a moving threat 200 m behind the leader, gaining on it at
+    v_min (45 m/s against 30) and not at its command (50): the give-way taken without the
+    threat would let the threat within the buffer over a lap; with it, the leader still
+    keeps clear of the follower's escape only in ways that keep the threat out (6.3 with
+    six UAVs lost two runs to a give-way held at v_min while its cylinder closed in)."""
+    p = np.array([[-500.0, -150.0, 900.0], [-420.0, 0.0, 900.0]])
+    v = np.array([_heading(45.0, 50.0), _heading(0.0, 50.0)])
+    back = p[0] - 300.0 * np.array([math.cos(math.pi / 4), math.sin(math.pi / 4), 0.0])
+    threat = ObstacleState(id="threat", shape="cylinder", reference_m=[back[0], back[1], 0.0],
+                           velocity_mps=_heading(45.0, 45.0), radius_m=100.0, height_m=2000.0)
+    lap = DT + 2.0 * math.pi / LIM.omega_max_rad_s
+    thr = BUF + MARGIN_M
+    before, _ = guard_commands(p, v, v.copy(), DT, (WALL,), LIM, BUF, spacing_m=D_SAFE)
+    now, ch = guard_commands(p, v, v.copy(), DT, (WALL, threat), LIM, BUF, spacing_m=D_SAFE)
+    margins = mover_margins(p[0], np.stack([v[0], before[0], now[0]]), [threat], lap, thr,
+                            LIM.v_max_mps)
+    assert margins is not None
+    assert margins[0] >= thr > margins[1]        # c keeps it out, the old give-way did not
+    assert margins[2] >= thr and not ch[0] and ch[1]
+    assert _viable(p[0], now[0], (WALL,))
 
 
 @settings(max_examples=60, deadline=None)
