@@ -15,6 +15,6 @@ fi
 [ -d .venv ] || python3 -m venv .venv
 .venv/bin/pip install -q --upgrade pip >/dev/null
 .venv/bin/pip install -q -e '.[test]'
-# compile the planner's numba kernels into their cache once, before the test processes start
-.venv/bin/python -c 'from companion.planner.params import PlannerParams; from companion.planner.planner import Planner; Planner(PlannerParams(n_uavs=1))'
+# compile the planner's and the escape guard's numba kernels into their cache once, before the test processes start
+.venv/bin/python -c 'from companion.planner.params import PlannerParams; from companion.planner.planner import Planner; from companion.planner import kernels_distance; Planner(PlannerParams(n_uavs=1)); kernels_distance.kernel("min_distance")'
 exec .venv/bin/pytest "$@"

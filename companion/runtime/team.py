@@ -44,6 +44,7 @@ from companion.mavlink import (
 )
 from companion.mavlink import codec as C
 from companion.mavlink.bringup import stop_stream
+from companion.planner import kernels_distance
 from companion.planner.escape_lagged import SentLog, VehicleResponse, live_latency_s
 from companion.planner.params import PlannerParams
 from companion.planner.planner import Planner, TeamSnapshot
@@ -222,6 +223,8 @@ class TeamRuntime:
         # numba's cache) the planner's kernels — seconds that must not fall in flight, nor
         # between opening the links and bring-up
         self.planner(self.base_params.n_uavs)
+        if self.base_params.escape_guard:   # and the guard's, compiled on its first call
+            kernels_distance.kernel("min_distance")
         create_links(self)
         if self.rolling is not None:  # start the worker now, not mid-flight
             await self.rolling.start()
