@@ -90,8 +90,9 @@ def test_merging_overlaps_keeps_world_2_clear() -> None:
 
 
 #: failing runs of main the escape guard fixes outright (scripts/sweep_worlds.py
-#: --set avoidance.escape_guard=true; the rest fail on spacing or a moving threat)
-GUARD_FIXES = {(7, False), (8, False), (8, True), (10, False), (11, True)}
+#: --set avoidance.escape_guard=true; the rest fail on spacing or a moving threat;
+#: (2, True) splits past d_inf unless the guard's spacing judges d_inf too)
+GUARD_FIXES = {(2, True), (7, False), (8, False), (8, True), (10, False), (11, True)}
 
 
 def _static_buffers_kept_and_feasible_iff(world: int, rolling: bool, overrides: dict,

@@ -35,6 +35,8 @@ before it gets there. The rule, per UAV and step (dt), with thr = buffer_m + MAR
   alone gives way to the UAVs before it and to guarded ones (docs/iifds.md, "The guard
   and the team's spacing"), but not with a command that lets a moving threat nearer
   than thr over a lap (`mover_margins`) unless c does too, and then no nearer than c;
+  with far_m = d_inf as well, a candidate that leaves a team-mate farther than d_inf at
+  the horizon's end counts as breaking the spacing too (`team_scores`);
   viability is never traded for spacing.
 
 For static obstacles this is invariant: a command was only sent if one of its escapes
@@ -82,6 +84,8 @@ MARGIN_M = 1.0
 #: headings tried between ψ_prev − ω_max·dt and ψ_prev + ω_max·dt
 N_HEADINGS = 9
 _HEADING_EPS_MPS = 1e-6
+#: how far below every d_safe-keeping candidate one that breaks d_safe ranks (m)
+D_SAFE_FIRST_M = 1.0e6
 #: instants over a lap (ΔT + 2π/ω_max) at which a give-way is judged against moving threats
 MOVER_SAMPLES = 14
 _ANGLES = 2.0 * math.pi * np.arange(N_CIRCLE) / N_CIRCLE
@@ -226,6 +230,29 @@ def spacing_scores(i: int, cand: FloatArray, p_m: FloatArray, mates_mps: FloatAr
     return d.min(axis=1) - spacing_m
 
 
+def team_scores(i: int, cand: FloatArray, p_m: FloatArray, mates_mps: FloatArray,
+                spacing_m: float, far_m: float | None, horizon_s: float, v_max_mps: float
+                ) -> FloatArray | None:
+    """`spacing_scores`, and with far_m (the team's d_inf) the least of it and far_m less
+    UAV i's farthest team-mate at the horizon's end (both flying straight; the end alone,
+    so that a UAV already too far still ranks its candidates by how far they bring it
+    back) (K,); None if no team-mate can bind either. d_safe ranks first: a candidate
+    within spacing_m of a mate scores its d_safe score less D_SAFE_FIRST_M, below every
+    candidate that keeps d_safe however far (a split is not traded for a near miss)."""
+    sp = spacing_scores(i, cand, p_m, mates_mps, spacing_m, horizon_s, v_max_mps)
+    if far_m is None:
+        return sp
+    r = p_m[i] - np.delete(p_m, i, axis=0)                       # (M, 3)
+    if np.all(np.linalg.norm(r, axis=1) + 2.0 * v_max_mps * horizon_s < far_m):
+        return sp
+    w = np.delete(mates_mps, i, axis=0)
+    end = np.linalg.norm(r[None] + (cand[:, None, :] - w[None]) * horizon_s, axis=2)
+    far = far_m - end.max(axis=1)
+    if sp is None:
+        return far
+    return np.where(sp < 0.0, sp - D_SAFE_FIRST_M, np.minimum(sp, far))
+
+
 def mover_margins(p: FloatArray, cand: FloatArray, movers: Sequence[Any], horizon_s: float,
                   thr: float, v_max_mps: float) -> FloatArray | None:
     """Per candidate (K,) of a UAV at p: the least true-surface distance to any moving
@@ -259,7 +286,7 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
                    obstacles: Sequence[Any], limits: Any, buffer_m: float,
                    moving: bool = False, response: VehicleResponse | None = None,
                    in_flight: Sequence[FloatArray | None] | None = None,
-                   spacing_m: float | None = None
+                   spacing_m: float | None = None, far_m: float | None = None
                    ) -> tuple[FloatArray, NDArray[np.bool_]]:
     """The commands to send (N, 3) and which of them the guard changed because the
     obstacles left c no escape (N,); a command changed to give way to a team-mate
@@ -284,7 +311,9 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
     a UAV left alone whose command would come within spacing_m over that horizon of a
     UAV before it or of a guarded one (at their decided commands) gives way: the viable
     candidate that keeps the spacing, nearest c (else the one that keeps the most, if
-    more than c).
+    more than c). far_m (the team's d_inf; None: not judged): the spacing of both rules
+    is `team_scores`, so a candidate that leaves a team-mate beyond far_m at the
+    horizon's end breaks it as one within spacing_m does.
     Pure: no state is kept between calls.
     """
     out = np.array(cmd_mps, dtype=np.float64, copy=True)
@@ -378,8 +407,8 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
         if viable:
             continue
         cand = _candidates(p_m[i], v_prev_mps[i], c, dt_s, limits, response is not None)
-        sp = None if spacing_m is None else spacing_scores(
-            i, cand, p_m, np.concatenate([out[:i], cmd_mps[i:]]), spacing_m,
+        sp = None if spacing_m is None else team_scores(
+            i, cand, p_m, np.concatenate([out[:i], cmd_mps[i:]]), spacing_m, far_m,
             horizon_s, limits.v_max_mps)
         order, n_ok = _candidate_order(cand, c, sp)
         pick, score = choose(i, cand, order, n_ok, near, lag)
@@ -401,13 +430,13 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
         rows = np.concatenate([[i], yields[yields != i]])
         if rows.size < 2:
             continue
-        sp_c = spacing_scores(0, c[None], p_m[rows], out[rows], spacing_m, horizon_s,
-                              limits.v_max_mps)
+        sp_c = team_scores(0, c[None], p_m[rows], out[rows], spacing_m, far_m, horizon_s,
+                           limits.v_max_mps)
         if sp_c is None or sp_c[0] >= 0.0:
             continue
         cand = _candidates(p_m[i], v_prev_mps[i], c, dt_s, limits, response is not None)
-        sp = spacing_scores(0, cand, p_m[rows], out[rows], spacing_m, horizon_s,
-                            limits.v_max_mps)
+        sp = team_scores(0, cand, p_m[rows], out[rows], spacing_m, far_m, horizon_s,
+                         limits.v_max_mps)
         better = sp > sp_c[0]                   # only what keeps more than c does
         if movers:              # and no nearer a moving threat than thr, or than c goes
             mv = mover_margins(p_m[i], np.concatenate([c[None], cand]), movers,

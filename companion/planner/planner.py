@@ -151,7 +151,7 @@ class Planner:
         could affect (planned in one batch), "nonfinite" count of fallbacks; with the
         escape guard, "escape_guard" (N,) the UAVs it turned from their command (the
         obstacles left it no escape) and "guard_gave_way" (N,) those it turned to give
-        way to a guarded team-mate (`guard_commands`, spacing_m = d_safe).
+        way to a team-mate (`guard_commands`, spacing_m = d_safe, far_m = d_inf).
         guard_obstacles: the true shapes the escape guard judges (default snap.obstacles;
         differs when the guidance sees merged models: merge_overlaps, closures.py).
         in_flight: per UAV, the commands sent and not yet in effect, for the guard's
@@ -175,6 +175,8 @@ class Planner:
                                               response=guard_response or pp.guard_response,
                                               in_flight=in_flight,
                                               spacing_m=pp.d_safe_m if pp.guard_spacing
+                                              else None,
+                                              far_m=pp.d_inf_m if pp.guard_spacing
                                               else None)
             info["escape_guard"] = guarded
             info["guard_gave_way"] = ~guarded & np.any(flyable != asked, axis=1)

@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 import companion.planner.planner as planner_mod
 from companion.errors import ScenarioError
 from companion.planner.escape_guard import (
+    D_SAFE_FIRST_M,
     MARGIN_M,
     _lagged_pick,
     _min_distances,
@@ -22,6 +23,7 @@ from companion.planner.escape_guard import (
     mover_margins,
     spacing_horizon_s,
     spacing_scores,
+    team_scores,
 )
 from companion.planner.escape_lagged import VehicleResponse, lagged_scores, latency_state
 from companion.planner.limits import FlightLimits, limit_velocity
@@ -130,6 +132,48 @@ def test_a_give_way_does_not_slow_a_uav_into_a_moving_threat() -> None:
     assert margins[0] >= thr > margins[1]        # c keeps it out, the old give-way did not
     assert margins[2] >= thr and not ch[0] and ch[1]
     assert _viable(p[0], now[0], (WALL,))
+
+
+@settings(max_examples=200, deadline=None)
+@given(r=st.tuples(st.floats(-2500.0, 2500.0), st.floats(-2500.0, 2500.0),
+                   st.floats(-300.0, 300.0)),
+       a=st.tuples(*[st.floats(-70.0, 70.0)] * 3), b=st.tuples(*[st.floats(-70.0, 70.0)] * 3))
+def test_the_team_score_adds_d_inf_at_the_horizons_end(r, a, b) -> None:
+    """team_scores = min(spacing_scores, d_inf − the distance at the horizon's end), a
+    d_safe breach ranked below every d_safe keeper; the d_safe score alone when the mate
+    cannot reach d_inf in the horizon; None when neither can bind."""
+    d_inf = 2000.0
+    p = np.array([[0.0, 0.0, 900.0], [0.0, 0.0, 900.0] + np.asarray(r)])
+    mates = np.array([[0.0, 0.0, 0.0], b])
+    got = team_scores(0, np.array([a]), p, mates, D_SAFE, d_inf, H, LIM.v_max_mps)
+    near = spacing_scores(0, np.array([a]), p, mates, D_SAFE, H, LIM.v_max_mps)
+    end = np.linalg.norm((p[0] - p[1]) + H * np.subtract(a, b))
+    if np.linalg.norm(r) + 2.0 * LIM.v_max_mps * H < d_inf:
+        assert got is near or np.array_equal(got, near)
+        assert end <= d_inf
+        return
+    want = (d_inf - end if near is None else near[0] - D_SAFE_FIRST_M if near[0] < 0.0
+            else min(near[0], d_inf - end))
+    assert got is not None and math.isclose(got[0], want, abs_tol=1e-9)
+    if near is not None and near[0] < 0.0:
+        assert got[0] < -d_inf - 1e5          # below any candidate that keeps d_safe
+
+
+def test_a_uav_drifting_past_d_inf_from_its_leader_turns_back() -> None:
+    """A follower 1990 m from its leader, guarded leader at the wall: blind to d_inf the
+    follower flies on away (2000 m passed within the horizon); told d_inf it turns
+    toward the leader, the distance at the horizon's end within d_inf (or nearer than
+    flying on), and still keeps an escape from the wall."""
+    p = np.array([[-420.0, 0.0, 900.0], [-420.0, -1990.0, 900.0]])
+    v = np.array([_heading(0.0, 50.0), _heading(-90.0, 50.0)])
+    blind, _ = guard_commands(p, v, v.copy(), DT, (WALL,), LIM, BUF, spacing_m=D_SAFE)
+    told, ch = guard_commands(p, v, v.copy(), DT, (WALL,), LIM, BUF, spacing_m=D_SAFE,
+                              far_m=2000.0)
+    assert ch[0] and not ch[1]
+    assert np.array_equal(blind[1], v[1])
+    ends = [np.linalg.norm(p[1] + H * c[1] - (p[0] + H * c[0])) for c in (blind, told)]
+    assert ends[0] > 2000.0 and ends[1] < ends[0]
+    assert _viable(p[1], told[1], (WALL,))
 
 
 @settings(max_examples=60, deadline=None)
