@@ -70,6 +70,12 @@ from companion.planner.escape_lagged import (
     lagged_scores,
     latency_state,
 )
+from companion.planner.guard_team import (  # noqa: F401 (spacing_scores: public here too)
+    D_SAFE_FIRST_M,
+    spacing_horizon_s,
+    spacing_scores,
+    team_scores,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -84,8 +90,6 @@ MARGIN_M = 1.0
 #: headings tried between ψ_prev − ω_max·dt and ψ_prev + ω_max·dt
 N_HEADINGS = 9
 _HEADING_EPS_MPS = 1e-6
-#: how far below every d_safe-keeping candidate one that breaks d_safe ranks (m)
-D_SAFE_FIRST_M = 1.0e6
 #: instants over a lap (ΔT + 2π/ω_max) at which a give-way is judged against moving threats
 MOVER_SAMPLES = 14
 _ANGLES = 2.0 * math.pi * np.arange(N_CIRCLE) / N_CIRCLE
@@ -202,55 +206,6 @@ def _scores(p: FloatArray, vel: FloatArray, dt: float, v_min: float, omega: floa
         if (best >= 0.0).all() or alive < hi - lo:
             break
     return best
-
-
-def spacing_horizon_s(dt_s: float, omega_max_rad_s: float) -> float:
-    """How far ahead a guarded UAV's candidates are judged against its team-mates: the
-    step plus a quarter lap at ω_max (the time to turn off a head-on course)."""
-    return dt_s + 0.5 * math.pi / omega_max_rad_s
-
-
-def spacing_scores(i: int, cand: FloatArray, p_m: FloatArray, mates_mps: FloatArray,
-                   spacing_m: float, horizon_s: float, v_max_mps: float) -> FloatArray | None:
-    """Per candidate (K,) of UAV i: the least distance to any team-mate j over the next
-    horizon_s, both flying straight (i at the candidate, j at mates_mps[j]: its decided or
-    planned command), less spacing_m (the closest point of approach, clipped to the
-    horizon); None if no team-mate can come within spacing_m in that time."""
-    r = p_m[i] - np.delete(p_m, i, axis=0)                       # (M, 3)
-    w = np.delete(mates_mps, i, axis=0)
-    near = np.linalg.norm(r, axis=1) < spacing_m + 2.0 * v_max_mps * horizon_s
-    if not near.any():
-        return None
-    r, w = r[near], w[near]
-    rel = cand[:, None, :] - w[None]                             # (K, M, 3)
-    rr = np.einsum("kmd,kmd->km", rel, rel)
-    t = np.clip(np.divide(-np.einsum("md,kmd->km", r, rel), rr, out=np.zeros_like(rr),
-                          where=rr > 1e-12), 0.0, horizon_s)
-    d = np.linalg.norm(r[None] + rel * t[..., None], axis=2)
-    return d.min(axis=1) - spacing_m
-
-
-def team_scores(i: int, cand: FloatArray, p_m: FloatArray, mates_mps: FloatArray,
-                spacing_m: float, far_m: float | None, horizon_s: float, v_max_mps: float
-                ) -> FloatArray | None:
-    """`spacing_scores`, and with far_m (the team's d_inf) the least of it and far_m less
-    UAV i's farthest team-mate at the horizon's end (both flying straight; the end alone,
-    so that a UAV already too far still ranks its candidates by how far they bring it
-    back) (K,); None if no team-mate can bind either. d_safe ranks first: a candidate
-    within spacing_m of a mate scores its d_safe score less D_SAFE_FIRST_M, below every
-    candidate that keeps d_safe however far (a split is not traded for a near miss)."""
-    sp = spacing_scores(i, cand, p_m, mates_mps, spacing_m, horizon_s, v_max_mps)
-    if far_m is None:
-        return sp
-    r = p_m[i] - np.delete(p_m, i, axis=0)                       # (M, 3)
-    if np.all(np.linalg.norm(r, axis=1) + 2.0 * v_max_mps * horizon_s < far_m):
-        return sp
-    w = np.delete(mates_mps, i, axis=0)
-    end = np.linalg.norm(r[None] + (cand[:, None, :] - w[None]) * horizon_s, axis=2)
-    far = far_m - end.max(axis=1)
-    if sp is None:
-        return far
-    return np.where(sp < 0.0, sp - D_SAFE_FIRST_M, np.minimum(sp, far))
 
 
 def mover_margins(p: FloatArray, cand: FloatArray, movers: Sequence[Any], horizon_s: float,
