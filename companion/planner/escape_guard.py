@@ -70,12 +70,7 @@ from companion.planner.escape_lagged import (
     lagged_scores,
     latency_state,
 )
-from companion.planner.guard_team import (  # noqa: F401 (spacing_scores: public here too)
-    D_SAFE_FIRST_M,
-    spacing_horizon_s,
-    spacing_scores,
-    team_scores,
-)
+from companion.planner.guard_team import spacing_horizon_s, team_scores
 
 FloatArray = NDArray[np.float64]
 

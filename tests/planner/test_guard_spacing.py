@@ -14,18 +14,20 @@ from hypothesis import strategies as st
 import companion.planner.planner as planner_mod
 from companion.errors import ScenarioError
 from companion.planner.escape_guard import (
-    D_SAFE_FIRST_M,
     MARGIN_M,
     _lagged_pick,
     _min_distances,
     _scores,
     guard_commands,
     mover_margins,
+)
+from companion.planner.escape_lagged import VehicleResponse, lagged_scores, latency_state
+from companion.planner.guard_team import (
+    D_SAFE_FIRST_M,
     spacing_horizon_s,
     spacing_scores,
     team_scores,
 )
-from companion.planner.escape_lagged import VehicleResponse, lagged_scores, latency_state
 from companion.planner.limits import FlightLimits, limit_velocity
 from companion.planner.obstacles import ObstacleState
 from companion.planner.params import PlannerParams
