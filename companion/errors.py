@@ -26,6 +26,10 @@ class ScenarioError(CompanionError):
         where = f"{file}: {path}" if path else file
         super().__init__(f"{where}: {reason}")
 
+    def __reduce__(self) -> tuple:
+        # pickled with its three fields (a worker process's error reaches its parent)
+        return (type(self), (self.file, self.path, self.reason))
+
 
 class ConfigError(ScenarioError):
     """A field/run config file is invalid (same shape as ScenarioError)."""

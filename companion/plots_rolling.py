@@ -41,14 +41,17 @@ class TrapRun:
 def trap_runs(sc: Any, seed: int = 0, labels: tuple[str, ...] = tuple(PLANNERS)
               ) -> dict[str, TrapRun]:
     """Fly `sc` with each planner of `labels` (PLANNERS); the rolling one with the
-    scenario's horizon and `scenario_config(s, seed=seed)`."""
+    scenario's horizon and `scenario_config(s, seed=seed)`. These are the paper's three
+    planners, so the escape guard (on by default, which keeps any planner's UAV out of
+    the static buffers and so hides what Fig. 14 shows) and its crease closing are off."""
     from companion.planner.rolling import make_settings_fn, scenario_config
     from companion.sim import simulate
 
     out: dict[str, TrapRun] = {}
     for label in labels:
         method, rolling = PLANNERS[label]
-        s = replace(sc, avoidance=replace(sc.avoidance, method=method),
+        s = replace(sc, avoidance=replace(sc.avoidance, method=method, escape_guard=False,
+                                          close_creases=False),
                     rolling=replace(sc.rolling, enabled=rolling))
         if not rolling:
             out[label] = TrapRun(simulate(s, settings_fn=None))
@@ -211,7 +214,7 @@ def cmd_trap(args: argparse.Namespace) -> int:
 def register(sub: Any) -> None:
     """Add `companion trap SCENARIO --out DIR` to the CLI's subparsers."""
     p = sub.add_parser("trap", help="the 6.2 trap: IFDS, IIFDS θ=0 and rolling IIFDS, "
-                                    "Fig. 14")
+                                    "Fig. 14 (the paper's planners: escape guard off)")
     p.add_argument("scenario", help="scenario TOML (configs/scenarios/paper-6.2-trap.toml)")
     p.add_argument("--out", required=True, help="folder for the runs, summary and figure")
     p.add_argument("--seed", type=int, default=0, help="rolling search seed (0)")

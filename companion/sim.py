@@ -151,8 +151,10 @@ def _obstacle_states(sc: Any, t_s: float, prev_ref: dict[str, np.ndarray],
 
 
 def crease_closures(sc: Any) -> Any:
-    """A fresh `CreaseClosures` for one run when `avoidance.close_creases`, else None."""
-    if not getattr(sc.avoidance, "close_creases", False):
+    """A fresh `CreaseClosures` for one run when `avoidance.close_creases` (with the
+    escape guard: it closes only what the guard refused), else None."""
+    av = sc.avoidance
+    if not (getattr(av, "close_creases", False) and getattr(av, "escape_guard", False)):
         return None
     from companion.planner.closures import CreaseClosures
 

@@ -4,7 +4,7 @@ every constraint?
     .venv/bin/python scripts/sweep_team_sizes.py                  # N 2,3,4,6 × seeds 0-3 + off
     .venv/bin/python scripts/sweep_team_sizes.py --sizes 4 --seeds 0,1,2,3,4,5,6,7
     .venv/bin/python scripts/sweep_team_sizes.py --starts 4 --seeds off   # generated starts
-    .venv/bin/python scripts/sweep_team_sizes.py --set avoidance.escape_guard=true
+    .venv/bin/python scripts/sweep_team_sizes.py --set avoidance.escape_guard=false  # paper
 
 The team is the scenario's UAVs plus the starts of tests/test_paper_scenarios.py
 (EXTRA_STARTS), as `test_63_with_other_team_sizes` builds it; "off" is rolling disabled.
@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                     help="set a scenario key on every run (TOML value), e.g. "
-                         "avoidance.escape_guard=true")
+                         "avoidance.escape_guard=false (the paper's planner)")
     args = ap.parse_args(argv)
     overrides = dict(parse_override(s) for s in args.set)
     sizes = [int(x) for x in args.sizes.split(",")]

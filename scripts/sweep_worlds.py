@@ -3,7 +3,7 @@
     .venv/bin/python scripts/sweep_worlds.py        # worlds 0-39, rolling on and off (≈ 2 min)
     .venv/bin/python scripts/sweep_worlds.py --worlds 20-59 --rolling on
     .venv/bin/python scripts/sweep_worlds.py --set avoidance.approach_floor=0.1
-    .venv/bin/python scripts/sweep_worlds.py --set avoidance.escape_guard=true
+    .venv/bin/python scripts/sweep_worlds.py --set avoidance.escape_guard=false  # paper's planner
 
 Per run: feasible (companion.metrics), min clearance − buffer over the team (m), the
 same for the static obstacles alone, the worst spacing margin min(min spacing − d_safe,

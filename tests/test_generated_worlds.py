@@ -19,7 +19,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))   # --import-mode=impor
 from worlds import generated_world, overlapping_models  # noqa: E402
 
 WORLDS = range(12)
-#: (world, rolling) → what breaks, measured on this code (scripts/sweep_worlds.py)
+#: the planners judged: the scenario's defaults (the escape guard and its crease closing
+#: on) and the paper's planner alone (both off)
+PLANNERS = {"defaults": {},
+            "paper": {"avoidance.escape_guard": False}}
+#: (world, rolling) → what breaks with the paper's planner, measured on this code
+#: (scripts/sweep_worlds.py --set avoidance.escape_guard=false)
 FAILING: dict[tuple[int, bool], str] = {
     (2, True): "uav1 77 m inside the buffer of random2 (random2/random8 models overlap)",
     (2, False): "uav1 48 m inside random8 (the crease between overlapping random2/random8)",
@@ -30,15 +35,20 @@ FAILING: dict[tuple[int, bool], str] = {
     (11, True): "uav1 inside the buffer of random4 (10 overlapping pairs)",
     (11, False): "uav1 inside the buffer of random2 (10 overlapping pairs)",
 }
+#: the same with the defaults: none of worlds 0-11 (the guard keeps every static buffer
+#: and, with the creases closed, every run keeps every constraint; docs/iifds.md)
+FAILING_DEFAULTS: dict[tuple[int, bool], str] = {}
 
 
 def _cases():
-    for w in WORLDS:
-        for rolling in (False, True):
-            why = FAILING.get((w, rolling))
-            marks = [pytest.mark.xfail(strict=True, reason=why)] if why else []
-            yield pytest.param(w, rolling, marks=marks,
-                               id=f"world{w}-{'rolling' if rolling else 'off'}")
+    for planner in PLANNERS:
+        failing = FAILING if planner == "paper" else FAILING_DEFAULTS
+        for w in WORLDS:
+            for rolling in (False, True):
+                why = failing.get((w, rolling))
+                marks = [pytest.mark.xfail(strict=True, reason=why)] if why else []
+                yield pytest.param(w, rolling, planner, marks=marks,
+                                   id=f"world{w}-{'rolling' if rolling else 'off'}-{planner}")
 
 
 def test_the_rule_draws_valid_varied_worlds_reproducibly() -> None:
@@ -67,9 +77,12 @@ def test_most_worlds_hold_overlapping_obstacle_models() -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("world, rolling", list(_cases()))
-def test_generated_world_keeps_every_constraint(world: int, rolling: bool) -> None:
-    sc = generated_world(world, rolling=rolling)[0]
+@pytest.mark.parametrize("world, rolling, planner", list(_cases()))
+def test_generated_world_keeps_every_constraint(world: int, rolling: bool,
+                                                planner: str) -> None:
+    sc = generated_world(world, rolling=rolling, overrides=PLANNERS[planner])[0]
+    assert sc.avoidance.escape_guard == (planner == "defaults")
+    assert sc.avoidance.close_creases == (planner == "defaults")
     m = M.run_metrics(simulate(sc))
     for uid, u in m["uav"].items():
         assert u["min_clearance_m"] >= sc.avoidance.buffer_m, (uid, u["violations"][:3])
@@ -81,17 +94,23 @@ def test_generated_world_keeps_every_constraint(world: int, rolling: bool) -> No
 @pytest.mark.slow
 def test_merging_overlaps_keeps_world_2_clear() -> None:
     """World 2, rolling off: uav1 slides along random2 into random8 (their models
-    overlap) and ends 48 m inside random8 (the strict xfail above); with
-    `avoidance.merge_overlaps` the pair is one convex model and every constraint holds."""
-    sc = generated_world(2, rolling=False, overrides={"avoidance.merge_overlaps": True})[0]
+    overlap) and ends 48 m inside random8 with the paper's planner (the strict xfail
+    above); with `avoidance.merge_overlaps` instead of the guard the pair is one convex
+    model and every constraint holds."""
+    sc = generated_world(2, rolling=False, overrides={"avoidance.merge_overlaps": True,
+                                                      "avoidance.escape_guard": False})[0]
     m = M.run_metrics(simulate(sc))
     assert m["feasible"], {u: x["violations"][:2] for u, x in m["uav"].items()}
     assert min(u["min_clearance_m"] for u in m["uav"].values()) >= sc.avoidance.buffer_m
 
 
-#: failing runs of main the escape guard fixes outright (scripts/sweep_worlds.py
-#: --set avoidance.escape_guard=true; the rest fail on spacing or a moving threat;
-#: (2, True) splits past d_inf unless the guard's spacing judges d_inf too)
+#: the escape guard without its crease closing
+GUARD_ALONE = {"avoidance.escape_guard": True, "avoidance.close_creases": False}
+#: failing runs of the paper's planner the guard alone fixes outright
+#: (scripts/sweep_worlds.py --set avoidance.close_creases=false; the rest fail on spacing
+#: or a moving threat; (2, True) splits past d_inf unless the guard's spacing judges
+#: d_inf too); with the creases closed as well (the defaults) all of them keep every
+#: constraint (test_generated_world_keeps_every_constraint)
 GUARD_FIXES = {(2, True), (7, False), (8, False), (8, True), (10, False), (11, True)}
 
 
@@ -117,29 +136,7 @@ def test_the_escape_guard_keeps_every_failing_world_off_the_static_obstacles(
     """Every run above that enters a static obstacle's buffer keeps it with
     `avoidance.escape_guard` (the static invariance of companion/planner/escape_guard.py),
     and the runs in GUARD_FIXES keep every constraint."""
-    _static_buffers_kept_and_feasible_iff(world, rolling, {"avoidance.escape_guard": True},
-                                          GUARD_FIXES)
-
-
-#: failing runs above that the escape guard with `avoidance.close_creases` fixes outright
-#: (the sweep with both `--set`s; (2, True) and (8, True), which split past d_inf before,
-#: keep it since the rolling search hands released obstacles back gradually,
-#: docs/rolling.md "Releasing an obstacle")
-CLOSE_FIXES = {(2, False), (2, True), (7, False), (8, False), (8, True), (10, False),
-               (11, False), (11, True)}
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("world, rolling", sorted(FAILING),
-                         ids=[f"world{w}-{'rolling' if r else 'off'}" for w, r in sorted(FAILING)])
-def test_closing_the_creases_keeps_the_guards_invariant_and_fixes_more_worlds(
-        world: int, rolling: bool) -> None:
-    """With the guard's refused creases closed for the guidance (closures.py) the static
-    buffers still hold in every run (the guard judges the true shapes), and exactly the
-    runs in CLOSE_FIXES keep every constraint."""
-    _static_buffers_kept_and_feasible_iff(
-        world, rolling, {"avoidance.escape_guard": True, "avoidance.close_creases": True},
-        CLOSE_FIXES)
+    _static_buffers_kept_and_feasible_iff(world, rolling, GUARD_ALONE, GUARD_FIXES)
 
 
 @pytest.mark.slow
@@ -148,12 +145,11 @@ def test_closing_the_crease_ends_the_team_splitting_stall_of_world_59() -> None:
     between random5 and random6 (127 m apart, models overlapping) and comes back to it
     until the end, 1.7 km beyond d_inf from uav1; with the crease closed it goes round
     with the team and every constraint holds."""
-    guard = {"avoidance.escape_guard": True}
-    alone = M.run_metrics(simulate(generated_world(59, rolling=False, overrides=guard)[0]))
+    alone = M.run_metrics(simulate(generated_world(59, rolling=False,
+                                                   overrides=GUARD_ALONE)[0]))
     assert [v["what"] for v in alone["spacing_violations"]][:1] == ["spacing(uav1-uav3) > d_inf"]
     assert alone["spacing_violations"][0]["by"] > 1000.0
-    sc = generated_world(59, rolling=False,
-                         overrides={**guard, "avoidance.close_creases": True})[0]
+    sc = generated_world(59, rolling=False)[0]                  # the defaults
     m = M.run_metrics(simulate(sc))
     assert m["feasible"], (m["spacing_violations"][:2],
                            [u["violations"][:2] for u in m["uav"].values()])

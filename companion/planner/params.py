@@ -84,7 +84,8 @@ class PlannerParams:
     # (handover.approach_weights; 1: the paper's weights, off; docs/iifds.md)
     approach_floor: float = 1.0
     # project extension: the escape guard on what `step` sends (escape_guard.py;
-    # False: the paper's planner alone; docs/iifds.md, "Overlapping models")
+    # False: the paper's planner alone; docs/iifds.md, "Overlapping models"). False
+    # here, for the formulas' unit tests; a scenario's default is on (from_scenario)
     escape_guard: bool = False
     # with the guard: its escapes prefer keeping d_safe from the team-mates
     # (escape_guard.spacing_scores; False: team-mates ignored by the guard)

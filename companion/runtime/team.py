@@ -61,9 +61,9 @@ from companion.sim import crease_closures, guidance_obstacles
 
 log = logging.getLogger(__name__)
 #: live, the escape guard kept every static buffer on the generated worlds measured up
-#: to this speed factor on a 2-core machine (since the UDP transports drain their
-#: sockets; one run at 8×, docs/runtime.md, Known limits)
-GUARD_SPEED_FACTOR_MAX = 4.0
+#: to this speed factor on a 2-core machine (worlds 2, 12 and 59 and paper-6.3 / 6.4 at
+#: 10×, since the UDP transports drain their sockets; docs/runtime.md, Known limits)
+GUARD_SPEED_FACTOR_MAX = 10.0
 
 
 @dataclass(frozen=True)

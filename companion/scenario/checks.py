@@ -105,6 +105,10 @@ def check_scenario(sc: Scenario) -> list[Finding]:
                                f"not slower than v0 = {lim.v0_mps:g}: section 4.1 "
                                "assumes threats slower than the UAV"))
     out += _overlap_checks(sc, t)
+    if sc.avoidance.close_creases and not sc.avoidance.escape_guard:
+        out.append(Finding("warning", "avoidance.close_creases",
+                           "does nothing without avoidance.escape_guard = true (the creases "
+                           "closed are the ones the escape guard refused)"))
     v_t = sc.target.motion.velocity_mps(t)
     speed = np.hypot(v_t[:, 0], v_t[:, 1])
     k = int(np.argmax(speed))
@@ -178,6 +182,9 @@ def _overlap_checks(sc: Scenario, t: np.ndarray) -> list[Finding]:
                     f"obstacles {a!r} and {b!r}: their planner models (buffer_m = "
                     f"{sc.avoidance.buffer_m:g}, λ_d = {sc.avoidance.expansion:g}) overlap; "
                     "in the crease between them the IIFDS blend of the two is not "
-                    "impenetrable and a UAV may pass inside either (docs/iifds.md, "
-                    "'Overlapping models')")
+                    "impenetrable and a UAV may pass inside either"
+                    + ("; the escape guard keeps the UAVs out of the static buffers"
+                       if sc.avoidance.escape_guard else
+                       "; avoidance.escape_guard = true would keep them out")
+                    + " (docs/iifds.md, 'Overlapping models')")
             for a, b in overlapping_models(sc, t)]

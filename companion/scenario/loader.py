@@ -281,10 +281,10 @@ def _cooperation(rd: _Reader, data: dict[str, Any]) -> Cooperation:
 def _avoidance(rd: _Reader, data: dict[str, Any]) -> Avoidance:
     s, p, d = _section(rd, data, "avoidance"), "avoidance", Avoidance()
     guard = rd.boolean(s, "escape_guard", p, d.escape_guard)
-    close = rd.boolean(s, "close_creases", p, d.close_creases)
-    if close and not guard:
-        raise rd.error(_join(p, "close_creases"), "needs avoidance.escape_guard = true (the "
-                       "creases closed are the ones the escape guard refused)")
+    # close_creases defaults to on with the guard and to off without it; set true without
+    # the guard it does nothing (check_scenario warns): a run folder's scenario.toml, with
+    # every default written out, still runs with --set avoidance.escape_guard=false
+    close = rd.boolean(s, "close_creases", p, guard and d.close_creases)
     return Avoidance(
         expansion=rd.number(s, "expansion", p, d.expansion, ge=1),
         buffer_m=rd.number(s, "buffer_m", p, d.buffer_m, ge=0),

@@ -77,12 +77,14 @@ class Avoidance:
     # project extension: overlapping static cylinders as one model for the planner
     # (companion/planner/merge.py; off: every obstacle its own model, as the paper)
     merge_overlaps: bool = False
-    # project extension: the escape guard (companion/planner/escape_guard.py;
-    # off: the paper's planner alone)
-    escape_guard: bool = False
+    # project extension: the escape guard (companion/planner/escape_guard.py; on by
+    # default since the sixteenth session, docs/scenario-extensions.md; off: the paper's
+    # planner alone)
+    escape_guard: bool = True
     # project extension: creases the escape guard refused are closed in what the guidance
-    # sees (companion/planner/closures.py; needs escape_guard; off: never merged)
-    close_creases: bool = False
+    # sees (companion/planner/closures.py; needs escape_guard: the loader's default is
+    # escape_guard's value; off: never merged)
+    close_creases: bool = True
     # project extension: a guarded UAV prefers the escapes that keep d_safe from its
     # team-mates (escape_guard.spacing_scores; only with escape_guard; off: team-mates
     # ignored by the guard)

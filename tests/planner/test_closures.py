@@ -7,15 +7,15 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import pytest
 
-from companion.errors import ScenarioError
 from companion.planner.closures import CreaseClosures
 from companion.planner.merge import models_overlap
 from companion.planner.obstacles import ObstacleState
 from companion.planner.params import PlannerParams
 from companion.planner.planner import Planner, TeamSnapshot
 from companion.scenario import scenario_from_dict
+from companion.scenario.checks import check_scenario
+from companion.sim import crease_closures
 
 EXP, BUF = 1.12, 60.0
 
@@ -104,10 +104,18 @@ def _data(**avoidance) -> dict:
 
 
 def test_the_option_needs_the_escape_guard() -> None:
-    with pytest.raises(ScenarioError) as e:
-        scenario_from_dict(_data(close_creases=True))
-    assert "avoidance.close_creases" in str(e.value) and "escape_guard" in str(e.value)
-    sc = scenario_from_dict(_data(close_creases=True, escape_guard=True))
-    assert sc.avoidance.close_creases and sc.avoidance.escape_guard
-    assert not scenario_from_dict(_data()).avoidance.close_creases
+    """On by default with the guard; off with it when the guard is switched off (the
+    paper's planner in one key); asked for explicitly without the guard it does nothing,
+    and the checks say so (a written-out scenario.toml still runs with the guard off)."""
+    inert = scenario_from_dict(_data(close_creases=True, escape_guard=False))
+    assert crease_closures(inert) is None
+    found = [f for f in check_scenario(inert) if f.path == "avoidance.close_creases"]
+    assert [f.level for f in found] == ["warning"] and "escape_guard" in found[0].message
+    assert crease_closures(scenario_from_dict(_data())) is not None
+    default = scenario_from_dict(_data()).avoidance
+    assert default.close_creases and default.escape_guard
+    paper = scenario_from_dict(_data(escape_guard=False)).avoidance
+    assert not paper.close_creases and not paper.escape_guard
+    alone = scenario_from_dict(_data(close_creases=False)).avoidance
+    assert alone.escape_guard and not alone.close_creases
 

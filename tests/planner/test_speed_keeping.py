@@ -271,8 +271,9 @@ def test_the_scenario_key_reaches_the_simulation():
     path = Path(__file__).parents[2] / "configs" / "scenarios" / "paper-6.4.toml"
     lows = {}
     for on in (False, True):
-        sc = load_scenario(path, {"scenario.duration_s": "60",
-                                  "avoidance.speed_keep": str(on).lower()})
+        sc = load_scenario(path, {"scenario.duration_s": "60",   # the paper's planner:
+                                  "avoidance.escape_guard": "false",  # the guard's give-
+                                  "avoidance.speed_keep": str(on).lower()})  # ways slow too
         run = simulate(sc)
         lows[on] = min(float(np.hypot(tr.velocity_mps[2:, 0], tr.velocity_mps[2:, 1]).min())
                        for tr in run.uavs.values())

@@ -155,9 +155,10 @@ def test_a_guarded_run_faster_than_validated_is_warned_of(tmp_path: Path, caplog
     from companion.runtime.team import GUARD_SPEED_FACTOR_MAX, TeamRuntime
     from companion.scenario import load_scenario
 
-    sc = load_scenario(ROOT / "configs" / "scenarios" / "paper-6.3.toml")
-    guarded = dataclasses.replace(sc, avoidance=dataclasses.replace(sc.avoidance,
-                                                                    escape_guard=True))
+    guarded = load_scenario(ROOT / "configs" / "scenarios" / "paper-6.3.toml")  # default
+    assert guarded.avoidance.escape_guard
+    sc = dataclasses.replace(guarded, avoidance=dataclasses.replace(
+        guarded.avoidance, escape_guard=False, close_creases=False))
     ids = [{"id": u.id, "url": f"udpin://127.0.0.1:{14600 + k}", "sysid": k + 1}
            for k, u in enumerate(sc.uavs)]
     for factor, scenario, warned in ((GUARD_SPEED_FACTOR_MAX, guarded, False),

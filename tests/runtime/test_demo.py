@@ -130,16 +130,16 @@ def test_flight_tlog_holds_every_setpoint_sent(fly) -> None:
     assert heard >= sum(live[u]["samples"] for u in ("uav1", "uav2", "uav3"))
 
 
-@pytest.mark.parametrize("extra", [(), ("--set", "avoidance.escape_guard=true")],
-                         ids=["defaults", "guard"])
+@pytest.mark.parametrize("extra", [(), ("--set", "avoidance.escape_guard=false")],
+                         ids=["defaults", "paper"])
 def test_first_demo_at_10x_with_an_empty_kernel_cache_keeps_offboard(
         tmp_path: Path, extra: tuple[str, ...]) -> None:
     """A new user's first `companion demo`: the planner's kernels compile first (numba
     cache empty), then the vehicles are taken over at the demo's 10×, where PX4's 1 s
     offboard-loss timeout is 0.1 s of wall time: no gap in the setpoint stream may open
-    (a full garbage collection after the compile once did, and the team loitered; with
-    the escape guard on, its distance kernels compiled on its first call in flight,
-    580 ms)."""
+    (a full garbage collection after the compile once did, and the team loitered; the
+    escape guard's distance kernels, on by default, once compiled on its first call in
+    flight, 580 ms). Also with the paper's planner alone (the guard off)."""
     out = tmp_path / "demo"
     base, api = free_udp_block(3), free_udp_block(3)
     proc = companion("demo", "--duration", "40", "--out", str(out), "--quiet", "--no-plots",

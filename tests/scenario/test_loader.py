@@ -228,6 +228,20 @@ def test_errors_name_file_path_reason(mutate, path: str, fragment: str) -> None:
     assert str(err).startswith(f"mission.toml: {path}: ")
 
 
+def test_an_error_survives_pickling_with_its_fields() -> None:
+    """A scenario error raised in a worker process (scripts/sweep_*.py) reaches the
+    parent whole, not as a TypeError of the pool."""
+    import pickle
+
+    from companion.errors import ConfigError
+
+    for cls in (ScenarioError, ConfigError):
+        err = pickle.loads(pickle.dumps(cls("mission.toml", "avoidance.rho", "must be > 0")))
+        assert type(err) is cls and str(err) == "mission.toml: avoidance.rho: must be > 0"
+        assert (err.file, err.path, err.reason) == ("mission.toml", "avoidance.rho",
+                                                    "must be > 0")
+
+
 def test_file_errors(tmp_path: Path) -> None:
     bad = tmp_path / "bad.toml"
     bad.write_text("[scenario\nname=1")
