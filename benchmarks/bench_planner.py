@@ -166,6 +166,27 @@ def time_step(n: int, w: int, reps: int, seed: int = 7) -> np.ndarray:
     return out
 
 
+def time_guard(n: int, w: int, reps: int, seed: int = 7) -> tuple[np.ndarray, np.ndarray]:
+    """(off, on) seconds per step of the paper's planner and of the same planner with the
+    escape guard (`avoidance.escape_guard`, a scenario's default), interleaved on the same
+    snapshots, alternating which goes first."""
+    rng = np.random.default_rng(seed)
+    off = Planner(PlannerParams(n_uavs=n))
+    on = Planner(PlannerParams(n_uavs=n, escape_guard=True))
+    snaps = [random_snapshot(rng, n, w) for _ in range(reps + 5)]
+    t_off, t_on = np.empty(reps), np.empty(reps)
+    for k, snap in enumerate(snaps):
+        times = {}
+        for name in (("off", "on") if k % 2 else ("on", "off")):
+            planner = off if name == "off" else on
+            t0 = time.perf_counter()
+            planner.step(snap, SUBSTEP_S)
+            times[name] = time.perf_counter() - t0
+        if k >= 5:
+            t_off[k - 5], t_on[k - 5] = times["off"], times["on"]
+    return t_off, t_on
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer repetitions (a smoke run)")
@@ -185,6 +206,11 @@ def main(argv: list[str] | None = None) -> int:
     tm = time_moving(3, 3, int(2000 * scale)) * 1e3
     print(f"Planner.step, 3 UAVs x 3 moving obstacles (same obstacles, new states each step): "
           f"median {float(np.median(tm)):.3f} ms, p99 {np.percentile(tm, 99):.3f} ms")
+    g_off, g_on = (x * 1e3 for x in time_guard(3, 3, int(2000 * scale)))
+    print(f"with the escape guard (the scenario default), interleaved on the same snapshots: "
+          f"median {float(np.median(g_on)):.3f} ms, p99 {np.percentile(g_on, 99):.3f} ms; "
+          f"guard off {float(np.median(g_off)):.3f} ms; ratio "
+          f"{float(np.median(g_on)) / float(np.median(g_off)):.2f}")
     if args.against:
         t_old, t_new = time_against(args.against, 3, 3, int(2000 * scale),
                                     repeat=args.repeat)

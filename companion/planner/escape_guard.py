@@ -370,6 +370,13 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
     # IIFDS leaders: their virtual spheres are soft beside a real obstacle) and to every
     # guarded one (a UAV held to its escape cannot give way itself; the leaders' IIFDS
     # does not see their followers), at the commands decided for them
+    # the pairs no command can bring within spacing_m (nor, with far_m, past far_m) over
+    # the horizon: `team_scores` would return None for them (the same bounds, once)
+    reach = 2.0 * limits.v_max_mps * horizon_s
+    d_now = np.linalg.norm(p_m[:, None] - p_m[None], axis=2)
+    idle = d_now >= spacing_m + reach
+    if far_m is not None:
+        idle &= d_now + reach < far_m
     for i in np.flatnonzero(~changed):
         c = out[i]
         s_c = math.hypot(c[0], c[1])
@@ -378,7 +385,7 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
             continue
         yields = np.flatnonzero(changed | (np.arange(out.shape[0]) < i))
         rows = np.concatenate([[i], yields[yields != i]])
-        if rows.size < 2:
+        if rows.size < 2 or idle[i, rows[1:]].all():
             continue
         sp_c = team_scores(0, c[None], p_m[rows], out[rows], spacing_m, far_m, horizon_s,
                            limits.v_max_mps)

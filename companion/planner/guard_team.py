@@ -32,8 +32,9 @@ def spacing_scores(i: int, cand: FloatArray, p_m: FloatArray, mates_mps: FloatAr
     horizon_s, both flying straight (i at the candidate, j at mates_mps[j]: its decided or
     planned command), less spacing_m (the closest point of approach, clipped to the
     horizon); None if no team-mate can come within spacing_m in that time."""
-    r = p_m[i] - np.delete(p_m, i, axis=0)                       # (M, 3)
-    w = np.delete(mates_mps, i, axis=0)
+    mates = np.arange(p_m.shape[0]) != i
+    r = p_m[i] - p_m[mates]                                      # (M, 3)
+    w = mates_mps[mates]
     near = np.linalg.norm(r, axis=1) < spacing_m + 2.0 * v_max_mps * horizon_s
     if not near.any():
         return None
@@ -58,10 +59,11 @@ def team_scores(i: int, cand: FloatArray, p_m: FloatArray, mates_mps: FloatArray
     sp = spacing_scores(i, cand, p_m, mates_mps, spacing_m, horizon_s, v_max_mps)
     if far_m is None:
         return sp
-    r = p_m[i] - np.delete(p_m, i, axis=0)                       # (M, 3)
+    mates = np.arange(p_m.shape[0]) != i
+    r = p_m[i] - p_m[mates]                                      # (M, 3)
     if np.all(np.linalg.norm(r, axis=1) + 2.0 * v_max_mps * horizon_s < far_m):
         return sp
-    w = np.delete(mates_mps, i, axis=0)
+    w = mates_mps[mates]
     end = np.linalg.norm(r[None] + (cand[:, None, :] - w[None]) * horizon_s, axis=2)
     far = far_m - end.max(axis=1)
     if sp is None:
