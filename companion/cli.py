@@ -94,9 +94,13 @@ def _print_violations(metrics: dict, console, limit: int = 12) -> None:
 
 
 def _print_summary(metrics: dict, sc) -> None:
+    from companion.guard_log import guard_line
+
     console = _console()
     for table in summary_tables(metrics, sc):
         console.print(table)
+    if "escape_guard" in metrics:
+        console.print(guard_line(metrics["escape_guard"]))
     _print_violations(metrics, console)
 
 

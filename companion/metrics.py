@@ -77,13 +77,16 @@ MAVLINK_TELEMETRY = Quantisation(velocity_mps=0.01, time_s=0.001, altitude_m=0.0
 @dataclass(frozen=True)
 class RunData:
     """Everything a run folder holds, in memory. `uavs` keeps the scenario's order.
-    `quantisation`: the telemetry resolution of a live run (None for a simulation)."""
+    `quantisation`: the telemetry resolution of a live run (None for a simulation).
+    `guard`: what the escape guard did (`GuardLog.summary`), None when it was off or the
+    run was read back from its folder."""
 
     scenario: Any
     uavs: Mapping[str, UavTrack]
     target: TargetTrack
     obstacles: Mapping[str, ObstacleTrack] = field(default_factory=dict)
     quantisation: Quantisation | None = None
+    guard: Mapping[str, Mapping[str, Any]] | None = None
 
 
 def wrap_pi(angle_rad: np.ndarray | float) -> np.ndarray:
@@ -448,6 +451,8 @@ def compute_metrics(sc: Any, trajectory: Mapping[str, UavTrack], target: TargetT
 
 
 def run_metrics(run: RunData) -> dict:
-    """compute_metrics on a RunData."""
-    return compute_metrics(run.scenario, run.uavs, run.target, run.obstacles,
-                           run.quantisation)
+    """compute_metrics on a RunData, with "escape_guard" (run.guard) when it is known."""
+    m = compute_metrics(run.scenario, run.uavs, run.target, run.obstacles, run.quantisation)
+    if run.guard is not None:
+        m["escape_guard"] = {uid: dict(a) for uid, a in run.guard.items()}
+    return m

@@ -35,6 +35,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from companion.guard_log import GuardLog
 from companion.metrics import ObstacleTrack, RunData, TargetTrack, UavTrack
 
 #: A sub-step moves at most about this far at v_max (m).
@@ -196,6 +197,7 @@ def simulate(sc: Any, *, horizon: int | None = None,
         settings_fn = default_settings_fn(sc, estimator)
     planner = Planner(PlannerParams.from_scenario(sc))
     closures = crease_closures(sc)
+    guard_log = GuardLog([u.id for u in sc.uavs]) if sc.avoidance.escape_guard else None
 
     dt = float(sc.dt_s)
     n_samples = int(math.floor(sc.duration_s / dt + 1e-9)) + 1
@@ -256,6 +258,8 @@ def simulate(sc: Any, *, horizon: int | None = None,
             spent += time.perf_counter() - t0
             if closures is not None and "escape_guard" in step.info:
                 closures.note(true_obstacles, snap.positions_m, step.info["escape_guard"])
+            if guard_log is not None:
+                guard_log.note(step.info, ids, t_j, h)
             vel = np.asarray(step.velocity_mps, dtype=float).reshape(n, 3)
             if not np.all(np.isfinite(vel)):
                 raise FloatingPointError(f"simulate: planner returned a non-finite velocity "
@@ -269,4 +273,5 @@ def simulate(sc: Any, *, horizon: int | None = None,
     target = TargetTrack(t_s=t_grid.copy(), true_m=tgt_true, estimate_m=tgt_est)
     obstacle_tracks = {oid: ObstacleTrack(t_s=t_grid.copy(), position_m=obs_pos[oid])
                        for oid in obs_ids}
-    return RunData(scenario=sc, uavs=uavs, target=target, obstacles=obstacle_tracks)
+    return RunData(scenario=sc, uavs=uavs, target=target, obstacles=obstacle_tracks,
+                   guard=None if guard_log is None else guard_log.summary())

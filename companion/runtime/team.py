@@ -52,6 +52,7 @@ from companion.runtime.config import RunConfig
 from companion.runtime.failsafe import FailsafeParams, bus_lost, lost_peer_obstacle
 from companion.runtime.heap import frozen_heap
 from companion.runtime.latency import cpu_latency_request
+from companion.guard_log import GuardLog
 from companion.runtime.recorder import Recorder
 from companion.runtime.rolling_worker import RollingWorker
 from companion.runtime.status import VehicleStatus
@@ -142,6 +143,10 @@ class TeamRuntime:
         # (one per airframe) flies the scenario's ρ, σ, θ
         self.rolling = RollingWorker.create(sc) if not self.distributed else None
         self._closures = crease_closures(sc)   # avoidance.close_creases (closures.py)
+        # what the guard did to the commands sent (metrics.json "escape_guard")
+        self.guard_log = (GuardLog([v for v in self.order if v in self.own])
+                          if self.base_params.escape_guard else None)
+        self._guard_t: float | None = None
         self.links: dict[str, VehicleLink] = {}
         self.streamers: dict[str, SetpointStreamer] = {}
         self.buses: dict[str, Any] = {}
@@ -445,6 +450,10 @@ class TeamRuntime:
                 and self._closures.note(obstacles, pos, step.info["escape_guard"])):
             log.info("t=%.1f s: crease closed for the guidance: %s", t,
                      "+".join(sorted(self._closures.groups[-1])))
+        if self.guard_log is not None:   # each plan's commands hold until the next one
+            held = 0.0 if self._guard_t is None else max(0.0, t - self._guard_t)
+            self._guard_t = t
+            self.guard_log.note(step.info, [v if v in mine else "" for v in team], t, held)
         self.last_plan_ms = (time.perf_counter() - t_start) * 1e3
         self.planning_ms.append(self.last_plan_ms)
         deadline = self.cfg.failsafe.plan_deadline_s
@@ -530,4 +539,7 @@ class TeamRuntime:
 
     def _outcome(self) -> RunOutcome:
         from companion.runtime.status import run_counters
-        return RunOutcome(self.recorder.to_run(), self.out_dir, run_counters(self))
+        run = self.recorder.to_run()
+        if self.guard_log is not None:
+            run = dataclasses.replace(run, guard=self.guard_log.summary())
+        return RunOutcome(run, self.out_dir, run_counters(self))

@@ -52,6 +52,10 @@ def test_the_guard_live_keeps_the_static_buffers_of_world_59(tmp_path: Path) -> 
     d_safe = sc.cooperation.d_safe_m
     least = min(lo for lo, _ in metrics["spacing_m"].values())
     assert least >= 0.9 * d_safe, (least, metrics["spacing_violations"])
+    # and the run says what the guard did (companion/guard_log.py): world 59's seam
+    guard = metrics["escape_guard"]
+    assert set(guard) == set(metrics["uav"])
+    assert max(a["turned_s"] for a in guard.values()) > 0.0, guard
     live = metrics["live"]
     assert not [e for e in live["events"] if e[1].startswith("mode ")], live["events"]
     assert "lost" not in (tmp_path / "demo.log").read_text()
