@@ -33,6 +33,7 @@ import numpy as np
 
 from companion.bus import MemoryHub, PlanMsg, StateMsg
 from companion.errors import ConfigError, VehicleError
+from companion.guard_log import GuardLog
 from companion.mavlink import (
     BringUpConfig,
     MissionClock,
@@ -52,7 +53,6 @@ from companion.runtime.config import RunConfig
 from companion.runtime.failsafe import FailsafeParams, bus_lost, lost_peer_obstacle
 from companion.runtime.heap import frozen_heap
 from companion.runtime.latency import cpu_latency_request
-from companion.guard_log import GuardLog
 from companion.runtime.recorder import Recorder
 from companion.runtime.rolling_worker import RollingWorker
 from companion.runtime.status import VehicleStatus
