@@ -101,6 +101,13 @@ def _print_summary(metrics: dict, sc) -> None:
         console.print(table)
     if "escape_guard" in metrics:
         console.print(guard_line(metrics["escape_guard"]))
+    est = metrics.get("tracking", {}).get("estimate_error_m")
+    r_r = float(sc.sensing.detect_radius_m)
+    if est is not None and est["final"] > r_r:
+        console.print(f"  [yellow]![/yellow] the team's target estimate ends "
+                      f"{est['final']:.0f} m from the target, beyond the detection radius "
+                      f"({r_r:g} m): the team was not watching it (lost, or never "
+                      "found; docs/estimation.md)")
     _print_violations(metrics, console)
 
 

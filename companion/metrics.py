@@ -329,22 +329,37 @@ def _rms(x: np.ndarray) -> float | None:
     return float(np.sqrt(np.mean(x**2))) if x.size else None
 
 
+def estimate_error(target: TargetTrack) -> dict | None:
+    """How far the team's target estimate was from the truth (m): {"final", "max"} over
+    the samples holding both, None if none does (a live run has no truth). A final error
+    beyond the detection radius means the team was not watching the target at the end:
+    lost, or never found (docs/estimation.md)."""
+    err = np.linalg.norm(np.asarray(target.estimate_m, dtype=float)
+                         - np.asarray(target.true_m, dtype=float), axis=1)
+    k = np.flatnonzero(np.isfinite(err))
+    if not k.size:
+        return None
+    return {"final": float(err[k[-1]]), "max": float(err[k].max())}
+
+
 def tracking_metrics(sc: Any, uavs: Mapping[str, UavTrack], target: TargetTrack) -> dict:
-    """RMS radius / height / phase errors after settle_time_s (None if never settled)."""
+    """RMS radius / height / phase errors after settle_time_s (None if never settled),
+    and the target estimate's error (`estimate_error`)."""
     series = tracking_series(sc, uavs, target)
     R = sc.tracking.standoff_radius_m
     H = sc.tracking.height_m
     k = settle_index(series, R, H)
+    est = {"estimate_error_m": estimate_error(target)}
     if k is None:
         return {"radius_error_rms_m": None, "height_error_rms_m": None,
-                "phase_error_rms_rad": None, "settle_time_s": None}
+                "phase_error_rms_rad": None, "settle_time_s": None} | est
     perr = series["phase_error_rad"][k:]
     return {
         "radius_error_rms_m": _rms(series["radius_m"][k:] - R),
         "height_error_rms_m": _rms(series["height_m"][k:] - H),
         "phase_error_rms_rad": _rms(perr) if perr.size else None,
         "settle_time_s": float(series["t_s"][k]),
-    }
+    } | est
 
 
 def spacing(uavs: Mapping[str, UavTrack]) -> dict[str, np.ndarray]:

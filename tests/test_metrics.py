@@ -274,3 +274,17 @@ def test_eq3_agrees_with_the_planners_check_sample():
     assert np.array_equal(speed_bad, ck.speed_excess_mps > tol)
     assert np.array_equal(gamma_bad, ck.gamma_excess_rad > tol)
     assert np.array_equal(turn_bad, ck.turn_excess_rad > math.radians(tol))
+
+
+def test_the_target_estimate_error_is_reported_where_truth_and_estimate_are_known():
+    t = np.arange(5.0)
+    true = np.stack([10.0 * t, np.zeros(5), np.zeros(5)], axis=1)
+    est = true.copy()
+    est[:, 0] = 0.0                                  # a stale estimate: error 10 m/s × t
+    est[0] = np.nan                                  # no estimate yet
+    got = M.estimate_error(M.TargetTrack(t, true, est))
+    assert got == {"final": 40.0, "max": 40.0}
+    est[-1, 0] = true[-1, 0]                         # found again at the end
+    assert M.estimate_error(M.TargetTrack(t, true, est)) == {"final": 0.0, "max": 30.0}
+    live = M.TargetTrack(t, np.full((5, 3), np.nan), est)   # a live run: no truth
+    assert M.estimate_error(live) is None

@@ -41,3 +41,27 @@ def test_team_flies_the_prediction_until_seen_then_the_estimate_beats_the_noise(
     assert rms < 0.5 * math.sqrt(3.0) * NOISE_M
     assert t[-1] == pytest.approx(250.0)
     assert np.all(np.isfinite(err))
+
+
+def test_a_target_never_found_is_reported(capsys):
+    """Generated world 9: the target starts 5.8 km out, beyond the detection radius, and
+    moves on at 17 m/s; the EKF, briefed with its position only, predicts it standing
+    still, and the team orbits there without seeing it (docs/estimation.md, known limit).
+    The run is feasible, so the metrics and the summary are what tell the user."""
+    import sys
+
+    from companion.cli import _print_summary
+    from companion.metrics import run_metrics
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from worlds import generated_world
+
+    sc = generated_world(9, rolling=False)[0]
+    m = run_metrics(simulate(sc))
+    err = m["tracking"]["estimate_error_m"]
+    assert err["final"] > sc.sensing.detect_radius_m, err
+    _print_summary(m, sc)
+    assert "beyond the detection radius" in capsys.readouterr().out
+    found = run_metrics(simulate(load_scenario(SC64, overrides={
+        "target.known": "false", "rolling.enabled": "false", "scenario.duration_s": "120"})))
+    assert found["tracking"]["estimate_error_m"]["final"] < 1.0, found["tracking"]
