@@ -146,7 +146,7 @@ class TeamRuntime:
         # what the guard did to the commands sent (metrics.json "escape_guard")
         self.guard_log = (GuardLog([v for v in self.order if v in self.own])
                           if self.base_params.escape_guard else None)
-        self._guard_t: float | None = None
+        self._guard_prev: tuple[dict, list[str], float] | None = None  # noted at the next
         self.links: dict[str, VehicleLink] = {}
         self.streamers: dict[str, SetpointStreamer] = {}
         self.buses: dict[str, Any] = {}
@@ -450,10 +450,11 @@ class TeamRuntime:
                 and self._closures.note(obstacles, pos, step.info["escape_guard"])):
             log.info("t=%.1f s: crease closed for the guidance: %s", t,
                      "+".join(sorted(self._closures.groups[-1])))
-        if self.guard_log is not None:   # each plan's commands hold until the next one
-            held = 0.0 if self._guard_t is None else max(0.0, t - self._guard_t)
-            self._guard_t = t
-            self.guard_log.note(step.info, [v if v in mine else "" for v in team], t, held)
+        if self.guard_log is not None:   # a plan's commands hold until the next plan's
+            if self._guard_prev is not None:
+                info, rows, t_prev = self._guard_prev
+                self.guard_log.note(info, rows, t_prev, max(0.0, t - t_prev))
+            self._guard_prev = (step.info, [v if v in mine else "" for v in team], t)
         self.last_plan_ms = (time.perf_counter() - t_start) * 1e3
         self.planning_ms.append(self.last_plan_ms)
         deadline = self.cfg.failsafe.plan_deadline_s
