@@ -190,3 +190,20 @@ def test_pre_run_check_warning_is_printed_and_the_run_goes_on(tmp_path):
     assert "warning" in p.stderr and "uav[1]" in p.stderr
     assert (tmp_path / "run" / "metrics.json").is_file()
     assert json.loads((tmp_path / "run" / "metrics.json").read_text())["samples"] == 6
+
+
+def test_a_run_folders_scenario_reruns_with_the_papers_planner(run_dir: Path, tmp_path):
+    """The written scenario.toml holds every default, the guard's closing of creases too;
+    re-run with `--set avoidance.escape_guard=false` it flies the paper's planner (the
+    closing, set but inert without the guard, is warned of), and records no guard."""
+    written = (run_dir / "scenario.toml").read_text()
+    assert "escape_guard = true" in written and "close_creases = true" in written
+    p = _companion("sim", str(run_dir / "scenario.toml"), "--out", "paper", "--no-plots",
+                   "--set", "avoidance.escape_guard=false", cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert "avoidance.close_creases" in p.stderr and "does nothing" in p.stderr
+    assert "escape guard" not in p.stdout
+    m = json.loads((tmp_path / "paper" / "metrics.json").read_text())
+    assert "escape_guard" not in m
+    assert "escape guard: on" in _companion("sim", str(run_dir / "scenario.toml"), "--out",
+                                            "again", "--no-plots", cwd=tmp_path).stdout
