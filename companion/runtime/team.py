@@ -33,7 +33,6 @@ import numpy as np
 
 from companion.bus import MemoryHub, PlanMsg, StateMsg
 from companion.errors import ConfigError, VehicleError
-from companion.guard_log import GuardLog
 from companion.mavlink import (
     BringUpConfig,
     MissionClock,
@@ -46,34 +45,23 @@ from companion.mavlink import (
 from companion.mavlink import codec as C
 from companion.mavlink.bringup import stop_stream
 from companion.planner import kernels_distance
-from companion.planner.escape_lagged import SentLog, VehicleResponse, live_latency_s
 from companion.planner.params import PlannerParams
 from companion.planner.planner import Planner, TeamSnapshot
 from companion.runtime.config import RunConfig
 from companion.runtime.failsafe import FailsafeParams, bus_lost, lost_peer_obstacle
 from companion.runtime.heap import frozen_heap
 from companion.runtime.latency import cpu_latency_request
+from companion.runtime.live_guard import GUARD_SPEED_FACTOR_MAX, LiveGuard, live_params
 from companion.runtime.recorder import Recorder
 from companion.runtime.rolling_worker import RollingWorker
 from companion.runtime.status import VehicleStatus
+from companion.runtime.tracks import Track, vehicle_tracks
 from companion.runtime.wiring import create_buses, create_links
 from companion.runtime.world import World
-from companion.sim import crease_closures, guidance_obstacles
+from companion.sim import guidance_obstacles
 
 log = logging.getLogger(__name__)
-#: live, the escape guard kept every static buffer on the generated worlds measured up
-#: to this speed factor on a 2-core machine (worlds 2, 12 and 59 and paper-6.3 / 6.4 at
-#: 10×, since the UDP transports drain their sockets; docs/runtime.md, Known limits)
-GUARD_SPEED_FACTOR_MAX = 10.0
-
-
-@dataclass(frozen=True)
-class Track:
-    """A vehicle's latest state in mission time (what failsafe.Track describes)."""
-
-    t_s: float
-    position_enu_m: np.ndarray
-    velocity_enu_mps: np.ndarray
+__all__ = ["GUARD_SPEED_FACTOR_MAX", "RunOutcome", "TeamRuntime", "Track", "failsafe_params"]
 
 
 @dataclass
@@ -123,30 +111,16 @@ class TeamRuntime:
         self.fs = failsafe_params(cfg, sc)
         self.world = World(sc, self.fs, np.random.default_rng(sc.sensing.seed))
         self.recorder = Recorder(sc, self.order)
-        self.base_params = PlannerParams.from_scenario(sc)
-        if self.base_params.escape_guard:   # the guard models the vehicles' lag live
-            rs = dataclasses.asdict(cfg.response)   # the latency is wall time: in mission
-            rs["latency_s"] *= cfg.speed_factor     # time it grows with the speed factor
-            resp = VehicleResponse(tick_s=1.0 / cfg.plan_rate_hz, **rs)
-            try:                            # a tick the vehicle cannot turn within
-                resp.turn_rate_rad_s(self.base_params.limits.omega_max_rad_s, float(sc.dt_s))
-            except ValueError as err:
-                raise ConfigError(cfg.source, "companion.plan_rate_hz", str(err)) from err
-            self.base_params = dataclasses.replace(self.base_params, guard_response=resp)
-            if cfg.speed_factor > GUARD_SPEED_FACTOR_MAX:
-                log.warning("the escape guard was validated live up to speed factor %g "
-                            "(docs/runtime.md, Known limits); at %g it can let a UAV into "
-                            "an obstacle", GUARD_SPEED_FACTOR_MAX, cfg.speed_factor)
+        # the guard models the vehicles' lag live (live_guard.py)
+        self.base_params = live_params(cfg, sc, PlannerParams.from_scenario(sc))
         self._planners: dict[int, Planner] = {}
         self._bridges: list[asyncio.Task] = []  # bring-up pre-streams, until the first plan
         # the paper's rolling optimisation is centralised (5.2): a distributed process
         # (one per airframe) flies the scenario's ρ, σ, θ
         self.rolling = RollingWorker.create(sc) if not self.distributed else None
-        self._closures = crease_closures(sc)   # avoidance.close_creases (closures.py)
-        # what the guard did to the commands sent (metrics.json "escape_guard")
-        self.guard_log = (GuardLog([v for v in self.order if v in self.own])
-                          if self.base_params.escape_guard else None)
-        self._guard_prev: tuple[dict, list[str], float] | None = None  # noted at the next
+        # crease closing and what the guard did to the commands sent (metrics.json)
+        self.guard = LiveGuard(cfg, sc, self.base_params,
+                               [v for v in self.order if v in self.own])
         self.links: dict[str, VehicleLink] = {}
         self.streamers: dict[str, SetpointStreamer] = {}
         self.buses: dict[str, Any] = {}
@@ -162,7 +136,6 @@ class TeamRuntime:
         self._fresh_telemetry: set[str] = set()
         self._telemetry_event = asyncio.Event()
         self._planned: dict[str, np.ndarray] = {}  # ū per vehicle, for the plan messages
-        self._sent = SentLog()     # the setpoints in flight, for the guard's vehicle model
         self.last_plan_ms: float | None = None
         self.holding = False
         self.tick_count = 0
@@ -361,32 +334,7 @@ class TeamRuntime:
 
     def _tracks(self, t: float) -> tuple[dict[str, Track], dict[str, Track]]:
         """(fresh, lost) tracks of every vehicle this process knows, in mission time."""
-        fresh: dict[str, Track] = {}
-        lost: dict[str, Track] = {}
-        for vid, link in self.links.items():
-            tel = link.telemetry
-            if tel.position_enu_m is None or tel.velocity_enu_mps is None:
-                continue
-            # stamped when the vehicle took it, not when it reached us (docs/runtime.md,
-            # "Telemetry age"): a late sample is extrapolated over its real age
-            heard = (tel.position_sample_s if tel.position_sample_s is not None
-                     else tel.last_heard_s.get("GLOBAL_POSITION_INT", -math.inf))
-            track = Track(heard - (self.t0 or 0.0), np.array(tuple(tel.position_enu_m)),
-                          np.array(tuple(tel.velocity_enu_mps)))
-            # the planner needs positions: a vehicle is lost when its position stream is
-            # older than the link timeout (heartbeat liveness is shown, not acted on)
-            ok = t - track.t_s <= self.cfg.failsafe.link_timeout_s
-            (fresh if ok else lost)[vid] = track
-        if self.distributed:
-            receiver = self.buses[self.own[0]].receiver
-            for vid, msg in receiver.states.items():
-                if vid in fresh or vid in lost:
-                    continue
-                track = Track(msg.t_s, np.asarray(msg.position_enu_m, dtype=float),
-                              np.asarray(msg.velocity_enu_mps, dtype=float))
-                stale = t - msg.t_s > self.fs.peer_timeout_s or not msg.link_ok
-                (lost if stale else fresh)[vid] = track
-        return fresh, lost
+        return vehicle_tracks(self, t)
 
     async def _tick(self, t: float, period: float) -> None:
         self.tick_count += 1
@@ -427,7 +375,8 @@ class TeamRuntime:
         snap = TeamSnapshot(t_s=t, positions_m=pos, velocities_mps=vel,
                             target_position_m=target.position_m,
                             target_velocity_mps=target.velocity_mps,
-                            obstacles=guidance_obstacles(self.sc, obstacles, self._closures)
+                            obstacles=guidance_obstacles(self.sc, obstacles,
+                                                         self.guard.closures)
                             + lost_obstacles)
         t_start = time.perf_counter()
         settings = None
@@ -436,25 +385,11 @@ class TeamRuntime:
         # eq. (3) over the planning step ΔT, not over one tick: the vehicle follows the
         # command with its own lag, so a command limited to what is flyable in 50 ms
         # (1.5° of heading) would make it turn at a fraction of ω_max (docs/runtime.md)
-        resp = self.base_params.guard_response
-        in_flight = None
-        if resp is not None:      # the link's latency plus the companion's own, measured
-            recent = [ms for vid in mine for ms in self.latency_ms.get(vid, [])[-20:]]
-            resp = dataclasses.replace(resp, latency_s=live_latency_s(
-                resp.latency_s, recent, self.cfg.speed_factor))
-            in_flight = [self._sent.rows(v, t, resp.latency_s + resp.tick_s) for v in team]
+        resp, in_flight = self.guard.inputs(t, team, mine, self.latency_ms)
         step = self.planner(len(team)).step(snap, float(self.sc.dt_s), settings,
                                             guard_obstacles=obstacles + lost_obstacles,
                                             in_flight=in_flight, guard_response=resp)
-        if (self._closures is not None and "escape_guard" in step.info
-                and self._closures.note(obstacles, pos, step.info["escape_guard"])):
-            log.info("t=%.1f s: crease closed for the guidance: %s", t,
-                     "+".join(sorted(self._closures.groups[-1])))
-        if self.guard_log is not None:   # a plan's commands hold until the next plan's
-            if self._guard_prev is not None:
-                info, rows, t_prev = self._guard_prev
-                self.guard_log.note(info, rows, t_prev, max(0.0, t - t_prev))
-            self._guard_prev = (step.info, [v if v in mine else "" for v in team], t)
+        self.guard.after_step(t, step.info, obstacles, pos, team, mine)
         self.last_plan_ms = (time.perf_counter() - t_start) * 1e3
         self.planning_ms.append(self.last_plan_ms)
         deadline = self.cfg.failsafe.plan_deadline_s
@@ -465,7 +400,7 @@ class TeamRuntime:
             self.streamers[vid].submit(VecEnu(float(v[0]), float(v[1]), float(v[2])),
                                        valid_for_s=deadline,
                                        tag=self.links[vid].telemetry.position_rx_perf_s)
-            self._sent.note(vid, t, v)
+            self.guard.sent(vid, t, v)
             self._planned[vid] = step.desired_mps[i]
         self.holding = False
         self.recorder.world(t, target.true_position_m, target.position_m, obstacles)
@@ -541,6 +476,6 @@ class TeamRuntime:
     def _outcome(self) -> RunOutcome:
         from companion.runtime.status import run_counters
         run = self.recorder.to_run()
-        if self.guard_log is not None:
-            run = dataclasses.replace(run, guard=self.guard_log.summary())
+        if self.guard.log is not None:
+            run = dataclasses.replace(run, guard=self.guard.log.summary())
         return RunOutcome(run, self.out_dir, run_counters(self))
