@@ -86,7 +86,10 @@ class EkfTarget:
         self.rng = rng
         self.radius_m = float(sc.sensing.detect_radius_m)
         start = np.asarray(sc.target.motion.position_m(0.0), dtype=float)
-        self.tracker = TargetTracker(EkfParams.from_scenario(sc), prior_position_m=start)
+        v0 = (np.asarray(sc.target.motion.velocity_mps(0.0), dtype=float).reshape(3)
+              if getattr(sc.estimation, "brief_velocity", False) else None)
+        self.tracker = TargetTracker(EkfParams.from_scenario(sc), prior_position_m=start,
+                                     prior_velocity_mps=v0)
 
     def __call__(self, t_s, true_position_m, true_velocity_mps, uav_positions_m):
         est = self.tracker.sense_and_step(self.rng, t_s, true_position_m, uav_positions_m,

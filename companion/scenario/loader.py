@@ -329,6 +329,7 @@ def _estimation(rd: _Reader, data: dict[str, Any]) -> Estimation:
         process_noise_mps2=rd.number(s, "process_noise_mps2", p, d.process_noise_mps2, gt=0),
         init_pos_std_m=rd.number(s, "init_pos_std_m", p, d.init_pos_std_m, gt=0),
         init_vel_std_mps=rd.number(s, "init_vel_std_mps", p, d.init_vel_std_mps, gt=0),
+        brief_velocity=rd.boolean(s, "brief_velocity", p, d.brief_velocity),
     )
 
 

@@ -116,6 +116,9 @@ class Estimation:
     process_noise_mps2: float = 1.0
     init_pos_std_m: float = 50.0
     init_vel_std_mps: float = 20.0
+    # the team is briefed with the target's start velocity as well as its position (the
+    # filter's prior; false: velocity 0, both ± the init stds; docs/estimation.md)
+    brief_velocity: bool = False
 
 
 @dataclass(frozen=True)

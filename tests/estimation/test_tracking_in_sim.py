@@ -65,3 +65,21 @@ def test_a_target_never_found_is_reported(capsys):
     found = run_metrics(simulate(load_scenario(SC64, overrides={
         "target.known": "false", "rolling.enabled": "false", "scenario.duration_s": "120"})))
     assert found["tracking"]["estimate_error_m"]["final"] < 1.0, found["tracking"]
+
+
+def test_a_target_briefed_with_its_velocity_is_found():
+    """The same world 9 with `[estimation] brief_velocity = true`: the filter's prior
+    carries the target's start velocity, the prediction leads the team to it, and the
+    team ends tracking it (docs/estimation.md, "Briefing the velocity")."""
+    import sys
+
+    from companion.metrics import run_metrics
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from worlds import generated_world
+
+    sc = generated_world(9, rolling=False, overrides={"estimation.brief_velocity": True})[0]
+    assert sc.estimation.brief_velocity
+    m = run_metrics(simulate(sc))
+    assert m["tracking"]["estimate_error_m"]["final"] < 50.0, m["tracking"]
+    assert m["feasible"]
