@@ -108,6 +108,12 @@ def _print_summary(metrics: dict, sc) -> None:
                       f"{est['final']:.0f} m from the target, beyond the detection radius "
                       f"({r_r:g} m): the team was not watching it (lost, or never "
                       "found; docs/estimation.md)")
+        est_cfg = getattr(sc, "estimation", None)
+        if (est_cfg is not None and est_cfg.enabled and not est_cfg.brief_velocity
+                and not sc.target.known):
+            console.print("    the filter was briefed with the target's start position "
+                          "only: --set estimation.brief_velocity=true briefs its velocity "
+                          "too")
     _print_violations(metrics, console)
 
 

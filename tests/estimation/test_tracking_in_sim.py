@@ -61,7 +61,9 @@ def test_a_target_never_found_is_reported(capsys):
     err = m["tracking"]["estimate_error_m"]
     assert err["final"] > sc.sensing.detect_radius_m, err
     _print_summary(m, sc)
-    assert "beyond the detection radius" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "beyond the detection radius" in out
+    assert "estimation.brief_velocity=true" in out
     found = run_metrics(simulate(load_scenario(SC64, overrides={
         "target.known": "false", "rolling.enabled": "false", "scenario.duration_s": "120"})))
     assert found["tracking"]["estimate_error_m"]["final"] < 1.0, found["tracking"]
