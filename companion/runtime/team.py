@@ -51,7 +51,7 @@ from companion.runtime.config import RunConfig
 from companion.runtime.failsafe import FailsafeParams, bus_lost, lost_peer_obstacle
 from companion.runtime.heap import frozen_heap
 from companion.runtime.latency import cpu_latency_request
-from companion.runtime.live_guard import GUARD_SPEED_FACTOR_MAX, LiveGuard, live_params
+from companion.runtime.live_guard import LiveGuard, live_params
 from companion.runtime.recorder import Recorder
 from companion.runtime.rolling_worker import RollingWorker
 from companion.runtime.status import VehicleStatus
@@ -61,7 +61,6 @@ from companion.runtime.world import World
 from companion.sim import guidance_obstacles
 
 log = logging.getLogger(__name__)
-__all__ = ["GUARD_SPEED_FACTOR_MAX", "RunOutcome", "TeamRuntime", "Track", "failsafe_params"]
 
 
 @dataclass
@@ -332,13 +331,9 @@ class TeamRuntime:
         for stream in bridges:
             await stop_stream(stream)
 
-    def _tracks(self, t: float) -> tuple[dict[str, Track], dict[str, Track]]:
-        """(fresh, lost) tracks of every vehicle this process knows, in mission time."""
-        return vehicle_tracks(self, t)
-
     async def _tick(self, t: float, period: float) -> None:
         self.tick_count += 1
-        fresh, lost = self._tracks(t)
+        fresh, lost = vehicle_tracks(self, t)   # (fresh, lost), in mission time
         self._note_delays(t)
         if self.distributed:
             bus = self.buses[self.own[0]]

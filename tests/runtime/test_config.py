@@ -152,7 +152,8 @@ def test_a_plan_rate_the_guards_vehicle_model_cannot_use_is_refused(tmp_path: Pa
 def test_a_guarded_run_faster_than_validated_is_warned_of(tmp_path: Path, caplog) -> None:
     import dataclasses
 
-    from companion.runtime.team import GUARD_SPEED_FACTOR_MAX, TeamRuntime
+    from companion.runtime.live_guard import GUARD_SPEED_FACTOR_MAX
+    from companion.runtime.team import TeamRuntime
     from companion.scenario import load_scenario
 
     guarded = load_scenario(ROOT / "configs" / "scenarios" / "paper-6.3.toml")  # default
