@@ -57,6 +57,7 @@ def test_defaults_are_table_2() -> None:
     est = sc.estimation
     assert (est.enabled, est.model, est.process_noise_mps2) == (True, "cv", 1.0)
     assert (est.init_pos_std_m, est.init_vel_std_mps) == (50, 20)
+    assert est.brief_velocity is False
     assert sc.origin.lat_deg == 47.397742 and sc.origin.alt_m == 488.0
     assert sc.target.known is False and sc.obstacles == ()
 
@@ -373,3 +374,12 @@ def test_bad_approach_floor_values(value: str, fragment: str) -> None:
     with pytest.raises(ScenarioError) as info:
         load_scenario(PAPER_63, {"avoidance.approach_floor": value})
     assert info.value.path == "avoidance.approach_floor" and fragment in info.value.reason
+
+
+def test_brief_velocity_must_be_a_boolean() -> None:
+    d = _minimal()
+    d["estimation"] = {"brief_velocity": "yes"}
+    with pytest.raises(ScenarioError, match=r"estimation\.brief_velocity: must be true or false"):
+        scenario_from_dict(d)
+    d["estimation"] = {"brief_velocity": True}
+    assert scenario_from_dict(d).estimation.brief_velocity is True
