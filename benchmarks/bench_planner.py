@@ -166,25 +166,28 @@ def time_step(n: int, w: int, reps: int, seed: int = 7) -> np.ndarray:
     return out
 
 
-def time_guard(n: int, w: int, reps: int, seed: int = 7) -> tuple[np.ndarray, np.ndarray]:
-    """(off, on) seconds per step of the paper's planner and of the same planner with the
-    escape guard (`avoidance.escape_guard`, a scenario's default), interleaved on the same
-    snapshots, alternating which goes first."""
+def time_guard(n: int, w: int, reps: int, seed: int = 7
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(off, on, static) seconds per step of the paper's planner, of the same planner with
+    the escape guard (`avoidance.escape_guard`, a scenario's default, moving threats
+    judged where they are: `guard_movers`) and with the guard on static obstacles alone,
+    interleaved on the same snapshots, rotating which goes first."""
     rng = np.random.default_rng(seed)
-    off = Planner(PlannerParams(n_uavs=n))
-    on = Planner(PlannerParams(n_uavs=n, escape_guard=True))
+    planners = {"off": Planner(PlannerParams(n_uavs=n)),
+                "on": Planner(PlannerParams(n_uavs=n, escape_guard=True)),
+                "static": Planner(PlannerParams(n_uavs=n, escape_guard=True,
+                                                guard_movers=False))}
+    names = list(planners)
     snaps = [random_snapshot(rng, n, w) for _ in range(reps + 5)]
-    t_off, t_on = np.empty(reps), np.empty(reps)
+    out = {name: np.empty(reps) for name in names}
     for k, snap in enumerate(snaps):
-        times = {}
-        for name in (("off", "on") if k % 2 else ("on", "off")):
-            planner = off if name == "off" else on
+        for j in range(len(names)):
+            name = names[(k + j) % len(names)]
             t0 = time.perf_counter()
-            planner.step(snap, SUBSTEP_S)
-            times[name] = time.perf_counter() - t0
-        if k >= 5:
-            t_off[k - 5], t_on[k - 5] = times["off"], times["on"]
-    return t_off, t_on
+            planners[name].step(snap, SUBSTEP_S)
+            if k >= 5:
+                out[name][k - 5] = time.perf_counter() - t0
+    return out["off"], out["on"], out["static"]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -206,11 +209,12 @@ def main(argv: list[str] | None = None) -> int:
     tm = time_moving(3, 3, int(2000 * scale)) * 1e3
     print(f"Planner.step, 3 UAVs x 3 moving obstacles (same obstacles, new states each step): "
           f"median {float(np.median(tm)):.3f} ms, p99 {np.percentile(tm, 99):.3f} ms")
-    g_off, g_on = (x * 1e3 for x in time_guard(3, 3, int(2000 * scale)))
+    g_off, g_on, g_st = (x * 1e3 for x in time_guard(3, 3, int(2000 * scale)))
     print(f"with the escape guard (the scenario default), interleaved on the same snapshots: "
           f"median {float(np.median(g_on)):.3f} ms, p99 {np.percentile(g_on, 99):.3f} ms; "
           f"guard off {float(np.median(g_off)):.3f} ms; ratio "
-          f"{float(np.median(g_on)) / float(np.median(g_off)):.2f}")
+          f"{float(np.median(g_on)) / float(np.median(g_off)):.2f}; the guard on static "
+          f"obstacles alone (guard_movers = false) {float(np.median(g_st)):.3f} ms")
     if args.against:
         t_old, t_new = time_against(args.against, 3, 3, int(2000 * scale),
                                     repeat=args.repeat)

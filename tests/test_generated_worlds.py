@@ -153,3 +153,29 @@ def test_closing_the_crease_ends_the_team_splitting_stall_of_world_59() -> None:
     m = M.run_metrics(simulate(sc))
     assert m["feasible"], (m["spacing_violations"][:2],
                            [u["violations"][:2] for u in m["uav"].values()])
+
+
+def _worst_threat_intrusion_m(sc, run) -> float:
+    """How far (m) the team got inside the buffer of any moving threat (0: never)."""
+    m = M.run_metrics(run)
+    movers = [o.id for o in sc.obstacles if not o.is_static]
+    least = min(u["min_clearance_by_obstacle_m"][oid] for u in m["uav"].values()
+                for oid in movers)
+    return max(0.0, sc.avoidance.buffer_m - least)
+
+
+@pytest.mark.parametrize("world", [38, 111])
+def test_moving_threats_no_longer_press_uavs_deep_into_their_buffers(world: int) -> None:
+    """Worlds 38 and 111 (rolling off): a moving threat closes on UAVs flying past static
+    obstacles. With moving threats left to the IIFDS flow (`avoidance.guard_movers =
+    false`) the team goes 300-340 m inside a threat's buffer; with the default, where the
+    escape guard keeps an escape from each threat as it stands now, at most 10-34 m
+    (docs/iifds.md, "The guard and moving threats": the snapshot is not an invariant, so
+    not zero)."""
+    runs = {}
+    for on in (True, False):
+        sc = generated_world(world, rolling=False,
+                             overrides={"avoidance.guard_movers": on})[0]
+        runs[on] = _worst_threat_intrusion_m(sc, simulate(sc))
+    assert runs[False] > 250.0, runs
+    assert runs[True] < 50.0, runs

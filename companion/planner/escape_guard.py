@@ -20,9 +20,12 @@ before it gets there. The rule, per UAV and step (dt), with thr = buffer_m + MAR
   (lip). (Level straights, the first version, refused a UAV climbing over a sphere
   every step: the level line ran into the cap it was climbing over.)
 - c is *viable* when one escape keeps every sample at least thr from every near static
-  obstacle's true surface (moving threats are left to the IIFDS flow: guarding them too,
-  on their current velocity over the escape's time, `moving=True`, lost 28 of 36 runs of
-  6.3 to its threat; docs/iifds.md);
+  obstacle's true surface and, with frozen_movers (`avoidance.guard_movers`, on by
+  default), from every moving threat *where it is now* (its motion is left to the IIFDS
+  flow: guarding its future positions too, on its current velocity over the escape's
+  time, `moving=True`, lost 28 of 36 runs of 6.3 to its threat; the snapshot, re-judged
+  every step, keeps a threat from pressing a UAV deep into its buffer; docs/iifds.md,
+  "The guard and moving threats");
 - a viable c is sent unchanged (the usual case: nothing near, or room to get away);
 - otherwise the viable candidate nearest to c (‖·‖ of the difference) among the headings
   ψ_prev + δ, |δ| ≤ ω_max·dt (N_HEADINGS of them), at c's horizontal speed or at v_min
@@ -39,7 +42,7 @@ before it gets there. The rule, per UAV and step (dt), with thr = buffer_m + MAR
   the horizon's end counts as breaking the spacing too (`team_scores`);
   viability is never traded for spacing.
 
-For static obstacles this is invariant: a command was only sent if one of its escapes
+For static obstacles alone this is invariant: a command was only sent if one of its escapes
 was clear, and flying on along that escape (one straight chord fewer: ψ_prev at v_min
 with the UAV's angle; or the extreme heading at v_min, level, on the circle, whose
 samples do not move) is a candidate and stays viable, so a UAV that
@@ -52,6 +55,7 @@ candidates obey eq. (3) relative to the UAV's velocity as the filter does (turn 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from typing import Any
@@ -236,7 +240,8 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
                    obstacles: Sequence[Any], limits: Any, buffer_m: float,
                    moving: bool = False, response: VehicleResponse | None = None,
                    in_flight: Sequence[FloatArray | None] | None = None,
-                   spacing_m: float | None = None, far_m: float | None = None
+                   spacing_m: float | None = None, far_m: float | None = None,
+                   frozen_movers: bool = False
                    ) -> tuple[FloatArray, NDArray[np.bool_]]:
     """The commands to send (N, 3) and which of them the guard changed because the
     obstacles left c no escape (N,); a command changed to give way to a team-mate
@@ -245,11 +250,12 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
     p_m, v_prev_mps: the UAVs' positions and velocities now (N, 3) ENU; cmd_mps (N, 3)
     the eq. (3)-filtered commands; obstacles: `ObstacleState`s (true shapes, velocity);
     limits: `FlightLimits`. moving False (the planner's): obstacles with a velocity are
-    left to the IIFDS flow; True: they are guarded too, at constant velocity (measured
-    worse, docs/iifds.md). response None (the headless simulation's): the vehicle flies
-    each command at once for dt_s, and the escapes are the analytic ones above; a
-    `VehicleResponse` (live runs): a command is flown for one tick with the vehicle's
-    lags and the escapes slow down and turn as that vehicle would (escape_lagged.py).
+    left to the IIFDS flow (but see frozen_movers); True: they are guarded too, at
+    constant velocity (measured worse, docs/iifds.md). response None (the headless
+    simulation's): the vehicle flies each command at once for dt_s, and the escapes
+    are the analytic ones above; a `VehicleResponse` (live runs): a command is flown
+    for one tick with the vehicle's lags and the escapes slow down and turn as that
+    vehicle would (escape_lagged.py).
     in_flight (with a response): per UAV, None or the commands sent to it within the
     latency, (K, 4) rows [age_s, vx, vy, vz] newest last (`escape_lagged.fly_tick`):
     the vehicle flies those before the new command takes effect; without them it is
@@ -263,7 +269,9 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
     candidate that keeps the spacing, nearest c (else the one that keeps the most, if
     more than c). far_m (the team's d_inf; None: not judged): the spacing of both rules
     is `team_scores`, so a candidate that leaves a team-mate beyond far_m at the
-    horizon's end breaks it as one within spacing_m does.
+    horizon's end breaks it as one within spacing_m does. frozen_movers (with moving
+    False): the moving obstacles count for viability too, at their place now (velocity
+    taken as zero).
     Pure: no state is kept between calls.
     """
     out = np.array(cmd_mps, dtype=np.float64, copy=True)
@@ -271,6 +279,8 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
     movers = [o for o in obstacles if np.any(o.velocity_mps)]
     if not moving:
         obstacles = [o for o in obstacles if not np.any(o.velocity_mps)]
+        if frozen_movers:       # the threats where they are now (their motion: the flow's)
+            obstacles += [dataclasses.replace(o, velocity_mps=np.zeros(3)) for o in movers]
     if not obstacles:
         return out, changed
     v_min, omega = limits.v_min_mps, limits.omega_max_rad_s

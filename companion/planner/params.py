@@ -90,6 +90,9 @@ class PlannerParams:
     # with the guard: its escapes prefer keeping d_safe from the team-mates
     # (escape_guard.spacing_scores; False: team-mates ignored by the guard)
     guard_spacing: bool = True
+    # with the guard: the moving threats count for its escapes too, where they are now
+    # (escape_guard.guard_commands frozen_movers; False: left to the IIFDS flow)
+    guard_movers: bool = True
     # how the vehicles follow a command, for the escape guard (escape_lagged.py): None,
     # the headless simulation's (flown at once for ΔT); the live runtime sets the run
     # config's [response] at its plan rate (docs/runtime.md)
@@ -197,6 +200,7 @@ class PlannerParams:
             approach_floor=float(getattr(av, "approach_floor", 1.0)),
             escape_guard=bool(getattr(av, "escape_guard", False)),
             guard_spacing=bool(getattr(av, "guard_spacing", True)),
+            guard_movers=bool(getattr(av, "guard_movers", True)),
         )
 
 

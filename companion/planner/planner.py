@@ -177,7 +177,7 @@ class Planner:
                                               spacing_m=pp.d_safe_m if pp.guard_spacing
                                               else None,
                                               far_m=pp.d_inf_m if pp.guard_spacing
-                                              else None)
+                                              else None, frozen_movers=pp.guard_movers)
             info["escape_guard"] = guarded
             info["guard_gave_way"] = ~guarded & np.any(flyable != asked, axis=1)
         return PlanStep(flyable, desired, info)

@@ -304,6 +304,7 @@ def _avoidance(rd: _Reader, data: dict[str, Any]) -> Avoidance:
         escape_guard=guard,
         close_creases=close,
         guard_spacing=rd.boolean(s, "guard_spacing", p, d.guard_spacing),
+        guard_movers=rd.boolean(s, "guard_movers", p, d.guard_movers),
     )
 
 

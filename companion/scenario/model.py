@@ -89,6 +89,10 @@ class Avoidance:
     # team-mates (escape_guard.spacing_scores; only with escape_guard; off: team-mates
     # ignored by the guard)
     guard_spacing: bool = True
+    # project extension: the escape guard keeps an escape from each moving threat where it
+    # is now, as well as from the static obstacles (escape_guard.py; only with
+    # escape_guard; off: moving threats left to the IIFDS flow, as before)
+    guard_movers: bool = True
 
 
 @dataclass(frozen=True)

@@ -209,3 +209,29 @@ def test_the_planner_applies_it_only_when_asked() -> None:
         assert not np.array_equal(on.velocity_mps, off.velocity_mps)
     else:
         assert np.array_equal(on.velocity_mps, off.velocity_mps)
+
+
+def test_a_moving_threat_counts_where_it_is_now_with_guard_movers() -> None:
+    """A UAV flying blind straight at a slow moving cylinder (5 m/s, across its path): on
+    its own the guard leaves moving threats to the IIFDS flow, and the UAV flies into the
+    threat's buffer; with frozen_movers (`avoidance.guard_movers`, the scenario default)
+    the threat as it stands each step counts for the escapes, and the UAV stays out of
+    its buffer while the threat crosses."""
+    def fly(frozen: bool) -> float:
+        p = np.array([0.0, 0.0, 1000.0])
+        v = np.array([50.0, 0.0, 0.0])
+        least = math.inf
+        for k in range(int(60.0 / DT)):
+            t = k * DT
+            threat = _cyl("threat", 1500.0, -200.0 + 5.0 * t, v=(0.0, 5.0, 0.0))
+            least = min(least, _clearance([threat], p))
+            want = np.array([[50.0, 0.0, 0.0]])
+            c = limit_velocity(v[None], want, DT, LIM, p[None, 2])
+            c = guard_commands(p[None], v[None], c, DT, [threat], LIM, BUF,
+                               frozen_movers=frozen)[0]
+            v = c[0]
+            p = p + v * DT
+        return least
+
+    assert fly(frozen=False) < 0.0                  # straight through the threat
+    assert fly(frozen=True) >= BUF - 5.0 * DT       # the buffer, less one step's approach
