@@ -89,6 +89,9 @@ class Autopilot:
             self.armed = False
         self.mode = Mode.HOLD
         self.mode_changed_s = 0.0
+        # parked: an airborne start paused where the scenario puts it until the takeover
+        # (the first mode change or disarm), so a live run starts from the scenario's starts
+        self.parked = cfg.start.airborne and cfg.start.parked
         self.hold_enu_m = (sx, sy, self.state.z_m)
         self.takeoff_z_m = 0.0
         self.setpoint_ned_mps: tuple[float, float, float] | None = None
@@ -129,6 +132,7 @@ class Autopilot:
     def set_mode(self, mode: Mode, reason: str = "") -> None:
         if mode == self.mode:
             return
+        self.parked = False
         self.mode = mode
         self.mode_changed_s = self.now_s
         s = self.state
@@ -148,6 +152,7 @@ class Autopilot:
     def set_armed(self, armed: bool, reason: str = "") -> None:
         if armed == self.armed:
             return
+        self.parked = False
         self.armed = armed
         self.armed_s = self.now_s
         if armed:
@@ -193,6 +198,8 @@ class Autopilot:
             self.counters.setpoint_rate_hz = 0.0
             self._sp_window_start_s, self._sp_window_count = now_s, 0
         self._check_failsafes()
+        if self.parked:
+            return  # the state holds: no physics, no wind, until the takeover
         vx, vy, vz = self._command()
         wx, wy = self.wind.sample(dt_s)
         cmd = Command(vx, vy, vz, motors_on=self.armed, wind_x_mps=wx, wind_y_mps=wy)

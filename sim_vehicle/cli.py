@@ -59,6 +59,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--autopilot", choices=AUTOPILOTS, default="px4")
     p.add_argument("--airframe", choices=AIRFRAMES, default=MULTIROTOR)
     p.add_argument("--scenario", type=Path, help="start airborne at the scenario's UAV starts")
+    p.add_argument("--park", action="store_true",
+                   help="with --scenario: each vehicle hangs at its start, physics paused, "
+                   "until it is taken over (its first mode change), so a live run starts "
+                   "from the scenario's starts instead of wherever the loiter took it")
     p.add_argument("--speed-factor", type=_positive, default=1.0,
                    help="mission seconds per wall second")
     p.add_argument("--base-port", type=int, default=14580)
@@ -106,7 +110,7 @@ def configs_from_args(args: argparse.Namespace) -> list:
         count, autopilot=args.autopilot, airframe=args.airframe, base_port=args.base_port,
         api_port=args.api_port or None, gcs_port=args.gcs_port or None,
         remote_host=args.remote_host, bind_host=args.bind_host, home=args.home,
-        scenario=args.scenario, limits=limits)
+        scenario=args.scenario, limits=limits, parked=args.park)
     from dataclasses import replace
 
     if len(args.serial) > len(cfgs):
@@ -140,7 +144,7 @@ def _status_lines(fleet: VehicleSet) -> list[str]:
             f"{'ARMED' if s['armed'] else 'disarmed':<8} ENU ({x:8.1f},{y:8.1f},{z:7.1f}) m "
             f"{s['speed_mps']:5.1f} m/s  sp age {age:<6} in {c.frames_in} out {c.frames_out} "
             f"bad {c.malformed} rej {c.rejected} sp {c.setpoint_rate_hz:4.1f} Hz"
-            + ("  CRASHED" if s["crashed"] else ""))
+            + ("  CRASHED" if s["crashed"] else "") + ("  PARKED" if s["parked"] else ""))
     return lines
 
 

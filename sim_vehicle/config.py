@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from sim_vehicle.dynamics import AIRFRAMES, FIXED_WING, MULTIROTOR, DynamicsParams
@@ -81,6 +81,9 @@ class StartState:
     position_enu_m: tuple[float, float, float]
     heading_deg: float = 0.0  # psi, CCW from east
     airborne: bool = False
+    # airborne only: hang here, physics paused (still talking MAVLink), until the first
+    # mode change out of HOLD, i.e. a companion's takeover (`sim-vehicle --park`)
+    parked: bool = False
 
 
 @dataclass(frozen=True)
@@ -182,13 +185,14 @@ def create_vehicle_configs(
     base_port: int = 14580, api_port: int | None = 14540, gcs_port: int | None = 14550,
     remote_host: str = "127.0.0.1", bind_host: str = "0.0.0.0",
     home: tuple[float, float, float] | None = None, scenario: str | Path | None = None,
-    limits: Limits | None = None, home_spacing_m: float = 10.0,
+    limits: Limits | None = None, home_spacing_m: float = 10.0, parked: bool = False,
 ) -> list[VehicleConfig]:
     """The PX4 SITL port convention: vehicle i binds base+i, sends to api+i and gcs.
 
     With `scenario`, `count` defaults to the scenario's UAVs (a larger count is an error)
     and each vehicle starts airborne where its UAV starts. Without it, vehicles stand on
-    the ground at `home` (vehicle i `home_spacing_m` x i metres east).
+    the ground at `home` (vehicle i `home_spacing_m` x i metres east). `parked`: the
+    airborne starts hang there, physics paused, until their takeover (StartState.parked).
     """
     if count < 1:
         raise SimConfigError("<args>", "count", f"must be >= 1, got {count}")
@@ -199,7 +203,8 @@ def create_vehicle_configs(
         if count > len(sc.starts):
             raise SimConfigError(str(scenario), "uav",
                                  f"--count {count} but the scenario has {len(sc.starts)} UAVs")
-        origin, starts = sc.origin, list(sc.starts[:count])
+        origin = sc.origin
+        starts = [replace(st, parked=parked and st.airborne) for st in sc.starts[:count]]
         limits = limits or sc.limits
     else:
         starts = [StartState((i * home_spacing_m, 0.0, 0.0), 0.0) for i in range(count)]

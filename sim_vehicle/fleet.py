@@ -135,7 +135,7 @@ class SimVehicle:
             "position_enu_m": [round(s.x_m, 1), round(s.y_m, 1), round(s.z_m, 1)],
             "speed_mps": round(math.hypot(*s.velocity_enu_mps[:2]), 2),
             "setpoint_age_s": round(age, 2) if math.isfinite(age) else None,
-            "crashed": s.crashed, "failsafe": ap.failsafe or None,
+            "crashed": s.crashed, "failsafe": ap.failsafe or None, "parked": ap.parked,
         }
 
     def set_faults(self, faults: LinkFaults | None, seed: int = 0) -> None:

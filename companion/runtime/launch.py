@@ -46,7 +46,8 @@ def start_emulator(scenario: Path, count: int, *, autopilot: str, airframe: str,
     cmd = [sys.executable, "-m", "sim_vehicle.cli", "--count", str(count),
            "--autopilot", autopilot, "--airframe", airframe, "--scenario", str(scenario),
            "--speed-factor", repr(float(speed_factor)), "--base-port", str(base_port),
-           "--api-port", str(api_port), "--gcs-port", str(gcs_port), "--no-status"]
+           "--api-port", str(api_port), "--gcs-port", str(gcs_port), "--no-status",
+           "--park"]  # the run starts from the scenario's starts (sim-vehicle --help)
     if duration_s is not None:
         cmd += ["--duration", repr(float(duration_s))]
     out = open(log_path, "wb") if log_path is not None else subprocess.DEVNULL  # noqa: SIM115

@@ -52,8 +52,9 @@ def _fly(tmp_path: Path, autopilot: str) -> tuple[Path, dict]:
 
 def _rms_vs_sim(out: Path, t_max_s: float = float("inf")) -> dict[str, float]:
     """RMS position difference between the live run and `companion sim` of the same
-    scenario started from the live run's first state (the vehicles loiter until taken
-    over, so the scenario's own starts are not where the live mission began)."""
+    scenario started from the live run's first state (the parked emulators start within
+    a few metres of the scenario's starts, `test_demo_starts_from_the_scenarios_starts`;
+    this takes out even that)."""
     live = read_run(out)
     sc = live.scenario
     uavs = []
@@ -104,6 +105,22 @@ def test_demo_keeps_every_constraint(fly, autopilot: str) -> None:
     # (companion/mavlink/dialects.py), which follow the planner's velocity more loosely
     fraction = EARLY_RMS_FRACTION_OF_R * (2.0 if autopilot == "ardupilot" else 1.0)
     assert max(early.values()) < fraction * sc.tracking.standoff_radius_m, early
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_demo_starts_from_the_scenarios_starts(fly, autopilot: str) -> None:
+    """The emulators hang parked at the scenario's starts until the companion takes
+    them over (`sim-vehicle --park`): unparked, the loiter before the takeover carried
+    them up to 160 m (twice the loiter radius) away, and two UAVs could begin inside
+    d_safe of each other (generated world 2 at 4x and 10x)."""
+    out, _ = fly(autopilot)
+    live = read_run(out)
+    for u in live.scenario.uavs:
+        tr = live.uavs[u.id]
+        off = float(np.linalg.norm(tr.position_m[0] - np.asarray(u.start_m)))
+        # the first sample after the takeover: the bring-ups of the team end within a
+        # mission second or so of each other, flown at v0 (50 m/s)
+        assert off < 60.0, (u.id, off, tr.t_s[0])
 
 
 def test_flight_tlog_holds_every_setpoint_sent(fly) -> None:

@@ -272,6 +272,29 @@ def test_fixed_wing_scenario_start_loiters_at_v0():
     assert math.hypot(s.x_m, s.y_m) < 300  # circling, not flying away
 
 
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_a_parked_start_hangs_where_it_starts_until_its_takeover(autopilot):
+    start = StartState((120.0, -40.0, 1000.0), 30.0, airborne=True, parked=True)
+    sim = Sim(autopilot, "fixed-wing", start=start)
+    sim.run(60.0)  # a minute before the companion takes over: the loiter would carry it away
+    s = sim.ap.state
+    assert (s.x_m, s.y_m, s.z_m) == (120.0, -40.0, 1000.0) and sim.ap.parked
+    assert s.v_mps == pytest.approx(50.0) and math.degrees(s.psi_rad) == pytest.approx(30.0)
+    sim.setpoint(43.3, 25.0, 0.0)  # the takeover: the physics runs from the start on
+    mode = (1, 6, 0) if autopilot == "px4" else (1, 15)  # OFFBOARD / plane GUIDED
+    assert sim.command(176, *mode)[0] == mavlink.MAV_RESULT_ACCEPTED
+    sim.run(2.0, setpoint_ned=(43.3, 25.0, 0.0))
+    s = sim.ap.state
+    assert not sim.ap.parked and sim.ap.mode == Mode.OFFBOARD
+    assert 80.0 < math.hypot(s.x_m - 120.0, s.y_m + 40.0) < 101.0  # 2 s at about 50 m/s
+
+
+def test_an_unparked_start_loiters_before_its_takeover():
+    sim = Sim("px4", "fixed-wing", start=StartState((0.0, 0.0, 1000.0), 90.0, airborne=True))
+    sim.run(10.0)
+    assert not sim.ap.parked and math.hypot(sim.ap.state.x_m, sim.ap.state.y_m) > 100.0
+
+
 def test_set_mode_message_and_command_int_are_handled():
     sim = Sim()
     sim.takeoff()

@@ -157,3 +157,17 @@ def test_limit_flags_override_the_scenario(tmp_path):
     bad = build_parser().parse_args(["--v-min", "80"])
     with pytest.raises(SimConfigError, match="limits"):
         configs_from_args(bad)
+
+
+def test_park_parks_the_scenarios_airborne_starts_only(tmp_path):
+    from sim_vehicle.cli import build_parser, configs_from_args
+
+    path = tmp_path / "s.toml"
+    path.write_text(SCENARIO)
+    parse = build_parser().parse_args
+    parked = configs_from_args(parse(["--scenario", str(path), "--airframe", "fixed-wing",
+                                      "--park"]))
+    assert all(c.start.airborne and c.start.parked for c in parked)
+    assert not any(c.start.parked for c in configs_from_args(parse(["--scenario", str(path)])))
+    # on the ground (no scenario) there is nothing to park: a takeoff starts from rest
+    assert not any(c.start.parked for c in configs_from_args(parse(["--park", "--count", "2"])))
