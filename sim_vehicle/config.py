@@ -60,7 +60,8 @@ class Limits:
         if airframe == MULTIROTOR:
             # a multirotor hovers: no v_min; its speed limit is the multirotor's own
             return DynamicsParams(
-                airframe=MULTIROTOR, v_min_mps=0.0, v_max_mps=min(self.v_max_mps, 20.0),
+                airframe=MULTIROTOR, v_min_mps=0.0,
+                v_max_mps=min(self.v_max_mps, MULTIROTOR_V_MAX_MPS),
                 omega_max_rad_s=math.radians(self.omega_max_dps),
                 gamma_min_rad=math.radians(self.gamma_min_deg),
                 gamma_max_rad=math.radians(self.gamma_max_deg), accel_max_mps2=4.0,
@@ -72,6 +73,10 @@ class Limits:
             gamma_min_rad=math.radians(self.gamma_min_deg),
             gamma_max_rad=math.radians(self.gamma_max_deg),
         )
+
+
+#: the emulated multirotor's own speed limit (m/s), whatever the scenario allows
+MULTIROTOR_V_MAX_MPS = 20.0
 
 
 @dataclass(frozen=True)

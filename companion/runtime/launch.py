@@ -199,11 +199,38 @@ def _unwrap(err: BaseException) -> BaseException:
     return err
 
 
+def emulator_scenario(sc: Any, out: Path) -> Path:
+    """The scenario as the companion flies it (file, `--set` and `--duration`), written
+    to the run folder for the emulators, so that they start and fly the same limits."""
+    from companion.runfiles import SCENARIO_FILE
+    from companion.scenario import scenario_to_toml
+
+    path = out / SCENARIO_FILE
+    path.write_text(scenario_to_toml(sc))
+    return path
+
+
+def airframe_warning(sc: Any, airframe: str) -> str | None:
+    """Why the bundled `airframe` cannot fly `sc` within eq. (3), or None."""
+    from sim_vehicle.config import MULTIROTOR_V_MAX_MPS
+
+    v_min = sc.limits.v_min_mps
+    if airframe == "multirotor" and v_min > MULTIROTOR_V_MAX_MPS:
+        return (f"--airframe multirotor: the emulated multirotor flies at most "
+                f"{MULTIROTOR_V_MAX_MPS:g} m/s, and the scenario's limits.v_min_mps is "
+                f"{v_min:g} m/s: the run will break eq. (3) (speed_h < v_min) from its "
+                f"start; fly a scenario whose [limits] a multirotor can keep")
+    return None
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
-    scenario = Path(args.scenario)
-    sc = _load(scenario, args.set, args.duration)
+    sc = _load(Path(args.scenario), args.set, args.duration)
     out = Path(args.out) if args.out else _default_out(f"demo-{sc.name}")
     out.mkdir(parents=True, exist_ok=True)
+    warning = airframe_warning(sc, args.airframe)
+    if warning is not None:
+        print(f"warning: {warning}", file=sys.stderr)
+    scenario = emulator_scenario(sc, out)
     n = len(sc.uavs)
     cfg = demo_config(scenario, n, autopilot=args.autopilot, airframe=args.airframe,
                       api_port=args.api_port, speed_factor=args.speed_factor)
