@@ -179,3 +179,22 @@ def test_moving_threats_no_longer_press_uavs_deep_into_their_buffers(world: int)
         runs[on] = _worst_threat_intrusion_m(sc, simulate(sc))
     assert runs[False] > 250.0, runs
     assert runs[True] < 50.0, runs
+
+
+def test_a_gap_the_straight_escapes_refuse_is_flown_on_a_bent_one(monkeypatch) -> None:
+    """World 164 (held out from the worlds the guard was designed on), rolling off: uav1
+    meets a gap between random1 and random2 that the flow crosses 83 m from the nearer
+    (the paper's planner alone). With the straight escapes only, every escape of the
+    flow's command met a wall, the guard turned uav1 away and it circled at v_min in
+    front of the gap for 100 s, until threat1 swept it 195 m into its buffer; with the
+    bent escapes (escape_paths.BENDS) it goes through and the run keeps every
+    constraint (docs/iifds.md, "Bent escapes")."""
+    import companion.planner.escape_paths as eg
+
+    sc = generated_world(164, rolling=False)[0]
+    m = M.run_metrics(simulate(sc))
+    assert m["feasible"], ([u["violations"][:2] for u in m["uav"].values()],
+                           m["spacing_violations"][:2])
+    monkeypatch.setattr(eg, "BENDS", ())
+    straight = M.run_metrics(simulate(sc))
+    assert straight["uav"]["uav1"]["min_clearance_by_obstacle_m"]["threat1"] < -100.0

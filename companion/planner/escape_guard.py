@@ -19,6 +19,15 @@ before it gets there. The rule, per UAV and step (dt), with thr = buffer_m + MAR
   angles about its centre, less the most a point between two samples can lie nearer
   (lip). (Level straights, the first version, refused a UAV climbing over a sphere
   every step: the level line ran into the cap it was climbing over.)
+  Where no straight escape of a command is clear and every near obstacle is static,
+  its *bent* escapes are tried too: the chords turn frac·ω_max·dt further each
+  (frac in `escape_paths.BENDS`, ±1/4 and ±1/2: wide level turns at v_min), then the
+  full turn (the analytic escapes; the lagged ones of live runs have none yet), so
+  the guard no longer refuses a curved passage the flow can fly (the straights of a
+  UAV in a gap between cylinders all met a wall; generated world 164 was held circling
+  in front of one for 100 s). Each bend is a candidate heading at v_min, level, so the
+  invariance below holds for them too; near a moving threat they are not used (bent
+  round its snapshot, an escape let the threat close in; docs/iifds.md).
 - c is *viable* when one escape keeps every sample at least thr from every near static
   obstacle's true surface and, with frozen_movers (`avoidance.guard_movers`, on by
   default), from every moving threat *where it is now* (its motion is left to the IIFDS
@@ -45,7 +54,8 @@ before it gets there. The rule, per UAV and step (dt), with thr = buffer_m + MAR
 For static obstacles alone this is invariant: a command was only sent if one of its escapes
 was clear, and flying on along that escape (one straight chord fewer: ψ_prev at v_min
 with the UAV's angle; or the extreme heading at v_min, level, on the circle, whose
-samples do not move) is a candidate and stays viable, so a UAV that
+samples do not move; or, bent, the heading one bend further at v_min, level) is a
+candidate and stays viable, so a UAV that
 starts viable never goes below the buffer of a static obstacle whatever the guidance
 asks. A threat can still push a UAV where no escape is left (then the least-bad
 candidate is sent), and a vehicle that does not fly what it was sent breaks it. The
@@ -63,7 +73,6 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.geometry import signed_distance_m
 from companion.planner import kernels_distance
 from companion.planner.escape_lagged import (
     MAX_TURN_STARTS,
@@ -74,137 +83,31 @@ from companion.planner.escape_lagged import (
     lagged_scores,
     latency_state,
 )
+from companion.planner.escape_paths import (  # noqa: F401 - re-exported for the tests
+    _HEADING_EPS_MPS,
+    N_CIRCLE,
+    STRAIGHT_M,
+    _distances,
+    _escapes,
+    _min_distances,
+    _scores,
+)
 from companion.planner.guard_team import spacing_horizon_s, team_scores
 
 FloatArray = NDArray[np.float64]
 
-#: the longest straight run (m) flown at v_min before an escape turn
-STRAIGHT_M = 600.0
-#: at most this many straight samples (fewer than STRAIGHT_M / (v_min·dt) when dt is small)
-MAX_STRAIGHT = 160
-#: samples round an escape circle, at fixed angles about its centre
-N_CIRCLE = 24
 #: the escape keeps this much more than the buffer (m)
 MARGIN_M = 1.0
 #: headings tried between ψ_prev − ω_max·dt and ψ_prev + ω_max·dt
 N_HEADINGS = 9
-_HEADING_EPS_MPS = 1e-6
 #: instants over a lap (ΔT + 2π/ω_max) at which a give-way is judged against moving threats
 MOVER_SAMPLES = 14
-_ANGLES = 2.0 * math.pi * np.arange(N_CIRCLE) / N_CIRCLE
-
-
-def _distances(obstacles: Sequence[Any], points: FloatArray, times: FloatArray
-               ) -> FloatArray:
-    """Signed true-surface distance (W, ...) of points (..., 3) reached at times (...)
-    (from now) to each obstacle, moving ones shifted by their velocity × time."""
-    out = np.empty((len(obstacles),) + points.shape[:-1])
-    for k, ob in enumerate(obstacles):
-        q = points
-        if ob.velocity_mps.any():
-            q = points - times[..., None] * ob.velocity_mps
-        out[k] = signed_distance_m(ob, ob.reference_m, q)
-    return out
-
-
-def _min_distances(obstacles: Sequence[Any], points: FloatArray, times: FloatArray
-                   ) -> FloatArray:
-    """The least of `_distances` over the obstacles (...): compiled for static spheres,
-    boxes and cylinders (kernels_distance), else in numpy."""
-    if kernels_distance.compiled(obstacles):
-        return kernels_distance.static_min_distance_m(obstacles, points)
-    return _distances(obstacles, points, times).min(axis=0)
-
-
-def _escapes(p: FloatArray, vel: FloatArray, dt: float, v_min: float, omega: float,
-             z_band: tuple[float, float] = (-math.inf, math.inf)
-             ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, float]:
-    """The escapes after candidates vel (C, 3) from p (3,).
-
-    Escape j: after the candidate (to p1 = p + vel·dt), j straight chords of v_min·dt at
-    the candidate's heading and flight-path angle (the height held in z_band once it
-    reaches an edge), then a level turn at v_min and ω_max, left or right,
-    for ever: chords of v_min·dt each turned ω_max·dt further, whose vertices all lie on
-    one circle (the circumcircle of a regular polygon, radius v_min·dt / (2 sin(ω_max·dt
-    / 2))). Returns the straight samples line (C, J + 1, 3) and their times (J + 1,);
-    the circles' samples circ (C, J + 1, 2, N_CIRCLE, 3) at fixed angles about their
-    centres (the same circle gives the same samples whatever vertex it is seen from,
-    so a sent escape stays viable) and their times (C, J + 1, 2, N_CIRCLE); and lip, the
-    most any point of a circle can lie nearer an obstacle than its nearest sample."""
-    p1 = p + vel * dt
-    a = omega * dt
-    chord = v_min * dt
-    r_p = chord / (2.0 * math.sin(0.5 * a))
-    n_line, step = math.ceil(STRAIGHT_M / chord - 1e-9), chord
-    if n_line > MAX_STRAIGHT:
-        n_line, step = MAX_STRAIGHT, STRAIGHT_M / MAX_STRAIGHT
-    psi = np.arctan2(vel[:, 1], vel[:, 0])
-    e = np.stack([np.cos(psi), np.sin(psi)], axis=1)                 # (C, 2)
-    k = np.arange(n_line + 1)
-    line = np.empty((vel.shape[0], n_line + 1, 3))
-    line[..., :2] = p1[:, None, :2] + (step * k)[None, :, None] * e[:, None, :]
-    h = np.hypot(vel[:, 0], vel[:, 1])
-    tan_g = np.divide(vel[:, 2], h, out=np.zeros_like(h), where=h > _HEADING_EPS_MPS)
-    line[..., 2] = np.clip(p1[:, None, 2] + tan_g[:, None] * (step * k)[None, :],
-                           np.minimum(z_band[0], p1[:, 2])[:, None],
-                           np.maximum(z_band[1], p1[:, 2])[:, None])
-    t_line = dt + k * (step / v_min)
-    circ = np.empty((vel.shape[0], n_line + 1, 2, N_CIRCLE, 3))
-    t_circ = np.empty((vel.shape[0], n_line + 1, 2, N_CIRCLE))
-    for s, sign in enumerate((1.0, -1.0)):                      # left (CCW), right
-        beta = psi + sign * a                                   # the turn's first chord
-        off = np.stack([0.5 * chord * np.cos(beta) - sign * r_p * math.cos(0.5 * a) * np.sin(beta),
-                        0.5 * chord * np.sin(beta) + sign * r_p * math.cos(0.5 * a) * np.cos(beta)],
-                       axis=1)                                   # tangent point → centre
-        cen = line[..., :2] + off[:, None, :]                    # (C, J + 1, 2)
-        circ[:, :, s, :, 0] = cen[..., 0:1] + r_p * np.cos(_ANGLES)
-        circ[:, :, s, :, 1] = cen[..., 1:2] + r_p * np.sin(_ANGLES)
-        circ[:, :, s, :, 2] = line[..., None, 2]
-        phi0 = np.arctan2(-off[:, 1], -off[:, 0])                # the tangent point's angle
-        turned = np.mod(sign * (_ANGLES[None, :] - phi0[:, None]), 2.0 * math.pi)
-        t_circ[:, :, s, :] = t_line[None, :, None] + (turned / omega)[:, None, :]
-    return line, t_line, circ, t_circ, r_p * math.sin(math.pi / N_CIRCLE)
-
-
 #: lagged candidates are scored this many at a time, nearest first
 _BLOCK = 6
 #: the lagged deep pass over the candidates tries every DEEP_STRIDE-th later turn start
 #: (c itself is tried on all of them; a sent escape's continuation may then be missed by
 #: one tick, so that pass is approximate)
 DEEP_STRIDE = 4
-#: escapes j are scored in these chunks, stopping at the first chunk with a viable one
-_CHUNKS = (0, 1, 9, 41)
-
-
-def _scores(p: FloatArray, vel: FloatArray, dt: float, v_min: float, omega: float,
-            near: Sequence[Any], thr: float,
-            z_band: tuple[float, float] = (-math.inf, math.inf)) -> FloatArray:
-    """Per candidate (C,), its best escape's worst margin: over the escapes j, the least
-    of (true distance − thr) on the straight up to j and (less lip) on the circle at j,
-    over the near obstacles; ≥ 0 is viable. The escapes are scored in chunks of j
-    (_CHUNKS), stopping after the first chunk where every candidate has a viable one
-    (then a score ≥ 0, not necessarily the largest) or where every straight has come
-    nearer than thr (no later escape can be viable; the first such j is still scored)."""
-    line, t_line, circ, t_circ, lip = _escapes(p, vel, dt, v_min, omega, z_band)
-    n_j = line.shape[1]
-    best = np.full(vel.shape[0], -np.inf)
-    run_min = np.full(vel.shape[0], np.inf)
-    for lo, hi in zip(_CHUNKS, _CHUNKS[1:] + (n_j,), strict=True):
-        hi = min(hi, n_j)
-        if lo >= hi:
-            break
-        d_line = _distances(near, line[:, lo:hi],
-                            np.broadcast_to(t_line[lo:hi], line[:, lo:hi].shape[:-1])).min(axis=0)
-        prefix = np.minimum(run_min[:, None], np.minimum.accumulate(d_line, axis=1))
-        run_min = prefix[:, -1]
-        alive = int((prefix >= thr).any(axis=0).sum())          # prefix-shaped per row
-        top = lo + min(alive + 1, hi - lo)
-        d_circ = (_distances(near, circ[:, lo:top], t_circ[:, lo:top]).min(axis=(0, 4))
-                  .max(axis=2) - lip)
-        best = np.maximum(best, np.minimum(prefix[:, :top - lo], d_circ).max(axis=1) - thr)
-        if (best >= 0.0).all() or alive < hi - lo:
-            break
-    return best
 
 
 def mover_margins(p: FloatArray, cand: FloatArray, movers: Sequence[Any], horizon_s: float,
@@ -281,6 +184,7 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
         obstacles = [o for o in obstacles if not np.any(o.velocity_mps)]
         if frozen_movers:       # the threats where they are now (their motion: the flow's)
             obstacles += [dataclasses.replace(o, velocity_mps=np.zeros(3)) for o in movers]
+    frozen = {id(o) for o in obstacles if o.id in {m.id for m in movers}}
     if not obstacles:
         return out, changed
     v_min, omega = limits.v_min_mps, limits.omega_max_rad_s
@@ -317,6 +221,11 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
         sel = np.flatnonzero(now[:, i] < thr + reach)
         return [obstacles[k] for k in sel] if sel.size else None
 
+    def bent_ok(near: list) -> bool:
+        """The bent escapes only where every near obstacle is static: bent round a
+        threat's snapshot, an escape lets the threat close in (measured, docs/iifds.md)."""
+        return not any(id(o) in frozen for o in near)
+
     def lag_of(i: int, near: list) -> tuple[Any, Any]:
         """The packed field and the state after the latency (lagged guard), else None."""
         if response is None:
@@ -334,7 +243,7 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
             reserve = -1
             for rank, k in enumerate(order):
                 score[k] = _scores(p_m[i], cand[k][None], dt_s, v_min, omega, near, thr,
-                                   band)[0]
+                                   band, bent_ok(near))[0]
                 if score[k] >= 0.0:
                     if rank < n_ok or n_ok == 0:
                         return int(k), score
@@ -359,7 +268,8 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
             continue
         lag = lag_of(i, near)
         if response is None:                    # c, on every turn start (chunked)
-            viable = _scores(p_m[i], c[None], dt_s, v_min, omega, near, thr, band)[0] >= 0
+            viable = _scores(p_m[i], c[None], dt_s, v_min, omega, near, thr, band,
+                             bent_ok(near))[0] >= 0
         else:
             viable = lagged_scores(p_m[i], v_prev_mps[i], c[None], dt_s, limits, near, thr,
                                    _min_distances, response, field=lag[0],

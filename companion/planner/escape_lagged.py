@@ -60,7 +60,7 @@ _ANGLES = 2.0 * math.pi * np.arange(N_CIRCLE) / N_CIRCLE
 _COS, _SIN = np.cos(_ANGLES), np.sin(_ANGLES)
 #: the guard's first pass scores the candidates on the turn starts below this only
 SHALLOW_STARTS = 9
-#: escape turn starts are scored in these chunks (as escape_guard._CHUNKS)
+#: escape turn starts are scored in these chunks (as escape_paths._CHUNKS)
 _CHUNKS = (0, 1, 9, 41)
 
 
@@ -303,7 +303,7 @@ def lagged_scores(p: FloatArray, v_now: FloatArray, cands: FloatArray, dt_s: flo
     less the sampling lip); ≥ 0 is viable.
 
     `distances(near, points, times)` is the least signed true-surface distance over near
-    (escape_guard._min_distances). Each escape turn is sampled every sample_s while the
+    (escape_paths._min_distances). Each escape turn is sampled every sample_s while the
     UAV still slows and its flight-path angle levels off, then at N_CIRCLE fixed angles
     round the circle it then flies (so the continuation of an escape, one tick later, is
     judged on the same circle). Escapes are scored in chunks of turn starts; a candidate

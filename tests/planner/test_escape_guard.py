@@ -13,7 +13,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from companion.geometry import signed_distance_m
-from companion.planner.escape_guard import MARGIN_M, STRAIGHT_M, _escapes, _scores, guard_commands
+from companion.planner.escape_guard import MARGIN_M, N_HEADINGS, _candidates, guard_commands
+from companion.planner.escape_paths import BENDS, STRAIGHT_M, _escapes, _scores
 from companion.planner.limits import FlightLimits, limit_velocity
 from companion.planner.obstacles import ObstacleState
 from companion.planner.params import PlannerParams
@@ -82,6 +83,57 @@ def test_the_escapes_are_what_the_vehicle_would_fly() -> None:
                 assert np.linalg.norm(v[:2] - cen) == pytest.approx(r_p, abs=1e-6)
                 assert np.linalg.norm(circ[0, j, s, :, :2] - v[:2], axis=1).min() <= lip + 1e-6
     assert line.shape[1] - 1 == math.ceil(STRAIGHT_M / chord - 1e-9)
+
+
+@pytest.mark.parametrize("frac", BENDS)
+def test_a_bent_escape_is_what_the_vehicle_flies_and_its_continuation_is_a_candidate(
+        frac: float) -> None:
+    """A bent escape: after the candidate, chords of v_min·dt each turned frac·ω_max·dt
+    further, level, then the full turn. Flying its first chord is the guard's candidate
+    at that heading (v_min, level) from the next state, and that candidate's bent escape
+    one chord shorter is the same path with the same circle samples, so a sent bent
+    escape stays viable (the static invariant)."""
+    p = np.array([10.0, -20.0, 900.0])
+    cand = np.array([[40.0, 25.0, 3.0]])
+    bend = frac * LIM.omega_max_rad_s * DT
+    line, t_line, circ, t_circ, _ = _escapes(p, cand, DT, LIM.v_min_mps,
+                                             LIM.omega_max_rad_s, bend=bend)
+    chord = LIM.v_min_mps * DT
+    q, psi = p + cand[0] * DT, math.atan2(cand[0, 1], cand[0, 0])
+    for j in range(line.shape[1]):
+        np.testing.assert_allclose(line[0, j], q, atol=1e-6)
+        psi += bend
+        q = q + chord * np.array([math.cos(psi), math.sin(psi), 0.0])
+    p1 = p + cand[0] * DT
+    heads = _candidates(p1, cand[0], cand[0], DT, LIM, False)[2 * N_HEADINGS + 1:-1]
+    nxt = heads[np.argmin(np.abs(np.arctan2(heads[:, 1], heads[:, 0])
+                                 - (math.atan2(cand[0, 1], cand[0, 0]) + bend)))]
+    assert np.linalg.norm(nxt[:2]) == pytest.approx(LIM.v_min_mps) and nxt[2] == 0.0
+    line2, t2, circ2, tc2, _ = _escapes(p1, nxt[None], DT, LIM.v_min_mps,
+                                        LIM.omega_max_rad_s, bend=bend)
+    np.testing.assert_allclose(line2[0, :-1], line[0, 1:], atol=1e-6)
+    np.testing.assert_allclose(circ2[0, :-1], circ[0, 1:], atol=1e-6)
+    np.testing.assert_allclose(t2[:-1] + DT, t_line[1:], atol=1e-9)
+
+
+def test_a_passage_the_straight_escapes_refuse_is_flown_on_a_bent_one(monkeypatch) -> None:
+    """Three cylinders round a UAV flying east at 50 m/s (a layout found by a seeded
+    search for the case): every straight escape and both turns at once come within the
+    buffer, a bent one keeps it, so the command is sent unchanged; without the bent
+    escapes the guard would turn the UAV from a passage it can fly (generated world 164:
+    held circling at v_min in front of a gap the flow crosses, until a threat arrived)."""
+    obs = (_cyl("a", 9.0, 306.0, r=183.0), _cyl("b", 309.0, -383.0, r=344.0),
+           _cyl("c", 560.0, 123.0, r=155.0))
+    p = np.array([0.0, 0.0, 900.0])
+    v = np.array([[50.0, 0.0, 0.0]])
+    thr = BUF + MARGIN_M
+    bent = _scores(p, v, DT, LIM.v_min_mps, LIM.omega_max_rad_s, obs, thr)[0]
+    out, changed = guard_commands(p[None], v, v.copy(), DT, obs, LIM, BUF)
+    assert bent >= 0.0 and not changed[0] and np.array_equal(out, v)
+    import companion.planner.escape_paths as eg
+    monkeypatch.setattr(eg, "BENDS", ())
+    assert _scores(p, v, DT, LIM.v_min_mps, LIM.omega_max_rad_s, obs, thr)[0] < 0.0
+    assert guard_commands(p[None], v, v.copy(), DT, obs, LIM, BUF)[1][0]
 
 
 def test_nothing_near_leaves_the_commands_unchanged() -> None:
