@@ -83,12 +83,11 @@ from companion.planner.escape_lagged import (
     lagged_scores,
     latency_state,
 )
-from companion.planner.escape_paths import (  # noqa: F401 - re-exported for the tests
+from companion.planner.escape_paths import (
     _HEADING_EPS_MPS,
     N_CIRCLE,
     STRAIGHT_M,
     _distances,
-    _escapes,
     _min_distances,
     _scores,
 )
@@ -184,7 +183,7 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
         obstacles = [o for o in obstacles if not np.any(o.velocity_mps)]
         if frozen_movers:       # the threats where they are now (their motion: the flow's)
             obstacles += [dataclasses.replace(o, velocity_mps=np.zeros(3)) for o in movers]
-    frozen = {id(o) for o in obstacles if o.id in {m.id for m in movers}}
+    mover_ids = {o.id for o in movers}
     if not obstacles:
         return out, changed
     v_min, omega = limits.v_min_mps, limits.omega_max_rad_s
@@ -224,7 +223,7 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
     def bent_ok(near: list) -> bool:
         """The bent escapes only where every near obstacle is static: bent round a
         threat's snapshot, an escape lets the threat close in (measured, docs/iifds.md)."""
-        return not any(id(o) in frozen for o in near)
+        return not any(o.id in mover_ids for o in near)
 
     def lag_of(i: int, near: list) -> tuple[Any, Any]:
         """The packed field and the state after the latency (lagged guard), else None."""

@@ -239,8 +239,8 @@ def test_the_compiled_escape_scores_are_the_numpy_ones(seed: int) -> None:
     the scores of the numpy path on the same samples, for every candidate, on the
     shallow pass, the deep pass and the deep pass after a shallow one."""
     from companion.planner import kernels_distance
-    from companion.planner.escape_guard import _min_distances
     from companion.planner.escape_lagged import SHALLOW_STARTS, lagged_scores
+    from companion.planner.escape_paths import _min_distances
     rng = np.random.default_rng(seed)
     field = _mixed_field(rng)
     packed = kernels_distance.pack(field)

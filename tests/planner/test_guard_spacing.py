@@ -16,12 +16,11 @@ from companion.errors import ScenarioError
 from companion.planner.escape_guard import (
     MARGIN_M,
     _lagged_pick,
-    _min_distances,
-    _scores,
     guard_commands,
     mover_margins,
 )
 from companion.planner.escape_lagged import VehicleResponse, lagged_scores, latency_state
+from companion.planner.escape_paths import _min_distances, _scores
 from companion.planner.guard_team import (
     D_SAFE_FIRST_M,
     spacing_horizon_s,
