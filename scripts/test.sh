@@ -17,4 +17,12 @@ fi
 .venv/bin/pip install -q -e '.[test]'
 # compile the planner's and the escape guard's numba kernels into their cache once, before the test processes start
 .venv/bin/python -c 'from companion.planner.params import PlannerParams; from companion.planner.planner import Planner; from companion.planner import kernels_distance; Planner(PlannerParams(n_uavs=1)); kernels_distance.kernel("min_distance")'
-exec .venv/bin/pytest "$@"
+# with arguments: plain pytest on them
+if [ "$#" -gt 0 ]; then exec .venv/bin/pytest "$@"; fi
+# without: the whole suite in two phases. The headless tests (CPU-bound, no sockets, no
+# wall clock) run on every core (pytest-xdist); the integration tests (live processes on
+# loopback, paced by the wall clock, whose event loops must not be starved) run alone after.
+status=0
+.venv/bin/pytest -m "not integration" -n "${TEST_WORKERS:-auto}" || status=$?
+.venv/bin/pytest -m integration || status=$?
+exit "$status"

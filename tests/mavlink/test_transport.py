@@ -58,6 +58,7 @@ async def _wait(pred, timeout_s=2.0):
             await asyncio.sleep(0.005)
 
 
+@pytest.mark.integration
 async def test_udpin_learns_its_peer_from_the_first_datagram():
     got = []
     server = create_transport("udpin://127.0.0.1:0", lambda d, dg: got.append((d, dg)))
@@ -79,6 +80,7 @@ async def test_udpin_learns_its_peer_from_the_first_datagram():
         await server.close()
 
 
+@pytest.mark.integration
 async def test_tcp_reconnects_after_the_server_drops():
     conns = []
 
@@ -104,12 +106,14 @@ async def test_tcp_reconnects_after_the_server_drops():
         await srv.wait_closed()
 
 
+@pytest.mark.integration
 async def test_tcp_first_connection_failure_is_an_error():
     tcp = create_transport("tcp://127.0.0.1:1", lambda d, dg: None)
     with pytest.raises(OSError):
         await tcp.open()
 
 
+@pytest.mark.integration
 async def test_serial_over_a_pseudo_terminal():
     master, slave = os.openpty()
     tty.setraw(slave)
@@ -132,6 +136,7 @@ async def test_serial_over_a_pseudo_terminal():
             os.close(slave)
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize("scheme", ["udpin", "udpout"])
 async def test_udp_reads_every_queued_datagram_when_the_loop_wakes(scheme):
     """100 datagrams queue while the loop is busy: the next wake-up reads them all
