@@ -169,16 +169,16 @@ def test_moving_threats_no_longer_press_uavs_deep_into_their_buffers(world: int)
     """Worlds 38 and 111 (rolling off): a moving threat closes on UAVs flying past static
     obstacles. With moving threats left to the IIFDS flow (`avoidance.guard_movers =
     false`) the team goes 300-340 m inside a threat's buffer; with the default, where the
-    escape guard keeps an escape from each threat as it stands now, at most 10-34 m
-    (docs/iifds.md, "The guard and moving threats": the snapshot is not an invariant, so
-    not zero)."""
+    escape guard keeps an escape from each threat as it stands now and a flee from it as
+    it moves, not at all (the snapshot alone left 10-34 m; docs/iifds.md, "The guard and
+    moving threats", "Fleeing a threat")."""
     runs = {}
     for on in (True, False):
         sc = generated_world(world, rolling=False,
                              overrides={"avoidance.guard_movers": on})[0]
         runs[on] = _worst_threat_intrusion_m(sc, simulate(sc))
     assert runs[False] > 250.0, runs
-    assert runs[True] < 50.0, runs
+    assert runs[True] == 0.0, runs
 
 
 def test_a_gap_the_straight_escapes_refuse_is_flown_on_a_bent_one(monkeypatch) -> None:
@@ -186,15 +186,36 @@ def test_a_gap_the_straight_escapes_refuse_is_flown_on_a_bent_one(monkeypatch) -
     meets a gap between random1 and random2 that the flow crosses 83 m from the nearer
     (the paper's planner alone). With the straight escapes only, every escape of the
     flow's command met a wall, the guard turned uav1 away and it circled at v_min in
-    front of the gap for 100 s, until threat1 swept it 195 m into its buffer; with the
-    bent escapes (escape_paths.BENDS) it goes through and the run keeps every
-    constraint (docs/iifds.md, "Bent escapes")."""
+    front of the gap for 100 s, until threat1 swept it 195 m into its buffer (now it
+    flees threat1 at the last moment, escape_flee.py, and the team splits instead); with
+    the bent escapes (escape_paths.BENDS) it goes through, threat1 never comes within
+    200 m and the run keeps every constraint (docs/iifds.md, "Bent escapes")."""
     import companion.planner.escape_paths as eg
 
     sc = generated_world(164, rolling=False)[0]
     m = M.run_metrics(simulate(sc))
     assert m["feasible"], ([u["violations"][:2] for u in m["uav"].values()],
                            m["spacing_violations"][:2])
+    assert m["uav"]["uav1"]["min_clearance_by_obstacle_m"]["threat1"] > 200.0
     monkeypatch.setattr(eg, "BENDS", ())
     straight = M.run_metrics(simulate(sc))
-    assert straight["uav"]["uav1"]["min_clearance_by_obstacle_m"]["threat1"] < -100.0
+    assert not straight["feasible"]
+    assert straight["uav"]["uav1"]["min_clearance_by_obstacle_m"]["threat1"] < 100.0
+
+
+def test_a_threat_that_sweeps_over_a_circling_uav_is_fled(monkeypatch) -> None:
+    """World 186 (held out), rolling off: the flow takes uav1 at 64 m/s towards threat2, a
+    439 m cylinder coming at 12 m/s. With the threat judged only as it stands, the guard
+    turned uav1 away at v_min on escapes that circle for ever, and threat2 swept over it,
+    107 m into its buffer; with the flees (escape_flee.py: the turn, then v_max away,
+    the threat moving) the flow's command is refused while a flee is left, and the run
+    keeps every constraint (docs/iifds.md, "Fleeing a threat")."""
+    from companion.planner import escape_guard
+
+    sc = generated_world(186, rolling=False)[0]
+    m = M.run_metrics(simulate(sc))
+    assert m["feasible"], ([u["violations"][:2] for u in m["uav"].values()],
+                           m["spacing_violations"][:2])
+    monkeypatch.setattr(escape_guard, "FLEE", False)
+    snapshot = M.run_metrics(simulate(sc))
+    assert snapshot["uav"]["uav1"]["min_clearance_by_obstacle_m"]["threat2"] < -40.0

@@ -34,7 +34,14 @@ before it gets there. The rule, per UAV and step (dt), with thr = buffer_m + MAR
   flow: guarding its future positions too, on its current velocity over the escape's
   time, `moving=True`, lost 28 of 36 runs of 6.3 to its threat; the snapshot, re-judged
   every step, keeps a threat from pressing a UAV deep into its buffer; docs/iifds.md,
-  "The guard and moving threats");
+  "The guard and moving threats"); and, headless with frozen_movers (`FLEE`), where a
+  threat moving on its velocity can reach the UAV's flees, when c also leaves a *flee*
+  (escape_flee.py: the turn at v_min, then straight at v_max, clear of the threat as it
+  moves and of the near static obstacles over a lap): a v_min circle is swallowed by a
+  threat that moves, so the snapshot alone let threats sweep over UAVs circling in
+  front of them (docs/iifds.md, "Fleeing a threat"); the candidates then include the
+  headings at v_max, only those that leave a flee are tried, and if none of them keeps
+  an escape the one with the best flee is sent;
 - a viable c is sent unchanged (the usual case: nothing near, or room to get away);
 - otherwise the viable candidate nearest to c (‖·‖ of the difference) among the headings
   ψ_prev + δ, |δ| ≤ ω_max·dt (N_HEADINGS of them), at c's horizontal speed or at v_min
@@ -74,6 +81,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.planner import kernels_distance
+from companion.planner.escape_flee import flee_candidates, flee_scores
 from companion.planner.escape_lagged import (
     MAX_TURN_STARTS,
     SHALLOW_STARTS,
@@ -107,6 +115,9 @@ _BLOCK = 6
 #: (c itself is tried on all of them; a sent escape's continuation may then be missed by
 #: one tick, so that pass is approximate)
 DEEP_STRIDE = 4
+#: the headless guard keeps a flee from each moving threat that can reach the UAV
+#: (escape_flee.py; with frozen_movers)
+FLEE = True
 
 
 def mover_margins(p: FloatArray, cand: FloatArray, movers: Sequence[Any], horizon_s: float,
@@ -220,6 +231,20 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
         sel = np.flatnonzero(now[:, i] < thr + reach)
         return [obstacles[k] for k in sel] if sel.size else None
 
+    mover_now = _distances(movers, p_m, np.zeros(p_m.shape[0])) if movers else None
+    mover_speeds = np.array([float(np.linalg.norm(o.velocity_mps)) for o in movers])
+    flee_s = dt_s + lap_s
+
+    def threats_of(i: int, c: FloatArray) -> list:
+        """The moving threats that can come within thr of a flee of UAV i after c over
+        its horizon (flees turn at v_min within 2r of the UAV, then draw away): the
+        headless guard's, with `FLEE`."""
+        if not (FLEE and frozen_movers) or moving or response is not None or mover_now is None:
+            return []
+        reach = thr + float(np.linalg.norm(c)) * dt_s + 2.0 * r + MARGIN_M
+        return [o for k, o in enumerate(movers)
+                if mover_now[k, i] - mover_speeds[k] * flee_s < reach]
+
     def bent_ok(near: list) -> bool:
         """The bent escapes only where every near obstacle is static: bent round a
         threat's snapshot, an escape lets the threat close in (measured, docs/iifds.md)."""
@@ -238,6 +263,9 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
         """The first viable candidate of `order` (a spacing-keeping one, of the first
         n_ok, if any is viable; else the first viable), -1 if none; and the scores."""
         score = np.full(cand.shape[0], -np.inf)
+        if not near:                            # only a threat's flees to keep (FLEE)
+            score[order] = 0.0
+            return (int(order[0]) if order.size else -1), score
         if response is None:
             reserve = -1
             for rank, k in enumerate(order):
@@ -263,25 +291,46 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
         if s_c < _HEADING_EPS_MPS or s_prev < _HEADING_EPS_MPS:
             continue
         near = near_of(i, c, s_c, s_prev)
-        if near is None:
+        threats = threats_of(i, c)
+        if near is None and not threats:
             continue
+        near = near or []
         lag = lag_of(i, near)
-        if response is None:                    # c, on every turn start (chunked)
+        # a moving threat that can reach the UAV's flees (headless): c must leave one
+        # (escape_flee.py), clear of it moving and of the static obstacles near
+        fleeing = bool(threats)
+        flee_obs = [o for o in near if o.id not in mover_ids] + threats
+        if not near:                            # a threat near its flees alone
+            viable = True
+        elif response is None:                  # c, on every turn start (chunked)
             viable = _scores(p_m[i], c[None], dt_s, v_min, omega, near, thr, band,
                              bent_ok(near))[0] >= 0
         else:
             viable = lagged_scores(p_m[i], v_prev_mps[i], c[None], dt_s, limits, near, thr,
                                    _min_distances, response, field=lag[0],
                                    start=lag[1])[0] >= 0
+        if viable and fleeing:
+            viable = flee_scores(p_m[i], c[None], dt_s, limits, flee_obs, thr, lap_s)[0] >= 0
         if viable:
             continue
         cand = _candidates(p_m[i], v_prev_mps[i], c, dt_s, limits, response is not None)
+        if fleeing:
+            cand = np.concatenate([cand, flee_candidates(v_prev_mps[i], dt_s, omega,
+                                                         limits.v_max_mps, N_HEADINGS)])
         sp = None if spacing_m is None else team_scores(
             i, cand, p_m, np.concatenate([out[:i], cmd_mps[i:]]), spacing_m, far_m,
             horizon_s, limits.v_max_mps)
         order, n_ok = _candidate_order(cand, c, sp)
+        if fleeing:                             # only candidates that can still flee
+            flees = flee_scores(p_m[i], cand, dt_s, limits, flee_obs, thr, lap_s)
+            keep = flees[order] >= 0
+            n_ok = int(keep[:n_ok].sum())
+            order = order[keep]
         pick, score = choose(i, cand, order, n_ok, near, lag)
-        out[i] = cand[pick if pick >= 0 else int(np.argmax(score))]
+        if pick < 0 and fleeing:
+            out[i] = cand[int(np.argmax(flees))]   # a threat left no escape: the best flee
+        else:
+            out[i] = cand[pick if pick >= 0 else int(np.argmax(score))]
         changed[i] = True
     if spacing_m is None or out.shape[0] < 2:
         return out, changed

@@ -1,0 +1,85 @@
+"""Fleeing a moving threat: what the escape guard keeps, besides an escape, from a threat
+that can reach a UAV.
+
+Owns `flee_paths`, `flee_scores` and `flee_candidates` (used by
+companion/planner/escape_guard.py, headless guard; docs/iifds.md, "Fleeing a threat").
+The guard's escapes end on a circle flown at v_min for ever; a moving threat swallows
+that circle, so judged on the threat's snapshot alone the guard let threats close in
+until no circle was left, then kept the UAV circling at v_min while the threat swept
+over it. A *flee* after a candidate is: the candidate for dt, then a level turn at v_min
+and ω_max (the shorter way) to one of FLEE_HEADINGS directions, then straight at v_max,
+each threat moving on its velocity, the static obstacles where they are. A candidate's
+flee score is its best flee's least margin over the horizon: the guard sends a command
+only if it is ≥ 0, and the candidate with the largest when none keeps an escape. Pure
+numpy: no state, no clock.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.planner.escape_paths import _distances
+
+FloatArray = NDArray[np.float64]
+
+#: directions a flee may end on, evenly spaced round the horizontal
+FLEE_HEADINGS = 12
+#: samples of a flee over the horizon
+FLEE_SAMPLES = 25
+
+
+def flee_candidates(v_prev: FloatArray, dt_s: float, omega_rad_s: float, v_max_mps: float,
+                    n_headings: int) -> FloatArray:
+    """Level commands at v_max (n_headings, 3) at the headings ψ_prev ± up to ω_max·dt
+    (the guard's headings; eq. (3) lets the speed go up to v_max)."""
+    psi0 = math.atan2(v_prev[1], v_prev[0])
+    turn = omega_rad_s * dt_s
+    heads = psi0 + np.linspace(-turn, turn, n_headings)
+    return np.stack([v_max_mps * np.cos(heads), v_max_mps * np.sin(heads),
+                     np.zeros(n_headings)], axis=1)
+
+
+def flee_paths(p: FloatArray, cand: FloatArray, dt_s: float, v_min: float, v_max: float,
+               omega: float, horizon_s: float) -> tuple[FloatArray, FloatArray]:
+    """The flees after candidates cand (K, 3) from p (3,): points (K, H, S, 3) at times
+    (S,) from now, H = FLEE_HEADINGS end headings, S = FLEE_SAMPLES instants in
+    [dt, dt + horizon_s]. Level after the candidate's step."""
+    p1 = p + cand * dt_s                                           # (K, 3)
+    psi = np.arctan2(cand[:, 1], cand[:, 0])                       # (K,)
+    ends = 2.0 * math.pi * np.arange(FLEE_HEADINGS) / FLEE_HEADINGS
+    delta = (ends[None, :] - psi[:, None] + math.pi) % (2.0 * math.pi) - math.pi   # (K, H)
+    sign = np.where(delta >= 0.0, 1.0, -1.0)
+    tau = np.abs(delta) / omega                                    # turn time (K, H)
+    s = np.linspace(0.0, horizon_s, FLEE_SAMPLES)                  # (S,) after the step
+    s_turn = np.minimum(s[None, None, :], tau[..., None])          # (K, H, S)
+    heading = psi[:, None, None] + sign[..., None] * omega * s_turn
+    r = v_min / omega
+    x = r * sign[..., None] * (np.sin(heading) - np.sin(psi)[:, None, None])
+    y = -r * sign[..., None] * (np.cos(heading) - np.cos(psi)[:, None, None])
+    run = v_max * np.maximum(s[None, None, :] - tau[..., None], 0.0)
+    x = x + run * np.cos(ends)[None, :, None]
+    y = y + run * np.sin(ends)[None, :, None]
+    pts = np.empty(x.shape + (3,))
+    pts[..., 0] = p1[:, 0, None, None] + x
+    pts[..., 1] = p1[:, 1, None, None] + y
+    pts[..., 2] = p1[:, 2, None, None]
+    return pts, dt_s + s
+
+
+def flee_scores(p: FloatArray, cand: FloatArray, dt_s: float, limits: Any,
+                obstacles: Sequence[Any], thr: float, horizon_s: float) -> FloatArray:
+    """Per candidate (K,): its best flee's least true-surface distance to any obstacle,
+    less thr (moving obstacles at their velocity), the candidate's own step included."""
+    pts, times = flee_paths(p, cand, dt_s, limits.v_min_mps, limits.v_max_mps,
+                            limits.omega_max_rad_s, horizon_s)
+    step = p + cand[:, None, :] * (dt_s * np.linspace(0.0, 1.0, 5))[None, :, None]
+    d_step = _distances(obstacles, step, np.broadcast_to(
+        dt_s * np.linspace(0.0, 1.0, 5), step.shape[:-1])).min(axis=(0, 2))    # (K,)
+    d_flee = _distances(obstacles, pts, np.broadcast_to(times, pts.shape[:-1])
+                        ).min(axis=(0, 3))                                      # (K, H)
+    return np.minimum(d_step, d_flee.max(axis=1)) - thr

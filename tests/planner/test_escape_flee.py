@@ -1,0 +1,129 @@
+"""Fleeing a moving threat (companion/planner/escape_flee.py, used by the headless escape
+guard): a flee is what a fixed wing can fly (the turn at v_min and ω_max, then the run at
+v_max, level), and a UAV whose guidance steers it at a threat that is coming for it stays
+out of the threat's buffer, where the guard's snapshot of the threat let it be swept over."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from companion.geometry import signed_distance_m
+from companion.planner import escape_guard
+from companion.planner.escape_flee import (
+    FLEE_HEADINGS,
+    FLEE_SAMPLES,
+    flee_candidates,
+    flee_paths,
+    flee_scores,
+)
+from companion.planner.escape_guard import N_HEADINGS, guard_commands
+from companion.planner.limits import FlightLimits, limit_velocity
+from companion.planner.obstacles import ObstacleState
+
+LIM = FlightLimits()
+BUF = 60.0
+DT = 0.125
+LAP = DT + 2.0 * math.pi / LIM.omega_max_rad_s
+
+
+def _cyl(i: str, x: float, y: float, r: float, v: tuple) -> ObstacleState:
+    return ObstacleState(id=i, shape="cylinder", reference_m=[x, y, 0.0], velocity_mps=v,
+                         radius_m=r, height_m=3000.0)
+
+
+@pytest.mark.parametrize("psi_deg", [0.0, 77.0, 180.0, -135.0])
+def test_a_flee_is_the_turn_at_v_min_then_the_run_at_v_max(psi_deg: float) -> None:
+    psi = math.radians(psi_deg)
+    p = np.array([100.0, -50.0, 900.0])
+    cand = np.array([[40.0 * math.cos(psi), 40.0 * math.sin(psi), 3.0]])
+    pts, times = flee_paths(p, cand, DT, LIM.v_min_mps, LIM.v_max_mps,
+                            LIM.omega_max_rad_s, LAP)
+    assert pts.shape == (1, FLEE_HEADINGS, FLEE_SAMPLES, 3) and times.shape == (FLEE_SAMPLES,)
+    assert times[0] == pytest.approx(DT) and times[-1] == pytest.approx(DT + LAP)
+    np.testing.assert_allclose(pts[0, :, 0], np.broadcast_to(p + cand[0] * DT, (12, 3)))
+    assert np.all(pts[..., 2] == p[2] + cand[0, 2] * DT)               # level after the step
+    step = np.linalg.norm(np.diff(pts[0], axis=1), axis=2)             # (H, S - 1)
+    ds = times[1] - times[0]
+    # every chord is at most v_max·ds and at least the chord of a v_min turn
+    assert np.all(step <= LIM.v_max_mps * ds + 1e-9)
+    turn_chord = 2.0 * LIM.v_min_mps / LIM.omega_max_rad_s * math.sin(
+        0.5 * LIM.omega_max_rad_s * ds)
+    assert np.all(step >= turn_chord - 1e-9)
+    for h in range(FLEE_HEADINGS):
+        end = 2.0 * math.pi * h / FLEE_HEADINGS
+        turn_s = abs((end - psi + math.pi) % (2.0 * math.pi) - math.pi) / LIM.omega_max_rad_s
+        late = np.flatnonzero(times - DT > turn_s + ds)
+        d = np.diff(pts[0, h, late[0]:, :2], axis=0)
+        # after the turn: straight at v_max along the end heading
+        np.testing.assert_allclose(d, np.broadcast_to(
+            LIM.v_max_mps * ds * np.array([math.cos(end), math.sin(end)]), d.shape),
+            atol=1e-6)
+
+
+def test_the_flee_candidates_are_level_at_v_max_within_one_turn() -> None:
+    v_prev = np.array([30.0, 10.0, -2.0])
+    c = flee_candidates(v_prev, DT, LIM.omega_max_rad_s, LIM.v_max_mps, N_HEADINGS)
+    assert c.shape == (N_HEADINGS, 3) and np.all(c[:, 2] == 0.0)
+    np.testing.assert_allclose(np.hypot(c[:, 0], c[:, 1]), LIM.v_max_mps)
+    turn = np.angle(np.exp(1j * (np.arctan2(c[:, 1], c[:, 0]) - math.atan2(10.0, 30.0))))
+    assert np.max(np.abs(turn)) == pytest.approx(LIM.omega_max_rad_s * DT)
+    assert np.any(np.abs(turn) < 1e-12)                 # ψ_prev itself, at v_max
+
+
+def test_a_flee_away_from_a_threat_scores_above_one_into_it() -> None:
+    threat = _cyl("t", 0.0, 0.0, 300.0, (10.0, 0.0, 0.0))
+    p = np.array([700.0, 0.0, 1000.0])
+    away, into = np.array([[50.0, 0.0, 0.0]]), np.array([[-50.0, 0.0, 0.0]])
+    s_away = flee_scores(p, away, DT, LIM, [threat], BUF + 1.0, LAP)[0]
+    s_into = flee_scores(p, into, DT, LIM, [threat], BUF + 1.0, LAP)[0]
+    assert s_away == pytest.approx(400.0 - BUF - 1.0)   # now: the flee only draws away
+    assert s_into < s_away
+
+
+def _chased(psi_deg: float, r_m: float, speed_mps: float, bearing_deg: float,
+            flee: bool, monkeypatch) -> float:
+    """A UAV whose guidance flies it at a cylinder threat coming for it (blind to it),
+    through the eq. (3) filter and the guard (snapshot of the threat, the default);
+    the least true-surface clearance over 60 s."""
+    monkeypatch.setattr(escape_guard, "FLEE", flee)
+    b = math.radians(bearing_deg)
+    c0 = np.array([1800.0 * math.cos(b), 1800.0 * math.sin(b)])
+    v_t = -speed_mps * c0 / np.linalg.norm(c0)                 # straight at the UAV's start
+    p = np.array([0.0, 0.0, 1000.0])
+    psi = math.radians(psi_deg)
+    v = 50.0 * np.array([math.cos(psi), math.sin(psi), 0.0])
+    least = math.inf
+    for k in range(int(60.0 / DT)):
+        xy = c0 + v_t * k * DT
+        threat = _cyl("threat", xy[0], xy[1], r_m, (v_t[0], v_t[1], 0.0))
+        least = min(least, float(signed_distance_m(threat, threat.reference_m, p)))
+        want = np.array([xy[0], xy[1], 1000.0]) - p
+        want = 50.0 * want / np.linalg.norm(want)
+        c = limit_velocity(v[None], want[None], DT, LIM, p[None, 2])
+        c = guard_commands(p[None], v[None], c, DT, [threat], LIM, BUF, frozen_movers=True)[0]
+        v = c[0]
+        p = p + v * DT
+    return least
+
+
+def test_a_threat_the_snapshot_lets_sweep_over_the_uav_is_fled(monkeypatch) -> None:
+    """Guided at a 400 m cylinder coming at 15 m/s: on the threat's snapshot alone the
+    guard circles the UAV at v_min in front of it until it is swept deep into the buffer;
+    fleeing (the turn, then v_max away) keeps the buffer."""
+    assert _chased(0.0, 400.0, 15.0, 20.0, flee=False, monkeypatch=monkeypatch) < BUF - 30.0
+    assert _chased(0.0, 400.0, 15.0, 20.0, flee=True, monkeypatch=monkeypatch) >= BUF - 1.0
+
+
+@settings(max_examples=12, deadline=None)
+@given(psi_deg=st.floats(-180.0, 180.0), r_m=st.floats(150.0, 450.0),
+       speed_mps=st.floats(3.0, 25.0), bearing_deg=st.floats(-180.0, 180.0))
+def test_a_uav_guided_at_a_threat_coming_for_it_keeps_its_buffer(
+        psi_deg: float, r_m: float, speed_mps: float, bearing_deg: float) -> None:
+    """Any heading, threat size, speed (below v_max) and direction."""
+    with pytest.MonkeyPatch.context() as mp:
+        assert _chased(psi_deg, r_m, speed_mps, bearing_deg, True, mp) >= BUF - 1.0
