@@ -1,8 +1,9 @@
 """Fleeing a moving threat: what the escape guard keeps, besides an escape, from a threat
 that can reach a UAV.
 
-Owns `flee_paths`, `flee_scores` and `flee_candidates` (used by
-companion/planner/escape_guard.py, headless guard; docs/iifds.md, "Fleeing a threat").
+Owns `flee_paths`, `flee_scores` (headless), `lagged_flee_scores` (live: with the
+vehicle's lags) and `flee_candidates`, used by companion/planner/escape_guard.py
+(docs/iifds.md, "Fleeing a threat").
 The guard's escapes end on a circle flown at v_min for ever; a moving threat swallows
 that circle, so judged on the threat's snapshot alone the guard let threats close in
 until no circle was left, then kept the UAV circling at v_min while the threat swept
@@ -23,7 +24,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.planner.escape_paths import _distances
+from companion.planner.escape_lagged import _wrap, fly_tick
+from companion.planner.escape_paths import _distances, _min_distances
 
 FloatArray = NDArray[np.float64]
 
@@ -31,6 +33,20 @@ FloatArray = NDArray[np.float64]
 FLEE_HEADINGS = 12
 #: samples of a flee over the horizon
 FLEE_SAMPLES = 25
+
+
+def _least(obstacles: Sequence[Any], points: FloatArray, times: FloatArray) -> FloatArray:
+    """The least true-surface distance (...) of points (..., 3) reached at times (...):
+    the static obstacles compiled where they can be (`_min_distances`), the moving ones
+    shifted by their velocity × time."""
+    still = [o for o in obstacles if not np.any(o.velocity_mps)]
+    moving = [o for o in obstacles if np.any(o.velocity_mps)]
+    out = np.full(points.shape[:-1], np.inf)
+    if still:
+        out = _min_distances(still, points, times)
+    if moving:
+        out = np.minimum(out, _distances(moving, points, times).min(axis=0))
+    return out
 
 
 def flee_candidates(v_prev: FloatArray, dt_s: float, omega_rad_s: float, v_max_mps: float,
@@ -78,8 +94,53 @@ def flee_scores(p: FloatArray, cand: FloatArray, dt_s: float, limits: Any,
     pts, times = flee_paths(p, cand, dt_s, limits.v_min_mps, limits.v_max_mps,
                             limits.omega_max_rad_s, horizon_s)
     step = p + cand[:, None, :] * (dt_s * np.linspace(0.0, 1.0, 5))[None, :, None]
-    d_step = _distances(obstacles, step, np.broadcast_to(
-        dt_s * np.linspace(0.0, 1.0, 5), step.shape[:-1])).min(axis=(0, 2))    # (K,)
-    d_flee = _distances(obstacles, pts, np.broadcast_to(times, pts.shape[:-1])
-                        ).min(axis=(0, 3))                                      # (K, H)
+    d_step = _least(obstacles, step, np.broadcast_to(
+        dt_s * np.linspace(0.0, 1.0, 5), step.shape[:-1])).min(axis=1)         # (K,)
+    d_flee = _least(obstacles, pts, np.broadcast_to(times, pts.shape[:-1])
+                    ).min(axis=2)                                               # (K, H)
     return np.minimum(d_step, d_flee.max(axis=1)) - thr
+
+
+#: samples of a lagged flee (live guard) over the horizon: its Euler steps too
+LAGGED_SAMPLES = 27
+
+
+def lagged_flee_scores(p: FloatArray, v_now: FloatArray, cand: FloatArray, dt_s: float,
+                       limits: Any, resp: Any, obstacles: Sequence[Any], thr: float,
+                       horizon_s: float, start: Any = None) -> FloatArray:
+    """`flee_scores` for the live guard: the vehicle (escape_lagged.VehicleResponse)
+    flies the latency and one tick of each candidate with its lags (`fly_tick`), then
+    the flee: the turn to each end heading at the escapes' turn rate while its speed
+    slows towards v_min (the speed lag and acceleration limit), then straight on while
+    it speeds up towards v_max; Euler steps of horizon_s / (LAGGED_SAMPLES − 1), level.
+    start: `latency_state`'s result, computed once."""
+    pos, spd, psi, _ = fly_tick(p, v_now, cand, limits, resp, start=start)
+    t0 = resp.latency_s + resp.tick_s
+    w = resp.turn_rate_rad_s(limits.omega_max_rad_s, dt_s)
+    v_min, v_max, a, tau = limits.v_min_mps, limits.v_max_mps, resp.accel_max_mps2, resp.tau_v_s
+    ends = 2.0 * math.pi * np.arange(FLEE_HEADINGS) / FLEE_HEADINGS
+    delta = _wrap(ends[None, :] - psi[:, None])                     # (K, H)
+    sign = np.where(delta >= 0.0, 1.0, -1.0)
+    left = np.abs(delta)
+    head = np.broadcast_to(psi[:, None], delta.shape).copy()
+    v = np.broadcast_to(spd[:, None], delta.shape).copy()
+    h = horizon_s / (LAGGED_SAMPLES - 1)
+    pts = np.empty(delta.shape + (LAGGED_SAMPLES, 3))
+    pts[..., 0, :] = pos[:, None, :]
+    x, y = pts[..., 0, 0].copy(), pts[..., 0, 1].copy()
+    pts[..., 2] = pos[:, None, None, 2]
+    for k in range(1, LAGGED_SAMPLES):
+        turn = np.minimum(left, w * h)
+        goal = np.where(left > 0.0, v_min, v_max)
+        v_new = np.clip(v + np.clip((goal - v) / tau, -a, a) * h, v_min, v_max)
+        mid_v, mid_head = 0.5 * (v + v_new), head + 0.5 * sign * turn
+        x += mid_v * np.cos(mid_head) * h
+        y += mid_v * np.sin(mid_head) * h
+        head += sign * turn
+        left -= turn
+        v = v_new
+        pts[..., k, 0], pts[..., k, 1] = x, y
+    times = t0 + h * np.arange(LAGGED_SAMPLES)
+    d_now = float(_least(obstacles, p[None], np.zeros(1))[0])
+    d_flee = _least(obstacles, pts, np.broadcast_to(times, pts.shape[:-1])).min(axis=2)
+    return np.minimum(d_now, d_flee.max(axis=1)) - thr

@@ -34,10 +34,11 @@ before it gets there. The rule, per UAV and step (dt), with thr = buffer_m + MAR
   flow: guarding its future positions too, on its current velocity over the escape's
   time, `moving=True`, lost 28 of 36 runs of 6.3 to its threat; the snapshot, re-judged
   every step, keeps a threat from pressing a UAV deep into its buffer; docs/iifds.md,
-  "The guard and moving threats"); and, headless with frozen_movers (`FLEE`), where a
-  threat moving on its velocity can reach the UAV's flees, when c also leaves a *flee*
+  "The guard and moving threats"); and, with frozen_movers (`FLEE`), where a threat
+  moving on its velocity can reach the UAV's flees, when c also leaves a *flee*
   (escape_flee.py: the turn at v_min, then straight at v_max, clear of the threat as it
-  moves and of the near static obstacles over a lap): a v_min circle is swallowed by a
+  moves and of the near static obstacles over a lap; live, flown with the vehicle's
+  lags, `lagged_flee_scores`): a v_min circle is swallowed by a
   threat that moves, so the snapshot alone let threats sweep over UAVs circling in
   front of them (docs/iifds.md, "Fleeing a threat"); the candidates then include the
   headings at v_max, only those that leave a flee are tried, and if none of them keeps
@@ -81,7 +82,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.planner import kernels_distance
-from companion.planner.escape_flee import flee_candidates, flee_scores
+from companion.planner.escape_flee import flee_candidates, flee_scores, lagged_flee_scores
 from companion.planner.escape_lagged import (
     MAX_TURN_STARTS,
     SHALLOW_STARTS,
@@ -115,7 +116,7 @@ _BLOCK = 6
 #: (c itself is tried on all of them; a sent escape's continuation may then be missed by
 #: one tick, so that pass is approximate)
 DEEP_STRIDE = 4
-#: the headless guard keeps a flee from each moving threat that can reach the UAV
+#: the guard keeps a flee from each moving threat that can reach the UAV
 #: (escape_flee.py; with frozen_movers)
 FLEE = True
 
@@ -209,8 +210,9 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
     # so an obstacle farther than thr + lip plus that leaves c viable as `_scores` judges
     r_p = v_min * dt_s / (2.0 * math.sin(0.5 * omega * dt_s))
     quick_m = 2.0 * r_p + r_p * math.sin(math.pi / N_CIRCLE)
+    omega_live = omega
     if response is not None:
-        response.turn_rate_rad_s(omega, dt_s)                  # refuses a ΔT it cannot use
+        omega_live = response.turn_rate_rad_s(omega, dt_s)     # refuses a ΔT it cannot use
     horizon_s = spacing_horizon_s(dt_s, omega)
 
     def near_of(i: int, c: FloatArray, s_c: float, s_prev: float) -> list | None:
@@ -237,13 +239,27 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
 
     def threats_of(i: int, c: FloatArray) -> list:
         """The moving threats that can come within thr of a flee of UAV i after c over
-        its horizon (flees turn at v_min within 2r of the UAV, then draw away): the
-        headless guard's, with `FLEE`."""
-        if not (FLEE and frozen_movers) or moving or response is not None or mover_now is None:
+        its horizon (flees turn within 2r of the UAV, r at v_min headless and at up to
+        v_max live, then draw away), with `FLEE`."""
+        if not (FLEE and frozen_movers) or moving or mover_now is None:
             return []
-        reach = thr + float(np.linalg.norm(c)) * dt_s + 2.0 * r + MARGIN_M
+        if response is None:
+            reach = thr + float(np.linalg.norm(c)) * dt_s + 2.0 * r + MARGIN_M
+            span = flee_s
+        else:                   # the latency and a tick at ≤ v_max, the turn slowing from it
+            reach = (thr + limits.v_max_mps * (response.latency_s + response.tick_s)
+                     + 2.0 * limits.v_max_mps / omega_live + MARGIN_M)
+            span = response.latency_s + response.tick_s + lap_s
         return [o for k, o in enumerate(movers)
-                if mover_now[k, i] - mover_speeds[k] * flee_s < reach]
+                if mover_now[k, i] - mover_speeds[k] * span < reach]
+
+    def flee_of(i: int, cand: FloatArray, obs: list, lag: tuple[Any, Any]) -> FloatArray:
+        """The flee scores of UAV i's candidates (escape_flee.py): analytic headless,
+        with the vehicle's lags live."""
+        if response is None:
+            return flee_scores(p_m[i], cand, dt_s, limits, obs, thr, lap_s)
+        return lagged_flee_scores(p_m[i], v_prev_mps[i], cand, dt_s, limits, response, obs,
+                                  thr, lap_s, start=lag[1])
 
     def bent_ok(near: list) -> bool:
         """The bent escapes only where every near obstacle is static: bent round a
@@ -254,7 +270,7 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
         """The packed field and the state after the latency (lagged guard), else None."""
         if response is None:
             return None, None
-        return kernels_distance.pack(near), latency_state(
+        return kernels_distance.pack(near) if near else None, latency_state(
             p_m[i], v_prev_mps[i], limits, response,
             None if in_flight is None else in_flight[i])
 
@@ -296,7 +312,7 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
             continue
         near = near or []
         lag = lag_of(i, near)
-        # a moving threat that can reach the UAV's flees (headless): c must leave one
+        # a moving threat that can reach the UAV's flees: c must leave one
         # (escape_flee.py), clear of it moving and of the static obstacles near
         fleeing = bool(threats)
         flee_obs = [o for o in near if o.id not in mover_ids] + threats
@@ -310,7 +326,7 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
                                    _min_distances, response, field=lag[0],
                                    start=lag[1])[0] >= 0
         if viable and fleeing:
-            viable = flee_scores(p_m[i], c[None], dt_s, limits, flee_obs, thr, lap_s)[0] >= 0
+            viable = flee_of(i, c[None], flee_obs, lag)[0] >= 0
         if viable:
             continue
         cand = _candidates(p_m[i], v_prev_mps[i], c, dt_s, limits, response is not None)
@@ -322,7 +338,7 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
             horizon_s, limits.v_max_mps)
         order, n_ok = _candidate_order(cand, c, sp)
         if fleeing:                             # only candidates that can still flee
-            flees = flee_scores(p_m[i], cand, dt_s, limits, flee_obs, thr, lap_s)
+            flees = flee_of(i, cand, flee_obs, lag)
             keep = flees[order] >= 0
             n_ok = int(keep[:n_ok].sum())
             order = order[keep]

@@ -22,13 +22,17 @@ from companion.planner.escape_flee import (
     flee_scores,
 )
 from companion.planner.escape_guard import N_HEADINGS, guard_commands
+from companion.planner.escape_lagged import VehicleResponse
 from companion.planner.limits import FlightLimits, limit_velocity
 from companion.planner.obstacles import ObstacleState
+from sim_vehicle.dynamics import Command, DynamicsParams, VehicleState, step
 
 LIM = FlightLimits()
 BUF = 60.0
 DT = 0.125
 LAP = DT + 2.0 * math.pi / LIM.omega_max_rad_s
+EMU = DynamicsParams()
+DT_S, TICK_S, SUBSTEP_S = 1.0, 0.1, 0.02       # the live runtime's ΔT, tick, emulator step
 
 
 def _cyl(i: str, x: float, y: float, r: float, v: tuple) -> ObstacleState:
@@ -127,3 +131,54 @@ def test_a_uav_guided_at_a_threat_coming_for_it_keeps_its_buffer(
     """Any heading, threat size, speed (below v_max) and direction."""
     with pytest.MonkeyPatch.context() as mp:
         assert _chased(psi_deg, r_m, speed_mps, bearing_deg, True, mp) >= BUF - 1.0
+
+
+def _chased_live(psi_deg: float, r_m: float, speed_mps: float, bearing_deg: float,
+                 flee: bool, monkeypatch) -> float:
+    """`_chased` with the live guard: the bundled emulator's fixed wing at 50 Hz, the
+    guard on every 0.1 s tick with the vehicle's response (lags, acceleration limit),
+    eq. (3) over the runtime's ΔT = 1 s; the least clearance over every sub-step."""
+    monkeypatch.setattr(escape_guard, "FLEE", flee)
+    b = math.radians(bearing_deg)
+    c0 = np.array([1800.0 * math.cos(b), 1800.0 * math.sin(b)])
+    v_t = -speed_mps * c0 / np.linalg.norm(c0)
+    s = VehicleState(0.0, 0.0, 1000.0, v_mps=50.0, psi_rad=math.radians(psi_deg),
+                     on_ground=False)
+    resp = VehicleResponse()
+    least = math.inf
+    for k in range(int(60.0 / TICK_S)):
+        t = k * TICK_S
+        xy = c0 + v_t * t
+        threat = _cyl("threat", xy[0], xy[1], r_m, (v_t[0], v_t[1], 0.0))
+        p, v = np.array(s.position_enu_m), np.array(s.velocity_enu_mps)
+        want = np.array([xy[0], xy[1], 1000.0]) - p
+        want = 50.0 * want / np.linalg.norm(want)
+        c = limit_velocity(v[None], want[None], DT_S, LIM, p[None, 2])
+        c, _ = guard_commands(p[None], v[None], c, DT_S, [threat], LIM, BUF, response=resp,
+                              frozen_movers=True)
+        for j in range(round(TICK_S / SUBSTEP_S)):
+            s = step(s, Command(*c[0]), SUBSTEP_S, EMU)
+            moved = _cyl("threat", *(xy + v_t * (j + 1) * SUBSTEP_S), r_m, threat.velocity_mps)
+            least = min(least, float(signed_distance_m(moved, moved.reference_m,
+                                                       np.array(s.position_enu_m))))
+    return least
+
+
+@pytest.mark.slow
+def test_live_a_threat_the_snapshot_lets_sweep_over_a_lagging_vehicle_is_fled(
+        monkeypatch) -> None:
+    """The same chase with the emulator's fixed wing and the live (lagged) guard: on the
+    snapshot alone the threat sweeps into the buffer; fleeing with the vehicle's lags
+    keeps it."""
+    assert _chased_live(0.0, 400.0, 15.0, 20.0, False, monkeypatch) < BUF - 30.0
+    assert _chased_live(0.0, 400.0, 15.0, 20.0, True, monkeypatch) >= BUF
+
+
+@pytest.mark.slow
+@settings(max_examples=6, deadline=None)
+@given(psi_deg=st.floats(-180.0, 180.0), r_m=st.floats(150.0, 450.0),
+       speed_mps=st.floats(3.0, 25.0), bearing_deg=st.floats(-180.0, 180.0))
+def test_live_a_lagging_vehicle_guided_at_a_threat_coming_for_it_keeps_its_buffer(
+        psi_deg: float, r_m: float, speed_mps: float, bearing_deg: float) -> None:
+    with pytest.MonkeyPatch.context() as mp:
+        assert _chased_live(psi_deg, r_m, speed_mps, bearing_deg, True, mp) >= BUF
