@@ -68,7 +68,7 @@ def flee_paths(p: FloatArray, cand: FloatArray, dt_s: float, v_min: float, v_max
     p1 = p + cand * dt_s                                           # (K, 3)
     psi = np.arctan2(cand[:, 1], cand[:, 0])                       # (K,)
     ends = 2.0 * math.pi * np.arange(FLEE_HEADINGS) / FLEE_HEADINGS
-    delta = (ends[None, :] - psi[:, None] + math.pi) % (2.0 * math.pi) - math.pi   # (K, H)
+    delta = _wrap(ends[None, :] - psi[:, None])                    # (K, H)
     sign = np.where(delta >= 0.0, 1.0, -1.0)
     tau = np.abs(delta) / omega                                    # turn time (K, H)
     s = np.linspace(0.0, horizon_s, FLEE_SAMPLES)                  # (S,) after the step
