@@ -9,6 +9,10 @@ state it answers was measured (a queue of the emulator's sub-steps). With `in_fl
 the guard is told the commands already sent, from a `SentLog`, as the live runtime
 tells it.
 
+`fly_chased`: the same fixed wing steered *at* a cylinder threat coming for it
+(`chasing_threat`), the live guard with the threat as it stands and its flees
+(escape_flee.py). Shared by tests/planner/test_escape_flee.py and benchmarks/bench_flee.py.
+
 `dense_field(seed)`: 8 cylinders (radius 150–400 m) in a 1.6 × 2.4 km box 1.5 km ahead,
 centres at least 250 m apart (redrawn otherwise), so the gaps are narrower than the
 70 m/s turn circle (the kind of field generated world 12 flew into); the start leaves
@@ -92,3 +96,52 @@ def fly_guarded(obstacles: list[ObstacleState], p0: Any, psi0: float, goal: Any,
             s = step(s, queue.pop(0), SUBSTEP_S, EMU)
             worst = min(worst, clearance_m(obstacles, s.position_enu_m))
     return worst
+
+
+def chasing_threat(r_m: float, speed_mps: float, bearing_deg: float) -> Any:
+    """A cylinder threat starting 1800 m away at bearing_deg, coming straight at (0, 0)
+    at speed_mps: its `ObstacleState` at t (s)."""
+    b = math.radians(bearing_deg)
+    c0 = np.array([1800.0 * math.cos(b), 1800.0 * math.sin(b)])
+    v_t = -speed_mps * c0 / np.linalg.norm(c0)
+    return lambda t: ObstacleState(id="threat", shape="cylinder",
+                                   reference_m=[*(c0 + v_t * t), 0.0],
+                                   velocity_mps=(v_t[0], v_t[1], 0.0), radius_m=r_m,
+                                   height_m=3000.0)
+
+
+def steered_at(threat: ObstacleState, p: Any, v: Any, dt_s: float) -> Any:
+    """The blind guidance of a chase: straight at the threat's axis at 50 m/s, through
+    eq. (3) over dt_s."""
+    want = np.array([threat.reference_m[0], threat.reference_m[1], 1000.0]) - p
+    want = 50.0 * want / np.linalg.norm(want)
+    return limit_velocity(v[None], want[None], dt_s, LIM, p[None, 2])
+
+
+def fly_chased(psi_deg: float, r_m: float, speed_mps: float, bearing_deg: float,
+               response: VehicleResponse, secs: float = 60.0,
+               calls: list | None = None) -> float:
+    """A UAV (the emulator's fixed wing at 50 Hz, 50 m/s at psi_deg from (0, 0, 1000))
+    steered *at* a `chasing_threat`, the live guard (threats as they stand, with flees
+    when `escape_guard.FLEE`) on every 0.1 s tick with `response`: the least
+    true-surface clearance over every sub-step; `calls`, if given, receives each guard
+    call's (p, v, c, threat)."""
+    threat_at = chasing_threat(r_m, speed_mps, bearing_deg)
+    s = VehicleState(0.0, 0.0, 1000.0, v_mps=50.0, psi_rad=math.radians(psi_deg),
+                     on_ground=False)
+    least = math.inf
+    for k in range(round(secs / TICK_S)):
+        t = k * TICK_S
+        threat = threat_at(t)
+        p, v = np.array(s.position_enu_m), np.array(s.velocity_enu_mps)
+        c = steered_at(threat, p, v, DT_S)
+        if calls is not None:
+            calls.append((p[None], v[None], c, threat))
+        c, _ = guard_commands(p[None], v[None], c, DT_S, [threat], LIM, BUF_M,
+                              response=response, frozen_movers=True)
+        for j in range(round(TICK_S / SUBSTEP_S)):
+            s = step(s, Command(*c[0]), SUBSTEP_S, EMU)
+            moved = threat_at(t + (j + 1) * SUBSTEP_S)
+            least = min(least, float(signed_distance_m(moved, moved.reference_m,
+                                                       np.array(s.position_enu_m))))
+    return least

@@ -6,6 +6,8 @@ out of the threat's buffer, where the guard's snapshot of the threat let it be s
 from __future__ import annotations
 
 import math
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -23,16 +25,16 @@ from companion.planner.escape_flee import (
 )
 from companion.planner.escape_guard import N_HEADINGS, guard_commands
 from companion.planner.escape_lagged import VehicleResponse
-from companion.planner.limits import FlightLimits, limit_velocity
+from companion.planner.limits import FlightLimits
 from companion.planner.obstacles import ObstacleState
-from sim_vehicle.dynamics import Command, DynamicsParams, VehicleState, step
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))   # --import-mode=importlib
+from guarded_flight import chasing_threat, fly_chased, steered_at  # noqa: E402
 
 LIM = FlightLimits()
 BUF = 60.0
 DT = 0.125
 LAP = DT + 2.0 * math.pi / LIM.omega_max_rad_s
-EMU = DynamicsParams()
-DT_S, TICK_S, SUBSTEP_S = 1.0, 0.1, 0.02       # the live runtime's ΔT, tick, emulator step
 
 
 def _cyl(i: str, x: float, y: float, r: float, v: tuple) -> ObstacleState:
@@ -89,30 +91,13 @@ def test_a_flee_away_from_a_threat_scores_above_one_into_it() -> None:
     assert s_into < s_away
 
 
-def _threat_run(r_m: float, speed_mps: float, bearing_deg: float):
-    """A cylinder threat starting 1800 m away at bearing_deg, coming straight at the
-    UAV's start (0, 0) at speed_mps: its state at t (s)."""
-    b = math.radians(bearing_deg)
-    c0 = np.array([1800.0 * math.cos(b), 1800.0 * math.sin(b)])
-    v_t = -speed_mps * c0 / np.linalg.norm(c0)
-    return lambda t: _cyl("threat", *(c0 + v_t * t), r_m, (v_t[0], v_t[1], 0.0))
-
-
-def _steered_at(threat: ObstacleState, p: np.ndarray, v: np.ndarray, dt_s: float
-                ) -> np.ndarray:
-    """The blind guidance: straight at the threat's axis at 50 m/s, through eq. (3)."""
-    want = np.array([threat.reference_m[0], threat.reference_m[1], 1000.0]) - p
-    want = 50.0 * want / np.linalg.norm(want)
-    return limit_velocity(v[None], want[None], dt_s, LIM, p[None, 2])
-
-
 def _chased(psi_deg: float, r_m: float, speed_mps: float, bearing_deg: float,
             flee: bool, monkeypatch) -> float:
     """A UAV whose guidance flies it at a cylinder threat coming for it (blind to it),
     through the eq. (3) filter and the guard (snapshot of the threat, the default);
     the least true-surface clearance over 60 s."""
     monkeypatch.setattr(escape_guard, "FLEE", flee)
-    threat_at = _threat_run(r_m, speed_mps, bearing_deg)
+    threat_at = chasing_threat(r_m, speed_mps, bearing_deg)
     p = np.array([0.0, 0.0, 1000.0])
     psi = math.radians(psi_deg)
     v = 50.0 * np.array([math.cos(psi), math.sin(psi), 0.0])
@@ -120,7 +105,7 @@ def _chased(psi_deg: float, r_m: float, speed_mps: float, bearing_deg: float,
     for k in range(int(60.0 / DT)):
         threat = threat_at(k * DT)
         least = min(least, float(signed_distance_m(threat, threat.reference_m, p)))
-        c = guard_commands(p[None], v[None], _steered_at(threat, p, v, DT), DT, [threat],
+        c = guard_commands(p[None], v[None], steered_at(threat, p, v, DT), DT, [threat],
                            LIM, BUF, frozen_movers=True)[0]
         v = c[0]
         p = p + v * DT
@@ -147,27 +132,12 @@ def test_a_uav_guided_at_a_threat_coming_for_it_keeps_its_buffer(
 
 def _chased_live(psi_deg: float, r_m: float, speed_mps: float, bearing_deg: float,
                  flee: bool, monkeypatch) -> float:
-    """`_chased` with the live guard: the bundled emulator's fixed wing at 50 Hz, the
-    guard on every 0.1 s tick with the vehicle's response (lags, acceleration limit),
-    eq. (3) over the runtime's ΔT = 1 s; the least clearance over every sub-step."""
+    """`_chased` with the live guard (tests/guarded_flight.py, `fly_chased`): the bundled
+    emulator's fixed wing at 50 Hz, the guard on every 0.1 s tick with the vehicle's
+    response (lags, acceleration limit), eq. (3) over the runtime's ΔT = 1 s; the least
+    clearance over every sub-step."""
     monkeypatch.setattr(escape_guard, "FLEE", flee)
-    threat_at = _threat_run(r_m, speed_mps, bearing_deg)
-    s = VehicleState(0.0, 0.0, 1000.0, v_mps=50.0, psi_rad=math.radians(psi_deg),
-                     on_ground=False)
-    resp = VehicleResponse()
-    least = math.inf
-    for k in range(int(60.0 / TICK_S)):
-        t = k * TICK_S
-        threat = threat_at(t)
-        p, v = np.array(s.position_enu_m), np.array(s.velocity_enu_mps)
-        c, _ = guard_commands(p[None], v[None], _steered_at(threat, p, v, DT_S), DT_S,
-                              [threat], LIM, BUF, response=resp, frozen_movers=True)
-        for j in range(round(TICK_S / SUBSTEP_S)):
-            s = step(s, Command(*c[0]), SUBSTEP_S, EMU)
-            moved = threat_at(t + (j + 1) * SUBSTEP_S)
-            least = min(least, float(signed_distance_m(moved, moved.reference_m,
-                                                       np.array(s.position_enu_m))))
-    return least
+    return fly_chased(psi_deg, r_m, speed_mps, bearing_deg, VehicleResponse())
 
 
 @pytest.mark.slow
