@@ -17,8 +17,7 @@ the least true-surface clearance flown per chase with each (buffer 60 m). `--qui
 from __future__ import annotations
 
 import argparse
-import importlib.util
-import os
+import sys
 import time
 from pathlib import Path
 
@@ -28,16 +27,10 @@ from companion.planner import escape_guard
 from companion.planner.escape_guard import guard_commands
 from companion.planner.escape_lagged import VehicleResponse
 
-ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_guard import _load_flights, load, stats  # noqa: E402
+
 RESP = VehicleResponse()
-
-
-def _load_flights():
-    spec = importlib.util.spec_from_file_location("guarded_flight",
-                                                  ROOT / "tests" / "guarded_flight.py")
-    mod = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
-    spec.loader.exec_module(mod)  # type: ignore[union-attr]
-    return mod
 
 
 def timed(gf, call, flee: bool) -> float:
@@ -49,21 +42,12 @@ def timed(gf, call, flee: bool) -> float:
     return (time.perf_counter() - t0) * 1e3
 
 
-def stats(ms: list[float]) -> str:
-    a = np.asarray(ms)
-    if a.size == 0:
-        return "no calls"
-    return (f"mean {a.mean():6.2f}  p50 {np.percentile(a, 50):6.2f}  p90 "
-            f"{np.percentile(a, 90):6.2f}  p99 {np.percentile(a, 99):6.2f}  max {a.max():6.2f}")
-
-
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="3 chases instead of 8")
     args = ap.parse_args(argv)
     gf = _load_flights()
-    print("load average (1, 5, 15 min) before: "
-          + ", ".join(f"{x:.2f}" for x in os.getloadavg()))
+    print(f"load average (1, 5, 15 min) before: {load()}")
     rng = np.random.default_rng(11)
     chases = [(float(rng.uniform(-180, 180)), float(rng.uniform(150, 450)),
                float(rng.uniform(3, 25)), float(rng.uniform(-180, 180)))
@@ -101,8 +85,7 @@ def main(argv: list[str] | None = None) -> None:
                   f"p99 {np.percentile(on, 99) / np.percentile(off, 99):.2f}")
     print("least clearance flown per chase (m; buffer 60), flees / snapshot only: "
           + ", ".join(f"{a:.1f} / {b:.1f}" for a, b in flown))
-    print("load average (1, 5, 15 min) after: "
-          + ", ".join(f"{x:.2f}" for x in os.getloadavg()))
+    print(f"load average (1, 5, 15 min) after: {load()}")
 
 
 if __name__ == "__main__":
