@@ -233,7 +233,8 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
         sel = np.flatnonzero(now[:, i] < thr + reach)
         return [obstacles[k] for k in sel] if sel.size else None
 
-    mover_now = _distances(movers, p_m, np.zeros(p_m.shape[0])) if movers else None
+    flee_on = FLEE and frozen_movers and not moving and bool(movers)
+    mover_now = _distances(movers, p_m, np.zeros(p_m.shape[0])) if flee_on else None
     mover_speeds = np.array([float(np.linalg.norm(o.velocity_mps)) for o in movers])
     flee_s = dt_s + lap_s
 
@@ -241,7 +242,7 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
         """The moving threats that can come within thr of a flee of UAV i after c over
         its horizon (flees turn within 2r of the UAV, r at v_min headless and at up to
         v_max live, then draw away), with `FLEE`."""
-        if not (FLEE and frozen_movers) or moving or mover_now is None:
+        if mover_now is None:
             return []
         if response is None:
             reach = thr + float(np.linalg.norm(c)) * dt_s + 2.0 * r + MARGIN_M
@@ -315,7 +316,7 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
         # a moving threat that can reach the UAV's flees: c must leave one
         # (escape_flee.py), clear of it moving and of the static obstacles near
         fleeing = bool(threats)
-        flee_obs = [o for o in near if o.id not in mover_ids] + threats
+        flee_obs = [o for o in near if o.id not in mover_ids] + threats if fleeing else []
         if not near:                            # a threat near its flees alone
             viable = True
         elif response is None:                  # c, on every turn start (chunked)
