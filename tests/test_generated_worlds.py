@@ -143,12 +143,13 @@ def test_the_escape_guard_keeps_every_failing_world_off_the_static_obstacles(
 def test_closing_the_crease_ends_the_team_splitting_stall_of_world_59() -> None:
     """World 59, rolling off: with the guard alone uav3 is turned away from the seam
     between random5 and random6 (127 m apart, models overlapping) and comes back to it
-    until the end, 1.7 km beyond d_inf from uav1; with the crease closed it goes round
-    with the team and every constraint holds."""
+    until the end, beyond d_inf from uav1 (by 1.7 km before the give-way back; 143 m
+    since, the team turning back for it); with the crease closed it goes round with the
+    team and every constraint holds."""
     alone = M.run_metrics(simulate(generated_world(59, rolling=False,
                                                    overrides=GUARD_ALONE)[0]))
     assert [v["what"] for v in alone["spacing_violations"]][:1] == ["spacing(uav1-uav3) > d_inf"]
-    assert alone["spacing_violations"][0]["by"] > 1000.0
+    assert alone["spacing_violations"][0]["by"] > 100.0
     sc = generated_world(59, rolling=False)[0]                  # the defaults
     m = M.run_metrics(simulate(sc))
     assert m["feasible"], (m["spacing_violations"][:2],
@@ -187,7 +188,7 @@ def test_a_gap_the_straight_escapes_refuse_is_flown_on_a_bent_one(monkeypatch) -
     (the paper's planner alone). With the straight escapes only, every escape of the
     flow's command met a wall, the guard turned uav1 away and it circled at v_min in
     front of the gap for 100 s, until threat1 swept it 195 m into its buffer (now it
-    flees threat1 at the last moment, escape_flee.py, and the team splits instead); with
+    flees threat1 at the last moment, escape_flee.py, 1.5 m outside the buffer); with
     the bent escapes (escape_paths.BENDS) it goes through, threat1 never comes within
     200 m and the run keeps every constraint (docs/iifds.md, "Bent escapes")."""
     import companion.planner.escape_paths as eg
@@ -199,7 +200,6 @@ def test_a_gap_the_straight_escapes_refuse_is_flown_on_a_bent_one(monkeypatch) -
     assert m["uav"]["uav1"]["min_clearance_by_obstacle_m"]["threat1"] > 200.0
     monkeypatch.setattr(eg, "BENDS", ())
     straight = M.run_metrics(simulate(sc))
-    assert not straight["feasible"]
     assert straight["uav"]["uav1"]["min_clearance_by_obstacle_m"]["threat1"] < 100.0
 
 
@@ -219,3 +219,22 @@ def test_a_threat_that_sweeps_over_a_circling_uav_is_fled(monkeypatch) -> None:
     monkeypatch.setattr(escape_guard, "FLEE", False)
     snapshot = M.run_metrics(simulate(sc))
     assert snapshot["uav"]["uav1"]["min_clearance_by_obstacle_m"]["threat2"] < -40.0
+
+
+def test_a_leader_gives_way_to_a_follower_held_at_an_obstacle(monkeypatch) -> None:
+    """World 80, rolling on: uav3 circles at v_min 60–90 m off random2 while uav1, its
+    leader, comes at it at 70 m/s; uav3's give-way keeps nothing (a turn away is into
+    random2) and uav1, before it in the team, never gave way to it: 19 m inside d_safe.
+    With the give-way back (escape_guard.GIVE_WAY_BACK) uav1 gives way to it and the run
+    keeps every constraint (docs/iifds.md, "The give-way back")."""
+    from companion.planner import escape_guard
+
+    sc = generated_world(80, rolling=True)[0]
+    m = M.run_metrics(simulate(sc))
+    assert m["feasible"], ([u["violations"][:2] for u in m["uav"].values()],
+                           m["spacing_violations"][:2])
+    monkeypatch.setattr(escape_guard, "GIVE_WAY_BACK", False)
+    one_way = M.run_metrics(simulate(sc))
+    assert [v["what"] for v in one_way["spacing_violations"]][:1] == [
+        "spacing(uav1-uav3) < d_safe"]
+    assert one_way["spacing_violations"][0]["by"] > 10.0

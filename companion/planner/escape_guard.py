@@ -55,6 +55,8 @@ before it gets there. The rule, per UAV and step (dt), with thr = buffer_m + MAR
   alone gives way to the UAVs before it and to guarded ones (docs/iifds.md, "The guard
   and the team's spacing"), but not with a command that lets a moving threat nearer
   than thr over a lap (`mover_margins`) unless c does too, and then no nearer than c;
+  then a UAV left alone still breaking the spacing gives way in turn to every
+  team-mate, a leader to a follower that could not (`GIVE_WAY_BACK`);
   with far_m = d_inf as well, a candidate that leaves a team-mate farther than d_inf at
   the horizon's end counts as breaking the spacing too (`team_scores`);
   viability is never traded for spacing.
@@ -108,6 +110,8 @@ FloatArray = NDArray[np.float64]
 MARGIN_M = 1.0
 #: headings tried between ψ_prev − ω_max·dt and ψ_prev + ω_max·dt
 N_HEADINGS = 9
+#: a team-mate a give-way could not keep clear gives way in turn (tests, benchmarks)
+GIVE_WAY_BACK = True
 #: instants over a lap (ΔT + 2π/ω_max) at which a give-way is judged against moving threats
 MOVER_SAMPLES = 14
 #: lagged candidates are scored this many at a time, nearest first
@@ -181,7 +185,12 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
     a UAV left alone whose command would come within spacing_m over that horizon of a
     UAV before it or of a guarded one (at their decided commands) gives way: the viable
     candidate that keeps the spacing, nearest c (else the one that keeps the most, if
-    more than c). far_m (the team's d_inf; None: not judged): the spacing of both rules
+    more than c). Then (`GIVE_WAY_BACK`) every UAV left alone whose command still breaks
+    the spacing to a team-mate (most often a later one that could not give way to it:
+    held between an obstacle and it, or too slow) gives way in turn, by the same rule,
+    to every team-mate. A give-way candidate also leaves a flee from each threat in
+    reach, as c does. far_m (the team's d_inf; None: not
+    judged): the spacing of both rules
     is `team_scores`, so a candidate that leaves a team-mate beyond far_m at the
     horizon's end breaks it as one within spacing_m does. frozen_movers (with moving
     False): the moving obstacles count for viability too, at their place now (velocity
@@ -362,20 +371,22 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
     idle = d_now >= spacing_m + reach
     if far_m is not None:
         idle &= d_now + reach < far_m
-    for i in np.flatnonzero(~changed):
+
+    def give_way(i: int, rows: NDArray[np.int64]) -> bool:
+        """UAV i (rows[0]) takes the viable candidate that keeps the spacing to rows[1:]
+        at their decided commands, nearest c, else the one that keeps the most, if more
+        than c; False when c kept it already or nothing kept more (c is sent)."""
         c = out[i]
         s_c = math.hypot(c[0], c[1])
         s_prev = math.hypot(v_prev_mps[i, 0], v_prev_mps[i, 1])
         if s_c < _HEADING_EPS_MPS or s_prev < _HEADING_EPS_MPS:
-            continue
-        yields = np.flatnonzero(changed | (np.arange(out.shape[0]) < i))
-        rows = np.concatenate([[i], yields[yields != i]])
+            return False
         if rows.size < 2 or idle[i, rows[1:]].all():
-            continue
+            return False
         sp_c = team_scores(0, c[None], p_m[rows], out[rows], spacing_m, far_m, horizon_s,
                            limits.v_max_mps)
         if sp_c is None or sp_c[0] >= 0.0:
-            continue
+            return False
         cand = _candidates(p_m[i], v_prev_mps[i], c, dt_s, limits, response is not None)
         sp = team_scores(0, cand, p_m[rows], out[rows], spacing_m, far_m, horizon_s,
                          limits.v_max_mps)
@@ -386,14 +397,34 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
             if mv is not None:
                 better &= mv[1:] >= min(thr, mv[0])
         if not better.any():
-            continue
+            return False
+        near = near_of(i, c, s_c, s_prev)
+        threats = threats_of(i, c)
+        lag = lag_of(i, near or []) if near or (threats and response is not None) else None
+        if threats:             # and a flee left, as c leaves one (it was not refused)
+            flee_obs = [o for o in near or [] if o.id not in mover_ids] + threats
+            better[better] = flee_of(i, cand[better], flee_obs, lag) >= 0.0
+            if not better.any():
+                return False
         order, n_ok = _candidate_order(cand[better], c, sp[better])
         order = np.flatnonzero(better)[order]
-        near = near_of(i, c, s_c, s_prev)
         pick = (int(order[0]) if near is None
-                else choose(i, cand, order, n_ok, near, lag_of(i, near))[0])
-        if pick >= 0:                           # else c: viable, the nearest to itself
-            out[i] = cand[pick]                 # (not `changed`: no obstacle refused c)
+                else choose(i, cand, order, n_ok, near, lag)[0])
+        if pick < 0:                            # c: viable, the nearest to itself
+            return False
+        out[i] = cand[pick]                     # (not `changed`: no obstacle refused c)
+        return True
+
+    idx = np.arange(out.shape[0])
+    for i in np.flatnonzero(~changed):
+        yields = np.flatnonzero(changed | (idx < i))
+        give_way(i, np.concatenate([[i], yields[yields != i]]))
+    if GIVE_WAY_BACK:
+        # a UAV that could not give way (held between an obstacle and a mate, or too
+        # slow): the unguarded team-mates still breaking the spacing to it (its leaders)
+        # give way in turn, to every mate; a pair clear after the first pass is left
+        for i in np.flatnonzero(~changed):
+            give_way(i, np.concatenate([[i], idx[idx != i]]))
     return out, changed
 
 

@@ -1,13 +1,14 @@
 """The escape guard and the team's spacing (companion/planner/escape_guard.py, spacing_m;
 `avoidance.guard_spacing`): a guarded UAV prefers the escapes that keep d_safe from its
 team-mates, a UAV left alone gives way to a guarded one, and neither ever trades the
-obstacles' viability for spacing."""
+obstacles' viability for spacing; a leader gives way to a follower that could not."""
 
 from __future__ import annotations
 
 import math
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -133,6 +134,42 @@ def test_a_give_way_does_not_slow_a_uav_into_a_moving_threat() -> None:
     assert margins[0] >= thr > margins[1]        # c keeps it out, the old give-way did not
     assert margins[2] >= thr and not ch[0] and ch[1]
     assert _viable(p[0], now[0], (WALL,))
+
+
+@pytest.mark.parametrize("lagged", [False, True], ids=["headless", "lagged"])
+def test_a_leader_gives_way_to_a_follower_held_at_a_wall(monkeypatch, lagged: bool) -> None:
+    """A follower (row 1) at v_min along a wall 70 m off its right (no turn right keeps
+    the buffer, a turn left is towards the leader), the leader (row 0, far from the wall)
+    coming down at it at v_max: the follower's give-way cannot keep d_safe; without the
+    give-way back the leader flies on into d_safe (world 80 with rolling on: 19 m), with it
+    the leader gives way and the pair keeps d_safe over the horizon. Neither is flagged
+    as guarded, and the follower's command is the same both ways. Headless (ΔT = 1/8 s)
+    and with the emulator's lags (ΔT = 1 s)."""
+    from companion.planner import escape_guard
+
+    wall = ObstacleState(id="wall", shape="cylinder", reference_m=[0.0, -3070.0, 0.0],
+                         velocity_mps=(0.0, 0.0, 0.0), radius_m=3000.0, height_m=2000.0)
+    dt, resp = (1.0, VehicleResponse()) if lagged else (DT, None)
+    h = spacing_horizon_s(dt, LIM.omega_max_rad_s)
+    p = np.array([[250.0, 150.0, 900.0], [0.0, 0.0, 900.0]])
+    v = np.array([_heading(-150.0, LIM.v_max_mps), _heading(0.0, LIM.v_min_mps)])
+    sent = {}
+    for back in (False, True):
+        monkeypatch.setattr(escape_guard, "GIVE_WAY_BACK", back)
+        sent[back] = guard_commands(p, v, v.copy(), dt, (wall,), LIM, BUF, response=resp,
+                                    spacing_m=D_SAFE)
+        assert not sent[back][1].any()
+    (blind, _), (told, _) = sent[False], sent[True]
+    assert np.array_equal(blind[1], told[1])
+    assert spacing_scores(0, blind[:1], p, blind, D_SAFE, h, LIM.v_max_mps)[0] < 0.0
+    assert spacing_scores(0, told[:1], p, told, D_SAFE, h, LIM.v_max_mps)[0] >= 0.0
+    for k in (0, 1):
+        if lagged:
+            assert lagged_scores(p[k], v[k], told[k:k + 1], dt, LIM, [wall], BUF + MARGIN_M,
+                                 _min_distances, resp,
+                                 start=latency_state(p[k], v[k], LIM, resp, None))[0] >= 0.0
+        else:
+            assert _viable(p[k], told[k], (wall,))
 
 
 @settings(max_examples=200, deadline=None)
