@@ -182,6 +182,16 @@ def test_moving_threats_no_longer_press_uavs_deep_into_their_buffers(world: int)
     assert runs[True] == 0.0, runs
 
 
+def _with_and_without(sc, monkeypatch, module, name: str, value) -> tuple[dict, dict]:
+    """The metrics of sc with the defaults, asserted feasible, and of the same run with
+    module.name set to value (a rule switched off)."""
+    m = M.run_metrics(simulate(sc))
+    assert m["feasible"], ([u["violations"][:2] for u in m["uav"].values()],
+                           m["spacing_violations"][:2])
+    monkeypatch.setattr(module, name, value)
+    return m, M.run_metrics(simulate(sc))
+
+
 def test_a_gap_the_straight_escapes_refuse_is_flown_on_a_bent_one(monkeypatch) -> None:
     """World 164 (held out from the worlds the guard was designed on), rolling off: uav1
     meets a gap between random1 and random2 that the flow crosses 83 m from the nearer
@@ -193,13 +203,9 @@ def test_a_gap_the_straight_escapes_refuse_is_flown_on_a_bent_one(monkeypatch) -
     200 m and the run keeps every constraint (docs/iifds.md, "Bent escapes")."""
     import companion.planner.escape_paths as eg
 
-    sc = generated_world(164, rolling=False)[0]
-    m = M.run_metrics(simulate(sc))
-    assert m["feasible"], ([u["violations"][:2] for u in m["uav"].values()],
-                           m["spacing_violations"][:2])
+    m, straight = _with_and_without(generated_world(164, rolling=False)[0], monkeypatch,
+                                    eg, "BENDS", ())
     assert m["uav"]["uav1"]["min_clearance_by_obstacle_m"]["threat1"] > 200.0
-    monkeypatch.setattr(eg, "BENDS", ())
-    straight = M.run_metrics(simulate(sc))
     assert straight["uav"]["uav1"]["min_clearance_by_obstacle_m"]["threat1"] < 100.0
 
 
@@ -212,12 +218,8 @@ def test_a_threat_that_sweeps_over_a_circling_uav_is_fled(monkeypatch) -> None:
     keeps every constraint (docs/iifds.md, "Fleeing a threat")."""
     from companion.planner import escape_guard
 
-    sc = generated_world(186, rolling=False)[0]
-    m = M.run_metrics(simulate(sc))
-    assert m["feasible"], ([u["violations"][:2] for u in m["uav"].values()],
-                           m["spacing_violations"][:2])
-    monkeypatch.setattr(escape_guard, "FLEE", False)
-    snapshot = M.run_metrics(simulate(sc))
+    _, snapshot = _with_and_without(generated_world(186, rolling=False)[0], monkeypatch,
+                                    escape_guard, "FLEE", False)
     assert snapshot["uav"]["uav1"]["min_clearance_by_obstacle_m"]["threat2"] < -40.0
 
 
@@ -229,12 +231,8 @@ def test_a_leader_gives_way_to_a_follower_held_at_an_obstacle(monkeypatch) -> No
     keeps every constraint (docs/iifds.md, "The give-way back")."""
     from companion.planner import escape_guard
 
-    sc = generated_world(80, rolling=True)[0]
-    m = M.run_metrics(simulate(sc))
-    assert m["feasible"], ([u["violations"][:2] for u in m["uav"].values()],
-                           m["spacing_violations"][:2])
-    monkeypatch.setattr(escape_guard, "GIVE_WAY_BACK", False)
-    one_way = M.run_metrics(simulate(sc))
+    _, one_way = _with_and_without(generated_world(80, rolling=True)[0], monkeypatch,
+                                   escape_guard, "GIVE_WAY_BACK", False)
     assert [v["what"] for v in one_way["spacing_violations"]][:1] == [
         "spacing(uav1-uav3) < d_safe"]
     assert one_way["spacing_violations"][0]["by"] > 10.0
