@@ -372,21 +372,21 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
     if far_m is not None:
         idle &= d_now + reach < far_m
 
-    def give_way(i: int, rows: NDArray[np.int64]) -> bool:
+    def give_way(i: int, rows: NDArray[np.int64]) -> None:
         """UAV i (rows[0]) takes the viable candidate that keeps the spacing to rows[1:]
         at their decided commands, nearest c, else the one that keeps the most, if more
-        than c; False when c kept it already or nothing kept more (c is sent)."""
+        than c; c is left when it keeps the spacing already or nothing keeps more."""
         c = out[i]
         s_c = math.hypot(c[0], c[1])
         s_prev = math.hypot(v_prev_mps[i, 0], v_prev_mps[i, 1])
         if s_c < _HEADING_EPS_MPS or s_prev < _HEADING_EPS_MPS:
-            return False
+            return
         if rows.size < 2 or idle[i, rows[1:]].all():
-            return False
+            return
         sp_c = team_scores(0, c[None], p_m[rows], out[rows], spacing_m, far_m, horizon_s,
                            limits.v_max_mps)
         if sp_c is None or sp_c[0] >= 0.0:
-            return False
+            return
         cand = _candidates(p_m[i], v_prev_mps[i], c, dt_s, limits, response is not None)
         sp = team_scores(0, cand, p_m[rows], out[rows], spacing_m, far_m, horizon_s,
                          limits.v_max_mps)
@@ -397,7 +397,7 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
             if mv is not None:
                 better &= mv[1:] >= min(thr, mv[0])
         if not better.any():
-            return False
+            return
         near = near_of(i, c, s_c, s_prev)
         threats = threats_of(i, c)
         lag = lag_of(i, near or []) if near or (threats and response is not None) else None
@@ -405,15 +405,14 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
             flee_obs = [o for o in near or [] if o.id not in mover_ids] + threats
             better[better] = flee_of(i, cand[better], flee_obs, lag) >= 0.0
             if not better.any():
-                return False
+                return
         order, n_ok = _candidate_order(cand[better], c, sp[better])
         order = np.flatnonzero(better)[order]
         pick = (int(order[0]) if near is None
                 else choose(i, cand, order, n_ok, near, lag)[0])
         if pick < 0:                            # c: viable, the nearest to itself
-            return False
+            return
         out[i] = cand[pick]                     # (not `changed`: no obstacle refused c)
-        return True
 
     idx = np.arange(out.shape[0])
     for i in np.flatnonzero(~changed):
