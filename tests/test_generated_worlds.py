@@ -109,9 +109,11 @@ GUARD_ALONE = {"avoidance.escape_guard": True, "avoidance.close_creases": False}
 #: failing runs of the paper's planner the guard alone fixes outright
 #: (scripts/sweep_worlds.py --set avoidance.close_creases=false; the rest fail on spacing
 #: or a moving threat; (2, True) splits past d_inf unless the guard's spacing judges
-#: d_inf too); with the creases closed as well (the defaults) all of them keep every
-#: constraint (test_generated_world_keeps_every_constraint)
-GUARD_FIXES = {(2, True), (7, False), (8, False), (8, True), (10, False), (11, True)}
+#: d_inf too, (2, False) by 1.9 m unless it judges d_inf 10 m short); with the creases
+#: closed as well (the defaults) all of them keep every constraint
+#: (test_generated_world_keeps_every_constraint)
+GUARD_FIXES = {(2, False), (2, True), (7, False), (8, False), (8, True), (10, False),
+               (11, True)}
 
 
 def _static_buffers_kept_and_feasible_iff(world: int, rolling: bool, overrides: dict,
@@ -236,3 +238,17 @@ def test_a_leader_gives_way_to_a_follower_held_at_an_obstacle(monkeypatch) -> No
     assert [v["what"] for v in one_way["spacing_violations"]][:1] == [
         "spacing(uav1-uav3) < d_safe"]
     assert one_way["spacing_violations"][0]["by"] > 10.0
+
+
+def test_d_inf_is_judged_short_of_itself(monkeypatch) -> None:
+    """World 192 (held out), rolling on: uav4 skims random5 at v_min while uav1 flies on
+    round the target at 65 m/s. The guard's 4 s straight-line look-ahead sees the split
+    only at 1860 m, and a give-way that just keeps d_inf on that model flew it 3.7 m past
+    d_inf. Judged FAR_MARGIN_M = 10 m short (guard_team.py), the run keeps every
+    constraint (docs/iifds.md, "d_inf judged short")."""
+    from companion.planner import guard_team
+
+    _, exact = _with_and_without(generated_world(192, rolling=True)[0], monkeypatch,
+                                 guard_team, "FAR_MARGIN_M", 0.0)
+    assert [v["what"] for v in exact["spacing_violations"]][:1] == [
+        "spacing(uav1-uav4) > d_inf"]

@@ -83,7 +83,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.planner import kernels_distance
+from companion.planner import guard_team, kernels_distance
 from companion.planner.escape_flee import flee_candidates, flee_scores, lagged_flee_scores
 from companion.planner.escape_lagged import (
     MAX_TURN_STARTS,
@@ -370,7 +370,7 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
     d_now = np.linalg.norm(p_m[:, None] - p_m[None], axis=2)
     idle = d_now >= spacing_m + reach
     if far_m is not None:
-        idle &= d_now + reach < far_m
+        idle &= d_now + reach < far_m - guard_team.FAR_MARGIN_M
 
     def give_way(i: int, rows: NDArray[np.int64]) -> None:
         """UAV i (rows[0]) takes the viable candidate that keeps the spacing to rows[1:]

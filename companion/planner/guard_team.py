@@ -2,9 +2,10 @@
 `avoidance.guard_spacing`): how near (d_safe) and how far (d_inf) a UAV's candidate
 commands take it from its team-mates over the spacing horizon, all flying straight.
 
-Owns `spacing_horizon_s`, `spacing_scores` (d_safe: the closest approach) and
-`team_scores` (d_safe and d_inf, d_safe ranked first). Pure numpy; docs/iifds.md, "The
-guard and the team's spacing" and "The guard's spacing judges d_inf too".
+Owns `spacing_horizon_s`, `spacing_scores` (d_safe: the closest approach),
+`team_scores` (d_safe and d_inf, d_safe ranked first) and `FAR_MARGIN_M`. Pure numpy;
+docs/iifds.md, "The guard and the team's spacing", "The guard's spacing judges d_inf
+too" and "d_inf judged short".
 """
 
 from __future__ import annotations
@@ -18,6 +19,11 @@ FloatArray = NDArray[np.float64]
 
 #: how far below every d_safe-keeping candidate one that breaks d_safe ranks (m)
 D_SAFE_FIRST_M = 1.0e6
+#: how far short of d_inf the far end is judged (m). The look-ahead flies both UAVs
+#: straight for 4 s; the flow curves and a vehicle lags its command, and a give-way that
+#: just keeps d_inf on that model broke it by 0.5–9 m on the generated worlds
+#: (docs/iifds.md, "d_inf judged short"). d_safe is judged exactly.
+FAR_MARGIN_M = 10.0
 
 
 def spacing_horizon_s(dt_s: float, omega_max_rad_s: float) -> float:
@@ -50,15 +56,17 @@ def spacing_scores(i: int, cand: FloatArray, p_m: FloatArray, mates_mps: FloatAr
 def team_scores(i: int, cand: FloatArray, p_m: FloatArray, mates_mps: FloatArray,
                 spacing_m: float, far_m: float | None, horizon_s: float, v_max_mps: float
                 ) -> FloatArray | None:
-    """`spacing_scores`, and with far_m (the team's d_inf) the least of it and far_m less
-    UAV i's farthest team-mate at the horizon's end (both flying straight; the end alone,
-    so that a UAV already too far still ranks its candidates by how far they bring it
-    back) (K,); None if no team-mate can bind either. d_safe ranks first: a candidate
-    within spacing_m of a mate scores its d_safe score less D_SAFE_FIRST_M, below every
-    candidate that keeps d_safe however far (a split is not traded for a near miss)."""
+    """`spacing_scores`, and with far_m (the team's d_inf) the least of it and
+    far_m − FAR_MARGIN_M less UAV i's farthest team-mate at the horizon's end (both
+    flying straight; the end alone, so that a UAV already too far still ranks its
+    candidates by how far they bring it back) (K,); None if no team-mate can bind
+    either. d_safe ranks first: a candidate within spacing_m of a mate scores its d_safe
+    score less D_SAFE_FIRST_M, below every candidate that keeps d_safe however far (a
+    split is not traded for a near miss)."""
     sp = spacing_scores(i, cand, p_m, mates_mps, spacing_m, horizon_s, v_max_mps)
     if far_m is None:
         return sp
+    far_m = far_m - FAR_MARGIN_M
     mates = np.arange(p_m.shape[0]) != i
     r = p_m[i] - p_m[mates]                                      # (M, 3)
     if np.all(np.linalg.norm(r, axis=1) + 2.0 * v_max_mps * horizon_s < far_m):

@@ -24,6 +24,7 @@ from companion.planner.escape_lagged import VehicleResponse, lagged_scores, late
 from companion.planner.escape_paths import _min_distances, _scores
 from companion.planner.guard_team import (
     D_SAFE_FIRST_M,
+    FAR_MARGIN_M,
     spacing_horizon_s,
     spacing_scores,
     team_scores,
@@ -177,21 +178,23 @@ def test_a_leader_gives_way_to_a_follower_held_at_a_wall(monkeypatch, lagged: bo
                    st.floats(-300.0, 300.0)),
        a=st.tuples(*[st.floats(-70.0, 70.0)] * 3), b=st.tuples(*[st.floats(-70.0, 70.0)] * 3))
 def test_the_team_score_adds_d_inf_at_the_horizons_end(r, a, b) -> None:
-    """team_scores = min(spacing_scores, d_inf − the distance at the horizon's end), a
-    d_safe breach ranked below every d_safe keeper; the d_safe score alone when the mate
-    cannot reach d_inf in the horizon; None when neither can bind."""
+    """team_scores = min(spacing_scores, d_inf − FAR_MARGIN_M − the distance at the
+    horizon's end), a d_safe breach ranked below every d_safe keeper; the d_safe score
+    alone when the mate cannot reach d_inf − FAR_MARGIN_M in the horizon; None when
+    neither can bind."""
     d_inf = 2000.0
+    far = d_inf - FAR_MARGIN_M
     p = np.array([[0.0, 0.0, 900.0], [0.0, 0.0, 900.0] + np.asarray(r)])
     mates = np.array([[0.0, 0.0, 0.0], b])
     got = team_scores(0, np.array([a]), p, mates, D_SAFE, d_inf, H, LIM.v_max_mps)
     near = spacing_scores(0, np.array([a]), p, mates, D_SAFE, H, LIM.v_max_mps)
     end = np.linalg.norm((p[0] - p[1]) + H * np.subtract(a, b))
-    if np.linalg.norm(r) + 2.0 * LIM.v_max_mps * H < d_inf:
+    if np.linalg.norm(r) + 2.0 * LIM.v_max_mps * H < far:
         assert got is near or np.array_equal(got, near)
-        assert end <= d_inf
+        assert end <= far
         return
-    want = (d_inf - end if near is None else near[0] - D_SAFE_FIRST_M if near[0] < 0.0
-            else min(near[0], d_inf - end))
+    want = (far - end if near is None else near[0] - D_SAFE_FIRST_M if near[0] < 0.0
+            else min(near[0], far - end))
     assert got is not None and math.isclose(got[0], want, abs_tol=1e-9)
     if near is not None and near[0] < 0.0:
         assert got[0] < -d_inf - 1e5          # below any candidate that keeps d_safe

@@ -86,13 +86,8 @@ def _paper_scenarios():
 # (team size, rolling seed, generated start set or None = the test's starts): the runs
 # that split round one obstacle beyond d_inf (or under d_safe) before the cohesion term
 # (guard: the scenario's default, the escape guard on; False: the paper's planner)
-GUARD_SPLIT = ("with the escape guard (the default) uav4 gives way for d_inf at v_min from "
-               "t = 76 s, its straight-line look-ahead missing that its command turns back "
-               "to the team: d_inf by 137 m at t = 132 s (docs/iifds.md, 'The guard's "
-               "spacing judges d_inf too')")
 SPLITS = [pytest.param(3, 2, None, True), pytest.param(4, 3, 4, True),
-          pytest.param(4, 0, 2, True, marks=pytest.mark.xfail(strict=True,
-                                                               reason=GUARD_SPLIT)),
+          pytest.param(4, 0, 2, True),
           pytest.param(4, 0, 2, False, id="4-0-2-paper"), pytest.param(6, 0, 2, True),
           pytest.param(4, 3, 5, True)]
 
