@@ -63,6 +63,18 @@ from companion.sim import guidance_obstacles
 log = logging.getLogger(__name__)
 
 
+async def serve_io() -> None:
+    """Return after the event loop has run one full pass of its I/O: the sockets ready
+    now are read (telemetry, the bus) and the timers due run (the streamers).
+
+    One `sleep(0)` is not enough: it resumes this task first in the next loop
+    iteration, before that iteration's I/O callbacks, which the selector queues after it;
+    the second resumes it in the iteration after, when they have all run.
+    """
+    await asyncio.sleep(0)
+    await asyncio.sleep(0)
+
+
 @dataclass
 class RunOutcome:
     run: Any  # metrics.RunData
@@ -324,6 +336,12 @@ class TeamRuntime:
             except Exception:  # one bad tick must not end the flight: the streamer holds
                 log.exception("planner tick at t = %.2f s failed", last)
             await self._stop_bridges()  # the streamers carry the plans from here on
+            # a tick longer than 1.5 periods is followed by the next at once, and neither
+            # suspends: without this the loop would read no telemetry and send no
+            # setpoint until a tick came out short (measured live: 5 UAVs at 10× beside a
+            # threat, 0.3 s wall stalls, every vehicle "lost"; tests/runtime/
+            # test_planner_loop.py)
+            await serve_io()
 
     async def _stop_bridges(self) -> None:
         """End the bring-up pre-streams that bridged the mode switch to the first plan."""
