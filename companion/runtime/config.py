@@ -107,6 +107,7 @@ class RunConfig:
     duration_s: float | None = None
     out: str | None = None
     cpu_latency_us: int | None = None  # PM QoS request while flying (runtime/latency.py)
+    plan_in_worker: bool | None = None  # None: when ≥ 2 vehicles and CPUs (plan_worker.py)
 
     def vehicle(self, vehicle_id: str) -> VehicleConfig:
         for v in self.vehicles:
@@ -214,6 +215,7 @@ def run_config_from_dict(data: Mapping[str, Any], *, source: str = "<string>",
     if cpu_latency_us is not None and not 0 <= cpu_latency_us <= 2_000_000_000:
         raise comp.error("cpu_latency_us", f"must be within 0..2000000000 µs, got "
                          f"{cpu_latency_us}")
+    plan_in_worker = comp.get("plan_in_worker", bool, None)
     comp.finish()
 
     bus_r = _Reader(source, top.get("bus", dict, {}), "bus")
@@ -287,4 +289,4 @@ def run_config_from_dict(data: Mapping[str, Any], *, source: str = "<string>",
                      vehicles=tuple(vehicles), bus=bus, failsafe=failsafe, response=response,
                      companion_sysid=sysid, companion_compid=compid, setpoint_rate_hz=rate,
                      plan_rate_hz=plan_rate, speed_factor=speed_factor, duration_s=duration,
-                     out=out, cpu_latency_us=cpu_latency_us)
+                     out=out, cpu_latency_us=cpu_latency_us, plan_in_worker=plan_in_worker)

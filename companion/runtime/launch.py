@@ -86,6 +86,14 @@ def demo_config(scenario: Path, n: int, *, autopilot: str, airframe: str, api_po
     return run_config_from_dict(data, source="<demo>", base_dir=Path.cwd())
 
 
+def with_plan_worker(cfg: Any, choice: str | None) -> Any:
+    """cfg with `--plan-in-worker` applied (None: the config's own setting)."""
+    if choice is None:
+        return cfg
+    from dataclasses import replace
+    return replace(cfg, plan_in_worker={"auto": None, "on": True, "off": False}[choice])
+
+
 # ---- the live status board -----------------------------------------------------------
 class StatusBoard:
     """A rich Live table refreshed by the runtime (one row per vehicle)."""
@@ -234,6 +242,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     n = len(sc.uavs)
     cfg = demo_config(scenario, n, autopilot=args.autopilot, airframe=args.airframe,
                       api_port=args.api_port, speed_factor=args.speed_factor)
+    cfg = with_plan_worker(cfg, args.plan_in_worker)
     proc = start_emulator(scenario, n, autopilot=args.autopilot, airframe=args.airframe,
                           speed_factor=args.speed_factor, base_port=args.base_port,
                           api_port=args.api_port, gcs_port=args.gcs_port,
@@ -262,6 +271,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     cfg = load_run_config(args.config)
     if args.speed_factor is not None:
         cfg = replace(cfg, speed_factor=args.speed_factor)
+    cfg = with_plan_worker(cfg, args.plan_in_worker)
     if args.bus is not None:
         cfg = replace(cfg, bus=replace(cfg.bus, url=args.bus))
     sc = _load(cfg.scenario_path, args.set, args.duration or cfg.duration_s)
@@ -289,6 +299,10 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override a scenario key (repeatable)")
     p.add_argument("--no-plots", action="store_true")
+    p.add_argument("--plan-in-worker", choices=("auto", "on", "off"), default=None,
+                   help="the planner step in a worker process (default: the run config's "
+                        "companion.plan_in_worker, else auto: with ≥ 2 vehicles and a CPU "
+                        "for it; docs/runtime.md)")
     p.add_argument("--quiet", action="store_true", help="no status board, no summary")
     p.add_argument("-v", "--verbose", action="store_true", help="log to stderr")
 

@@ -104,6 +104,8 @@ def run_counters(rt: Any) -> dict[str, Any]:
     if rt.rolling is not None:
         counters["rolling"] = {"searches": rt.rolling.searches,
                                "failures": rt.rolling.failures}
+    if getattr(rt, "plan_worker", None) is not None:
+        counters["plan_worker"] = rt.plan_worker.counters()
     return counters
 
 

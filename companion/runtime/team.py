@@ -52,6 +52,7 @@ from companion.runtime.failsafe import FailsafeParams, bus_lost, lost_peer_obsta
 from companion.runtime.heap import frozen_heap
 from companion.runtime.latency import cpu_latency_request
 from companion.runtime.live_guard import LiveGuard, live_params
+from companion.runtime.plan_worker import PlanWorker, team_planner, wanted
 from companion.runtime.recorder import Recorder
 from companion.runtime.rolling_worker import RollingWorker
 from companion.runtime.status import VehicleStatus
@@ -129,6 +130,9 @@ class TeamRuntime:
         # the paper's rolling optimisation is centralised (5.2): a distributed process
         # (one per airframe) flies the scenario's ρ, σ, θ
         self.rolling = RollingWorker.create(sc) if not self.distributed else None
+        # the step on another core while the loop serves the links (plan_worker.py)
+        self.plan_worker = (PlanWorker(self.base_params)
+                            if wanted(cfg.plan_in_worker, len(self.own)) else None)
         # crease closing and what the guard did to the commands sent (metrics.json)
         self.guard = LiveGuard(cfg, sc, self.base_params,
                                [v for v in self.order if v in self.own])
@@ -161,12 +165,7 @@ class TeamRuntime:
     # ---- set-up ----------------------------------------------------------------------
     def planner(self, n: int) -> Planner:
         """The planner for a team of n (a lost vehicle leaves the team: fewer gains)."""
-        if n not in self._planners:
-            p = self.base_params
-            if n != p.n_uavs:
-                p = dataclasses.replace(p, n_uavs=n, phase_gains=p.phase_gains[: n - 1])
-            self._planners[n] = Planner(p)
-        return self._planners[n]
+        return team_planner(self._planners, self.base_params, n)
 
     def mission_t(self) -> float:
         assert self.t0 is not None
@@ -215,8 +214,10 @@ class TeamRuntime:
         if self.base_params.escape_guard:   # and the guard's, compiled on its first call
             kernels_distance.kernel("min_distance")
         create_links(self)
-        if self.rolling is not None:  # start the worker now, not mid-flight
+        if self.rolling is not None:  # start the workers now, not mid-flight
             await self.rolling.start()
+        if self.plan_worker is not None:
+            await self.plan_worker.start()
         try:
             async with contextlib.AsyncExitStack() as stack:
                 for link in self.links.values():
@@ -248,6 +249,8 @@ class TeamRuntime:
                 self.tlog.close()
             if self.rolling is not None:
                 self.rolling.close()
+            if self.plan_worker is not None:
+                self.plan_worker.close()
         return self._outcome()
 
     async def _bring_up_all(self) -> None:
@@ -399,9 +402,14 @@ class TeamRuntime:
         # command with its own lag, so a command limited to what is flyable in 50 ms
         # (1.5° of heading) would make it turn at a fraction of ω_max (docs/runtime.md)
         resp, in_flight = self.guard.inputs(t, team, mine, self.latency_ms)
-        step = self.planner(len(team)).step(snap, float(self.sc.dt_s), settings,
-                                            guard_obstacles=obstacles + lost_obstacles,
-                                            in_flight=in_flight, guard_response=resp)
+        tags = {vid: self.links[vid].telemetry.position_rx_perf_s for vid in mine}
+        args = (snap, float(self.sc.dt_s), settings)
+        kwargs = {"guard_obstacles": obstacles + lost_obstacles, "in_flight": in_flight,
+                  "guard_response": resp}
+        if self.plan_worker is not None:   # the loop serves the links meanwhile
+            step = await self.plan_worker.step(len(team), *args, **kwargs)
+        else:
+            step = self.planner(len(team)).step(*args, **kwargs)
         self.guard.after_step(t, step.info, obstacles, pos, team, mine)
         self.last_plan_ms = (time.perf_counter() - t_start) * 1e3
         self.planning_ms.append(self.last_plan_ms)
@@ -411,8 +419,7 @@ class TeamRuntime:
                 continue
             v = step.velocity_mps[i]
             self.streamers[vid].submit(VecEnu(float(v[0]), float(v[1]), float(v[2])),
-                                       valid_for_s=deadline,
-                                       tag=self.links[vid].telemetry.position_rx_perf_s)
+                                       valid_for_s=deadline, tag=tags[vid])
             self.guard.sent(vid, t, v)
             self._planned[vid] = step.desired_mps[i]
         self.holding = False

@@ -37,6 +37,13 @@ def test_defaults(tmp_path: Path) -> None:
     assert cfg.vehicles[0].autopilot == "px4"
     assert cfg.vehicle("uav1").sysid == 1
     assert cfg.cpu_latency_us is None  # no PM QoS request unless asked for
+    assert cfg.plan_in_worker is None  # the planner worker decided by plan_worker.wanted
+
+
+@pytest.mark.parametrize("value", [True, False])
+def test_the_planner_worker_setting_is_read(tmp_path: Path, value: bool) -> None:
+    data = _base(tmp_path) | {"companion": {"plan_in_worker": value}}
+    assert run_config_from_dict(data, base_dir=tmp_path).plan_in_worker is value
 
 
 def test_cpu_latency_request(tmp_path: Path) -> None:
@@ -86,6 +93,8 @@ def test_mqtt_host_port(tmp_path: Path) -> None:
          "0..2000000000"),
         (lambda d: d.update(companion={"cpu_latency_us": 0.5}), "companion.cpu_latency_us",
          "integer"),
+        (lambda d: d.update(companion={"plan_in_worker": "auto"}), "companion.plan_in_worker",
+         "bool"),
         (lambda d: d.update(failsafe={"link_timeout_s": "3"}), "failsafe.link_timeout_s",
          "number"),
         (lambda d: d.pop("vehicle"), "vehicle", "missing"),

@@ -38,13 +38,17 @@ def fly(tmp_path_factory: pytest.TempPathFactory):
     return get
 
 
+#: PX4's flight plans in a worker process, ArduPilot's in the loop: both paths flown
+WORKER = {"px4": "on", "ardupilot": "off"}
+
+
 def _fly(tmp_path: Path, autopilot: str) -> tuple[Path, dict]:
     out = tmp_path / f"demo-{autopilot}"
     base, api = free_udp_block(3), free_udp_block(3)
     proc = companion("demo", "--duration", str(DURATION_S), "--speed-factor", str(SPEED),
                      "--autopilot", autopilot, "--out", str(out), "--quiet", "--no-plots",
                      "--base-port", str(base), "--api-port", str(api), "--gcs-port", "0",
-                     log=tmp_path / "demo.log")
+                     "--plan-in-worker", WORKER[autopilot], log=tmp_path / "demo.log")
     rc = wait(proc, DURATION_S / SPEED + 120)
     assert rc == 0, tail(tmp_path / "demo.log") + "\n" + tail(out / "sim-vehicle.log")
     return out, json.loads((out / "metrics.json").read_text())
@@ -93,6 +97,11 @@ def test_demo_keeps_every_constraint(fly, autopilot: str) -> None:
     for u in sc.uavs:  # telemetry at its stream rate for the whole mission
         assert live[u.id]["samples"] >= 0.8 * 10 * DURATION_S, live[u.id]
         assert live[u.id]["bad_frames"] == 0 and live[u.id]["spoofed"] == 0
+    if WORKER[autopilot] == "on":   # every plan from the worker, none fell back
+        assert live["plan_worker"]["worker_steps"] == live["ticks"] > 0, live["plan_worker"]
+        assert live["plan_worker"]["loop_steps"] == 0, live["plan_worker"]
+    else:
+        assert "plan_worker" not in live
     # the same scenario flown by `companion sim` from the same start: close while the
     # team converges on the target; later, around the obstacles, small differences in
     # timing can send a UAV round the other side (reported, not asserted)
