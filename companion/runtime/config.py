@@ -107,7 +107,7 @@ class RunConfig:
     duration_s: float | None = None
     out: str | None = None
     cpu_latency_us: int | None = None  # PM QoS request while flying (runtime/latency.py)
-    plan_in_worker: bool | None = None  # None: when ≥ 2 vehicles and CPUs (plan_worker.py)
+    plan_in_worker: bool = False  # the planner step in a worker process (plan_worker.py)
 
     def vehicle(self, vehicle_id: str) -> VehicleConfig:
         for v in self.vehicles:
@@ -215,7 +215,7 @@ def run_config_from_dict(data: Mapping[str, Any], *, source: str = "<string>",
     if cpu_latency_us is not None and not 0 <= cpu_latency_us <= 2_000_000_000:
         raise comp.error("cpu_latency_us", f"must be within 0..2000000000 µs, got "
                          f"{cpu_latency_us}")
-    plan_in_worker = comp.get("plan_in_worker", bool, None)
+    plan_in_worker = comp.get("plan_in_worker", bool, False)
     comp.finish()
 
     bus_r = _Reader(source, top.get("bus", dict, {}), "bus")

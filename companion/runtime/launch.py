@@ -91,7 +91,7 @@ def with_plan_worker(cfg: Any, choice: str | None) -> Any:
     if choice is None:
         return cfg
     from dataclasses import replace
-    return replace(cfg, plan_in_worker={"auto": None, "on": True, "off": False}[choice])
+    return replace(cfg, plan_in_worker=choice == "on")
 
 
 # ---- the live status board -----------------------------------------------------------
@@ -299,10 +299,9 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override a scenario key (repeatable)")
     p.add_argument("--no-plots", action="store_true")
-    p.add_argument("--plan-in-worker", choices=("auto", "on", "off"), default=None,
+    p.add_argument("--plan-in-worker", choices=("on", "off"), default=None,
                    help="the planner step in a worker process (default: the run config's "
-                        "companion.plan_in_worker, else auto: with ≥ 2 vehicles and a CPU "
-                        "for it; docs/runtime.md)")
+                        "companion.plan_in_worker, off; docs/runtime.md)")
     p.add_argument("--quiet", action="store_true", help="no status board, no summary")
     p.add_argument("-v", "--verbose", action="store_true", help="log to stderr")
 

@@ -15,8 +15,10 @@ The worker holds the same `Planner` objects the loop would, built from the same
 parameters, so its steps are the loop's bit for bit (tests/runtime/test_plan_worker.py).
 If the worker dies or a step takes longer than `STEP_TIMEOUT_S` (wall), the run goes on
 planning in the loop, with a warning: the vehicles must not wait for a broken process.
-`[companion] plan_in_worker` (run config) or `--plan-in-worker` chooses; by default
-(`wanted`) a worker when this process flies two vehicles or more and has a CPU for it.
+`[companion] plan_in_worker = true` (run config) or `--plan-in-worker on` asks for it;
+off by default: live on this 2-vCPU machine the worker's steps came slower than the
+loop's (3 UAVs of world 156 and 111: planning p50 6.3–9.0 against 4.4–5.3 ms, fewer
+plans, more static buffers lost), though the loop stays on time (docs/runtime.md).
 """
 
 from __future__ import annotations
@@ -83,24 +85,6 @@ def eager(step: PlanStep) -> PlanStep:
     lazy obstacle entries (`snapshot.LazyInfo`) hold a closure over the planner's
     arrays, which neither pickles nor is read live."""
     return PlanStep(step.velocity_mps, step.desired_mps, dict(dict.items(step.info)))
-
-
-def cpus_available() -> int:
-    """The CPUs this process may run on (its affinity, where the platform has one)."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        return os.cpu_count() or 1
-
-
-def wanted(setting: bool | None, n_own: int, cpus: int | None = None) -> bool:
-    """Whether to plan in a worker: the run config's `plan_in_worker`, else (None) when
-    this process flies ≥ 2 vehicles and may use ≥ 2 CPUs (beside the rolling worker too:
-    measured on 2 cores, as many plans as without it, docs/runtime.md)."""
-    if setting is not None:
-        return setting
-    cpus = cpus_available() if cpus is None else cpus
-    return n_own >= 2 and cpus >= 2
 
 
 class PlanWorker:

@@ -52,7 +52,7 @@ from companion.runtime.failsafe import FailsafeParams, bus_lost, lost_peer_obsta
 from companion.runtime.heap import frozen_heap
 from companion.runtime.latency import cpu_latency_request
 from companion.runtime.live_guard import LiveGuard, live_params
-from companion.runtime.plan_worker import PlanWorker, team_planner, wanted
+from companion.runtime.plan_worker import PlanWorker, team_planner
 from companion.runtime.recorder import Recorder
 from companion.runtime.rolling_worker import RollingWorker
 from companion.runtime.status import VehicleStatus
@@ -131,8 +131,7 @@ class TeamRuntime:
         # (one per airframe) flies the scenario's ρ, σ, θ
         self.rolling = RollingWorker.create(sc) if not self.distributed else None
         # the step on another core while the loop serves the links (plan_worker.py)
-        self.plan_worker = (PlanWorker(self.base_params)
-                            if wanted(cfg.plan_in_worker, len(self.own)) else None)
+        self.plan_worker = PlanWorker(self.base_params) if cfg.plan_in_worker else None
         # crease closing and what the guard did to the commands sent (metrics.json)
         self.guard = LiveGuard(cfg, sc, self.base_params,
                                [v for v in self.order if v in self.own])

@@ -37,7 +37,7 @@ def test_defaults(tmp_path: Path) -> None:
     assert cfg.vehicles[0].autopilot == "px4"
     assert cfg.vehicle("uav1").sysid == 1
     assert cfg.cpu_latency_us is None  # no PM QoS request unless asked for
-    assert cfg.plan_in_worker is None  # the planner worker decided by plan_worker.wanted
+    assert cfg.plan_in_worker is False  # planned in the loop unless asked for
 
 
 @pytest.mark.parametrize("value", [True, False])

@@ -4,8 +4,8 @@
   parameters, the live escape guard (vehicle model, commands in flight) included, on
   seeded teams placed beside the obstacles of a generated world;
 - a worker that dies hands the planning to the loop with a warning, and the run goes on
-  with the same commands;
-- when a worker is used by default (`wanted`).
+  with the same commands; a planner error in the worker is raised in the loop, as it
+  would be there.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from worlds import generated_world  # tests/ is on the path (tests/runtime/conft
 from companion.planner.escape_lagged import VehicleResponse
 from companion.planner.params import PlannerParams
 from companion.planner.planner import TeamSnapshot
-from companion.runtime.plan_worker import PlanWorker, eager, team_planner, wanted
+from companion.runtime.plan_worker import PlanWorker, eager, team_planner
 from companion.sim import _obstacle_states, guidance_obstacles
 
 RESP = VehicleResponse(latency_s=0.3)
@@ -109,17 +109,6 @@ async def test_a_dead_worker_hands_the_planning_to_the_loop(caplog) -> None:
                                      "failure": worker.failure}
     finally:
         worker.close()
-
-
-@pytest.mark.parametrize(("setting", "n_own", "cpus", "expect"), [
-    (True, 1, 1, True),         # the run config (or --plan-in-worker) decides
-    (False, 5, 8, False),
-    (None, 1, 8, False),        # one vehicle (a field process): its step is small
-    (None, 3, 2, True),
-    (None, 5, 1, False),        # no second CPU to run it on
-])
-def test_when_a_worker_is_used(setting, n_own, cpus, expect) -> None:
-    assert wanted(setting, n_own, cpus) is expect
 
 
 def test_the_team_planner_drops_the_gains_of_a_lost_vehicle() -> None:
