@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from companion.planner import kernels_distance
 from companion.planner.escape_lagged import _wrap, fly_tick
 from companion.planner.escape_paths import _distances, _min_distances
 
@@ -35,15 +36,27 @@ FLEE_HEADINGS = 12
 FLEE_SAMPLES = 25
 
 
-def _least(obstacles: Sequence[Any], points: FloatArray, times: FloatArray) -> FloatArray:
+def _least(obstacles: Sequence[Any], points: FloatArray, times: FloatArray,
+           compiled_movers: bool = False) -> FloatArray:
     """The least true-surface distance (...) of points (..., 3) reached at times (...):
     the static obstacles compiled where they can be (`_min_distances`), the moving ones
-    shifted by their velocity × time."""
+    shifted by their velocity × time (compiled_movers: the shifted points through the
+    compiled kernel too, for the shapes it computes: the live guard's path)."""
     still = [o for o in obstacles if not np.any(o.velocity_mps)]
     moving = [o for o in obstacles if np.any(o.velocity_mps)]
     out = np.full(points.shape[:-1], np.inf)
     if still:
         out = _min_distances(still, points, times)
+    if compiled_movers:
+        rest = []
+        for o in moving:
+            field = kernels_distance.pack([o], frozen=True)
+            if field is None:
+                rest.append(o)
+                continue
+            q = points - times[..., None] * o.velocity_mps
+            out = np.minimum(out, kernels_distance.static_min_distance_m(field, q))
+        moving = rest
     if moving:
         out = np.minimum(out, _distances(moving, points, times).min(axis=0))
     return out
@@ -141,6 +154,6 @@ def lagged_flee_scores(p: FloatArray, v_now: FloatArray, cand: FloatArray, dt_s:
         v = v_new
         pts[..., k, 0], pts[..., k, 1] = x, y
     times = t0 + h * np.arange(LAGGED_SAMPLES)
-    d_now = float(_least(obstacles, p[None], np.zeros(1))[0])
-    d_flee = _least(obstacles, pts, np.broadcast_to(times, pts.shape[:-1])).min(axis=2)
+    d_now = float(_least(obstacles, p[None], np.zeros(1), True)[0])
+    d_flee = _least(obstacles, pts, np.broadcast_to(times, pts.shape[:-1]), True).min(axis=2)
     return np.minimum(d_now, d_flee.max(axis=1)) - thr

@@ -154,7 +154,22 @@ def _law(pos: FloatArray, spd: FloatArray, psi: FloatArray, gam: FloatArray,
          cmd: FloatArray, duration_s: float, limits: Any, resp: VehicleResponse) -> None:
     """Fly commands cmd (C, 3) for duration_s from the states (C,) in place: the
     emulator's law (sim_vehicle.dynamics.step, airborne fixed wing, no wind) in Euler
-    steps of at most substep_s."""
+    steps of at most substep_s; compiled (`kernels_distance.lagged_law`: the loops of
+    `_law_numpy` per state, 9 % of a live 10× loop's time in numpy, measured)."""
+    steps = max(1, math.ceil(duration_s / resp.substep_s - 1e-9))
+    h = duration_s / steps
+    kernels_distance.kernel("lagged_law")(
+        pos, spd, psi, gam, np.ascontiguousarray(cmd, dtype=np.float64), h, steps,
+        limits.v_min_mps, limits.v_max_mps, resp.accel_max_mps2, limits.omega_max_rad_s,
+        limits.gamma_min_rad, limits.gamma_max_rad, resp.tau_v_s, resp.tau_psi_s,
+        min(1.0, h / resp.tau_gamma_s))
+
+
+def _law_numpy(pos: FloatArray, spd: FloatArray, psi: FloatArray, gam: FloatArray,
+               cmd: FloatArray, duration_s: float, limits: Any, resp: VehicleResponse
+               ) -> None:
+    """`_law` in numpy, over all states at once (the reference the kernel is tested
+    against)."""
     steps = max(1, math.ceil(duration_s / resp.substep_s - 1e-9))
     h = duration_s / steps
     a, w = resp.accel_max_mps2, limits.omega_max_rad_s
@@ -212,29 +227,16 @@ def latency_state(p: FloatArray, v: FloatArray, limits: Any, resp: VehicleRespon
     spd = min(max(vh0, limits.v_min_mps), limits.v_max_mps)
     psi = math.atan2(v[1], v[0])
     gam = math.atan2(v[2], max(vh0, 1e-6))
-    x, y, z = (float(c) for c in p)
-    a, w = resp.accel_max_mps2, limits.omega_max_rad_s
-    g_lo, g_hi = limits.gamma_min_rad, limits.gamma_max_rad
+    pos = np.array([[float(c) for c in p]])
+    st = np.array([spd]), np.array([psi]), np.array([gam])
     for duration, sent in in_flight_segments(in_flight, resp.latency_s):
         if sent is None:                  # the vehicle's own motion, straight on
-            x, y, z = x + v[0] * duration, y + v[1] * duration, z + v[2] * duration
+            pos[0] += np.asarray(v, dtype=np.float64)[:3] * duration
             continue
-        # `_law` for one state, in scalars (the same steps; tested against the emulator)
-        steps = max(1, math.ceil(duration / resp.substep_s - 1e-9))
-        h = duration / steps
-        ch = math.hypot(sent[0], sent[1])
-        v_cmd = min(max(ch, limits.v_min_mps), limits.v_max_mps)
-        psi_cmd = math.atan2(sent[1], sent[0]) if ch > 1e-6 else psi
-        for _ in range(steps):
-            spd = min(max(spd + min(max((v_cmd - spd) / resp.tau_v_s, -a), a) * h,
-                          limits.v_min_mps), limits.v_max_mps)
-            psi = math.remainder(psi + min(max(math.remainder(psi_cmd - psi, 2 * math.pi)
-                                               / resp.tau_psi_s, -w), w) * h, 2 * math.pi)
-            g_cmd = min(max(math.atan2(sent[2], max(spd, 1e-6)), g_lo), g_hi)
-            gam = min(max(gam + (g_cmd - gam) * min(1.0, h / resp.tau_gamma_s), g_lo), g_hi)
-            x += spd * math.cos(psi) * h
-            y += spd * math.sin(psi) * h
-            z += spd * math.tan(gam) * h
+        _law(pos, *st, np.asarray(sent, dtype=np.float64).reshape(1, 3), duration, limits,
+             resp)
+    x, y, z = (float(c) for c in pos[0])
+    spd, psi, gam = (float(a[0]) for a in st)
     return np.array([x, y, z]), spd, psi, gam
 
 

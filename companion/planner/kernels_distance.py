@@ -1,14 +1,17 @@
 """Compiled least true-surface distance over static obstacles (numba; see `kernels`).
 
 Owns `min_distance` (the kernel) and `static_min_distance_m`, the escape guard's
-distance from many sample points to the nearest of its near static obstacles: the same
+distance from many sample points to the nearest of its near static obstacles, with
+`escape_best` (the lagged escapes' turns scored) and `lagged_law` (the lagged vehicle
+model's Euler steps, escape_lagged.py): the same
 exact formulas as companion.geometry for spheres, boxes and vertical cylinders (tested
 against it), fused into one loop over points × obstacles with no temporaries. The lagged
 escapes of escape_lagged.py sample tens of thousands of points per guarded UAV and step;
 in numpy (`geometry.signed_distance_m` per obstacle) that took 150 ms for a 5-UAV team
-beside world 59's field, more than a live tick. Other shapes (cone, superquadric) and
-moving obstacles are left to geometry (the caller falls back). Same rules as `kernels`:
-explicit any-layout signatures, no fastmath, pure.
+beside world 59's field, more than a live tick. Other shapes (cone, superquadric) are
+left to geometry (the caller falls back); a moving obstacle is computed here only by a
+caller that shifts the points by its motion (`pack(..., frozen=True)`: the live guard's
+flees). Same rules as `kernels`: explicit any-layout signatures, no fastmath, pure.
 """
 
 from __future__ import annotations
@@ -167,6 +170,34 @@ def escape_best(cs, m, line, ds, cos_hd, sin_hd, tan_turn, psi1, spd, lo_z, hi_z
                     best[c] = run
 
 
+@_kernel(lambda: _void(_rw(2), _rw(1), _rw(1), _rw(1), _ro(2), _F8, _I8, _F8, _F8, _F8, _F8,
+                       _F8, _F8, _F8, _F8, _F8))
+def lagged_law(pos, spd, psi, gam, cmd, h, steps, v_min, v_max, accel, omega, g_lo, g_hi,
+               tau_v, tau_psi, k_gam):  # pragma: no cover - compiled
+    """`escape_lagged._law_numpy` (the emulator's law: speed, heading and flight-path
+    angle lags with their limits, Euler steps of h) for each state c of pos (C, 3), spd,
+    psi, gam (C,) under cmd[c] (C, 3), `steps` steps, in place; k_gam = min(1, h / τ_γ)."""
+    two_pi = 2.0 * math.pi
+    for c in range(cmd.shape[0]):
+        cx, cy, cz = cmd[c, 0], cmd[c, 1], cmd[c, 2]
+        ch = math.hypot(cx, cy)
+        v_cmd = min(max(ch, v_min), v_max)
+        psi_cmd = math.atan2(cy, cx) if ch > 1e-6 else psi[c]
+        s, p, g = spd[c], psi[c], gam[c]
+        x, y, z = pos[c, 0], pos[c, 1], pos[c, 2]
+        for _ in range(steps):
+            s = min(max(s + min(max((v_cmd - s) / tau_v, -accel), accel) * h, v_min), v_max)
+            e = (psi_cmd - p + math.pi) % two_pi - math.pi
+            p = (p + min(max(e / tau_psi, -omega), omega) * h + math.pi) % two_pi - math.pi
+            gc = min(max(math.atan2(cz, max(s, 1e-6)), g_lo), g_hi)
+            g = min(max(g + (gc - g) * k_gam, g_lo), g_hi)
+            x += s * math.cos(p) * h
+            y += s * math.sin(p) * h
+            z += s * math.tan(g) * h
+        spd[c], psi[c], gam[c] = s, p, g
+        pos[c, 0], pos[c, 1], pos[c, 2] = x, y, z
+
+
 @dataclass(frozen=True, slots=True)
 class StaticField:
     """Static obstacles packed for the kernels (`pack`): shape codes, reference points,
@@ -177,9 +208,10 @@ class StaticField:
     dims: NDArray[np.float64]
 
 
-def pack(obstacles: Sequence[Any]) -> StaticField | None:
-    """The obstacles as a `StaticField`, or None unless `compiled(obstacles)`."""
-    if not compiled(obstacles):
+def pack(obstacles: Sequence[Any], frozen: bool = False) -> StaticField | None:
+    """The obstacles as a `StaticField`, or None unless `compiled(obstacles)` (frozen:
+    where they are now, their velocity ignored: the caller shifts the points)."""
+    if not (compiled(obstacles) or frozen and all(o.shape in SHAPES for o in obstacles)):
         return None
     n = len(obstacles)
     kind = np.empty(n, dtype=np.int64)

@@ -19,6 +19,7 @@ from companion.planner import escape_guard
 from companion.planner.escape_flee import (
     FLEE_HEADINGS,
     FLEE_SAMPLES,
+    _least,
     flee_candidates,
     flee_paths,
     flee_scores,
@@ -158,3 +159,24 @@ def test_live_a_lagging_vehicle_guided_at_a_threat_coming_for_it_keeps_its_buffe
         psi_deg: float, r_m: float, speed_mps: float, bearing_deg: float) -> None:
     with pytest.MonkeyPatch.context() as mp:
         assert _chased_live(psi_deg, r_m, speed_mps, bearing_deg, True, mp) >= BUF
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), shape=st.sampled_from(["sphere", "box", "cylinder"]))
+def test_the_live_flees_compile_the_moving_threats_as_numpy_measures_them(seed, shape
+                                                                         ) -> None:
+    """`_least(..., compiled_movers=True)` (the live guard's flees: each threat's points
+    shifted by its motion, then the compiled kernel) against the numpy path, on points
+    inside, on and outside a moving threat beside a static one; to 1e-9 m."""
+    rng = np.random.default_rng(seed)
+    threat = ObstacleState(id="t", shape=shape, reference_m=rng.normal(0.0, 300.0, 3),
+                           velocity_mps=rng.normal(0.0, 20.0, 3), radius_m=200.0,
+                           height_m=800.0, size_m=(300.0, 200.0, 500.0))
+    still = ObstacleState(id="s", shape="cylinder", reference_m=np.array([500.0, 0.0, 0.0]),
+                          velocity_mps=np.zeros(3), radius_m=150.0, height_m=1000.0)
+    pts = rng.normal(0.0, 600.0, (7, 9, 3))
+    times = rng.uniform(0.0, 30.0, (7, 9))
+    for obs in ([threat], [threat, still]):
+        got = _least(obs, pts, times, compiled_movers=True)
+        want = _least(obs, pts, times)
+        np.testing.assert_allclose(got, want, rtol=0.0, atol=1e-9)

@@ -18,6 +18,8 @@ from companion.geometry import signed_distance_m
 from companion.planner.escape_lagged import (
     SentLog,
     VehicleResponse,
+    _law,
+    _law_numpy,
     fly_tick,
     in_flight_segments,
     live_latency_s,
@@ -55,6 +57,29 @@ def test_a_tick_is_flown_as_the_emulator_flies_it(v, psi, gam, dpsi, spd, vz) ->
     assert sp[0] == pytest.approx(s.v_mps, abs=1e-9)
     assert math.remainder(hd[0] - s.psi_rad, 2 * math.pi) == pytest.approx(0.0, abs=1e-9)
     assert gm[0] == pytest.approx(s.gamma_rad, abs=1e-9)
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 40),
+       duration=st.floats(0.005, 0.5), tau_gamma=st.floats(0.005, 2.0))
+def test_the_compiled_law_is_the_numpy_law(seed, n, duration, tau_gamma) -> None:
+    """`_law` (the kernel, what runs) against `_law_numpy` on the same states: any
+    speed (below v_min too), heading, flight-path angle and command, zero horizontal
+    commands included, one to many Euler steps; to 1e-9."""
+    rng = np.random.default_rng(seed)
+    resp = VehicleResponse(tau_gamma_s=tau_gamma)
+    pos = rng.normal(0.0, 1e3, (n, 3))
+    spd = rng.uniform(0.0, 90.0, n)
+    psi = rng.uniform(-math.pi, math.pi, n)
+    gam = rng.uniform(-0.6, 0.6, n)
+    cmd = rng.normal(0.0, 40.0, (n, 3))
+    cmd[rng.random(n) < 0.2, :2] = 0.0                  # heading kept: no horizontal command
+    a = [x.copy() for x in (pos, spd, psi, gam)]
+    b = [x.copy() for x in (pos, spd, psi, gam)]
+    _law(*a, cmd, duration, LIM, resp)
+    _law_numpy(*b, cmd, duration, LIM, resp)
+    for got, want in zip(a, b, strict=True):
+        np.testing.assert_allclose(got, want, rtol=0.0, atol=1e-9)
 
 
 @settings(max_examples=40, deadline=None)
