@@ -17,50 +17,26 @@ from __future__ import annotations
 import argparse
 import asyncio
 import dataclasses
-import math
+import importlib.util
 import time
 from pathlib import Path
 
 import numpy as np
 
-from companion.planner.escape_lagged import VehicleResponse
 from companion.planner.params import PlannerParams
-from companion.planner.planner import Planner, TeamSnapshot
+from companion.planner.planner import Planner
 from companion.runtime.plan_worker import PlanWorker
 from companion.scenario import load_scenario
-from companion.sim import _obstacle_states, guidance_obstacles
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "configs" / "scenarios" / "paper-6.4.toml"
-RESP = VehicleResponse(latency_s=0.3)
 
 
-def cases(sc, n_uavs: int, n: int, seed: int) -> list[tuple[tuple, dict]]:
-    """n (args, kwargs) of `Planner.step`: each UAV 0–300 m outside a random obstacle's
-    buffer, flying at it."""
-    rng = np.random.default_rng(seed)
-    states, _ = _obstacle_states(sc, 0.0, {}, None)
-    target = np.asarray(sc.target.motion.position_m(0.0), dtype=float).reshape(3)
-    out = []
-    for _ in range(n):
-        pos, vel, flying = [], [], []
-        for _u in range(n_uavs):
-            ob = states[rng.integers(len(states))]
-            a = rng.uniform(0.0, 2.0 * math.pi)
-            r = getattr(ob, "radius_m", 200.0) + sc.avoidance.buffer_m + rng.uniform(0, 300)
-            p = np.asarray(ob.reference_m, dtype=float) + [r * math.cos(a), r * math.sin(a), 0]
-            p[2] = rng.uniform(400.0, 1200.0)
-            v = -rng.uniform(30.0, 70.0) * np.array([math.cos(a), math.sin(a), 0.0])
-            pos.append(p)
-            vel.append(v)
-            flying.append(np.array([[0.25, *v], [0.1, *v]]))
-        snap = TeamSnapshot(t_s=0.0, positions_m=np.array(pos), velocities_mps=np.array(vel),
-                            target_position_m=target, target_velocity_mps=np.zeros(3),
-                            obstacles=guidance_obstacles(sc, states, None))
-        out.append(((snap, float(sc.dt_s), None),
-                    {"guard_obstacles": tuple(states), "in_flight": flying,
-                     "guard_response": RESP}))
-    return out
+def _load_cases():
+    spec = importlib.util.spec_from_file_location("plan_cases", ROOT / "tests" / "plan_cases.py")
+    mod = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
+    spec.loader.exec_module(mod)  # type: ignore[union-attr]
+    return mod
 
 
 async def _lateness(stop: asyncio.Event, into: list[float]) -> None:
@@ -75,9 +51,10 @@ async def main(n_uavs: int, steps: int, seed: int) -> None:
     sc = load_scenario(SCENARIO)
     uavs = tuple(dataclasses.replace(sc.uavs[0], id=f"uav{k + 1}") for k in range(n_uavs))
     sc = dataclasses.replace(sc, uavs=uavs)
-    params = dataclasses.replace(PlannerParams.from_scenario(sc), guard_response=RESP)
+    pc = _load_cases()
+    params = dataclasses.replace(PlannerParams.from_scenario(sc), guard_response=pc.RESP)
     planner = Planner(params)
-    work = cases(sc, n_uavs, steps, seed)
+    work = pc.beside_obstacles(sc, np.random.default_rng(seed), steps, spread_m=300.0)
     worker = PlanWorker(params)
     await worker.start()
     try:
@@ -103,7 +80,7 @@ async def main(n_uavs: int, steps: int, seed: int) -> None:
                 await task
                 late_ms[way].extend(probe)
         print(f"planner step, {n_uavs} UAVs beside paper-6.4's obstacles, live guard "
-              f"(latency {RESP.latency_s} s), {steps} steps each, interleaved")
+              f"(latency {pc.RESP.latency_s} s), {steps} steps each, interleaved")
         print(f"{'':8s} {'step p50':>9s} {'step p99':>9s} {'loop late p50':>14s} "
               f"{'p99':>7s} {'max':>7s}  (ms)")
         for way in ("loop", "worker"):

@@ -12,19 +12,14 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import math
 
 import numpy as np
 import pytest
-from worlds import generated_world  # tests/ is on the path (tests/runtime/conftest.py)
+from plan_cases import RESP, beside_obstacles  # tests/ is on the path (conftest.py)
+from worlds import generated_world
 
-from companion.planner.escape_lagged import VehicleResponse
 from companion.planner.params import PlannerParams
-from companion.planner.planner import TeamSnapshot
 from companion.runtime.plan_worker import PlanWorker, eager, team_planner
-from companion.sim import _obstacle_states, guidance_obstacles
-
-RESP = VehicleResponse(latency_s=0.3)
 
 
 def _params(sc):
@@ -32,32 +27,7 @@ def _params(sc):
 
 
 def _cases(sc, rng: np.random.Generator, n: int):
-    """n seeded (args, kwargs) of `Planner.step`: each UAV 0–400 m outside a random
-    obstacle's buffer, flying at it at 30–70 m/s, with commands in flight."""
-    states, _ = _obstacle_states(sc, 0.0, {}, None)
-    target = np.asarray(sc.target.motion.position_m(0.0), dtype=float).reshape(3)
-    out = []
-    for _ in range(n):
-        pos, vel, flying = [], [], []
-        for _u in sc.uavs:
-            ob = states[rng.integers(len(states))]
-            a = rng.uniform(0.0, 2.0 * math.pi)
-            r = getattr(ob, "radius_m", 200.0) + sc.avoidance.buffer_m + rng.uniform(0, 400)
-            c = np.asarray(ob.reference_m, dtype=float)
-            p = c + np.array([r * math.cos(a), r * math.sin(a), 0.0])
-            p[2] = rng.uniform(400.0, 1200.0)
-            speed = rng.uniform(30.0, 70.0)
-            v = -speed * np.array([math.cos(a), math.sin(a), 0.0])
-            pos.append(p)
-            vel.append(v)
-            flying.append(np.array([[0.25, *v], [0.1, *v]]))
-        snap = TeamSnapshot(t_s=0.0, positions_m=np.array(pos), velocities_mps=np.array(vel),
-                            target_position_m=target, target_velocity_mps=np.zeros(3),
-                            obstacles=guidance_obstacles(sc, states, None))
-        out.append(((snap, float(sc.dt_s), None),
-                    {"guard_obstacles": tuple(states), "in_flight": flying,
-                     "guard_response": RESP}))
-    return out
+    return beside_obstacles(sc, rng, n)
 
 
 @pytest.mark.integration
