@@ -93,7 +93,9 @@ class PlanWorker:
     planner loop awaits each); a pipe to a spawned process, read by the event loop (a
     round trip of ≈ 0.05 ms here, against 1.6 ms through a ProcessPoolExecutor)."""
 
-    def __init__(self, base: PlannerParams) -> None:
+    def __init__(self, base: PlannerParams, local: dict[int, Planner] | None = None) -> None:
+        """local: this process's planners by team size (`team_planner`), for after a
+        failure (the runtime's own, already built)."""
         self.base = base
         ctx = multiprocessing.get_context("spawn")
         self._conn, child = ctx.Pipe()
@@ -102,7 +104,7 @@ class PlanWorker:
         self._proc.start()
         child.close()
         self.alive = True
-        self.local: dict[int, Planner] = {}
+        self.local: dict[int, Planner] = {} if local is None else local
         self.steps = 0          # computed in the worker
         self.local_steps = 0    # in this process, after the worker failed
         self.failure: str | None = None

@@ -131,7 +131,8 @@ class TeamRuntime:
         # (one per airframe) flies the scenario's ρ, σ, θ
         self.rolling = RollingWorker.create(sc) if not self.distributed else None
         # the step on another core while the loop serves the links (plan_worker.py)
-        self.plan_worker = PlanWorker(self.base_params) if cfg.plan_in_worker else None
+        self.plan_worker = (PlanWorker(self.base_params, self._planners)
+                            if cfg.plan_in_worker else None)
         # crease closing and what the guard did to the commands sent (metrics.json)
         self.guard = LiveGuard(cfg, sc, self.base_params,
                                [v for v in self.order if v in self.own])
