@@ -76,10 +76,17 @@ def _jsonable(obj: Any) -> Any:
     return obj
 
 
+#: a run that planned at less than this fraction of plan_rate_hz is warned of
+PLAN_RATE_WARN_FRACTION = 0.8
+
+
 def run_counters(rt: Any) -> dict[str, Any]:
     """The `live` block of a live run's metrics.json."""
     counters: dict[str, Any] = {"ticks": rt.tick_count,
                                 "events": [list(e) for e in rt.events]}
+    span = getattr(rt, "tick_span", None)
+    if span is not None and span[1] > span[0]:   # plans per mission second, as flown
+        counters["plan_rate_hz"] = (rt.tick_count - 1) / (span[1] - span[0])
     for vid, link in rt.links.items():
         counters[vid] = {
             "setpoints_sent": rt.streamers[vid].sent,
@@ -114,3 +121,17 @@ def _spread(values: Any, scale: float = 1.0) -> dict[str, float | int]:
     a = np.asarray(values, dtype=float) * scale
     return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
             "max": float(a.max()), "n": int(a.size)}
+
+
+def plan_rate_warning(counters: dict[str, Any], cfg: Any) -> str | None:
+    """Why the run's plan rate is worth a warning (below PLAN_RATE_WARN_FRACTION of
+    `companion.plan_rate_hz`: the machine did not keep up at this speed factor, and the
+    escape guard models a command flown one configured tick), else None."""
+    got = counters.get("plan_rate_hz")
+    want = cfg.plan_rate_hz
+    if got is None or got >= PLAN_RATE_WARN_FRACTION * want:
+        return None
+    return (f"planned at {got:.1f} Hz of mission time, against companion.plan_rate_hz "
+            f"{want:g} Hz: this machine did not keep up at speed factor "
+            f"{cfg.speed_factor:g} (each command was flown longer than the escape guard "
+            f"models); fly at a lower --speed-factor (metrics.json live.plan_rate_hz)")

@@ -154,6 +154,7 @@ class TeamRuntime:
         self.last_plan_ms: float | None = None
         self.holding = False
         self.tick_count = 0
+        self.tick_span: tuple[float, float] | None = None  # first and last tick (mission s)
         self._sent_prev: dict[str, tuple[float, int]] = {}
         self.lost_at: dict[str, float] = {}
         self.operator_hold: set[str] = set()
@@ -354,6 +355,7 @@ class TeamRuntime:
 
     async def _tick(self, t: float, period: float) -> None:
         self.tick_count += 1
+        self.tick_span = (t if self.tick_span is None else self.tick_span[0], t)
         fresh, lost = vehicle_tracks(self, t)   # (fresh, lost), in mission time
         self._note_delays(t)
         if self.distributed:
@@ -494,8 +496,12 @@ class TeamRuntime:
         return vehicle_rows(self)
 
     def _outcome(self) -> RunOutcome:
-        from companion.runtime.status import run_counters
+        from companion.runtime.status import plan_rate_warning, run_counters
         run = self.recorder.to_run()
         if self.guard.log is not None:
             run = dataclasses.replace(run, guard=self.guard.log.summary())
-        return RunOutcome(run, self.out_dir, run_counters(self))
+        counters = run_counters(self)
+        warning = plan_rate_warning(counters, self.cfg)
+        if warning is not None:
+            log.warning("%s", warning)
+        return RunOutcome(run, self.out_dir, counters)
