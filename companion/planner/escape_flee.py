@@ -140,10 +140,25 @@ def lagged_flee_scores(p: FloatArray, v_now: FloatArray, cand: FloatArray, dt_s:
     h = horizon_s / (LAGGED_SAMPLES - 1)
     pts = np.empty(delta.shape + (LAGGED_SAMPLES, 3))
     pts[..., 0, :] = pos[:, None, :]
-    x, y = pts[..., 0, 0].copy(), pts[..., 0, 1].copy()
     pts[..., 2] = pos[:, None, None, 2]
-    for k in range(1, LAGGED_SAMPLES):
-        turn = np.minimum(left, w * h)
+    kernels_distance.kernel("flee_steps")(pts, head, v, sign, left, w * h, h, v_min, v_max,
+                                          a, tau)
+    times = t0 + h * np.arange(LAGGED_SAMPLES)
+    d_now = float(_least(obstacles, p[None], np.zeros(1), True)[0])
+    d_flee = _least(obstacles, pts, np.broadcast_to(times, pts.shape[:-1]), True).min(axis=2)
+    return np.minimum(d_now, d_flee.max(axis=1)) - thr
+
+
+def _flee_steps_numpy(pts: FloatArray, head: FloatArray, v: FloatArray, sign: FloatArray,
+                      left: FloatArray, w_h: float, h: float, v_min: float, v_max: float,
+                      a: float, tau: float) -> None:
+    """`kernels_distance.flee_steps` in numpy (the reference it is tested against): the
+    flees' Euler steps, the turn to each end heading at the escapes' rate while the
+    speed slows to v_min, then straight on while it speeds up to v_max; in place."""
+    head, v, left = head.copy(), v.copy(), left.copy()
+    x, y = pts[..., 0, 0].copy(), pts[..., 0, 1].copy()
+    for k in range(1, pts.shape[2]):
+        turn = np.minimum(left, w_h)
         goal = np.where(left > 0.0, v_min, v_max)
         v_new = np.clip(v + np.clip((goal - v) / tau, -a, a) * h, v_min, v_max)
         mid_v, mid_head = 0.5 * (v + v_new), head + 0.5 * sign * turn
@@ -153,7 +168,4 @@ def lagged_flee_scores(p: FloatArray, v_now: FloatArray, cand: FloatArray, dt_s:
         left -= turn
         v = v_new
         pts[..., k, 0], pts[..., k, 1] = x, y
-    times = t0 + h * np.arange(LAGGED_SAMPLES)
-    d_now = float(_least(obstacles, p[None], np.zeros(1), True)[0])
-    d_flee = _least(obstacles, pts, np.broadcast_to(times, pts.shape[:-1]), True).min(axis=2)
-    return np.minimum(d_now, d_flee.max(axis=1)) - thr
+

@@ -2,8 +2,8 @@
 
 Owns `min_distance` (the kernel) and `static_min_distance_m`, the escape guard's
 distance from many sample points to the nearest of its near static obstacles, with
-`escape_best` (the lagged escapes' turns scored) and `lagged_law` (the lagged vehicle
-model's Euler steps, escape_lagged.py): the same
+`escape_best` (the lagged escapes' turns scored), `lagged_law` (the lagged vehicle
+model's Euler steps, escape_lagged.py) and `flee_steps` (the live flees', escape_flee.py): the same
 exact formulas as companion.geometry for spheres, boxes and vertical cylinders (tested
 against it), fused into one loop over points × obstacles with no temporaries. The lagged
 escapes of escape_lagged.py sample tens of thousands of points per guarded UAV and step;
@@ -196,6 +196,34 @@ def lagged_law(pos, spd, psi, gam, cmd, h, steps, v_min, v_max, accel, omega, g_
             z += s * math.tan(g) * h
         spd[c], psi[c], gam[c] = s, p, g
         pos[c, 0], pos[c, 1], pos[c, 2] = x, y, z
+
+
+@_kernel(lambda: _void(_rw(4), _ro(2), _ro(2), _ro(2), _ro(2), _F8, _F8, _F8, _F8, _F8,
+                       _F8))
+def flee_steps(pts, head, v, sign, left, w_h, h, v_min, v_max, accel,
+               tau):  # pragma: no cover - compiled
+    """The live flees' Euler steps (escape_flee._flee_steps_numpy, per flee): from
+    pts[c, j, 0] at heading head[c, j] and speed v[c, j], turn by sign[c, j] at w_h per
+    step until left[c, j] is turned, slowing towards v_min meanwhile, then straight on
+    towards v_max (speed lag tau, |dv/dt| ≤ accel); pts[c, j, k, :2] for k ≥ 1, in
+    place (midpoint speed and heading per step)."""
+    for c in range(pts.shape[0]):
+        for j in range(pts.shape[1]):
+            hd, sp, lf, sg = head[c, j], v[c, j], left[c, j], sign[c, j]
+            x, y = pts[c, j, 0, 0], pts[c, j, 0, 1]
+            for k in range(1, pts.shape[2]):
+                turn = min(lf, w_h)
+                goal = v_min if lf > 0.0 else v_max
+                v_new = min(max(sp + min(max((goal - sp) / tau, -accel), accel) * h, v_min),
+                            v_max)
+                mid_v, mid_head = 0.5 * (sp + v_new), hd + 0.5 * sg * turn
+                x += mid_v * math.cos(mid_head) * h
+                y += mid_v * math.sin(mid_head) * h
+                hd += sg * turn
+                lf -= turn
+                sp = v_new
+                pts[c, j, k, 0] = x
+                pts[c, j, k, 1] = y
 
 
 @dataclass(frozen=True, slots=True)

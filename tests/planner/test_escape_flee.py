@@ -15,10 +15,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from companion.geometry import signed_distance_m
-from companion.planner import escape_guard
+from companion.planner import escape_guard, kernels_distance
 from companion.planner.escape_flee import (
     FLEE_HEADINGS,
     FLEE_SAMPLES,
+    _flee_steps_numpy,
     _least,
     flee_candidates,
     flee_paths,
@@ -180,3 +181,25 @@ def test_the_live_flees_compile_the_moving_threats_as_numpy_measures_them(seed, 
         got = _least(obs, pts, times, compiled_movers=True)
         want = _least(obs, pts, times)
         np.testing.assert_allclose(got, want, rtol=0.0, atol=1e-9)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), k=st.integers(1, 30))
+def test_the_live_flees_steps_compiled_are_the_numpy_steps(seed, k) -> None:
+    """`kernels_distance.flee_steps` (what runs) against `_flee_steps_numpy`: any start
+    heading and speed (below v_min and above v_max too), turns of 0 to π either way;
+    to 1e-9 m."""
+    rng = np.random.default_rng(seed)
+    shape = (k, FLEE_HEADINGS)
+    pts = np.zeros(shape + (27, 3))
+    pts[..., 0, :2] = rng.normal(0.0, 1e3, shape + (2,))
+    head = rng.uniform(-math.pi, math.pi, shape)
+    v = rng.uniform(20.0, 80.0, shape)
+    sign = np.where(rng.random(shape) < 0.5, 1.0, -1.0)
+    left = rng.uniform(0.0, math.pi, shape)
+    left[rng.random(shape) < 0.1] = 0.0
+    want = pts.copy()
+    args = (head, v, sign, left, 0.3 * 0.5, 0.5, LIM.v_min_mps, LIM.v_max_mps, 5.0, 1.0)
+    kernels_distance.kernel("flee_steps")(pts, *args)
+    _flee_steps_numpy(want, *args)
+    np.testing.assert_allclose(pts, want, rtol=0.0, atol=1e-9)
