@@ -9,8 +9,8 @@ dozen times.
 
 Here `TeamRuntime._planner_loop` runs on a stub runtime whose ticks burn CPU for twice
 the period. A thread sends a datagram every millisecond to a loopback UDP endpoint on
-the same event loop (the vehicles' telemetry). Every tick after the first must find
-datagrams read since the tick before it.
+the same event loop (the vehicles' telemetry). Every tick after the first must begin
+with every datagram read that was in the socket when the tick before it ended.
 """
 
 from __future__ import annotations
@@ -35,12 +35,22 @@ DURATION_S = 6.0        # mission seconds: 0.6 s wall, about 30 ticks
 
 
 class _Telemetry(asyncio.DatagramProtocol):
+    """Counts the datagrams read; drains the socket on each readiness event, as the
+    links' UDP transport does (asyncio hands over one datagram per event)."""
+
     def __init__(self, rt: _Runtime) -> None:
         self.rt = rt
         self.received = 0
+        self.sock: socket.socket | None = None
 
     def datagram_received(self, data: bytes, addr: object) -> None:
         self.received += 1
+        while self.sock is not None:
+            try:
+                self.sock.recvfrom(64)
+            except (BlockingIOError, InterruptedError):
+                break
+            self.received += 1
         self.rt._fresh_telemetry.add("uav1")
         self.rt._telemetry_event.set()
 
@@ -60,7 +70,9 @@ class _Runtime:
         self._fresh_telemetry: set[str] = set()
         self._telemetry_event = asyncio.Event()
         self.telemetry: _Telemetry | None = None
-        self.seen_at_tick: list[int] = []
+        self.sent = 0                       # datagrams in the socket (the sender counts)
+        self.seen_at_tick: list[int] = []   # read when each tick began
+        self.sent_by_end: list[int] = []    # sent when each tick ended
 
     async def _tick(self, t: float, period: float) -> None:
         assert self.telemetry is not None
@@ -68,6 +80,7 @@ class _Runtime:
         end = time.perf_counter() + TICK_WALL_S
         while time.perf_counter() < end:    # a planner step: CPU, no await
             pass
+        self.sent_by_end.append(self.sent)
 
     async def _stop_bridges(self) -> None:
         return None
@@ -76,9 +89,12 @@ class _Runtime:
 async def test_a_tick_longer_than_the_period_still_lets_the_telemetry_in() -> None:
     loop = asyncio.get_running_loop()
     rt = _Runtime()
-    transport, proto = await loop.create_datagram_endpoint(
-        lambda: _Telemetry(rt), local_addr=("127.0.0.1", 0))
+    raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    raw.bind(("127.0.0.1", 0))
+    raw.setblocking(False)
+    transport, proto = await loop.create_datagram_endpoint(lambda: _Telemetry(rt), sock=raw)
     rt.telemetry = proto
+    proto.sock = raw
     addr = transport.get_extra_info("sockname")
     stop = threading.Event()
 
@@ -87,7 +103,8 @@ async def test_a_tick_longer_than_the_period_still_lets_the_telemetry_in() -> No
             for _ in range(5000):                       # bounded: 5 s at most
                 if stop.wait(0.001):
                     return
-                s.sendto(b"position", addr)
+                s.sendto(b"position", addr)             # on loopback: in the socket now
+                rt.sent += 1
 
     sender = threading.Thread(target=vehicle, daemon=True)
     sender.start()
@@ -98,11 +115,14 @@ async def test_a_tick_longer_than_the_period_still_lets_the_telemetry_in() -> No
         stop.set()
         sender.join(timeout=5.0)
         transport.close()
-    seen = rt.seen_at_tick
+    seen, sent = rt.seen_at_tick, rt.sent_by_end
     assert len(seen) >= 10, f"only {len(seen)} ticks in {DURATION_S} mission s"
-    starved = [k for k in range(1, len(seen)) if seen[k] == seen[k - 1]]
-    assert not starved, (f"ticks {starved} of {len(seen)} found no telemetry read since "
-                         f"the tick before: the loop ran them back to back")
+    assert sent[-1] > len(seen), "the sender hardly ran: the test would not show anything"
+    # every datagram in the socket when a tick ended was read before the next one began
+    starved = [k for k in range(1, len(seen)) if seen[k] < sent[k - 1]]
+    assert not starved, (f"ticks {starved} of {len(seen)} began with telemetry unread that "
+                         f"had arrived before the tick before ended: the loop ran them "
+                         f"back to back")
 
 
 async def test_serve_io_runs_the_callbacks_the_selector_queued() -> None:
