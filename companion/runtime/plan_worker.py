@@ -8,8 +8,7 @@ at 10× beside a threat in generated world 156 (`companion demo`, 2 cores): the 
 escape guard's lagged scores most of it) took 44 % of the loop's process, the telemetry,
 setpoints and bus 35 %; that process was 100 % busy, the emulators 15 %, and the
 second core idle. In a worker, the step runs on the other core, and the loop keeps
-reading and sending while it waits for the result (docs/runtime.md, "The planner in a
-worker").
+reading and sending while it waits for the result.
 
 The worker holds the same `Planner` objects the loop would, built from the same
 parameters, so its steps are the loop's bit for bit (tests/runtime/test_plan_worker.py).
@@ -17,8 +16,9 @@ If the worker dies or a step takes longer than `STEP_TIMEOUT_S` (wall), the run 
 planning in the loop, with a warning: the vehicles must not wait for a broken process.
 `[companion] plan_in_worker = true` (run config) or `--plan-in-worker on` asks for it;
 off by default: live on this 2-vCPU machine the worker's steps came slower than the
-loop's (3 UAVs of world 156 and 111: planning p50 6.3–9.0 against 4.4–5.3 ms, fewer
-plans, more static buffers lost), though the loop stays on time (docs/runtime.md).
+loop's (world 111, 3 UAVs: planning p50 6.3–9.0 against 4.4–5.3 ms, fewer plans,
+static buffers lost), though the loop stays on time (docs/runtime.md, "The planner in
+a worker, off by default").
 """
 
 from __future__ import annotations
