@@ -245,10 +245,30 @@ def test_d_inf_is_judged_short_of_itself(monkeypatch) -> None:
     round the target at 65 m/s. The guard's 4 s straight-line look-ahead sees the split
     only at 1860 m, and a give-way that just keeps d_inf on that model flew it 3.7 m past
     d_inf. Judged FAR_MARGIN_M = 10 m short (guard_team.py), the run keeps every
-    constraint (docs/iifds.md, "d_inf judged short")."""
-    from companion.planner import guard_team
+    constraint (docs/iifds.md, "d_inf judged short"). Measured with the flees kept by the
+    buffer + 1 m, as they were then: kept a step ahead (escape_guard.FLEE_STEPS, the
+    default since), uav4 is held 10 m farther from threat1 later on, between random6 and
+    random8, and uav2–uav4 go 3.0 m past d_inf at t = 73 s (docs/iifds.md, "A flee kept a
+    step ahead")."""
+    from companion.planner import escape_guard, guard_team
 
+    monkeypatch.setattr(escape_guard, "FLEE_STEPS", 0.0)
     _, exact = _with_and_without(generated_world(192, rolling=True)[0], monkeypatch,
                                  guard_team, "FAR_MARGIN_M", 0.0)
     assert [v["what"] for v in exact["spacing_violations"]][:1] == [
         "spacing(uav1-uav4) > d_inf"]
+
+
+def test_a_flee_is_kept_a_step_ahead(monkeypatch) -> None:
+    """World 146, rolling off: the flow takes uav5 at 70 m/s at threat2, a cylinder coming
+    at 12.8 m/s, and the guard lets it on while the command leaves a flee. Kept by the
+    buffer + 1 m alone, the flee a command left was not there a step later: judged over
+    a horizon one step longer, its run at v_max ended nearer random10, and no candidate
+    kept one (0.65 m → −2.2 m); uav5 went 2.5 m into threat2's buffer. Kept by
+    v_max × the step more (escape_guard.FLEE_STEPS), the run keeps every constraint
+    (docs/iifds.md, "A flee kept a step ahead")."""
+    from companion.planner import escape_guard
+
+    _, edge = _with_and_without(generated_world(146, rolling=False)[0], monkeypatch,
+                                escape_guard, "FLEE_STEPS", 0.0)
+    assert edge["uav"]["uav5"]["min_clearance_by_obstacle_m"]["threat2"] < 60.0 - 1.0

@@ -37,7 +37,9 @@ before it gets there. The rule, per UAV and step (dt), with thr = buffer_m + MAR
   "The guard and moving threats"); and, with frozen_movers (`FLEE`), where a threat
   moving on its velocity can reach the UAV's flees, when c also leaves a *flee*
   (escape_flee.py: the turn at v_min, then straight at v_max, clear of the threat as it
-  moves and of the near static obstacles over a lap; live, flown with the vehicle's
+  moves and of the near static obstacles over a lap, by thr + v_max × the step
+  (`FLEE_STEPS`: judged a step later, over a horizon a step longer, it is still one;
+  docs/iifds.md, "A flee kept a step ahead"); live, flown with the vehicle's
   lags, `lagged_flee_scores`): a v_min circle is swallowed by a
   threat that moves, so the snapshot alone let threats sweep over UAVs circling in
   front of them (docs/iifds.md, "Fleeing a threat"); the candidates then include the
@@ -123,6 +125,8 @@ DEEP_STRIDE = 4
 #: the guard keeps a flee from each moving threat that can reach the UAV
 #: (escape_flee.py; with frozen_movers)
 FLEE = True
+#: a flee keeps the buffer + MARGIN_M + FLEE_STEPS × v_max × the guard's step (tests)
+FLEE_STEPS = 1.0
 
 
 def mover_margins(p: FloatArray, cand: FloatArray, movers: Sequence[Any], horizon_s: float,
@@ -246,6 +250,11 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
     mover_now = _distances(movers, p_m, np.zeros(p_m.shape[0])) if flee_on else None
     mover_speeds = np.array([float(np.linalg.norm(o.velocity_mps)) for o in movers])
     flee_s = dt_s + lap_s
+    # a flee kept now is judged again a step later over a horizon a step longer: its
+    # run at v_max goes up to v_max·step further, nearer a static obstacle by as much
+    # (true distances are 1-Lipschitz); kept by that much more, it is still one then
+    flee_extra = FLEE_STEPS * limits.v_max_mps * (dt_s if response is None
+                                                   else response.tick_s)
 
     def threats_of(i: int, c: FloatArray) -> list:
         """The moving threats that can come within thr of a flee of UAV i after c over
@@ -267,9 +276,9 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
         """The flee scores of UAV i's candidates (escape_flee.py): analytic headless,
         with the vehicle's lags live."""
         if response is None:
-            return flee_scores(p_m[i], cand, dt_s, limits, obs, thr, lap_s)
+            return flee_scores(p_m[i], cand, dt_s, limits, obs, thr + flee_extra, lap_s)
         return lagged_flee_scores(p_m[i], v_prev_mps[i], cand, dt_s, limits, response, obs,
-                                  thr, lap_s, start=lag[1])
+                                  thr + flee_extra, lap_s, start=lag[1])
 
     def bent_ok(near: list) -> bool:
         """The bent escapes only where every near obstacle is static: bent round a
