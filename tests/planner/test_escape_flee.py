@@ -31,7 +31,7 @@ from companion.planner.limits import FlightLimits
 from companion.planner.obstacles import ObstacleState
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))   # --import-mode=importlib
-from guarded_flight import chasing_threat, fly_chased, steered_at  # noqa: E402
+from guarded_flight import chasing_threat, cylinder, fly_chased, steered_at  # noqa: E402
 
 LIM = FlightLimits()
 BUF = 60.0
@@ -130,6 +130,49 @@ def test_a_uav_guided_at_a_threat_coming_for_it_keeps_its_buffer(
     """Any heading, threat size, speed (below v_max) and direction."""
     with pytest.MonkeyPatch.context() as mp:
         assert _chased(psi_deg, r_m, speed_mps, bearing_deg, True, mp) >= BUF - 1.0
+
+
+def _chased_among(seed: int) -> tuple[float, float]:
+    """`_chased` (the flees on) with four static cylinders (radius 100–250 m) drawn 400–1500
+    m round the start, so the flees must also miss them; heading, threat and statics from
+    `default_rng(seed)`. The least clearance (threat, statics) over 60 s."""
+    rng = np.random.default_rng(seed)
+    psi = rng.uniform(-math.pi, math.pi)
+    threat_at = chasing_threat(rng.uniform(150.0, 450.0), rng.uniform(3.0, 25.0),
+                               rng.uniform(-180.0, 180.0))
+    statics: list[ObstacleState] = []
+    while len(statics) < 4:
+        a, d, rad = rng.uniform(-math.pi, math.pi), rng.uniform(400.0, 1500.0), \
+            rng.uniform(100.0, 250.0)
+        x, y = d * math.cos(a), d * math.sin(a)
+        if d - rad >= BUF + 200.0 and all(
+                math.hypot(x - o.reference_m[0], y - o.reference_m[1])
+                > rad + o.radius_m + 150.0 for o in statics):
+            statics.append(cylinder(f"s{len(statics)}", x, y, rad))
+    p = np.array([0.0, 0.0, 1000.0])
+    v = 50.0 * np.array([math.cos(psi), math.sin(psi), 0.0])
+    least_threat = least_static = math.inf
+    for k in range(int(60.0 / DT)):
+        threat = threat_at(k * DT)
+        least_threat = min(least_threat, float(signed_distance_m(threat, threat.reference_m, p)))
+        least_static = min(least_static, min(float(signed_distance_m(o, o.reference_m, p))
+                                             for o in statics))
+        v = guard_commands(p[None], v[None], steered_at(threat, p, v, DT), DT,
+                           [threat, *statics], LIM, BUF, frozen_movers=True)[0][0]
+        p = p + v * DT
+    return least_threat, least_static
+
+
+@pytest.mark.parametrize("seed", [0, 6, 32, 36])
+def test_a_uav_guided_at_a_threat_among_static_obstacles_keeps_every_buffer(seed: int
+                                                                            ) -> None:
+    """Chased among static cylinders, the flees miss both: every buffer is kept, the
+    threat's by the flee's step ahead as well (escape_guard.FLEE_STEPS: v_max × DT more;
+    seeds 0–39 by hand: least 66.9 m from the threat, 61.0 m from the statics, against
+    61.0 / 61.0 m without the step ahead)."""
+    least_threat, least_static = _chased_among(seed)
+    assert least_static >= BUF
+    assert least_threat >= BUF + LIM.v_max_mps * DT - 5.0
 
 
 def _chased_live(psi_deg: float, r_m: float, speed_mps: float, bearing_deg: float,
