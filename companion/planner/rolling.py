@@ -25,6 +25,9 @@ Decisions (docs/rolling.md):
   (`blockwise`), so its cost change is that UAV's doing. No obstacle in reach: no search.
   An obstacle that leaves the search relaxes to the defaults with τ = `release_s`
   (`companion.planner.rolling_release`), a jump there turned the flow by up to ω_max.
+  On an obstacle no UAV can pass over or under (vertical-sided, spanning the altitude
+  band) θ is searched among the level tangents only (`level_full_height`,
+  `companion.planner.rolling_level`): a vertical tangent there only dives or climbs.
 - Optional variables (off by default, docs/rolling.md "Speed scale and virtual
   spheres"): a per-UAV scale on the phase-law speed in `speed_scale_range`
   (AvoidanceSettings.speed_scale; J's w4 term still compares with the phase law, plus
@@ -63,6 +66,7 @@ from companion.planner.obstacles import (
 from companion.planner.params import PlannerParams
 from companion.planner.rolling_cohesion import NO_IDX, cohesion_term, shared_theta
 from companion.planner.rolling_cost import rollout_cost
+from companion.planner.rolling_level import level_z, snap_level, spans_band
 from companion.planner.rolling_probe import probe
 from companion.planner.rolling_release import release
 from companion.planner.rolling_rollout import Rollout, rollout
@@ -113,6 +117,8 @@ class RollingConfig:
     w_speed_scale: float = 0.0
     tune_virtual: bool = False
     share_theta: bool = False
+    # θ only level (−π, 0, π) on obstacles spanning the altitude band (rolling_level)
+    level_full_height: bool = True
     w_cohesion: float = 100.0
     cohesion_fraction: float = 0.9
     # None: d_inf / (2 v0), the time a pair flying apart at cruise speed takes to open d_inf
@@ -197,6 +203,9 @@ class RollingOptimizer:
         # θ spans the whole circle (Table 2): sampled θ wraps instead of piling up at ±π
         self._theta_wraps = params.theta_range_rad[1] - params.theta_range_rad[0] >= (
             2.0 * math.pi - 1e-9)
+        self._level_z = level_z(*params.theta_range_rad)
+        # per search column: θ kept level (set by `settings` for the columns it searches)
+        self._level: NDArray[np.bool_] = np.zeros(0, dtype=bool)
         g = self.config.theta_grid
         self._theta_grid = (np.arange(g) / g if self._theta_wraps
                             else np.linspace(0.0, 1.0, g))  # z of the coarse θ grid
@@ -225,6 +234,9 @@ class RollingOptimizer:
         std = std0[idx]
         best_z, best_j, n_eval = mean.copy(), math.inf, 0
         owner = idx[0]                                                       # (D,) UAV
+        cols_level = np.zeros(z0.shape[1], dtype=bool)
+        cols_level[:self._level.size] = self._level[:z0.shape[1]]
+        level = cols_level[idx[1]]                                           # (D,)
         blocks = np.unique(owner)
         # blockwise: sampled candidate k moves only UAV blocks[k % U]'s entries, so its
         # cost difference is that UAV's (and its followers') doing, not another's noise
@@ -249,6 +261,8 @@ class RollingOptimizer:
                 cand[1:1 + len(fixed)] = fixed
                 n_fix += len(fixed)
             cand = np.clip(cand, 0.0, 1.0)
+            if level.any():                 # no way over or under: the level tangents
+                cand[:, level, 2] = snap_level(cand[:, level, 2], self._level_z)
             zb = np.broadcast_to(z0, (cfg.population,) + z0.shape).copy()
             zb[(slice(None),) + idx] = cand
             cost, viol = evaluate(zb)
@@ -345,6 +359,10 @@ class RollingOptimizer:
         field, sub = world(cols)
         field_r, sub_r = world(cols[rc])
         z0, std0, mask = z_full[:, cols], std_full[:, cols], tune[:, cols]
+        lim = p.limits
+        self._level = np.array([cfg.level_full_height and self._level_z.size > 0
+                                and spans_band(obs[int(c)], lim.h_min_m, lim.h_max_m)
+                                for c in cols], dtype=bool)
         # obstacles in reach but not searched take the values of the UAV's nearest one:
         # overlapping obstacles then bend the flow the same way (one concave blob acts
         # as one obstacle), instead of the defaults pushing into it
