@@ -204,8 +204,6 @@ class RollingOptimizer:
         self._theta_wraps = params.theta_range_rad[1] - params.theta_range_rad[0] >= (
             2.0 * math.pi - 1e-9)
         self._level_z = level_z(*params.theta_range_rad)
-        # per search column: θ kept level (set by `settings` for the columns it searches)
-        self._level: NDArray[np.bool_] = np.zeros(0, dtype=bool)
         g = self.config.theta_grid
         self._theta_grid = (np.arange(g) / g if self._theta_wraps
                             else np.linspace(0.0, 1.0, g))  # z of the coarse θ grid
@@ -220,9 +218,11 @@ class RollingOptimizer:
 
     def _search(self, z0: FloatArray, std0: FloatArray, mask: NDArray[np.bool_],
                 evaluate: Callable[[FloatArray], tuple[FloatArray, FloatArray]],
-                probing: bool = False, z_default: FloatArray | None = None
+                probing: bool = False, z_default: FloatArray | None = None,
+                level_cols: NDArray[np.bool_] | None = None
                 ) -> tuple[FloatArray, FloatArray, float, int]:
-        """Cross-entropy search over the entries of z (U, W, 3) where mask (U, W).
+        """Cross-entropy search over the entries of z (U, W, 3) where mask (U, W); θ of
+        the columns where level_cols (W,) only at the level tangents (`rolling_level`).
 
         Candidate 0 is z0 (the warm start), candidate 1 the scenario defaults (z_default
         (U, W, 3), else `_default_z` everywhere), the rest
@@ -234,9 +234,8 @@ class RollingOptimizer:
         std = std0[idx]
         best_z, best_j, n_eval = mean.copy(), math.inf, 0
         owner = idx[0]                                                       # (D,) UAV
-        cols_level = np.zeros(z0.shape[1], dtype=bool)
-        cols_level[:self._level.size] = self._level[:z0.shape[1]]
-        level = cols_level[idx[1]]                                           # (D,)
+        level = (np.zeros(idx[0].size, dtype=bool) if level_cols is None
+                 else level_cols[idx[1]])                                    # (D,)
         blocks = np.unique(owner)
         # blockwise: sampled candidate k moves only UAV blocks[k % U]'s entries, so its
         # cost difference is that UAV's (and its followers') doing, not another's noise
@@ -359,10 +358,6 @@ class RollingOptimizer:
         field, sub = world(cols)
         field_r, sub_r = world(cols[rc])
         z0, std0, mask = z_full[:, cols], std_full[:, cols], tune[:, cols]
-        lim = p.limits
-        self._level = np.array([cfg.level_full_height and self._level_z.size > 0
-                                and spans_band(obs[int(c)], lim.h_min_m, lim.h_max_m)
-                                for c in cols], dtype=bool)
         # obstacles in reach but not searched take the values of the UAV's nearest one:
         # overlapping obstacles then bend the flow the same way (one concave blob acts
         # as one obstacle), instead of the defaults pushing into it
@@ -455,8 +450,15 @@ class RollingOptimizer:
 
         z, std = z0, std0
         evals = 0
+        # the obstacles no UAV can pass over or under: θ level only (the extra columns,
+        # speed scale and virtual spheres, never)
+        level = np.zeros(z0.shape[1], dtype=bool)
+        if cfg.level_full_height and self._level_z.size:
+            lim = p.limits
+            level[:nc] = [spans_band(obs[int(c)], lim.h_min_m, lim.h_max_m) for c in cols]
         if cfg.mode == "joint":
-            z, std, best, evals = self._search(z, std, mask, evaluate, n_probe > 0, z_def)
+            z, std, best, evals = self._search(z, std, mask, evaluate, n_probe > 0, z_def,
+                                               level)
         else:
             best = 0.0
             for i in range(u_n):
@@ -467,7 +469,8 @@ class RollingOptimizer:
                 def stage(zb: FloatArray, i: int = i) -> tuple[FloatArray, FloatArray]:
                     return evaluate(zb, i + 1, i)
 
-                z, std, b_i, n = self._search(z, std, m_i, stage, n_probe > 0, z_def)
+                z, std, b_i, n = self._search(z, std, m_i, stage, n_probe > 0, z_def,
+                                              level)
                 best += b_i
                 evals += n
         z = z.copy()

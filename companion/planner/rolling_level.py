@@ -21,13 +21,10 @@ from numpy.typing import NDArray
 
 FloatArray = NDArray[np.float64]
 
-#: the shapes whose sides are vertical (their side normals level, t̂2 vertical)
-VERTICAL_SIDED = ("cylinder", "box")
-
-
 def spans_band(o: Any, h_min_m: float, h_max_m: float) -> bool:
-    """Whether the true shape of obstacle o (an `ObstacleState`) is vertical-sided and
-    covers every height of [h_min_m, h_max_m]: no way over it or under it."""
+    """Whether the true shape of obstacle o (an `ObstacleState`) is vertical-sided (a
+    cylinder or a box: side normals level, so t̂2 vertical) and covers every height of
+    [h_min_m, h_max_m]: no way over it or under it."""
     z = float(o.reference_m[2])
     if o.shape == "cylinder":
         return z <= h_min_m and z + float(o.height_m) >= h_max_m
