@@ -7,14 +7,17 @@ narrower than the turn circle, the kind of field generated world 12 flew into), 
 guidance blind to them, eq. (3) over ΔT = 1 s and the guard with the live vehicle model
 (`VehicleResponse(latency_s=0.25)`) on every 0.1 s tick, each command taking effect 0.24 s after the
 state it answers and the guard told the commands in flight (as the runtime tells it).
-Every guard call is recorded, then replayed twice, interleaved call by call (which
-path goes first alternates): the compiled path (`kernels_distance.escape_best`, what
-runs) and the previous one (escape_guard packing no field: the turns scored in numpy,
-`escape_lagged._turn_scores`, over compiled distances — the reference the compiled scores
-are tested against). Prints, per path, mean / p50 / p90 / p99 / max ms per call over all
-calls and over the heavy ones (a call that replaced the command), their ratio, the
-number of calls whose outputs differ in any bit (must be 0), and the least true-surface
-clearance flown per field (buffer 60 m). `--quick`: 3 fields.
+Every guard call is recorded, then replayed three times, interleaved call by call (which
+path goes first rotates): the compiled path with the bent escapes
+(escape_lagged_bent.py, `escape_guard.LIVE_BENDS`, off by default), the compiled path
+with the straight escapes alone (what runs), and the numpy one the compiled scoring replaced
+(escape_guard packing no field: the turns scored in numpy, `escape_lagged._turn_scores`,
+over compiled distances, straight escapes only — the reference the compiled scores are
+tested against). Prints, per path, mean / p50 / p90 / p99 / max ms per call over all
+calls and over the heavy ones (a call that replaced the command on any path), the
+ratios, the number of calls whose outputs differ in any bit between the compiled and
+numpy straight paths (must be 0), how many commands the bent escapes change, and the
+least true-surface clearance flown per field (buffer 60 m). `--quick`: 3 fields.
 """
 
 from __future__ import annotations
@@ -55,10 +58,17 @@ class _NoPack:
         return None
 
 
-def timed(gf, obs, call, numpy_path: bool) -> tuple[float, np.ndarray, np.ndarray]:
+PATHS = ("bent", "straight", "numpy")
+
+
+def timed(gf, obs, call, path: str) -> tuple[float, np.ndarray, np.ndarray]:
+    """One guard call on `path`: "bent" (compiled, with the bent escapes:
+    `escape_guard.LIVE_BENDS`), "straight" (compiled, what runs by default) or "numpy"
+    (no field packed: the turns in numpy, straight escapes only)."""
     p, v, c, rows = call
-    if numpy_path:
+    if path == "numpy":
         escape_guard.kernels_distance = _NoPack()
+    escape_guard.LIVE_BENDS = path == "bent"
     try:
         t0 = time.perf_counter()
         out, changed = guard_commands(p, v, c, gf.DT_S, obs, gf.LIM, gf.BUF_M,
@@ -66,6 +76,7 @@ def timed(gf, obs, call, numpy_path: bool) -> tuple[float, np.ndarray, np.ndarra
         return (time.perf_counter() - t0) * 1e3, out, changed
     finally:
         escape_guard.kernels_distance = kernels_distance
+        escape_guard.LIVE_BENDS = False
 
 
 def stats(ms: list[float]) -> str:
@@ -99,34 +110,40 @@ def main(argv: list[str] | None = None) -> None:
         flown.append(gf.fly_guarded(obs, p0, psi0, goal, args.secs, RESP,
                                     latency_s=LATENCY_S, in_flight=True, calls=calls))
         recorded += [(obs, c) for c in calls]
-    ms: dict[bool, list[float]] = {False: [], True: []}
-    heavy: dict[bool, list[float]] = {False: [], True: []}
-    differ = 0
+    ms: dict[str, list[float]] = {k: [] for k in PATHS}
+    heavy: dict[str, list[float]] = {k: [] for k in PATHS}
+    differ = bent_changed = 0
     for k, (obs, call) in enumerate(recorded):
         got = {}
-        for numpy_path in ((False, True) if k % 2 == 0 else (True, False)):
-            t, out, changed = timed(gf, obs, call, numpy_path)
-            got[numpy_path] = (out, changed)
-            ms[numpy_path].append(t)
-        if not (np.array_equal(got[False][0], got[True][0])
-                and np.array_equal(got[False][1], got[True][1])):
+        order = PATHS[k % 3:] + PATHS[:k % 3]          # which path goes first rotates
+        for path in order:
+            t, out, changed = timed(gf, obs, call, path)
+            got[path] = (out, changed)
+            ms[path].append(t)
+        if not (np.array_equal(got["straight"][0], got["numpy"][0])
+                and np.array_equal(got["straight"][1], got["numpy"][1])):
             differ += 1
-        if got[False][1].any():
-            for path in (False, True):
+        if not np.array_equal(got["bent"][0], got["straight"][0]):
+            bent_changed += 1
+        if got["bent"][1].any() or got["straight"][1].any():
+            for path in PATHS:
                 heavy[path].append(ms[path][-1])
     print(f"{len(recorded)} guard calls from {len(seeds)} fields x {args.secs:g} s "
-          f"({len(heavy[False])} replaced the command)")
-    print(f"least clearance flown per field (buffer {gf.BUF_M:g} m): "
-          + ", ".join(f"{m:.1f}" for m in flown) + f"; least {min(flown):.1f} m")
+          f"({len(heavy['bent'])} replaced the command on a path)")
+    print(f"least clearance flown per field (buffer {gf.BUF_M:g} m, the default guard): " + ", ".join(f"{m:.1f}" for m in flown) + f"; least {min(flown):.1f} m")
     for label, data in (("all calls", ms), ("heavy calls", heavy)):
         print(f"{label}:")
-        print(f"  compiled    ms  {stats(data[False])}")
-        print(f"  numpy turns ms  {stats(data[True])}")
-        if data[False]:
-            mean = np.mean(data[False]) / np.mean(data[True])
-            p99 = np.percentile(data[False], 99) / np.percentile(data[True], 99)
-            print(f"  ratio compiled / numpy turns: mean {mean:.2f}, p99 {p99:.2f}")
-    print(f"calls whose outputs differ between the paths: {differ}")
+        print(f"  compiled, bent escapes ms  {stats(data['bent'])}")
+        print(f"  compiled, straight     ms  {stats(data['straight'])}")
+        print(f"  numpy turns, straight  ms  {stats(data['numpy'])}")
+        if data["bent"]:
+            for a, b in (("bent", "straight"), ("straight", "numpy")):
+                mean = np.mean(data[a]) / np.mean(data[b])
+                p99 = np.percentile(data[a], 99) / np.percentile(data[b], 99)
+                print(f"  ratio {a} / {b}: mean {mean:.2f}, p99 {p99:.2f}")
+    print(f"calls whose outputs differ between compiled and numpy (straight; must be 0): "
+          f"{differ}")
+    print(f"calls whose command the bent escapes change: {bent_changed}")
     print(f"load average (1, 5, 15 min) after: {load()}")
 
 

@@ -22,7 +22,8 @@ before it gets there. The rule, per UAV and step (dt), with thr = buffer_m + MAR
   Where no straight escape of a command is clear and every near obstacle is static,
   its *bent* escapes are tried too: the chords turn frac·ω_max·dt further each
   (frac in `escape_paths.BENDS`, ±1/4 and ±1/2: wide level turns at v_min), then the
-  full turn (the analytic escapes; the lagged ones of live runs have none yet), so
+  full turn (the analytic escapes; the lagged ones of live runs have them too,
+  escape_lagged_bent.py, but off: `LIVE_BENDS`), so
   the guard no longer refuses a curved passage the flow can fly (the straights of a
   UAV in a gap between cylinders all met a wall; generated world 164 was held circling
   in front of one for 100 s). Each bend is a candidate heading at v_min, level, so the
@@ -85,7 +86,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.planner import guard_team, kernels_distance
+from companion.planner import escape_paths, guard_team, kernels_distance
 from companion.planner.escape_flee import flee_candidates, flee_scores, lagged_flee_scores
 from companion.planner.escape_lagged import (
     MAX_TURN_STARTS,
@@ -96,6 +97,7 @@ from companion.planner.escape_lagged import (
     lagged_scores,
     latency_state,
 )
+from companion.planner.escape_lagged_bent import latency_heads
 from companion.planner.escape_paths import (
     _HEADING_EPS_MPS,
     N_CIRCLE,
@@ -114,6 +116,9 @@ MARGIN_M = 1.0
 N_HEADINGS = 9
 #: a team-mate a give-way could not keep clear gives way in turn (tests, benchmarks)
 GIVE_WAY_BACK = True
+#: the live (lagged) guard's bent escapes (escape_lagged_bent.py): off, measured worse
+#: at the demo's 10× (docs/iifds.md, "Bent escapes live"; tests, benchmarks)
+LIVE_BENDS = False
 #: instants over a lap (ΔT + 2π/ω_max) at which a give-way is judged against moving threats
 MOVER_SAMPLES = 14
 #: lagged candidates are scored this many at a time, nearest first
@@ -285,13 +290,20 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
         threat's snapshot, an escape lets the threat close in (measured, docs/iifds.md)."""
         return not any(o.id in mover_ids for o in near)
 
-    def lag_of(i: int, near: list) -> tuple[Any, Any]:
-        """The packed field and the state after the latency (lagged guard), else None."""
+    def lagged_bends(near: list) -> tuple[float, ...]:
+        """The lagged escapes' bends (escape_lagged_bent.py), with `LIVE_BENDS`, where
+        `bent_ok`."""
+        return tuple(escape_paths.BENDS) if LIVE_BENDS and bent_ok(near) else ()
+
+    def lag_of(i: int, near: list) -> tuple[Any, Any, Any]:
+        """The packed field, the state after the latency and the headings over it
+        (lagged guard), else None."""
         if response is None:
-            return None, None
-        return kernels_distance.pack(near) if near else None, latency_state(
-            p_m[i], v_prev_mps[i], limits, response,
-            None if in_flight is None else in_flight[i])
+            return None, None, None
+        sent = None if in_flight is None else in_flight[i]
+        return (kernels_distance.pack(near) if near else None,
+                latency_state(p_m[i], v_prev_mps[i], limits, response, sent),
+                latency_heads(v_prev_mps[i], sent, limits, response))
 
     def choose(i: int, cand: FloatArray, order: NDArray[np.int64], n_ok: int,
                near: list, lag: tuple[Any, Any]) -> tuple[int, FloatArray]:
@@ -312,12 +324,13 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
                     if reserve < 0:
                         reserve = int(k)
             return reserve, score
-        field, start = lag
+        field, start, before = lag
         return _lagged_pick(score, order, n_ok, lambda block, deep: lagged_scores(
             p_m[i], v_prev_mps[i], cand[block], dt_s, limits, near, thr, _min_distances,
             response, MAX_TURN_STARTS + 1 if deep else SHALLOW_STARTS,
             DEEP_STRIDE if deep else 1, field,
-            shallow_best=score[block] if deep else None, start=start)), score
+            shallow_best=score[block] if deep else None, start=start,
+            bends=lagged_bends(near), before=before)), score
 
     for i in range(out.shape[0]):
         c = out[i]
@@ -343,7 +356,8 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
         else:
             viable = lagged_scores(p_m[i], v_prev_mps[i], c[None], dt_s, limits, near, thr,
                                    _min_distances, response, field=lag[0],
-                                   start=lag[1])[0] >= 0
+                                   start=lag[1], bends=lagged_bends(near),
+                                   before=lag[2])[0] >= 0
         if viable and fleeing:
             viable = flee_of(i, c[None], flee_obs, lag)[0] >= 0
         if viable:

@@ -25,7 +25,9 @@ re-issued every tick, so the heading error stays ≥ ω_max·τ_ψ and the turn 
 straights keep the flight-path angle reached, the height held inside the altitude band;
 the turns level off with τ_γ. Escape j + 1 flown one tick is escape j from the next
 state, so, as with the instant escapes, a sent command's escape stays a candidate
-(`guard_commands` offers "hold the heading at v_min" and the extreme turns).
+(`guard_commands` offers "hold the heading at v_min" and the extreme turns). Bent
+escapes (the run turning a little every tick) are escape_lagged_bent.py's, scored here
+when asked (`bends`; off by default, escape_guard.LIVE_BENDS).
 
 The latency (state measured → command in effect) is flown with the commands already
 sent and not yet replaced (`in_flight`, kept by the runtime in a `SentLog`): modelled as
@@ -45,7 +47,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from companion.planner import kernels_distance
+from companion.planner import escape_lagged_bent, kernels_distance
 
 FloatArray = NDArray[np.float64]
 
@@ -300,28 +302,40 @@ def lagged_scores(p: FloatArray, v_now: FloatArray, cands: FloatArray, dt_s: flo
                   starts: int = MAX_TURN_STARTS + 1, stride: int = 1,
                   field: kernels_distance.StaticField | None = None,
                   shallow_best: FloatArray | None = None,
-                  start: tuple[FloatArray, float, float, float] | None = None) -> FloatArray:
+                  start: tuple[FloatArray, float, float, float] | None = None,
+                  bends: tuple[float, ...] = (),
+                  before: FloatArray | None = None) -> FloatArray:
     """Per candidate (C,), its best lagged escape's worst margin (true distance − thr,
     less the sampling lip); ≥ 0 is viable.
 
     `distances(near, points, times)` is the least signed true-surface distance over near
-    (escape_paths._min_distances). Each escape turn is sampled every sample_s while the
-    UAV still slows and its flight-path angle levels off, then at N_CIRCLE fixed angles
-    round the circle it then flies (so the continuation of an escape, one tick later, is
-    judged on the same circle). Escapes are scored in chunks of turn starts; a candidate
-    leaves the chunks once it has a viable escape or its straight has come nearer than
-    thr. starts: only the turn starts 0 … starts − 1 (the guard's shallow first pass);
-    stride: beyond SHALLOW_STARTS, only every stride-th turn start (the guard's deep pass
-    over all candidates, which is the costly one when nothing is viable). field: near
-    packed (`kernels_distance.pack`, static spheres, boxes and cylinders only): then the
-    turns are scored by the compiled `kernels_distance.escape_best` (the same samples,
-    each escape left once it cannot beat its candidate's best), `distances` unused.
-    shallow_best: these candidates' scores from a pass with starts ≤ SHALLOW_STARTS;
-    those turn starts are not scored again (the result is the same). start: the
-    vehicle when the command takes effect, `latency_state` of the commands in flight
-    (default: none in flight; `fly_tick`).
+    (escape_paths._min_distances). Each escape turn is sampled every sample_s while the UAV
+    still slows and its flight-path angle levels off, then at N_CIRCLE fixed angles round
+    the circle it then flies (so the continuation of an escape, one tick later, is judged on
+    the same circle). Escapes are scored in chunks of turn starts; a candidate leaves the
+    chunks once it has a viable escape or its straight has come nearer than thr (with bends,
+    than thr plus its best escape's score: a candidate with no viable escape then keeps the
+    best it has, not only the turn at once, for the guard's least-bad choice, so that a bent
+    escape's continuation that falls a little short is still preferred). starts: only the
+    turn starts 0 … starts − 1 (the guard's shallow first pass); stride: beyond
+    SHALLOW_STARTS, only every stride-th turn start (the guard's deep pass over all
+    candidates, which is the costly one when nothing is viable). field: near packed
+    (`kernels_distance.pack`, static spheres, boxes and cylinders only): then the turns are
+    scored by the compiled `kernels_distance.escape_best` (the same samples, each escape
+    left once it cannot beat its candidate's best), `distances` unused. shallow_best: these
+    candidates' scores from a pass with starts ≤ SHALLOW_STARTS; those turn starts are not
+    scored again (the result is the same). start: the vehicle when the command takes effect,
+    `latency_state` of the commands in flight (default: none in flight; `fly_tick`). bends
+    (with field): the candidates the straight escapes leave without a viable one are scored
+    on bent escapes too, bent by these fractions of ω_max·dt (escape_lagged_bent.py), on the
+    same turn starts; before: the headings over the latency window
+    (`escape_lagged_bent.latency_heads`; default: held at v_now's). Only the candidates
+    before the first one the straight escapes make viable (in the order given) are scored on
+    bent escapes: the guard takes the first viable candidate, so the later ones' scores stay
+    their straight ones.
     """
     n_c = cands.shape[0]
+    skip_short = not bends          # with the bends, a candidate keeps its best escape
     pos1, v1, psi1, g1 = fly_tick(p, v_now, cands, limits, resp, start=start)
     omega = resp.turn_rate_rad_s(limits.omega_max_rad_s, dt_s)
     v_min = limits.v_min_mps
@@ -366,29 +380,54 @@ def lagged_scores(p: FloatArray, v_now: FloatArray, cands: FloatArray, dt_s: flo
         hd = psi1[None, :, None] + np.array([1.0, -1.0])[:, None, None] * ang[None, None, :]
         cos_hd, sin_hd = np.cos(hd), np.sin(hd)                          # (2, C, L)
         escape_best = kernels_distance.kernel("escape_best")
+        straight_turned = np.zeros((n_c, n_line + 1))
+        straight_level = np.ones((n_c, n_line + 1))
+    chunks = []
     for lo, hi in zip(_CHUNKS, _CHUNKS[1:] + (n_j,), strict=True):
         hi = min(hi, n_j)
-        if lo >= hi or not live.any():
+        if lo >= hi:
             break
-        cs = np.flatnonzero(live)
         js = np.arange(lo, hi)
         js = js[((js < SHALLOW_STARTS) & (shallow_best is None))
                 | ((js >= SHALLOW_STARTS) & ((js - SHALLOW_STARTS) % stride == 0))]
+        chunks.append(js)
+        if not live.any():
+            continue
+        cs = np.flatnonzero(live)
         if js.size == 0:
             continue
         m = js * m_tick
         if field is not None:
             escape_best(cs, m, line, ds, cos_hd, sin_hd, tan_turn, psi1, spd, lo_z[:, 0],
-                        hi_z[:, 0], lip, prefix, omega, hs, thr, _COS, _SIN, field.kind,
-                        field.ref, field.dims, best)
+                        hi_z[:, 0], lip, prefix, straight_turned, straight_level, omega,
+                        hs, thr, skip_short, _COS, _SIN, field.kind, field.ref, field.dims,
+                        best)
         else:
-            ok = (prefix[cs][:, m] >= thr) | (m == 0)[None, :]   # j = 0 scores the least bad
+            ok = (prefix[cs][:, m] >= thr) | (m == 0)[None, :] | (not skip_short)
             got = _turn_scores(m, line[cs], t_line, ds[cs], spd[cs], ang, tan_turn[cs],
                                psi1[cs], omega, hs, lo_z[cs], hi_z[cs], near, distances,
                                lip[cs])                                # (Ca, J)
             score = np.where(ok, np.minimum(prefix[cs][:, m], got) - thr, -np.inf)
             best[cs] = np.maximum(best[cs], score.max(axis=1))
-        live &= (best < 0.0) & (prefix[:, min(hi, n_j - 1) * m_tick] >= thr)
+        # left once viable, or once its straight came nearer than thr (with the bends:
+        # than thr plus its best escape's score, which it may still raise)
+        end = prefix[:, min(hi, n_j - 1) * m_tick] - thr
+        live &= (best < 0.0) & ((end >= 0.0) if skip_short else (end > best))
+    # the bends: for the candidates before the first viable one (the guard takes the
+    # first viable candidate in the order it gives them, `escape_guard._lagged_pick`)
+    first = int(np.argmax(best >= 0.0)) if np.any(best >= 0.0) else n_c
+    if bends and field is not None and n_line > 0 and first > 0:
+        cs = np.arange(first)
+        arrays = {"pos1": pos1, "psi1": psi1, "g1": g1, "spd": spd, "ds": ds,
+                  "cos_hd": cos_hd, "sin_hd": sin_hd, "tan_turn": tan_turn, "lo_z": lo_z,
+                  "hi_z": hi_z, "lip": lip, "n_line": n_line, "m_tick": m_tick,
+                  "omega": omega, "hs": hs, "circ_cos": _COS, "circ_sin": _SIN,
+                  "cmd_heads": np.where(np.hypot(cands[:, 0], cands[:, 1]) > 1e-6,
+                                        np.arctan2(cands[:, 1], cands[:, 0]), psi1),
+                  "before": (escape_lagged_bent.latency_heads(v_now, None, limits, resp)
+                             if before is None else before), "best": best}
+        best[cs] = escape_lagged_bent.bent_best(cs, chunks, arrays, field, thr, bends,
+                                                dt_s, limits, resp)
     return best
 
 

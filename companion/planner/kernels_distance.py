@@ -3,8 +3,9 @@
 Owns `min_distance` (the kernel) and `static_min_distance_m`, the escape guard's
 distance from many sample points to the nearest of its near static obstacles, with
 `escape_best` (the lagged escapes' turns scored), `lagged_law` (the lagged vehicle
-model's Euler steps, escape_lagged.py) and `flee_steps` (the live flees', escape_flee.py): the same
-exact formulas as companion.geometry for spheres, boxes and vertical cylinders (tested
+model's Euler steps, escape_lagged.py), `bent_heads` (its bent runs' headings,
+escape_lagged_bent.py) and `flee_steps` (the live flees', escape_flee.py): the same exact
+formulas as companion.geometry for spheres, boxes and vertical cylinders (tested
 against it), fused into one loop over points × obstacles with no temporaries. The lagged
 escapes of escape_lagged.py sample tens of thousands of points per guarded UAV and step;
 in numpy (`geometry.signed_distance_m` per obstacle) that took 150 ms for a 5-UAV team
@@ -96,18 +97,24 @@ def min_distance(points, kind, ref, dims, out):  # pragma: no cover - compiled
 
 
 @_kernel(lambda: _void(_ro(1, _I8), _ro(1, _I8), _ro(3), _ro(2), _ro(3), _ro(3), _ro(2),
-                       _ro(1), _ro(2), _ro(1), _ro(1), _ro(1), _ro(2), _F8, _F8, _F8,
-                       _ro(1), _ro(1), _ro(1, _I8), _ro(2), _ro(2), _rw(1)))
+                       _ro(1), _ro(2), _ro(1), _ro(1), _ro(1), _ro(2), _ro(2), _ro(2), _F8,
+                       _F8, _F8, _B1, _ro(1), _ro(1), _ro(1, _I8), _ro(2), _ro(2), _rw(1)))
 def escape_best(cs, m, line, ds, cos_hd, sin_hd, tan_turn, psi1, spd, lo_z, hi_z, lip,
-                prefix, omega, hs, thr, circ_cos, circ_sin, kind, ref, dims,
-                best):  # pragma: no cover - compiled
+                prefix, turned, z_scale, omega, hs, thr, skip_short, circ_cos, circ_sin,
+                kind, ref, dims, best):  # pragma: no cover - compiled
     """best[c] = max(best[c], the lagged escapes' scores) for the candidates cs and the
     turn starts at straight samples m (escape_lagged._turn_scores, the same samples in
     the same order): per escape (c, j, side), min(prefix[c, m_j], the least distance less
-    lip[c] over the turn's L spiral samples and the circle after them) − thr. An escape
-    is left as soon as its running minimum is no more than best[c] (it cannot raise the
-    maximum: the result is the same as scoring it in full), and skipped when j > 0 and
-    its straight already came nearer than thr (escape_lagged's rule). Points that cannot
+    lip[c] over the turn's L spiral samples and the circle after them) − thr. The turn
+    from sample m_j starts turned[c, m_j] (rad) off psi1[c] (its spiral's headings
+    cos_hd, sin_hd rotated by it) with its climb scaled by z_scale[c, m_j]: 0 and 1 on a
+    straight, the heading and the levelling reached on a bent escape
+    (escape_lagged_bent.py). An escape is left as soon as its running minimum is no
+    more than best[c] (it cannot raise the maximum: the result is the same as scoring
+    it in full), so one whose straight already came nearer than best[c] + thr is not
+    scored at all; with skip_short, neither is one (j > 0) whose straight came nearer
+    than thr (a candidate with no viable escape is then scored on turning at once
+    alone). Points that cannot
     lower an escape's minimum (by the Lipschitz bound from the last point computed) are
     not computed."""
     n_turn = tan_turn.shape[1]
@@ -117,8 +124,9 @@ def escape_best(cs, m, line, ds, cos_hd, sin_hd, tan_turn, psi1, spd, lo_z, hi_z
         for jj in range(m.shape[0]):
             jm = m[jj]
             pm = prefix[c, jm]
-            if jm > 0 and not pm >= thr:
+            if skip_short and jm > 0 and not pm >= thr:
                 continue
+            co, so, zk = math.cos(turned[c, jm]), math.sin(turned[c, jm]), z_scale[c, jm]
             for s in range(2):
                 sign = 1.0 - 2.0 * s
                 run = pm - thr
@@ -133,9 +141,9 @@ def escape_best(cs, m, line, ds, cos_hd, sin_hd, tan_turn, psi1, spd, lo_z, hi_z
                 ex, ey, ez, de = x, y, z, -math.inf
                 for q in range(n_turn):
                     seg = ds[c, jm + q]
-                    ax += seg * cos_hd[s, c, q]
-                    ay += seg * sin_hd[s, c, q]
-                    az += seg * tan_turn[c, q]
+                    ax += seg * (cos_hd[s, c, q] * co - sin_hd[s, c, q] * so)
+                    ay += seg * (sin_hd[s, c, q] * co + cos_hd[s, c, q] * so)
+                    az += seg * tan_turn[c, q] * zk
                     x, y = bx + ax, by + ay
                     z = min(max(bz + az, lo_z[c]), hi_z[c])
                     gap = math.sqrt((x - ex) ** 2 + (y - ey) ** 2 + (z - ez) ** 2)
@@ -151,7 +159,7 @@ def escape_best(cs, m, line, ds, cos_hd, sin_hd, tan_turn, psi1, spd, lo_z, hi_z
                 if run <= best[c]:
                     continue
                 r = spd[c, jm + n_turn - 1] / omega
-                psi_end = psi1[c] + sign * omega * n_turn * hs
+                psi_end = psi1[c] + turned[c, jm] + sign * omega * n_turn * hs
                 cx = x - sign * r * math.sin(psi_end)
                 cy = y + sign * r * math.cos(psi_end)
                 for q in range(n_circ):
@@ -224,6 +232,48 @@ def flee_steps(pts, head, v, sign, left, w_h, h, v_min, v_max, accel,
                 sp = v_new
                 pts[c, j, k, 0] = x
                 pts[c, j, k, 1] = y
+
+
+@_kernel(lambda: _void(_ro(1), _ro(1), _ro(1), _I8, _I8, _F8, _F8, _F8, _F8, _rw(3)))
+def bent_heads(before, cmd, delta, steps, n_ticks, lag_steps, h, tau_psi, omega,
+               heads):  # pragma: no cover - compiled
+    """The heading of a bent run at each Euler step (escape_lagged_bent.py), per
+    candidate c and bend b, in place in heads (C, B, (n_ticks + 1) · steps + 1): from
+    the heading when the candidate takes effect (before[-1]), the candidate's tick under
+    the absolute heading command cmd[c], then n_ticks ticks each commanded the heading
+    read lag_steps steps before its start plus delta[b] (before (A,): the headings over
+    the latency window before that, one a step; read earlier than its start, its first).
+    The heading law of `lagged_law` (rate (ψ_cmd − ψ)/τ_ψ within ±ω_max)."""
+    two_pi = 2.0 * math.pi
+    n_a = before.shape[0] - 1
+    for c in range(heads.shape[0]):
+        for b in range(heads.shape[1]):
+            p = before[n_a]
+            heads[c, b, 0] = p
+            for k in range(n_ticks + 1):
+                if k == 0:
+                    target = cmd[c]
+                else:           # the heading read lag_steps before this tick's start
+                    at = k * steps - lag_steps           # steps from the candidate's start
+                    if at >= 0.0:
+                        i = min(int(at), (n_ticks + 1) * steps - 1)
+                        f = at - i
+                        seen = heads[c, b, i] + f * (
+                            (heads[c, b, i + 1] - heads[c, b, i] + math.pi) % two_pi - math.pi)
+                    else:
+                        a = at + n_a
+                        if a <= 0.0:
+                            seen = before[0]
+                        else:
+                            i = min(int(a), n_a - 1)
+                            f = a - i
+                            seen = before[i] + f * (
+                                (before[i + 1] - before[i] + math.pi) % two_pi - math.pi)
+                    target = seen + delta[b]
+                for q in range(k * steps, (k + 1) * steps):
+                    e = (target - p + math.pi) % two_pi - math.pi
+                    p = p + min(max(e / tau_psi, -omega), omega) * h
+                    heads[c, b, q + 1] = p
 
 
 @dataclass(frozen=True, slots=True)
