@@ -130,7 +130,8 @@ def main(argv: list[str] | None = None) -> None:
                 heavy[path].append(ms[path][-1])
     print(f"{len(recorded)} guard calls from {len(seeds)} fields x {args.secs:g} s "
           f"({len(heavy['bent'])} replaced the command on a path)")
-    print(f"least clearance flown per field (buffer {gf.BUF_M:g} m, the default guard): " + ", ".join(f"{m:.1f}" for m in flown) + f"; least {min(flown):.1f} m")
+    print(f"least clearance flown per field (buffer {gf.BUF_M:g} m, the default guard): "
+          + ", ".join(f"{m:.1f}" for m in flown) + f"; least {min(flown):.1f} m")
     for label, data in (("all calls", ms), ("heavy calls", heavy)):
         print(f"{label}:")
         print(f"  compiled, bent escapes ms  {stats(data['bent'])}")

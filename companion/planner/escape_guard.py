@@ -97,7 +97,7 @@ from companion.planner.escape_lagged import (
     lagged_scores,
     latency_state,
 )
-from companion.planner.escape_lagged_bent import latency_heads
+from companion.planner.escape_lagged_bent import bent_candidates
 from companion.planner.escape_paths import (
     _HEADING_EPS_MPS,
     N_CIRCLE,
@@ -295,20 +295,36 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
         `bent_ok`."""
         return tuple(escape_paths.BENDS) if LIVE_BENDS and bent_ok(near) else ()
 
-    def lag_of(i: int, near: list) -> tuple[Any, Any, Any]:
-        """The packed field, the state after the latency and the headings over it
-        (lagged guard), else None."""
+    def lag_of(i: int, near: list) -> tuple[Any, Any]:
+        """The packed field and the state after the latency (lagged guard), else None."""
         if response is None:
-            return None, None, None
+            return None, None
+        return kernels_distance.pack(near) if near else None, latency_state(
+            p_m[i], v_prev_mps[i], limits, response,
+            None if in_flight is None else in_flight[i])
+
+    def candidates_of(i: int, c: FloatArray) -> tuple[FloatArray, NDArray[np.int64]]:
+        """`_candidates`, and live with `LIVE_BENDS` the commands that continue a bent
+        run from the last command sent (escape_lagged_bent.bent_candidates); and the
+        rows of those."""
+        cand = _candidates(p_m[i], v_prev_mps[i], c, dt_s, limits, response is not None)
         sent = None if in_flight is None else in_flight[i]
-        return (kernels_distance.pack(near) if near else None,
-                latency_state(p_m[i], v_prev_mps[i], limits, response, sent),
-                latency_heads(v_prev_mps[i], sent, limits, response))
+        if response is None or not LIVE_BENDS or sent is None or len(sent) == 0:
+            return cand, np.zeros(0, dtype=np.int64)
+        more = bent_candidates(np.asarray(sent)[-1, 1:], tuple(escape_paths.BENDS), limits,
+                               response)
+        return (np.concatenate([cand, more]),
+                np.arange(cand.shape[0], cand.shape[0] + more.shape[0]))
 
     def choose(i: int, cand: FloatArray, order: NDArray[np.int64], n_ok: int,
-               near: list, lag: tuple[Any, Any]) -> tuple[int, FloatArray]:
+               near: list, lag: tuple[Any, Any], cont: NDArray[np.int64]
+               ) -> tuple[int, FloatArray]:
         """The first viable candidate of `order` (a spacing-keeping one, of the first
-        n_ok, if any is viable; else the first viable), -1 if none; and the scores."""
+        n_ok, if any is viable; else the first viable), -1 if none; and the scores.
+        Live, the bent escapes are scored only for the _BLOCK candidates first in
+        `order` and the continuations of a bent run (cont): that bounds their cost
+        where nothing is viable, and a sent bent escape's continuation is always
+        among them."""
         score = np.full(cand.shape[0], -np.inf)
         if not near:                            # only a threat's flees to keep (FLEE)
             score[order] = 0.0
@@ -324,13 +340,14 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
                     if reserve < 0:
                         reserve = int(k)
             return reserve, score
-        field, start, before = lag
+        field, start = lag
+        bendable = np.concatenate([order[:_BLOCK], cont])
         return _lagged_pick(score, order, n_ok, lambda block, deep: lagged_scores(
             p_m[i], v_prev_mps[i], cand[block], dt_s, limits, near, thr, _min_distances,
             response, MAX_TURN_STARTS + 1 if deep else SHALLOW_STARTS,
             DEEP_STRIDE if deep else 1, field,
             shallow_best=score[block] if deep else None, start=start,
-            bends=lagged_bends(near), before=before)), score
+            bends=lagged_bends(near), bent_rows=np.isin(block, bendable))), score
 
     for i in range(out.shape[0]):
         c = out[i]
@@ -356,13 +373,12 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
         else:
             viable = lagged_scores(p_m[i], v_prev_mps[i], c[None], dt_s, limits, near, thr,
                                    _min_distances, response, field=lag[0],
-                                   start=lag[1], bends=lagged_bends(near),
-                                   before=lag[2])[0] >= 0
+                                   start=lag[1], bends=lagged_bends(near))[0] >= 0
         if viable and fleeing:
             viable = flee_of(i, c[None], flee_obs, lag)[0] >= 0
         if viable:
             continue
-        cand = _candidates(p_m[i], v_prev_mps[i], c, dt_s, limits, response is not None)
+        cand, cont = candidates_of(i, c)
         if fleeing:
             cand = np.concatenate([cand, flee_candidates(v_prev_mps[i], dt_s, omega,
                                                          limits.v_max_mps, N_HEADINGS)])
@@ -375,7 +391,7 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
             keep = flees[order] >= 0
             n_ok = int(keep[:n_ok].sum())
             order = order[keep]
-        pick, score = choose(i, cand, order, n_ok, near, lag)
+        pick, score = choose(i, cand, order, n_ok, near, lag, cont)
         if pick < 0 and fleeing:
             out[i] = cand[int(np.argmax(flees))]   # a threat left no escape: the best flee
         else:
@@ -410,7 +426,7 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
                            limits.v_max_mps)
         if sp_c is None or sp_c[0] >= 0.0:
             return
-        cand = _candidates(p_m[i], v_prev_mps[i], c, dt_s, limits, response is not None)
+        cand, cont = candidates_of(i, c)
         sp = team_scores(0, cand, p_m[rows], out[rows], spacing_m, far_m, horizon_s,
                          limits.v_max_mps)
         better = sp > sp_c[0]                   # only what keeps more than c does
@@ -432,7 +448,7 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
         order, n_ok = _candidate_order(cand[better], c, sp[better])
         order = np.flatnonzero(better)[order]
         pick = (int(order[0]) if near is None
-                else choose(i, cand, order, n_ok, near, lag)[0])
+                else choose(i, cand, order, n_ok, near, lag, cont)[0])
         if pick < 0:                            # c: viable, the nearest to itself
             return
         out[i] = cand[pick]                     # (not `changed`: no obstacle refused c)

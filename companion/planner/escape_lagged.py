@@ -304,7 +304,7 @@ def lagged_scores(p: FloatArray, v_now: FloatArray, cands: FloatArray, dt_s: flo
                   shallow_best: FloatArray | None = None,
                   start: tuple[FloatArray, float, float, float] | None = None,
                   bends: tuple[float, ...] = (),
-                  before: FloatArray | None = None) -> FloatArray:
+                  bent_rows: NDArray[np.bool_] | None = None) -> FloatArray:
     """Per candidate (C,), its best lagged escape's worst margin (true distance − thr,
     less the sampling lip); ≥ 0 is viable.
 
@@ -327,15 +327,17 @@ def lagged_scores(p: FloatArray, v_now: FloatArray, cands: FloatArray, dt_s: flo
     scored again (the result is the same). start: the vehicle when the command takes effect,
     `latency_state` of the commands in flight (default: none in flight; `fly_tick`). bends
     (with field): the candidates the straight escapes leave without a viable one are scored
-    on bent escapes too, bent by these fractions of ω_max·dt (escape_lagged_bent.py), on the
-    same turn starts; before: the headings over the latency window
-    (`escape_lagged_bent.latency_heads`; default: held at v_now's). Only the candidates
-    before the first one the straight escapes make viable (in the order given) are scored on
-    bent escapes: the guard takes the first viable candidate, so the later ones' scores stay
-    their straight ones.
+    on bent escapes too, their heading ramped by these fractions of ω_max a second
+    (escape_lagged_bent.py), on the same turn starts. Only the candidates before the first
+    one the straight escapes make viable (in the order given) are scored on bent escapes:
+    the guard takes the first viable candidate, so the later ones' scores stay their
+    straight ones; bent_rows (C,) bool: only those candidates may be (the guard's bound
+    on their cost).
     """
     n_c = cands.shape[0]
     skip_short = not bends          # with the bends, a candidate keeps its best escape
+    if start is None:
+        start = latency_state(p, v_now, limits, resp)
     pos1, v1, psi1, g1 = fly_tick(p, v_now, cands, limits, resp, start=start)
     omega = resp.turn_rate_rad_s(limits.omega_max_rad_s, dt_s)
     v_min = limits.v_min_mps
@@ -416,18 +418,19 @@ def lagged_scores(p: FloatArray, v_now: FloatArray, cands: FloatArray, dt_s: flo
     # the bends: for the candidates before the first viable one (the guard takes the
     # first viable candidate in the order it gives them, `escape_guard._lagged_pick`)
     first = int(np.argmax(best >= 0.0)) if np.any(best >= 0.0) else n_c
-    if bends and field is not None and n_line > 0 and first > 0:
-        cs = np.arange(first)
+    cs = np.arange(first)
+    if bent_rows is not None:
+        cs = cs[np.asarray(bent_rows, dtype=bool)[:first]]
+    if bends and field is not None and n_line > 0 and cs.size:
         arrays = {"pos1": pos1, "psi1": psi1, "g1": g1, "spd": spd, "ds": ds,
                   "cos_hd": cos_hd, "sin_hd": sin_hd, "tan_turn": tan_turn, "lo_z": lo_z,
                   "hi_z": hi_z, "lip": lip, "n_line": n_line, "m_tick": m_tick,
                   "omega": omega, "hs": hs, "circ_cos": _COS, "circ_sin": _SIN,
                   "cmd_heads": np.where(np.hypot(cands[:, 0], cands[:, 1]) > 1e-6,
                                         np.arctan2(cands[:, 1], cands[:, 0]), psi1),
-                  "before": (escape_lagged_bent.latency_heads(v_now, None, limits, resp)
-                             if before is None else before), "best": best}
+                  "psi_eff": start[2], "best": best}
         best[cs] = escape_lagged_bent.bent_best(cs, chunks, arrays, field, thr, bends,
-                                                dt_s, limits, resp)
+                                                limits, resp)
     return best
 
 

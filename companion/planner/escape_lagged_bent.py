@@ -1,28 +1,33 @@
 """The lagged escape guard's bent escapes: the live counterpart of escape_paths' `BENDS`.
 
-Owns `bent_paths` (where a vehicle with the lags of a `VehicleResponse` goes when it is
-told, every tick, its own heading plus a fixed bend at v_min, level) and `bent_best`
-(the best lagged escape of each candidate that turns off such a bent run, scored by the
+Owns `bent_turns` and `bent_paths` (where a vehicle with the lags of a
+`VehicleResponse` goes when its commanded heading is ramped a little every tick, at
+v_min, level), `bent_candidates` (the commands that continue such a run) and `bent_best`
+(the best lagged escape of each candidate that turns off a bent run, scored by the
 compiled `kernels_distance.escape_best`). `escape_lagged.lagged_scores` calls them for
 the candidates its straight escapes leave without a viable one, where every near
-obstacle is static (docs/iifds.md, "Bent escapes live").
+obstacle is static, when the guard asks (`escape_guard.LIVE_BENDS`; docs/iifds.md,
+"Bent escapes live").
 
-Why: the lagged guard's escapes ran straight at the heading reached and then turned at
+Why: the lagged guard's escapes run straight at the heading reached and then turn at
 ω_max. In a curved gap every such straight meets a wall and the turn does not fit, so
-the live guard refused a passage the flow can fly and held the UAV circling in front of
-it (generated world 164 at 4×: uav1 circled at v_min for 26 s before the gap between
-random1 and random2, then went round random1), as the headless guard did before its
-bent escapes.
+the live guard refuses a passage the flow can fly and holds the UAV circling in front of
+it (generated world 164 at 4×: uav1 at v_min for 24–53 s before the gap between random1
+and random2, then sent round random1), as the headless guard did before its bent
+escapes.
 
-The model: the command of a bent run is the vehicle's heading at the tick's start plus
-δ = frac · ω_max · ΔT (frac in `escape_paths.BENDS`), at v_min, level. Those are the
-guard's candidate headings ψ_prev ± ¼ and ½ of ω_max·ΔT at v_min, level
-(`escape_guard._candidates`), so the command that continues a sent bent escape is a
-candidate, and its escape is the same run one tick shorter: the static invariant of
-escape_guard's docstring carries over, as it does headless. With the heading lag each
-tick turns the vehicle by the same Δ(δ) (< δ: the heading error decays with τ_ψ, at
-most ω_max); the emulator's Euler steps (sim_vehicle/dynamics.py) give Δ and the chord
-directions within a tick. The speed slows towards v_min as on the straight escapes
+The model: after the candidate's tick, the k-th tick of a bent run commands the
+candidate's heading + k · frac · ω_max · tick (frac in `escape_paths.BENDS`: ±¼, ±½),
+at v_min, level — a heading ramp, which the vehicle follows at frac · ω_max after its
+heading lag settles (radii 229 and 115 m at 30 m/s, as headless). The ramp is built on
+the commands sent, not on the heading measured: a first version added the bend to the
+measured heading each tick, and then how fast the vehicle turns depends on the latency
+(9.5 °/s against 13.6 °/s for ¼ at 0.25 s against 0), which varies live. The command
+that continues a sent bent escape is the last command sent plus one step of its ramp
+(`bent_candidates`, offered by the guard as candidates), and its escape is the same run
+one tick shorter: the static invariant of escape_guard's docstring carries over, as it
+does headless. The heading follows the emulator's law (sim_vehicle/dynamics.py, in
+`kernels_distance.bent_heads`); the speed slows towards v_min as on the straight escapes
 (`escape_lagged.slowing_speed`, the same samples), and the flight-path angle levels off
 with τ_γ. The turns off the run are the straight escapes' spiral and circle, rotated to
 the heading reached and with the climb left by the levelling.
@@ -41,37 +46,29 @@ from companion.planner import kernels_distance
 FloatArray = NDArray[np.float64]
 
 
-def latency_heads(v_now: FloatArray, in_flight: FloatArray | None, limits: Any, resp: Any
-                  ) -> FloatArray:
-    """The vehicle's heading at each Euler step of the latency window (round(latency /
-    step) + 1,), from its heading now: the commands in flight flown with the heading lag
-    (`escape_lagged.in_flight_segments`; before the oldest, or without them, held)."""
-    from companion.planner.escape_lagged import in_flight_segments
-    h = _step_s(resp)
-    psi = math.atan2(float(v_now[1]), float(v_now[0]))
-    out = [psi]
-    w = limits.omega_max_rad_s
-    for duration, sent in in_flight_segments(in_flight, resp.latency_s):
-        n = max(0, round(duration / h))
-        target = None if sent is None or math.hypot(sent[0], sent[1]) <= 1e-6 else (
-            math.atan2(float(sent[1]), float(sent[0])))
-        for _ in range(n):
-            if target is not None:
-                e = (target - psi + math.pi) % (2.0 * math.pi) - math.pi
-                psi += min(max(e / resp.tau_psi_s, -w), w) * h
-            out.append(psi)
-    return np.array(out)
+def bent_candidates(last_sent: FloatArray | None, fracs: tuple[float, ...], limits: Any,
+                    resp: Any) -> FloatArray:
+    """The commands (B, 3) that continue a bent run from the last command sent
+    (last_sent (3,) ENU; none if None or without a horizontal part): its heading plus
+    one step of each ramp, at v_min, level."""
+    if last_sent is None or math.hypot(last_sent[0], last_sent[1]) <= 1e-6 or not fracs:
+        return np.zeros((0, 3))
+    h = math.atan2(last_sent[1], last_sent[0]) + ramp_rad(fracs, limits, resp)
+    return np.stack([limits.v_min_mps * np.cos(h), limits.v_min_mps * np.sin(h),
+                     np.zeros_like(h)], axis=1)
 
 
-def _step_s(resp: Any) -> float:
-    """The Euler step the emulator's law takes within a tick (escape_lagged._law)."""
-    return resp.tick_s / max(1, math.ceil(resp.tick_s / resp.substep_s - 1e-9))
+def ramp_rad(fracs: tuple[float, ...], limits: Any, resp: Any) -> FloatArray:
+    """The bent runs' heading ramps (B,): frac · ω_max per second of commanded heading,
+    added every tick."""
+    return np.array(fracs, dtype=np.float64) * limits.omega_max_rad_s * resp.tick_s
 
 
-def bent_turns(before: FloatArray, cmd_heads: FloatArray, fracs: tuple[float, ...],
-               n_line: int, m_tick: int, dt_s: float, limits: Any, resp: Any
+def bent_turns(psi_eff: float, cmd_heads: FloatArray, fracs: tuple[float, ...],
+               n_line: int, m_tick: int, limits: Any, resp: Any
                ) -> tuple[FloatArray, NDArray[np.complex128]]:
-    """The heading of each candidate's bent runs (`kernels_distance.bent_heads`): the
+    """The heading of each candidate's bent runs (`kernels_distance.bent_heads`: from
+    psi_eff, the candidate's tick, then its heading ramped by `ramp_rad` a tick): the
     heading turned since the candidate's tick ended at each sample (C, B, n_line + 1),
     and the direction, as exp(iψ) relative to that heading, in which the position moves
     over each sample (C, B, n_line) (the law moves along the heading after each step; a
@@ -81,11 +78,10 @@ def bent_turns(before: FloatArray, cmd_heads: FloatArray, fracs: tuple[float, ..
     n_ticks = math.ceil(n_line / m_tick)
     n_c, n_b = cmd_heads.shape[0], len(fracs)
     heads = np.empty((n_c, n_b, (n_ticks + 1) * steps + 1))
-    delta = np.array(fracs, dtype=np.float64) * limits.omega_max_rad_s * dt_s
     kernels_distance.kernel("bent_heads")(
-        np.ascontiguousarray(before, dtype=np.float64),
-        np.ascontiguousarray(cmd_heads, dtype=np.float64), delta, steps, n_ticks,
-        resp.latency_s / h, h, resp.tau_psi_s, limits.omega_max_rad_s, heads)
+        float(psi_eff), np.ascontiguousarray(cmd_heads, dtype=np.float64),
+        ramp_rad(fracs, limits, resp), steps, n_ticks, h, resp.tau_psi_s,
+        limits.omega_max_rad_s, heads)
     run = heads[..., steps:] - heads[..., steps:steps + 1]          # from the tick's end
     if steps % m_tick == 0:                         # whole steps a sample (the default)
         per = steps // m_tick
@@ -138,20 +134,20 @@ def bent_paths(pos1: FloatArray, psi1: FloatArray, g1: FloatArray, ds: FloatArra
 
 def bent_best(cs: NDArray[np.int64], chunks: list[NDArray[np.int64]], arrays: dict[str, Any],
               field: kernels_distance.StaticField, thr: float, fracs: tuple[float, ...],
-              dt_s: float, limits: Any, resp: Any) -> FloatArray:
+              limits: Any, resp: Any) -> FloatArray:
     """The best bent escape's score of each candidate cs (len(cs),): its B bent runs,
     turning off each at the turn starts of `chunks` (ticks after the candidate's tick,
     scored a chunk at a time until the candidate has a viable one). `arrays` holds the
     straight escapes' samples of `escape_lagged.lagged_scores` (pos1, psi1, g1, spd, ds,
     cos_hd, sin_hd, tan_turn, lo_z, hi_z, lip, n_line, m_tick, omega, hs, circ_cos,
-    circ_sin), the headings over the latency window (before, `latency_heads`), the
+    circ_sin), the heading when a command sent now takes effect (psi_eff), the
     candidates' heading commands (cmd_heads) and their straight escapes' scores (best);
     the turns are scored as theirs are (`escape_best`). Returns the better of the
     two."""
     a = arrays
     n_b = len(fracs)
-    turned, chord = bent_turns(a["before"], a["cmd_heads"][cs], fracs, a["n_line"],
-                               a["m_tick"], dt_s, limits, resp)
+    turned, chord = bent_turns(a["psi_eff"], a["cmd_heads"][cs], fracs, a["n_line"],
+                               a["m_tick"], limits, resp)
     line, turned, z_scale = bent_paths(
         a["pos1"][cs], a["psi1"][cs], a["g1"][cs], a["ds"][cs], turned, chord, a["m_tick"],
         resp, a["lo_z"][cs], a["hi_z"][cs])

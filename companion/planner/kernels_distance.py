@@ -234,42 +234,22 @@ def flee_steps(pts, head, v, sign, left, w_h, h, v_min, v_max, accel,
                 pts[c, j, k, 1] = y
 
 
-@_kernel(lambda: _void(_ro(1), _ro(1), _ro(1), _I8, _I8, _F8, _F8, _F8, _F8, _rw(3)))
-def bent_heads(before, cmd, delta, steps, n_ticks, lag_steps, h, tau_psi, omega,
+@_kernel(lambda: _void(_F8, _ro(1), _ro(1), _I8, _I8, _F8, _F8, _F8, _rw(3)))
+def bent_heads(psi0, cmd, step_rad, steps, n_ticks, h, tau_psi, omega,
                heads):  # pragma: no cover - compiled
     """The heading of a bent run at each Euler step (escape_lagged_bent.py), per
     candidate c and bend b, in place in heads (C, B, (n_ticks + 1) · steps + 1): from
-    the heading when the candidate takes effect (before[-1]), the candidate's tick under
-    the absolute heading command cmd[c], then n_ticks ticks each commanded the heading
-    read lag_steps steps before its start plus delta[b] (before (A,): the headings over
-    the latency window before that, one a step; read earlier than its start, its first).
-    The heading law of `lagged_law` (rate (ψ_cmd − ψ)/τ_ψ within ±ω_max)."""
+    psi0 (the heading when the candidate takes effect), the candidate's tick under the
+    absolute heading command cmd[c], then n_ticks ticks, the k-th commanded cmd[c] +
+    k · step_rad[b] (a heading ramp). The heading law of `lagged_law` (rate
+    (ψ_cmd − ψ)/τ_ψ within ±ω_max)."""
     two_pi = 2.0 * math.pi
-    n_a = before.shape[0] - 1
     for c in range(heads.shape[0]):
         for b in range(heads.shape[1]):
-            p = before[n_a]
+            p = psi0
             heads[c, b, 0] = p
             for k in range(n_ticks + 1):
-                if k == 0:
-                    target = cmd[c]
-                else:           # the heading read lag_steps before this tick's start
-                    at = k * steps - lag_steps           # steps from the candidate's start
-                    if at >= 0.0:
-                        i = min(int(at), (n_ticks + 1) * steps - 1)
-                        f = at - i
-                        seen = heads[c, b, i] + f * (
-                            (heads[c, b, i + 1] - heads[c, b, i] + math.pi) % two_pi - math.pi)
-                    else:
-                        a = at + n_a
-                        if a <= 0.0:
-                            seen = before[0]
-                        else:
-                            i = min(int(a), n_a - 1)
-                            f = a - i
-                            seen = before[i] + f * (
-                                (before[i + 1] - before[i] + math.pi) % two_pi - math.pi)
-                    target = seen + delta[b]
+                target = cmd[c] + k * step_rad[b]
                 for q in range(k * steps, (k + 1) * steps):
                     e = (target - p + math.pi) % two_pi - math.pi
                     p = p + min(max(e / tau_psi, -omega), omega) * h

@@ -1,7 +1,8 @@
 """The live guard's bent escapes (companion/planner/escape_lagged_bent.py): a bent run is
-what the bundled emulator flies when told its heading plus the bend every tick, with the
-latency; the command that continues one is a guard candidate; and a passage the lagged
-straight escapes refuse is flown on a bent one."""
+what the bundled emulator flies when its commanded heading is ramped every tick, with the
+latency; the command that continues one is a guard candidate whose bent run is the same
+run a tick shorter; and a passage the lagged straight escapes refuse is flown on a bent
+one."""
 
 from __future__ import annotations
 
@@ -15,8 +16,8 @@ import pytest
 import companion.planner.escape_lagged_bent as elb
 import companion.planner.escape_paths as ep
 from companion.planner import escape_guard, kernels_distance
-from companion.planner.escape_guard import N_HEADINGS, _candidates, guard_commands
-from companion.planner.escape_lagged import VehicleResponse, lagged_scores
+from companion.planner.escape_guard import guard_commands
+from companion.planner.escape_lagged import VehicleResponse, fly_tick, lagged_scores
 from companion.planner.escape_paths import _min_distances
 from companion.planner.limits import FlightLimits
 from sim_vehicle.dynamics import Command, DynamicsParams, VehicleState, step
@@ -37,7 +38,7 @@ def _bent_lines(monkeypatch, p, v, cands, resp, fracs):
     the UAV, so each gets its bends)."""
     got: dict = {}
 
-    def spy(cs, chunks, arrays, field, thr, fr, dt_s, limits, rsp):
+    def spy(cs, chunks, arrays, field, thr, fr, limits, rsp):
         got.update(cs=cs, arrays=arrays)
         return np.full(cs.size, -1.0)
 
@@ -47,8 +48,8 @@ def _bent_lines(monkeypatch, p, v, cands, resp, fracs):
                   field=kernels_distance.pack(wall), bends=fracs)
     a = got["arrays"]
     assert np.array_equal(got["cs"], np.arange(cands.shape[0]))
-    turned, chord = elb.bent_turns(a["before"], a["cmd_heads"], fracs, a["n_line"],
-                                   a["m_tick"], DT, LIM, resp)
+    turned, chord = elb.bent_turns(a["psi_eff"], a["cmd_heads"], fracs, a["n_line"],
+                                   a["m_tick"], LIM, resp)
     line, _, _ = elb.bent_paths(a["pos1"], a["psi1"], a["g1"], a["ds"], turned, chord,
                                 a["m_tick"], resp, a["lo_z"], a["hi_z"])
     return line
@@ -56,20 +57,21 @@ def _bent_lines(monkeypatch, p, v, cands, resp, fracs):
 
 def _flown(p, v, cand, frac, resp, n_ticks):
     """The emulator (50 Hz), each command in effect latency_s after the state it answers
-    (before the first, flying on as it is): cand for a tick, then every tick its heading
-    as measured plus frac·ω_max·ΔT at v_min, level. Positions at the ends of the ticks
-    after the candidate's, from when it took effect."""
+    (before the first, flying on as it is): cand for a tick, then at the k-th tick
+    cand's heading + k·frac·ω_max·tick at v_min, level. Positions at the ends of the
+    ticks after the candidate's, from when it took effect."""
     s = VehicleState(*p, v_mps=math.hypot(v[0], v[1]), psi_rad=math.atan2(v[1], v[0]),
                      on_ground=False)
     per = round(resp.tick_s / SUB)
     queue = [Command(*v)] * round(resp.latency_s / SUB)
     track = []
-    delta = frac * LIM.omega_max_rad_s * DT
+    ramp = frac * LIM.omega_max_rad_s * resp.tick_s
+    psi_c = math.atan2(cand[1], cand[0])
     for k in range(n_ticks + 2 + math.ceil(resp.latency_s / resp.tick_s)):
         if k == 0:
             cmd = Command(*cand)
         else:
-            h = s.psi_rad + delta
+            h = psi_c + k * ramp
             cmd = Command(LIM.v_min_mps * math.cos(h), LIM.v_min_mps * math.sin(h), 0.0)
         queue += [cmd] * per
         for _ in range(per):
@@ -82,9 +84,9 @@ def _flown(p, v, cand, frac, resp, n_ticks):
 
 @pytest.mark.parametrize("latency_s", [0.0, 0.2])
 def test_a_bent_run_is_what_the_emulator_flies(monkeypatch, latency_s: float) -> None:
-    """Told its heading (read latency_s earlier) plus the bend at v_min every tick, the
-    emulator flies the modelled bent run to within half a metre over 8 s, for
-    each bend, from a candidate that turns it the other way first."""
+    """Its commanded heading ramped every tick at v_min, the emulator flies the modelled
+    bent run to within half a metre over 8 s, for each bend, from a candidate that turns
+    it the other way first, whatever the latency."""
     resp = VehicleResponse(latency_s=latency_s)
     p = np.array([100.0, -50.0, 900.0])
     v = np.array([60.0, 10.0, 0.0])
@@ -101,18 +103,29 @@ def test_a_bent_run_is_what_the_emulator_flies(monkeypatch, latency_s: float) ->
             assert err.max() < 0.5, (c, frac, err.max())
 
 
-def test_the_command_that_continues_a_bent_run_is_a_candidate() -> None:
-    """Each bend is one of the lagged guard's candidates: the UAV's heading plus
-    frac·ω_max·ΔT at v_min, level."""
+def test_the_command_that_continues_a_bent_run_is_a_candidate_and_its_run_a_tick_shorter(
+        monkeypatch) -> None:
+    """The guard offers the last command sent plus one step of each ramp (at v_min,
+    level); flown a tick, that candidate's bent run is the sent command's, a tick on."""
+    resp = VehicleResponse(latency_s=0.0)
     p = np.array([0.0, 0.0, 900.0])
-    v = np.array([50.0, 20.0, 3.0])
-    cand = _candidates(p, v, v, DT, LIM, True)
-    level = cand[2 * N_HEADINGS + 1:-1]
-    psi = math.atan2(v[1], v[0])
-    for frac in ep.BENDS:
-        h = psi + frac * LIM.omega_max_rad_s * DT
-        want = LIM.v_min_mps * np.array([math.cos(h), math.sin(h), 0.0])
-        assert np.min(np.linalg.norm(level - want, axis=1)) < 1e-9
+    v = np.array([55.0, 20.0, 0.0])
+    sent = np.array([40.0, 35.0, 0.0])
+    fracs = tuple(ep.BENDS)
+    nxt = elb.bent_candidates(sent, fracs, LIM, resp)
+    psi_s = math.atan2(sent[1], sent[0])
+    for b, frac in enumerate(fracs):
+        h = psi_s + frac * LIM.omega_max_rad_s * resp.tick_s
+        np.testing.assert_allclose(nxt[b], LIM.v_min_mps * np.array([math.cos(h), math.sin(h),
+                                                                     0.0]), atol=1e-12)
+    monkeypatch.setattr(escape_guard, "LIVE_BENDS", True)
+    line = _bent_lines(monkeypatch, p, v, sent[None], resp, fracs)
+    pos1, spd, psi, gam = fly_tick(p, v, sent[None], LIM, resp)
+    v1 = spd[0] * np.array([math.cos(psi[0]), math.sin(psi[0]), math.tan(gam[0])])
+    for b, frac in enumerate(fracs):
+        line2 = _bent_lines(monkeypatch, pos1[0], v1, nxt[b][None], resp, (frac,))
+        err = np.linalg.norm(line2[0, :-1] - line[b, 1:], axis=1)
+        assert err.max() < 0.5, (frac, err.max())
 
 
 def test_a_passage_the_lagged_straight_escapes_refuse_is_flown_on_a_bent_one(
