@@ -166,3 +166,19 @@ def test_with_the_bent_escapes_a_late_command_keeps_the_buffer(monkeypatch) -> N
     late = VehicleResponse(latency_s=0.25)
     got = {s: fly_guarded(*_field(s), 60.0, late, 70.0, 0.2, True) for s in ROOMY[:6]}
     assert min(got.values()) >= BUF, got
+
+
+def test_bent_headings_sampled_finer_than_a_step_agree_at_the_ticks() -> None:
+    """With samples that do not hold whole Euler steps (sample_s = tick / 3, five steps
+    a tick), the headings reached at each tick are those of one sample a tick, and the
+    chord directions stay unit (to 1e-4: a mean of unit steps) and within the turn."""
+    fracs = (0.25, -0.5)
+    cmd = np.array([0.3, -0.2])
+    coarse, _ = elb.bent_turns(0.1, cmd, fracs, 20, 1, LIM, VehicleResponse())
+    fine, chord = elb.bent_turns(0.1, cmd, fracs, 60, 3, LIM,
+                                 VehicleResponse(sample_s=0.1 / 3))
+    np.testing.assert_allclose(fine[..., ::3], coarse, atol=1e-12)
+    np.testing.assert_allclose(np.abs(chord), 1.0, atol=1e-4)
+    ang = np.angle(chord)
+    assert np.all((ang >= np.minimum(fine[..., :-1], fine[..., 1:]) - 1e-9)
+                  & (ang <= np.maximum(fine[..., :-1], fine[..., 1:]) + 1e-9))
