@@ -4,7 +4,8 @@ Owns `guard_commands` (the option `PlannerParams.escape_guard`, scenario key
 `avoidance.escape_guard`; docs/iifds.md, "Overlapping models", the escape guard). It
 acts after the eq. (3) filter, on what `Planner.step` is about to send, and sees the
 obstacles' *true* shapes (companion.geometry, the shapes runs are judged on), not the
-IIFDS models. The rolling optimiser's rollout does not model it.
+IIFDS models. The rolling optimiser's rollout does not model it. The candidate commands
+and the order they are tried in: `companion.planner.escape_candidates`.
 
 Why: eq. (20) keeps the flow out of each model, but a blend of per-obstacle modulations
 is not impenetrable where two models overlap (the concave crease of docs/iifds.md,
@@ -87,6 +88,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.planner import escape_paths, guard_team, kernels_distance
+from companion.planner.escape_candidates import (
+    BLOCK,
+    N_HEADINGS,
+    candidate_order,
+    candidates,
+    lagged_pick,
+    mover_margins,
+)
 from companion.planner.escape_flee import flee_candidates, flee_scores, lagged_flee_scores
 from companion.planner.escape_lagged import (
     MAX_TURN_STARTS,
@@ -112,17 +121,11 @@ FloatArray = NDArray[np.float64]
 
 #: the escape keeps this much more than the buffer (m)
 MARGIN_M = 1.0
-#: headings tried between ψ_prev − ω_max·dt and ψ_prev + ω_max·dt
-N_HEADINGS = 9
 #: a team-mate a give-way could not keep clear gives way in turn (tests, benchmarks)
 GIVE_WAY_BACK = True
 #: the live (lagged) guard's bent escapes (escape_lagged_bent.py): off, measured worse
 #: at the demo's 10× (docs/iifds.md, "Bent escapes live"; tests, benchmarks)
 LIVE_BENDS = False
-#: instants over a lap (ΔT + 2π/ω_max) at which a give-way is judged against moving threats
-MOVER_SAMPLES = 14
-#: lagged candidates are scored this many at a time, nearest first
-_BLOCK = 6
 #: the lagged deep pass over the candidates tries every DEEP_STRIDE-th later turn start
 #: (c itself is tried on all of them; a sent escape's continuation may then be missed by
 #: one tick, so that pass is approximate)
@@ -132,35 +135,6 @@ DEEP_STRIDE = 4
 FLEE = True
 #: a flee keeps the buffer + MARGIN_M + FLEE_STEPS × v_max × the guard's step (tests)
 FLEE_STEPS = 1.0
-
-
-def mover_margins(p: FloatArray, cand: FloatArray, movers: Sequence[Any], horizon_s: float,
-                  thr: float, v_max_mps: float) -> FloatArray | None:
-    """Per candidate (K,) of a UAV at p: the least true-surface distance to any moving
-    obstacle over the next horizon_s, the UAV flying straight at the candidate and each
-    obstacle at its velocity (MOVER_SAMPLES instants); None if none can come within thr."""
-    speeds = np.array([float(np.linalg.norm(o.velocity_mps)) for o in movers])
-    now = _distances(movers, p[None], np.zeros(1))[:, 0]
-    if np.all(now - (speeds + v_max_mps) * horizon_s >= thr):
-        return None
-    times = np.linspace(0.0, horizon_s, MOVER_SAMPLES)
-    points = p + cand[:, None, :] * times[None, :, None]            # (K, T, 3)
-    return _distances(movers, points, np.broadcast_to(times, points.shape[:-1])
-                      ).min(axis=(0, 2))
-
-
-def _candidate_order(cand: FloatArray, c: FloatArray, sp: FloatArray | None
-                     ) -> tuple[NDArray[np.int64], int]:
-    """The candidates in the order they are tried, and how many keep the spacing: those
-    that do (sp ≥ 0) nearest to c first, then the others, the most spacing first (with
-    no team-mate near, nearest to c first, as without team-mates)."""
-    near = np.linalg.norm(cand - c, axis=1)
-    if sp is None:
-        return np.argsort(near, kind="stable"), cand.shape[0]
-    ok = np.flatnonzero(sp >= 0.0)
-    bad = np.flatnonzero(sp < 0.0)
-    return (np.concatenate([ok[np.argsort(near[ok], kind="stable")],
-                            bad[np.argsort(-sp[bad], kind="stable")]]), ok.size)
 
 
 def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray, dt_s: float,
@@ -307,7 +281,7 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
         """`_candidates`, and live with `LIVE_BENDS` the commands that continue a bent
         run from the last command sent (escape_lagged_bent.bent_candidates); and the
         rows of those."""
-        cand = _candidates(p_m[i], v_prev_mps[i], c, dt_s, limits, response is not None)
+        cand = candidates(p_m[i], v_prev_mps[i], c, dt_s, limits, response is not None)
         sent = None if in_flight is None else in_flight[i]
         if response is None or not LIVE_BENDS or sent is None or len(sent) == 0:
             return cand, np.zeros(0, dtype=np.int64)
@@ -321,7 +295,7 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
                ) -> tuple[int, FloatArray]:
         """The first viable candidate of `order` (a spacing-keeping one, of the first
         n_ok, if any is viable; else the first viable), -1 if none; and the scores.
-        Live, the bent escapes are scored only for the _BLOCK candidates first in
+        Live, the bent escapes are scored only for the BLOCK candidates first in
         `order` and the continuations of a bent run (cont): that bounds their cost
         where nothing is viable, and a sent bent escape's continuation is always
         among them."""
@@ -341,8 +315,8 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
                         reserve = int(k)
             return reserve, score
         field, start = lag
-        bendable = np.concatenate([order[:_BLOCK], cont])
-        return _lagged_pick(score, order, n_ok, lambda block, deep: lagged_scores(
+        bendable = np.concatenate([order[:BLOCK], cont])
+        return lagged_pick(score, order, n_ok, lambda block, deep: lagged_scores(
             p_m[i], v_prev_mps[i], cand[block], dt_s, limits, near, thr, _min_distances,
             response, MAX_TURN_STARTS + 1 if deep else SHALLOW_STARTS,
             DEEP_STRIDE if deep else 1, field,
@@ -385,7 +359,7 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
         sp = None if spacing_m is None else team_scores(
             i, cand, p_m, np.concatenate([out[:i], cmd_mps[i:]]), spacing_m, far_m,
             horizon_s, limits.v_max_mps)
-        order, n_ok = _candidate_order(cand, c, sp)
+        order, n_ok = candidate_order(cand, c, sp)
         if fleeing:                             # only candidates that can still flee
             flees = flee_of(i, cand, flee_obs, lag)
             keep = flees[order] >= 0
@@ -445,7 +419,7 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
             better[better] = flee_of(i, cand[better], flee_obs, lag) >= 0.0
             if not better.any():
                 return
-        order, n_ok = _candidate_order(cand[better], c, sp[better])
+        order, n_ok = candidate_order(cand[better], c, sp[better])
         order = np.flatnonzero(better)[order]
         pick = (int(order[0]) if near is None
                 else choose(i, cand, order, n_ok, near, lag, cont)[0])
@@ -464,61 +438,3 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
         for i in np.flatnonzero(~changed):
             give_way(i, np.concatenate([[i], idx[idx != i]]))
     return out, changed
-
-
-def _lagged_pick(score: FloatArray, order: NDArray[np.int64], n_ok: int, scores_of: Any
-                 ) -> int:
-    """The lagged guard's choice: the first viable candidate in `order`, all candidates
-    at once in two blocks (the nearest _BLOCK, the rest) — first on the escapes turning
-    within SHALLOW_STARTS ticks (a sent escape's continuation turns one tick sooner, so
-    it is found in the same pass), then on every turn start. A viable candidate beyond
-    the first n_ok (it does not keep the team's spacing) is kept in reserve while the
-    deep pass looks for one of the first n_ok; -1 if none is viable. score (K,) is filled
-    in place by scores_of(block, deep)."""
-    reserve = -1
-    for deep in (False, True):
-        blocks = (order[:_BLOCK], order[_BLOCK:])
-        if deep and reserve >= 0:                     # only the spacing-keeping ones left
-            blocks = (order[:min(_BLOCK, n_ok)], order[min(_BLOCK, n_ok):n_ok])
-        for block in blocks:
-            if block.size == 0:
-                continue
-            score[block] = scores_of(block, deep)
-            viable = block[score[block] >= 0.0]
-            if viable.size == 0:
-                continue
-            first = int(viable[0])
-            if n_ok == 0 or first in order[:n_ok]:
-                return first
-            if reserve < 0:
-                reserve = first
-    return reserve
-
-
-def _candidates(p: FloatArray, v_prev: FloatArray, c: FloatArray, dt_s: float, limits: Any,
-                lagged: bool) -> FloatArray:
-    """The guard's candidate commands (K, 3) for a UAV at p flying v_prev, asked for c:
-    the headings ψ_prev ± up to ω_max·dt at c's speed with c's γ, then at v_min with c's
-    γ; c's heading at v_min with c's γ; then, level at v_min, the continuations of a
-    turning escape, and the straight one at the UAV's γ now (level if that leaves the
-    altitude band; lagged: v_z held against the UAV's speed, as the vehicle reads it)."""
-    v_min, omega = limits.v_min_mps, limits.omega_max_rad_s
-    band = (limits.h_min_m, limits.h_max_m)
-    s_c = math.hypot(c[0], c[1])
-    s_prev = math.hypot(v_prev[0], v_prev[1])
-    psi0 = math.atan2(v_prev[1], v_prev[0])
-    psi_c = math.atan2(c[1], c[0])
-    tan_g = c[2] / s_c
-    tan_prev = v_prev[2] / s_prev
-    if not band[0] <= p[2] + v_min * tan_prev * dt_s <= band[1]:
-        tan_prev = 0.0
-    turn = omega * dt_s
-    heads = psi0 + np.linspace(-turn, turn, N_HEADINGS)
-    spd = np.concatenate([np.full(N_HEADINGS, s_c), np.full(2 * N_HEADINGS + 2, v_min)])
-    hh = np.concatenate([heads, heads, [psi_c], heads, [psi0]])
-    tg = np.concatenate([np.full(2 * N_HEADINGS + 1, tan_g), np.zeros(N_HEADINGS),
-                         [tan_prev]])
-    cand = np.stack([spd * np.cos(hh), spd * np.sin(hh), spd * tg], axis=1)
-    if lagged:
-        cand[-1, 2] = s_prev * tan_prev
-    return cand

@@ -416,7 +416,7 @@ def lagged_scores(p: FloatArray, v_now: FloatArray, cands: FloatArray, dt_s: flo
         end = prefix[:, min(hi, n_j - 1) * m_tick] - thr
         live &= (best < 0.0) & ((end >= 0.0) if skip_short else (end > best))
     # the bends: for the candidates before the first viable one (the guard takes the
-    # first viable candidate in the order it gives them, `escape_guard._lagged_pick`)
+    # first viable candidate in the order it gives them, `escape_candidates.lagged_pick`)
     first = int(np.argmax(best >= 0.0)) if np.any(best >= 0.0) else n_c
     cs = np.arange(first)
     if bent_rows is not None:

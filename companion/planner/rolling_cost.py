@@ -17,7 +17,7 @@ from companion.planner.rolling_probe import probe_cost
 from companion.planner.rolling_rollout import FloatArray, Rollout
 
 if TYPE_CHECKING:
-    from companion.planner.rolling import RollingConfig
+    from companion.planner.rolling_config import RollingConfig
 
 
 def rollout_cost(params: PlannerParams, cfg: RollingConfig, ro: Rollout, pred: Prediction,

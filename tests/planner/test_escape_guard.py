@@ -13,7 +13,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from companion.geometry import signed_distance_m
-from companion.planner.escape_guard import MARGIN_M, N_HEADINGS, _candidates, guard_commands
+from companion.planner.escape_candidates import N_HEADINGS, candidates
+from companion.planner.escape_guard import MARGIN_M, guard_commands
 from companion.planner.escape_paths import BENDS, STRAIGHT_M, _escapes, _scores
 from companion.planner.limits import FlightLimits, limit_velocity
 from companion.planner.obstacles import ObstacleState
@@ -105,7 +106,7 @@ def test_a_bent_escape_is_what_the_vehicle_flies_and_its_continuation_is_a_candi
         psi += bend
         q = q + chord * np.array([math.cos(psi), math.sin(psi), 0.0])
     p1 = p + cand[0] * DT
-    heads = _candidates(p1, cand[0], cand[0], DT, LIM, False)[2 * N_HEADINGS + 1:-1]
+    heads = candidates(p1, cand[0], cand[0], DT, LIM, False)[2 * N_HEADINGS + 1:-1]
     nxt = heads[np.argmin(np.abs(np.arctan2(heads[:, 1], heads[:, 0])
                                  - (math.atan2(cand[0, 1], cand[0, 0]) + bend)))]
     assert np.linalg.norm(nxt[:2]) == pytest.approx(LIM.v_min_mps) and nxt[2] == 0.0

@@ -14,12 +14,8 @@ from hypothesis import strategies as st
 
 import companion.planner.planner as planner_mod
 from companion.errors import ScenarioError
-from companion.planner.escape_guard import (
-    MARGIN_M,
-    _lagged_pick,
-    guard_commands,
-    mover_margins,
-)
+from companion.planner.escape_candidates import lagged_pick, mover_margins
+from companion.planner.escape_guard import MARGIN_M, guard_commands
 from companion.planner.escape_lagged import VehicleResponse, lagged_scores, latency_state
 from companion.planner.escape_paths import _min_distances, _scores
 from companion.planner.guard_team import (
@@ -266,16 +262,16 @@ def test_the_lagged_choice_keeps_a_spacing_breaking_escape_in_reserve_only() -> 
         return scores_of
 
     score = np.full(8, -np.inf)
-    assert _lagged_pick(score, order, 3, scorer({6}, {2})) == 2
+    assert lagged_pick(score, order, 3, scorer({6}, {2})) == 2
     assert seen == [((0, 1, 2, 3, 4, 5), False), ((6, 7), False), ((0, 1, 2), True)]
     seen.clear()
-    assert _lagged_pick(np.full(8, -np.inf), order, 3, scorer({6}, set())) == 6
+    assert lagged_pick(np.full(8, -np.inf), order, 3, scorer({6}, set())) == 6
     seen.clear()
-    assert _lagged_pick(np.full(8, -np.inf), order, 3, scorer({1, 6}, set())) == 1
+    assert lagged_pick(np.full(8, -np.inf), order, 3, scorer({1, 6}, set())) == 1
     assert seen == [((0, 1, 2, 3, 4, 5), False)]
     seen.clear()                               # no spacing to keep: the first viable
-    assert _lagged_pick(np.full(8, -np.inf), order, 0, scorer({7}, set())) == 7
-    assert _lagged_pick(np.full(8, -np.inf), order, 8, scorer(set(), {4})) == 4
+    assert lagged_pick(np.full(8, -np.inf), order, 0, scorer({7}, set())) == 7
+    assert lagged_pick(np.full(8, -np.inf), order, 8, scorer(set(), {4})) == 4
 
 
 def test_the_lagged_guard_prefers_the_spacing_too() -> None:
