@@ -1,14 +1,14 @@
 """IIFDS (section 4.1, eqs. 16–20, Table 1): the modulation of an initial flow by obstacles.
 
 Owns `modulate` (ū = M̄(u − v) + v), `weights` (normalised ω̃), `tangent_basis`
-(t̂1, t̂2 of eqs. 16–17 for the unit normals of `gamma_normal`), `streamline` (RK4
-integration of the modulated field, for tests and the section 6.2 comparison), and the
-planner's departures near obstacles: `flyable` (flyable tangent, reversal, flyable speed),
+(t̂1, t̂2 of eqs. 16–17 for the unit normals of `gamma_normal`) and the planner's
+departures near obstacles: `flyable` (flyable tangent, reversal, flyable speed),
 `_escape` (leaving a virtual sphere) and `_keep_clear` (the spacing guard: the real
 obstacles' stage may not add closing on an earlier UAV's sphere), applied by `modulate`
-only when given limits. Pure;
-broadcast over any leading batch shape; no Python loop over points or obstacles (the
-loops are the compiled kernels of `companion.planner.kernels`, called with flattened rows).
+only when given limits. RK4 streamlines of the modulated field (section 6.2, tests):
+`companion.planner.streamlines`. Pure; broadcast over any leading batch shape; no
+Python loop over points or obstacles (the loops are the compiled kernels of
+`companion.planner.kernels`, called with flattened rows).
 
 Per obstacle w (n = ∇Γ_w, unit vectors throughout):
     t = cos θ t̂1 + sin θ t̂2,  t1 = [Γy, −Γx, 0],  t2 = n × t1 = [Γx Γz, Γy Γz, −(Γx²+Γy²)]
@@ -31,7 +31,6 @@ obstacles and virtual spheres keep eq. (16) as written.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -44,7 +43,7 @@ from companion.planner.obstacles import ObstacleField, gamma_normal
 from companion.planner.speed_keep import keep_speed, turn_cap_mps
 from companion.planner.virtual_rules import NEAR_GAMMA, _escape, _keep_clear
 
-__all__ = ["METHODS", "NEAR_GAMMA", "apply_eq20", "flyable", "keep_speed", "modulate", "streamline",
+__all__ = ["METHODS", "NEAR_GAMMA", "apply_eq20", "flyable", "keep_speed", "modulate",
            "tangent_basis", "turn_cap_mps", "weights"]
 
 METHODS = ("iifds", "ifds")
@@ -483,41 +482,3 @@ def modulate(
                     limits.omega_max_rad_s)
                 out = keep_speed(out, v, u, speed_band, cap)
     return out
-
-
-def streamline(
-    p0_m: ArrayLike,
-    u_fn: Callable[[NDArray[np.float64]], NDArray[np.float64]],
-    field: ObstacleField,
-    rho: ArrayLike = 1.0,
-    sigma: ArrayLike = 1.0,
-    theta_rad: ArrayLike = 0.0,
-    method: str = "iifds",
-    moving_decay: float = 10.0,
-    *,
-    dt_s: float,
-    steps: int,
-) -> NDArray[np.float64]:
-    """RK4 streamlines of the modulated field (obstacles frozen in place).
-
-    p0_m (..., 3): one or a batch of starts; u_fn maps points (..., 3) → initial flow
-    (..., 3) (e.g. a sink toward a goal or the LGVF); parameters as in `modulate`
-    (per row (..., W) allowed). Returns the path (steps + 1, ..., 3).
-    """
-    if not (dt_s > 0.0) or int(steps) != steps or steps < 0:
-        raise ValueError(f"streamline: need dt_s > 0 and an integer steps ≥ 0, got {dt_s}, {steps}")
-
-    def f(x: NDArray[np.float64]) -> NDArray[np.float64]:
-        return modulate(x, u_fn(x), field, rho, sigma, theta_rad, method, moving_decay)
-
-    x = np.array(p0_m, dtype=np.float64)
-    path = np.empty((int(steps) + 1,) + x.shape)
-    path[0] = x
-    for k in range(int(steps)):
-        k1 = f(x)
-        k2 = f(x + 0.5 * dt_s * k1)
-        k3 = f(x + 0.5 * dt_s * k2)
-        k4 = f(x + dt_s * k3)
-        x = x + dt_s / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        path[k + 1] = x
-    return path

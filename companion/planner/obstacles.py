@@ -3,8 +3,9 @@
 Owns `ObstacleState` (what the planner knows about one obstacle at one instant),
 `ObstacleField` (W obstacles as eq. (5) parameter arrays), `build_field` (true shape +
 buffer → an expanded model that provably CONTAINS the true shape grown by the buffer),
-`virtual_spheres` (the cooperation's virtual obstacles), `ObstacleField.moved` (the same
-models at batched positions, for rollouts) and `gamma` / `gamma_gradient` / `gamma_normal`.
+`virtual_spheres` (the cooperation's virtual obstacles) and `ObstacleField.moved` (the same
+models at batched positions, for rollouts); re-exports `gamma` / `gamma_gradient` /
+`gamma_normal` (evaluated in `companion.planner.obstacle_gamma`).
 
 Eq. (5), in the mission ENU frame (x east, y north, z up, metres):
     Γ = |(x−x0)/a|^{2p} + |(y−y0)/b|^{2q} + |(z−z0)/c|^{2r},  Γ = 1 on the surface.
@@ -30,6 +31,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from companion.planner import kernels as _k
+from companion.planner.obstacle_gamma import gamma, gamma_gradient, gamma_normal
 
 __all__ = [
     "BOX_EXPONENT",
@@ -50,8 +52,6 @@ SHAPES = ("sphere", "cylinder", "cone", "box", "superquadric")
 
 #: Γ is clamped to this (finite, far from float overflow even after a few sums).
 GAMMA_MAX = _k.GAMMA_MAX
-_LOG_TERM_MAX = _k.LOG_TERM_MAX  # each of the 3 terms stays ≤ GAMMA_MAX / 3
-_TINY = _k.TINY  # log argument floor: |d/a| = 0 → term exp(2p·log 1e-300) = 0
 
 #: z exponent r of a cylinder's model (2r = 8): flat enough top/bottom to fit the
 #: cylinder with a modest overshoot, soft enough that the normal turns smoothly over
@@ -432,78 +432,3 @@ def virtual_spheres(
         tuple(ids), c, np.full((k, 3), float(radius_m)), np.ones((k, 3)), v,
         np.zeros(k, dtype=bool), np.ones(k, dtype=bool),
     )
-
-
-def _terms(field_: ObstacleField, points_m: ArrayLike, center_m: Any = None):
-    p = np.asarray(points_m, dtype=np.float64)
-    if p.shape[-1:] != (3,):
-        raise ValueError(f"points_m must have shape (..., 3), got {p.shape}")
-    d = p[..., None, :] - (field_.center_m if center_m is None else center_m)  # (..., W, 3)
-    log_r = np.log(np.maximum(np.abs(d) / field_.axes_m, _TINY))
-    # one-sided z term (cone): 0 below the centre
-    keep_z = ~(field_.half_space & (d[..., 2] < 0.0)) if field_._any_half_space else None
-    return d, log_r, keep_z
-
-
-def gamma(field_: ObstacleField, points_m: ArrayLike) -> NDArray[np.float64]:
-    """Γ of eq. (5) for every point and obstacle: (..., 3) → (..., W), in [0, GAMMA_MAX]."""
-    return np.minimum(_gamma_normal_at(field_, field_.center_m, points_m)[0], GAMMA_MAX)
-
-
-def gamma_gradient(
-    field_: ObstacleField, points_m: ArrayLike
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """(Γ (..., W), ∇Γ (..., W, 3)) at `points_m` (..., 3); both finite, ∇Γ = 0 at the centre.
-
-    ∂Γ/∂x = sign(d)·(2p/a)·|d/a|^{2p−1}, each component capped at ~GAMMA_MAX/3.
-    """
-    d, log_r, keep_z = _terms(field_, points_m)
-    grad = np.exp(np.minimum(field_._grad_log_scale + field_._two_p_minus_1 * log_r,
-                             _LOG_TERM_MAX))
-    grad *= np.sign(d)
-    if keep_z is not None:
-        grad[..., 2] *= keep_z
-    return gamma(field_, points_m), grad
-
-
-def gamma_normal(
-    field_: ObstacleField, points_m: ArrayLike
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """(Γ (..., W), n̂ (..., W, 3)): Γ and the unit outward normal ∇Γ/‖∇Γ‖.
-
-    The direction is exact for any magnitude of ∇Γ (normalised in log space, so no
-    component saturates); n̂ = 0 where ∇Γ = 0 (the centre).
-    """
-    return _gamma_normal_at(field_, field_.center_m, points_m)
-
-
-def _gamma_normal_at(
-    field_: ObstacleField, center_m: NDArray[np.float64], points_m: ArrayLike
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """`gamma_normal` of field_'s models placed at center_m (..., W, 3) (= field_.moved
-    without building a field; for the planner's per-step real + virtual geometry).
-    The loops are `kernels.gamma_normal` (each term ≤ GAMMA_MAX/3, so Γ needs no clamp)."""
-    p = np.asarray(points_m, dtype=np.float64)
-    if p.shape[-1:] != (3,):
-        raise ValueError(f"points_m must have shape (..., 3), got {p.shape}")
-    c = np.asarray(center_m, dtype=np.float64)
-    w = field_.size
-    if c.ndim == 2:
-        lead = p.shape[:-1]
-        cen = c[None]
-        pts = p.reshape(-1, 3)
-    else:
-        lead = p.shape[:-1] if p.shape[:-1] == c.shape[:-2] else np.broadcast_shapes(
-            p.shape[:-1], c.shape[:-2])
-        pts = (p if p.shape[:-1] == lead else np.broadcast_to(p, lead + (3,))).reshape(-1, 3)
-        cen = (c if c.shape[:-2] == lead else np.broadcast_to(c, lead + (w, 3))).reshape(
-            -1, w, 3)
-    gam = np.empty(lead + (w,))
-    n_hat = np.empty(lead + (w, 3))
-    if w == 0 or gam.size == 0:
-        return gam, n_hat
-    _k.gamma_normal(pts, cen, field_.axes_m, field_._two_p, field_._two_p_minus_1,
-                    field_._grad_log_scale, field_.half_space, gam.reshape(-1, w),
-                    n_hat.reshape(-1, w, 3))
-    return gam, n_hat
-

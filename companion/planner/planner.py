@@ -1,8 +1,9 @@
 """The planner object: one step of LGVF + phase + cooperation + IIFDS for the whole team.
 
 Owns `Planner`; its inputs and outputs `TeamSnapshot`, `AvoidanceSettings` and
-`PlanStep` live in `companion.planner.snapshot` and are re-exported here. The same object
-runs in the headless simulation and in a live run.
+`PlanStep` live in `companion.planner.snapshot` and are re-exported here; the obstacle
+report of `PlanStep.info` is built on demand by `companion.planner.plan_info`. The same
+object runs in the headless simulation and in a live run.
 
 `desired_velocities` (section 5.1, Fig. 9), UAVs in leader → follower order:
 1. phase speeds v_i (eqs. 12–15) from the UAVs' phases about the target;
@@ -67,24 +68,20 @@ from companion.planner.iifds import (
 )
 from companion.planner.lgvf import goal_velocity
 from companion.planner.limits import _limit_finite
+from companion.planner.obstacle_gamma import _gamma_normal_at
 from companion.planner.obstacles import (
-    GAMMA_MAX,
     ObstacleField,
     ObstacleState,
     _build_with_spheres,
-    _gamma_normal_at,
-    gamma,
 )
 from companion.planner.params import PlannerParams
+from companion.planner.plan_info import ABSENT_GAMMA, obstacle_info
 from companion.planner.snapshot import AvoidanceSettings, LazyInfo, PlanStep, TeamSnapshot
 
 __all__ = ["AvoidanceSettings", "PlanStep", "Planner", "TeamSnapshot"]
 
 FloatArray = NDArray[np.float64]
 
-# Γ given to the obstacles a UAV did not avoid when its weights are reported: their
-# weight is then 0 and the others' are unchanged (finite: 2·_ABSENT_GAMMA < 1.8e308).
-_ABSENT_GAMMA = 1e300
 
 
 def _saturate1(v: FloatArray, v_max_mps: float) -> FloatArray:
@@ -358,10 +355,10 @@ class Planner:
                     # themselves; the real obstacles then modulate the result (stage 2)
                     active[i, :i] = act
                     vs = slice(w, w + i)
-                    om_v = np.where(act, weights(np.where(act, gam[i, vs], _ABSENT_GAMMA)),
+                    om_v = np.where(act, weights(np.where(act, gam[i, vs], ABSENT_GAMMA)),
                                     0.0)
                     om_g = np.where(guard, weights(np.where(guard, gam[i, vs],
-                                                            _ABSENT_GAMMA)), 0.0)
+                                                            ABSENT_GAMMA)), 0.0)
                     v1 = moving_velocity(gam[i, vs], om_v, ubar[:i], pp.moving_decay)[1]
                     n_v, cap_v, m_v = n_hat[i, vs], cap[i, vs], m[i, vs]
                     if deg is not None and deg[i, vs][act].any():   # t̂1 from u_i
@@ -420,8 +417,9 @@ class Planner:
             info["nonfinite"] = nonfinite
             info["batched"] = alone
             g_real, o_real = (gam[:, :w], om_real) if w else (None, None)
-            info = LazyInfo(info, lambda d: self._obstacle_info(d, real, p, dist, active,
-                                                                g_real, o_real))
+            info = LazyInfo(info, lambda d: obstacle_info(
+                d, real, self._virtual_ids, self.params.virtual_radius_m, p, dist, active,
+                g_real, o_real))
         return ubar, info
 
     def _cluster_weights(self, f: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -462,46 +460,3 @@ class Planner:
                                          self._virtual_ids[:pp.n_uavs - 1])
         self._field_cache = (obstacles, real, full)
         return real, full
-
-    def _obstacle_info(self, info: dict[str, Any], real: ObstacleField, p: FloatArray,
-                       dist: FloatArray, active: NDArray[np.bool_],
-                       gam_real: FloatArray | None = None,
-                       om_real: FloatArray | None = None) -> None:
-        """Γ (N, W + N − 1) of every obstacle at every UAV (real, then the spheres of
-        radius d_safe around UAVs 0 … N−2 at their true positions, Γ = (d/d_safe)²),
-        `avoided` (what UAV i's IIFDS used: the real obstacles and its active virtual
-        spheres) and the normalised weights ω̃ over the avoided ones (0 elsewhere).
-        gam_real / om_real: Γ and ω̃ of the real obstacles alone, when already known."""
-        n, w = p.shape[0], real.size
-        ids = real.ids + self._virtual_ids[:n - 1]
-        k = w + n - 1
-        g = np.empty((n, k))
-        if w:
-            g[:, :w] = gamma(real, p) if gam_real is None else np.minimum(gam_real, GAMMA_MAX)
-        g[:, w:] = (dist[:, :n - 1] / self.params.virtual_radius_m) ** 2
-        keep = np.empty((n, k), dtype=bool)
-        keep[:, :w] = True
-        keep[:, w:] = active
-        any_active = bool(active.any())
-        # ω̃ per modulation stage (iifds.modulate, field.virtual): the real obstacles among
-        # themselves, the active virtual spheres among themselves
-        om = np.zeros((n, k))
-        if w:
-            om[:, :w] = weights(g[:, :w]) if om_real is None else om_real
-        if any_active:
-            om[:, w:] = np.where(active, weights(np.where(active, g[:, w:], _ABSENT_GAMMA)),
-                                 0.0)
-        info["obstacle_ids"] = ids
-        info["avoided"] = keep
-        info["gamma"] = g
-        info["weights"] = om
-        if w:
-            top = np.argmax(om, axis=1).tolist()
-            info["dominant"] = [ids[t] for t in top]
-        elif k and any_active:
-            top = np.argmax(om, axis=1).tolist()
-            used: list[bool] = np.asarray(active.any(axis=1)).tolist()
-            info["dominant"] = [ids[t] if a else None for t, a in zip(top, used, strict=True)]
-        else:
-            info["dominant"] = [None] * n
-        info["virtual_active"] = active

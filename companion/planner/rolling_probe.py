@@ -27,7 +27,8 @@ from companion.planner.iifds import (
     weights,
 )
 from companion.planner.lgvf import goal_velocity, lgvf_velocity, moving_target_velocity
-from companion.planner.obstacles import ObstacleField, _gamma_normal_at, gamma
+from companion.planner.obstacle_gamma import _gamma_normal_at
+from companion.planner.obstacles import ObstacleField, gamma
 from companion.planner.params import PlannerParams
 
 FloatArray = NDArray[np.float64]

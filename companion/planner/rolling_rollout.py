@@ -50,9 +50,9 @@ from companion.planner.iifds import (
 )
 from companion.planner.lgvf import goal_velocity
 from companion.planner.limits import FlightLimits, _limit_finite, limit_velocity
+from companion.planner.obstacle_gamma import _gamma_normal_at
 from companion.planner.obstacles import (
     ObstacleField,
-    _gamma_normal_at,
     gamma,
     virtual_spheres,
 )

@@ -22,7 +22,6 @@ import asyncio
 import contextlib
 import dataclasses
 import logging
-import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -31,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.bus import MemoryHub, PlanMsg, StateMsg
+from companion.bus import MemoryHub, StateMsg
 from companion.errors import ConfigError, VehicleError
 from companion.mavlink import (
     BringUpConfig,
@@ -57,7 +56,7 @@ from companion.runtime.recorder import Recorder
 from companion.runtime.rolling_worker import RollingWorker
 from companion.runtime.status import VehicleStatus
 from companion.runtime.tracks import Track, vehicle_tracks
-from companion.runtime.wiring import create_buses, create_links
+from companion.runtime.wiring import create_buses, create_links, publish_plan, publish_state
 from companion.runtime.world import World
 from companion.sim import guidance_obstacles
 
@@ -376,9 +375,9 @@ class TeamRuntime:
             await self._plan(t, team, mine, fresh, lost)
         for vid in team:  # after the setpoints left: every vehicle we fly tells the team
             if vid in self.own:  # where it is (held or not) and what it will fly
-                await self._publish_state(vid, t, fresh[vid])
+                await publish_state(self, vid, t, fresh[vid])
                 if vid in self._planned:
-                    await self._publish_plan(vid, t, fresh[vid], self._planned.pop(vid))
+                    await publish_plan(self, vid, t, fresh[vid], self._planned.pop(vid))
 
     async def _plan(self, t: float, team: list[str], mine: list[str],
                     fresh: dict[str, Track], lost: dict[str, Track]) -> None:
@@ -447,25 +446,6 @@ class TeamRuntime:
         if not self.buses:
             return None
         return self.buses[self.own[0]].receiver.target
-
-    async def _publish_state(self, vid: str, t: float, track: Track) -> None:
-        bus = self.buses.get(vid)
-        if bus is None:
-            return
-        tel = self.links[vid].telemetry
-        v = track.velocity_enu_mps
-        vh = math.hypot(v[0], v[1])
-        await bus.publish(StateMsg(
-            vid, 0, t, tuple(map(float, track.position_enu_m)), tuple(map(float, v)),
-            math.degrees(math.atan2(v[1], v[0])), math.degrees(math.atan2(v[2], vh)),
-            tel.mode, tel.armed, t - track.t_s <= self.cfg.failsafe.link_timeout_s,
-            max(0.0, t - track.t_s)))
-
-    async def _publish_plan(self, vid: str, t: float, track: Track, ubar: np.ndarray) -> None:
-        bus = self.buses.get(vid)
-        if bus is not None:
-            await bus.publish(PlanMsg(vid, 0, t, tuple(map(float, track.position_enu_m)),
-                                      tuple(map(float, ubar)), float(self.sc.dt_s)))
 
     async def _hold_all(self) -> None:
         """Every own vehicle to its hold mode, bounded; a refusal is logged, not raised."""

@@ -1,6 +1,7 @@
 """The live run's per-vehicle wiring: a `VehicleLink` and a `SetpointStreamer` for each
-vehicle this process flies, and its state-bus node (in-process hub or MQTT). Called by
-`TeamRuntime.run` on a running runtime `rt`.
+vehicle this process flies, and its state-bus node (in-process hub or MQTT), and what
+each vehicle publishes on it (`publish_state`, `publish_plan`). Called by
+`TeamRuntime` on a running runtime `rt`.
 """
 
 from __future__ import annotations
@@ -8,7 +9,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from companion.bus import MemoryBus, MqttBus, MqttSettings, Topics
+from companion.bus import MemoryBus, MqttBus, MqttSettings, PlanMsg, StateMsg, Topics
 from companion.mavlink import (
     Codec,
     Geodetic,
@@ -64,3 +65,27 @@ def create_buses(rt: Any) -> None:
                                     tcp_nodelay=rt.cfg.bus.tcp_nodelay)
             bus = MqttBus(vid, topics, settings, clock=rt._bus_clock, vehicles=vehicles)
         rt.buses[vid] = bus
+
+
+async def publish_state(rt: Any, vid: str, t: float, track: Any) -> None:
+    """Publish vehicle vid's state on its bus node (none: nothing): the track's position
+    and velocity (ENU) at mission time t, with its mode, arming and whether it is fresh."""
+    bus = rt.buses.get(vid)
+    if bus is None:
+        return
+    tel = rt.links[vid].telemetry
+    v = track.velocity_enu_mps
+    vh = math.hypot(v[0], v[1])
+    await bus.publish(StateMsg(
+        vid, 0, t, tuple(map(float, track.position_enu_m)), tuple(map(float, v)),
+        math.degrees(math.atan2(v[1], v[0])), math.degrees(math.atan2(v[2], vh)),
+        tel.mode, tel.armed, t - track.t_s <= rt.cfg.failsafe.link_timeout_s,
+        max(0.0, t - track.t_s)))
+
+
+async def publish_plan(rt: Any, vid: str, t: float, track: Any, ubar: Any) -> None:
+    """Publish vehicle vid's planned ū (ENU, m/s) from the track's position at time t."""
+    bus = rt.buses.get(vid)
+    if bus is not None:
+        await bus.publish(PlanMsg(vid, 0, t, tuple(map(float, track.position_enu_m)),
+                                  tuple(map(float, ubar)), float(rt.sc.dt_s)))

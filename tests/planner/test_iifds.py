@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.planner.iifds import modulate, streamline, tangent_basis, weights
+from companion.planner.iifds import modulate, tangent_basis, weights
 from companion.planner.obstacles import (
     ObstacleField,
     ObstacleState,
@@ -16,6 +16,7 @@ from companion.planner.obstacles import (
     gamma,
     gamma_normal,
 )
+from companion.planner.streamlines import streamline
 
 SETTINGS = settings(max_examples=60, deadline=None)
 ZERO = np.zeros(3)
