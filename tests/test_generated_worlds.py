@@ -202,9 +202,13 @@ def test_a_gap_the_straight_escapes_refuse_is_flown_on_a_bent_one(monkeypatch) -
     front of the gap for 100 s, until threat1 swept it 195 m into its buffer (now it
     flees threat1 at the last moment, escape_flee.py, 1.5 m outside the buffer); with
     the bent escapes (escape_paths.BENDS) it goes through, threat1 never comes within
-    200 m and the run keeps every constraint (docs/iifds.md, "Bent escapes")."""
+    200 m and the run keeps every constraint (docs/iifds.md, "Bent escapes"). Measured
+    with d_safe judged exactly, as it was then: judged 5 m long (guard_team.NEAR_MARGIN_M,
+    the default since) the straight-only run passes threat1 162 m off."""
     import companion.planner.escape_paths as eg
+    from companion.planner import guard_team
 
+    monkeypatch.setattr(guard_team, "NEAR_MARGIN_M", 0.0)
     m, straight = _with_and_without(generated_world(164, rolling=False)[0], monkeypatch,
                                     eg, "BENDS", ())
     assert m["uav"]["uav1"]["min_clearance_by_obstacle_m"]["threat1"] > 200.0
@@ -228,16 +232,17 @@ def test_a_threat_that_sweeps_over_a_circling_uav_is_fled(monkeypatch) -> None:
 def test_a_leader_gives_way_to_a_follower_held_at_an_obstacle(monkeypatch) -> None:
     """World 80, rolling on: uav3 circles at v_min 60–90 m off random2 while uav1, its
     leader, comes at it at 70 m/s; uav3's give-way keeps nothing (a turn away is into
-    random2) and uav1, before it in the team, never gave way to it: 19 m inside d_safe.
-    With the give-way back (escape_guard.GIVE_WAY_BACK) uav1 gives way to it and the run
-    keeps every constraint (docs/iifds.md, "The give-way back")."""
+    random2) and uav1, before it in the team, never gave way to it: 19 m inside d_safe
+    (4.9 m since d_safe is judged 5 m long, guard_team.NEAR_MARGIN_M). With the give-way
+    back (escape_guard.GIVE_WAY_BACK) uav1 gives way to it and the run keeps every
+    constraint (docs/iifds.md, "The give-way back")."""
     from companion.planner import escape_guard
 
     _, one_way = _with_and_without(generated_world(80, rolling=True)[0], monkeypatch,
                                    escape_guard, "GIVE_WAY_BACK", False)
     assert [v["what"] for v in one_way["spacing_violations"]][:1] == [
         "spacing(uav1-uav3) < d_safe"]
-    assert one_way["spacing_violations"][0]["by"] > 10.0
+    assert one_way["spacing_violations"][0]["by"] > 1.0
 
 
 def test_d_inf_is_judged_short_of_itself(monkeypatch) -> None:
@@ -257,6 +262,20 @@ def test_d_inf_is_judged_short_of_itself(monkeypatch) -> None:
                                  guard_team, "FAR_MARGIN_M", 0.0)
     assert [v["what"] for v in exact["spacing_violations"]][:1] == [
         "spacing(uav1-uav4) > d_inf"]
+
+
+def test_d_safe_is_judged_long_of_itself(monkeypatch) -> None:
+    """World 156 (held out), rolling on: the guard's straight-line look-ahead judged
+    d_safe exactly, and a give-way that kept d_safe on that model let uav3 and uav5 come
+    0.3 m inside it at t = 67 s as their paths curved. Judged NEAR_MARGIN_M = 5 m long
+    (guard_team.py), the run keeps every constraint (docs/iifds.md, "d_safe judged
+    long")."""
+    from companion.planner import guard_team
+
+    _, exact = _with_and_without(generated_world(156, rolling=True)[0], monkeypatch,
+                                 guard_team, "NEAR_MARGIN_M", 0.0)
+    assert [v["what"] for v in exact["spacing_violations"]][:1] == [
+        "spacing(uav3-uav5) < d_safe"]
 
 
 def test_a_flee_is_kept_a_step_ahead(monkeypatch) -> None:

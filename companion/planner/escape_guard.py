@@ -160,10 +160,11 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
     in_flight (with a response): per UAV, None or the commands sent to it within the
     latency, (K, 4) rows [age_s, vx, vy, vz] newest last (`escape_lagged.fly_tick`):
     the vehicle flies those before the new command takes effect; without them it is
-    modelled flying on as it is. spacing_m (the team's d_safe; None: team-mates
-    ignored): among the viable candidates of a guarded UAV, those that keep spacing_m
-    from every team-mate over `spacing_horizon_s` (`spacing_scores`; the UAVs before it
-    at the commands decided for them, the later ones at theirs) are preferred, then the
+    modelled flying on as it is. spacing_m (the team's d_safe, judged
+    `guard_team.NEAR_MARGIN_M` long; None: team-mates ignored): among the viable
+    candidates of a guarded UAV, those that keep spacing_m from every team-mate over
+    `spacing_horizon_s` (`spacing_scores`; the UAVs before it at the commands decided
+    for them, the later ones at theirs) are preferred, then the
     one that keeps the most; the obstacles' viability is never traded for spacing. Then
     a UAV left alone whose command would come within spacing_m over that horizon of a
     UAV before it or of a guarded one (at their decided commands) gives way: the viable
@@ -182,6 +183,8 @@ def guard_commands(p_m: FloatArray, v_prev_mps: FloatArray, cmd_mps: FloatArray,
     """
     out = np.array(cmd_mps, dtype=np.float64, copy=True)
     changed = np.zeros(out.shape[0], dtype=bool)
+    if spacing_m is not None:   # judged long: the look-ahead flies straight, the flow curves
+        spacing_m = spacing_m + guard_team.NEAR_MARGIN_M
     movers = [o for o in obstacles if np.any(o.velocity_mps)]
     if not moving:
         obstacles = [o for o in obstacles if not np.any(o.velocity_mps)]

@@ -3,7 +3,8 @@
 commands take it from its team-mates over the spacing horizon, all flying straight.
 
 Owns `spacing_horizon_s`, `spacing_scores` (d_safe: the closest approach),
-`team_scores` (d_safe and d_inf, d_safe ranked first) and `FAR_MARGIN_M`. Pure numpy;
+`team_scores` (d_safe and d_inf, d_safe ranked first), `FAR_MARGIN_M` and
+`NEAR_MARGIN_M`. Pure numpy;
 docs/iifds.md, "The guard and the team's spacing", "The guard's spacing judges d_inf
 too" and "d_inf judged short".
 """
@@ -22,8 +23,12 @@ D_SAFE_FIRST_M = 1.0e6
 #: how far short of d_inf the far end is judged (m). The look-ahead flies both UAVs
 #: straight for 4 s; the flow curves and a vehicle lags its command, and a give-way that
 #: just keeps d_inf on that model broke it by 0.5–9 m on the generated worlds
-#: (docs/iifds.md, "d_inf judged short"). d_safe is judged exactly.
+#: (docs/iifds.md, "d_inf judged short").
 FAR_MARGIN_M = 10.0
+#: how far beyond d_safe the near side is judged (m), for the same reason: judged
+#: exactly, a give-way that kept d_safe on the straight model broke it by 0.3 m
+#: (generated world 156, rolling on; docs/iifds.md, "d_safe judged long")
+NEAR_MARGIN_M = 5.0
 
 
 def spacing_horizon_s(dt_s: float, omega_max_rad_s: float) -> float:
