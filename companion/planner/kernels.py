@@ -25,101 +25,26 @@ outputs are written into arrays the callers allocate.
 
 from __future__ import annotations
 
-import logging
 import math
 from typing import Any
 
 import numpy as np
 
-# The kernels are compiled — or loaded from numba's cache — on first use, not at import
-# (importing numba and loading the machine code costs ≈ 0.7 s, which a command that never
-# plans need not pay): `@_kernel` records each function, and the first lookup of a kernel
-# on this module (`kernels.weights`, …) compiles all of them in definition order and binds
-# the dispatchers here (`_load`). Explicit signatures: one compiled version per kernel,
-# whatever the callers' arrays — C- or F-ordered, views, read-only — which numba converts
-# to these "any layout" types instead of compiling a version per kind.
-log = logging.getLogger(__name__)
+from companion.planner.kernel_build import lazy, registrar
+
+# compiled — or loaded from numba's cache — on first use, not at import (kernel_build)
 _PENDING: list[tuple[str, object, object, dict[str, object]]] = []
 _NAMES: set[str] = set()
 _LOADED = False
-
-
-def _registrar(pending: list, names: set):  # type: ignore[no-untyped-def]
-    """A decorator recording (name, function, signature factory, options) in `pending`."""
-    def kernel(sig=None, **options):  # type: ignore[no-untyped-def]
-        def deco(fn):  # type: ignore[no-untyped-def]
-            pending.append((fn.__name__, fn, sig, options))
-            names.add(fn.__name__)
-            return fn
-        return deco
-    return kernel
-
-
-_kernel = _registrar(_PENDING, _NAMES)
-# the signature helpers, bound by `_types` when the kernels are compiled
+_kernel = registrar(_PENDING, _NAMES)
+# the signature helpers, bound when the kernels are compiled
 _F8: Any = None
 _B1: Any = None
 _I8: Any = None
 _ro: Any = None
 _rw: Any = None
 _void: Any = None
-
-
-def _compile(namespace: dict, pending: list) -> None:
-    """njit every recorded function in order into `namespace`, with the on-disk cache (next
-    to this file, else numba's user cache dir), without it when no cache location is
-    writable (numba refuses cache=True there)."""
-    from numba import njit
-    for name, fn, sig, options in pending:
-        args = () if sig is None else (sig(),)
-        try:
-            namespace[name] = njit(*args, cache=True, **options)(fn)  # type: ignore[call-overload]
-        except RuntimeError as exc:
-            if "cannot cache" not in str(exc):
-                raise
-            namespace[name] = njit(*args, **options)(fn)  # type: ignore[call-overload]
-        except Exception as exc:  # noqa: BLE001 - an unreadable cache entry, see below
-            # numba raises (EOFError, UnpicklingError, …) on a truncated or corrupt cache
-            # file (an interrupted write; numba issue #10434) instead of recompiling. The
-            # bad entry may be a helper this kernel calls (compiled lazily, from its own
-            # entry), so empty the cache index of every kernel of both modules and compile
-            # once more (a real compile error raises again here)
-            log.warning("numba cache entry of kernel %s unreadable (%s: %s); rebuilding the "
-                        "kernels' cache", name, type(exc).__name__, exc)
-            for _, f, _, opts in (*_PENDING, *pending):
-                njit(cache=True, **opts)(f)._cache.flush()  # a lazy dispatcher: no compile
-            namespace[name] = njit(*args, cache=True, **options)(fn)  # type: ignore[call-overload]
-
-
-def _types(namespace: dict) -> None:
-    """Bind the signature helpers (_F8, _B1, _I8, _ro, _rw) into `namespace`."""
-    from numba import types
-
-    def ro(ndim, dtype=types.float64):  # type: ignore[no-untyped-def]
-        return types.Array(dtype, ndim, "A", readonly=True)
-
-    def rw(ndim, dtype=types.float64):  # type: ignore[no-untyped-def]
-        return types.Array(dtype, ndim, "A")
-
-    namespace.update(_F8=types.float64, _B1=types.boolean, _I8=types.int64, _ro=ro, _rw=rw,
-                     _void=types.void)
-
-
-def _load() -> None:
-    """Compile (or load from the cache) every kernel of this module, once."""
-    global _LOADED
-    if _LOADED:
-        return
-    _types(globals())
-    _compile(globals(), _PENDING)
-    _LOADED = True
-
-
-def __getattr__(name: str) -> object:
-    if name in _NAMES and not _LOADED:
-        _load()
-        return globals()[name]
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+_load, __getattr__ = lazy(globals(), _PENDING, _NAMES)
 
 
 # obstacles.py's constants (the same values; obstacles imports them from here)

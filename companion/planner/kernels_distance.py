@@ -25,12 +25,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.planner import kernels as _kk
+from companion.planner.kernel_build import lazy, registrar
 
 _PENDING: list = []
 _NAMES: set[str] = set()
 _LOADED = False
-_kernel = _kk._registrar(_PENDING, _NAMES)
+_kernel = registrar(_PENDING, _NAMES)
 _F8: Any = None
 _B1: Any = None
 _I8: Any = None
@@ -45,21 +45,7 @@ _SKIP_EPS_M = 1e-6
 SHAPES = {"sphere": 0, "box": 1, "cylinder": 2}
 
 
-def _load() -> None:
-    """Compile (or load from the cache) the kernel here, once."""
-    global _LOADED
-    if _LOADED:
-        return
-    _kk._types(globals())
-    _kk._compile(globals(), _PENDING)
-    _LOADED = True
-
-
-def __getattr__(name: str) -> object:
-    if name in _NAMES and not _LOADED:
-        _load()
-        return globals()[name]
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+_load, __getattr__ = lazy(globals(), _PENDING, _NAMES)
 
 
 @_kernel(lambda: _F8(_F8, _F8, _F8, _ro(1, _I8), _ro(2), _ro(2)))

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from companion.planner import kernels as _kk
+from companion.planner.kernel_build import lazy, registrar
 from companion.planner.kernels import HEADING_EPS_MPS, R_EPS_M
 
 # compiled on first use, as `kernels` (see there): `_load` compiles `kernels` first and
@@ -25,7 +26,7 @@ from companion.planner.kernels import HEADING_EPS_MPS, R_EPS_M
 _PENDING: list = []
 _NAMES: set[str] = set()
 _LOADED = False
-_kernel = _kk._registrar(_PENDING, _NAMES)
+_kernel = registrar(_PENDING, _NAMES)
 _SHARED = ("_eq20_sum", "_max", "_min", "_mod2pi", "apply_eq20", "lean_flip",
            "moving_velocity", "terms", "weights")
 # bound by `_load`
@@ -46,24 +47,14 @@ terms: Any = None
 weights: Any = None
 
 
-def _load() -> None:
-    """Compile (or load from the cache) `kernels` and then every kernel here, once."""
-    global _LOADED
-    if _LOADED:
-        return
-    g = globals()
+def _bind_shared(g: dict) -> None:
+    """`kernels`' helpers this module's kernels call (compiling `kernels` first)."""
     for name in _SHARED:
         g[name] = getattr(_kk, name)
-    _kk._types(g)
-    _kk._compile(g, _PENDING)
-    _LOADED = True
 
 
-def __getattr__(name: str) -> object:
-    if name in _NAMES and not _LOADED:
-        _load()
-        return globals()[name]
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+# compile (or load from the cache) `kernels` and then every kernel here, once
+_load, __getattr__ = lazy(globals(), _PENDING, _NAMES, before=_bind_shared)
 
 
 @_kernel(lambda: _void(_ro(1), _ro(1), _ro(1), _ro(2), _ro(1), _ro(2), _ro(2), _ro(1, _B1),

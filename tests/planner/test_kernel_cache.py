@@ -1,7 +1,7 @@
 """The planner's numba kernels survive a corrupt on-disk cache (an interrupted write).
 
 numba itself raises EOFError on a truncated cache file instead of recompiling (numba issue
-#10434); `kernels._compile` empties that kernel's cache index and compiles again. Run in
+#10434); `kernel_build.compile_all` empties that kernel's cache index and compiles again. Run in
 subprocesses with their own NUMBA_CACHE_DIR (never the package's cache)."""
 
 from __future__ import annotations
