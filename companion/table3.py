@@ -164,6 +164,13 @@ def seed_rows(per_seed: dict[tuple[int, int], dict[str, Any]]) -> list[list[str]
             for (sd, n), v in sorted(per_seed.items(), key=lambda kv: (kv[0][1], kv[0][0]))]
 
 
+def _se(x: np.ndarray, digits: int) -> str:
+    """" ± s" with s the standard error of the mean (sample s.d. / √n); "" for one value."""
+    if x.size < 2:
+        return ""
+    return f" ± {x.std(ddof=1) / np.sqrt(x.size):.{digits}f}"
+
+
 def render_seeds(uav: str, per_seed: dict[tuple[int, int], dict[str, Any]]) -> str:
     """Markdown: the UAV's values for every rolling-search seed and N, then per N the
     share of feasible runs and GS / LS over the seeds (the claims are judged on these)."""
@@ -174,15 +181,16 @@ def render_seeds(uav: str, per_seed: dict[tuple[int, int], dict[str, Any]]) -> s
              "degrees with the seed, so the claims are judged over the seeds.", "",
              "| " + " | ".join(SEED_COLS) + " |", "|---" * len(SEED_COLS) + "|"]
     lines += ["| " + " | ".join(r) + " |" for r in seed_rows(per_seed)]
-    lines += ["", "| N | feasible | GS mean / median [min, max] (°) | LS mean [min, max] (°) |",
-              "|---|---|---|---|"]
+    lines += ["", "| N | feasible | GS mean ± s.e. / median [min, max] (°) "
+              "| LS mean ± s.e. [min, max] (°) |", "|---|---|---|---|"]
     for n in ns:
         vs = [per_seed[(sd, n)] for sd in seeds if (sd, n) in per_seed]
         gs = np.array([v["gs"] for v in vs])
         ls = np.array([v["ls"] for v in vs])
         lines.append(f"| {n} | {sum(v['feasible'] for v in vs)}/{len(vs)} | "
-                     f"{gs.mean():.1f} / {np.median(gs):.1f} [{gs.min():.1f}, {gs.max():.1f}] | "
-                     f"{ls.mean():.2f} [{ls.min():.2f}, {ls.max():.2f}] |")
+                     f"{gs.mean():.1f}{_se(gs, 1)} / {np.median(gs):.1f} "
+                     f"[{gs.min():.1f}, {gs.max():.1f}] | "
+                     f"{ls.mean():.2f}{_se(ls, 2)} [{ls.min():.2f}, {ls.max():.2f}] |")
     return "\n".join(lines) + "\n"
 
 

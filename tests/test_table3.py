@@ -67,7 +67,10 @@ def test_seed_section_lists_every_run_and_the_mean_over_seeds():
     assert rows[0] == "| " + " | ".join(SEED_COLS) + " |"
     assert len(rows) == 1 + 4 + 1 + 2           # header, 4 runs, summary header, 2 N
     n5 = next(r for r in rows if r.startswith("| 5 |"))
-    assert "1/2" in n5 and "25.5 / 25.5 [25.0, 26.0]" in n5   # GS 25 and 26: mean 25.5
+    # GS 25 and 26: mean 25.5, standard error (s.d. 0.707) / √2 = 0.5
+    assert "1/2" in n5 and "25.5 ± 0.5 / 25.5 [25.0, 26.0]" in n5
+    one = render_seeds("uav2", {(0, 5): per_seed[(0, 5)]})   # one seed: no standard error
+    assert "±" not in next(r for r in one.splitlines() if r.startswith("| 5 |"))
 
 
 def test_bad_seeds_are_a_clear_error(tmp_path):
