@@ -28,23 +28,20 @@ class StepClock:
         self._quanta = 0            # an integer count: the time never drifts
         self._moved = asyncio.Event()
 
-    @property
-    def t(self) -> float:
-        return self._quanta * self.QUANTUM_S
-
     def now(self) -> float:
-        return self.t
+        return self._quanta * self.QUANTUM_S
 
     def wall_s(self, mission_s: float) -> float:
         return 0.0
 
     async def sleep(self, mission_s: float) -> None:
-        target = self.t + max(0.0, mission_s)
-        while self.t < target - 1e-9:
+        target = self.now() + max(0.0, mission_s)
+        while self.now() < target - 1e-9:
             await self._moved.wait()
 
     async def advance(self, mission_s: float) -> None:
         """Move the time on by mission_s in quanta, letting every woken task run."""
+        # (MissionClock's injectable monotonic would not do: its sleep waits on the wall)
         for _ in range(max(1, round(mission_s / self.QUANTUM_S))):
             self._quanta += 1
             moved, self._moved = self._moved, asyncio.Event()
