@@ -21,41 +21,61 @@ Kept: ω̃ sums to 1; on a surface (Γ_w ≤ 1, h_w = 0) ω̃_w = 1 whatever a_w
 n̂·(ū − v) = 0 on every surface still holds; the weights are continuous in the point and
 in u (the flow the stage is given, not its result: no feedback); f = 1 is Table 1
 exactly (`iifds.weights`, the same operations).
+f may differ per batch row (an array of the batch shape): the rolling search can tune it
+per UAV (`RollingConfig.approach_floor_range`, AvoidanceSettings.approach_floor).
 """
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["approach", "approach_weights"]
+__all__ = ["approach", "approach_weights", "check_floor", "floor_off"]
 
 _EPS_G = 1e-300  # as iifds._EPS_G: resolves 0/0 between touched surfaces
 
 
+Floor = float | NDArray[np.float64]
+
+
+def floor_off(floor: Floor) -> bool:
+    """True where f is 1 everywhere: Table 1's weights (`iifds.weights`) apply."""
+    return bool(np.all(np.asarray(floor) == 1.0))
+
+
+def check_floor(floor: Floor, where: str = "approach_weights") -> NDArray[np.float64]:
+    """f as a float64 array, or ValueError naming `where` unless every entry is finite
+    and in (0, 1]."""
+    f = np.asarray(floor, dtype=np.float64)
+    if not (np.isfinite(f).all() and (f > 0.0).all() and (f <= 1.0).all()):
+        raise ValueError(f"{where}: the approach floor must lie in (0, 1], got "
+                         f"{f.tolist()!r}")
+    return f
+
+
 def approach(n_hat: NDArray[np.float64], rel_mps: NDArray[np.float64],
-             floor: float) -> NDArray[np.float64]:
+             floor: Floor) -> NDArray[np.float64]:
     """a_w (..., W) ∈ [floor, 1]: floor + (1 − floor) · max(0, −n̂_w·r̂_w), n̂ (..., W, 3)
     the unit normals, rel_mps (..., W, 3) or broadcastable the flow relative to each
-    obstacle (u − v_w); a zero relative flow counts as tangential (floor)."""
+    obstacle (u − v_w); a zero relative flow counts as tangential (floor). floor: a float
+    or an array of the batch shape (...), one f per row."""
     dot = (n_hat * rel_mps).sum(axis=-1)
     speed = np.sqrt((rel_mps * rel_mps).sum(axis=-1))
     inward = np.where(speed > 0.0, np.maximum(-dot, 0.0) / np.where(speed > 0.0, speed, 1.0),
                       0.0)
-    return floor + (1.0 - floor) * np.minimum(inward, 1.0)
+    f = np.asarray(floor, dtype=np.float64)[..., None]
+    return f + (1.0 - f) * np.minimum(inward, 1.0)
 
 
 def approach_weights(gammas: ArrayLike, n_hat: ArrayLike, rel_mps: ArrayLike,
-                     floor: float) -> NDArray[np.float64]:
+                     floor: Floor) -> NDArray[np.float64]:
     """ω̃ (..., W) from Γ (..., W), unit normals (..., W, 3) and the flow relative to each
     obstacle rel_mps (..., W, 3) (or (..., 1, 3) for static obstacles): Table 1's product
-    on h = max(Γ − 1, 0) / `approach`(n̂, rel, floor), normalised; floor = 1: Table 1."""
-    if not (0.0 < floor <= 1.0 and math.isfinite(floor)):
-        raise ValueError(f"approach_weights: floor must lie in (0, 1], got {floor!r}")
+    on h = max(Γ − 1, 0) / `approach`(n̂, rel, floor), normalised; floor = 1: Table 1.
+    floor: a float or an array of the batch shape (...), one f per row."""
+    floor = check_floor(floor)
     g = np.maximum(np.asarray(gammas, dtype=np.float64) - 1.0, 0.0)
-    if floor != 1.0:
+    if not floor_off(floor):
         g = g / approach(np.asarray(n_hat, dtype=np.float64),
                          np.asarray(rel_mps, dtype=np.float64), floor)
     h = g + _EPS_G

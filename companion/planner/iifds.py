@@ -37,7 +37,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from companion.planner import kernels as _k
 from companion.planner.cooperation import VIRTUAL_PARK_M
-from companion.planner.handover import approach_weights
+from companion.planner.handover import Floor, approach_weights, floor_off
 from companion.planner.limits import FlightLimits
 from companion.planner.obstacles import ObstacleField, gamma_normal
 from companion.planner.speed_keep import keep_speed, turn_cap_mps
@@ -383,7 +383,7 @@ def modulate(
     speed_band: float | None = None,
     turn_cap: bool = False,
     guard_only: ArrayLike | None = None,
-    approach_floor: float = 1.0,
+    approach_floor: Floor = 1.0,
 ) -> NDArray[np.float64]:
     """The disturbed flow ū (..., 3) = M̄(u − v) + v at `points_m` (..., 3) for flow u (..., 3).
 
@@ -399,8 +399,8 @@ def modulate(
     virtual spheres in field order): spheres that only the spacing guard reads — the
     first stage sees them parked VIRTUAL_PARK_M above the point (`cooperation.deflects`).
     approach_floor (PlannerParams.approach_floor): the real obstacles' weights are
-    `handover.approach_weights` on u (1, the default: Table 1's); virtual spheres keep
-    Table 1's.
+    `handover.approach_weights` on u (1, the default: Table 1's; an array of the batch
+    shape: one f per row); virtual spheres keep Table 1's.
 
     **[decision]** A field with both virtual obstacles (`field.virtual`, the earlier UAVs'
     spheres of section 4.2.1) and real ones is applied in two stages: the virtual ones
@@ -452,7 +452,7 @@ def modulate(
     if method == "iifds":
         sigma = _check_positive("sigma", sigma)
     gam, n_hat = gamma_normal(field, p)  # (..., W), (..., W, 3)
-    omega = (weights(gam) if virt.any() or approach_floor == 1.0 else approach_weights(
+    omega = (weights(gam) if virt.any() or floor_off(approach_floor) else approach_weights(
         gam, n_hat, u[..., None, :] - field.velocity_mps, approach_floor))
     # v = Σ ω̃ exp(−(Γ−1)/λ_m) v_w  (the paper's exp(−Γ/λ_m) shifted, see module doc)
     v: NDArray[np.float64] | float

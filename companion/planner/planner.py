@@ -52,7 +52,7 @@ from companion.planner import kernels_team as _kt
 from companion.planner.cooperation import PASS_THETA_RAD, deflects, pass_sides, saturate, switch
 from companion.planner.escape_guard import guard_commands
 from companion.planner.escape_lagged import VehicleResponse
-from companion.planner.handover import approach_weights
+from companion.planner.handover import approach_weights, floor_off
 from companion.planner.iifds import (
     NEAR_GAMMA,
     _escape,
@@ -252,6 +252,10 @@ class Planner:
         w = real.size
         k = w + n - 1                                    # real + virtual spheres
         pre = self._settings_pre(settings, n, w)         # −1/ρ, −1/σ, cos θ, sin θ (N, K)
+        # f of the approach-weighted hand-over per UAV (handover.py; 1: Table 1's weights)
+        floor = (np.full(n, pp.approach_floor) if settings is None
+                 or settings.approach_floor is None else settings.approach_floor)
+        floor_on = not floor_off(floor)
         if settings is None and n > 1:   # pass a virtual sphere over or under its UAV
             sin_t = pre[3].copy()
             sin_t[:, w:] *= pass_sides(p[:, 2])
@@ -284,10 +288,9 @@ class Planner:
             # rule, the eq. (20) terms of every column and the real obstacles' ū of u0
             decay = np.empty((n, w))
             om_real = np.empty((n, w))
-            if w and pp.approach_floor != 1.0:                               # handover.py
+            if w and floor_on:                                               # handover.py
                 om_real = approach_weights(gam[:, :w], n_hat[:, :w],
-                                           u0[:, None, :] - real.velocity_mps,
-                                           pp.approach_floor)
+                                           u0[:, None, :] - real.velocity_mps, floor)
             v_real = np.empty((n, 3))
             rel = np.empty((n, 3))
             flip = np.empty((n, k), dtype=bool)
@@ -302,7 +305,7 @@ class Planner:
                 lean = True
             if _kt.plan_rows(gam, n_hat, w, u0, real.velocity_mps[None],
                             self._no_moving if moving is None else moving[None], lean,
-                            pp.moving_decay, pp.approach_floor != 1.0, *pre,
+                            pp.moving_decay, floor_on, *pre,
                             pp.method == "iifds", decay, om_real, v_real, rel, flip, cap, m,
                             t1, deg_k, out):
                 deg = deg_k
@@ -373,9 +376,9 @@ class Planner:
                 else:
                     om = om_real[i]
                     v = v_real[i]
-                    if pp.approach_floor != 1.0:    # the weights see this UAV's own flow
+                    if floor_on:    # the weights see this UAV's own flow
                         om = approach_weights(gam[i, :w], n_hat[i, :w],
-                                              u_i - real.velocity_mps, pp.approach_floor)
+                                              u_i - real.velocity_mps, floor[i])
                         v = moving_velocity(gam[i, :w], om, real.velocity_mps,
                                             pp.moving_decay)[1]
                     n_i, cap_i, m_i = n_hat[i, :w], cap[i, :w], m[i, :w]

@@ -32,8 +32,11 @@ Decisions (docs/rolling.md):
 - Optional variables (off by default, docs/rolling.md "Speed scale and virtual
   spheres"): a per-UAV scale on the phase-law speed in `speed_scale_range`
   (AvoidanceSettings.speed_scale; J's w4 term still compares with the phase law, plus
-  `w_speed_scale` · N · ((s − 1)/half range)²), and `tune_virtual`: ρ, σ, θ of each
-  virtual sphere a follower can meet within the horizon (AvoidanceSettings.virtual).
+  `w_speed_scale` · N · ((s − 1)/half range)²), a per-UAV floor f of the approach-
+  weighted hand-over in `approach_floor_range` (log scale; AvoidanceSettings.
+  approach_floor; measured in docs/rolling.md, "The floor searched per UAV"), and
+  `tune_virtual`: ρ, σ, θ of each virtual sphere a follower can meet within the
+  horizon (AvoidanceSettings.virtual).
 - Hard constraints: the buffered model (√Γ < 1), eq. (3), spacing; the rollout's 5 %
   margin band above the model is soft (`margin_soft`).
 - Same-side cohesion (`companion.planner.rolling_cohesion`): a pair that shares an
@@ -106,6 +109,7 @@ class RollingOptimizer:
         self.config = config or RollingConfig()
         self._rng = np.random.default_rng(self.config.seed)
         self._warm: dict[tuple[int, str], tuple[FloatArray, FloatArray]] = {}
+        # the per-UAV column (speed scale in entry 0, hand-over floor in entry 1)
         self._warm_speed: dict[int, tuple[FloatArray, FloatArray]] = {}
         # the last scaled (ρ, σ, θ) flown per (UAV, obstacle id) searched or being released
         self._held: dict[tuple[int, str], FloatArray] = {}
@@ -114,6 +118,15 @@ class RollingOptimizer:
         lo_v, hi_v = self.config.speed_scale_range
         self._tune_speed = hi_v > lo_v and params.guidance != "goal"
         self._speed_z0 = (1.0 - lo_v) / (hi_v - lo_v) if self._tune_speed else 0.0
+        # AvoidanceSettings.approach_floor of the last `settings` call (None: the scenario's)
+        self.last_approach_floor: FloatArray | None = None
+        lo_f, hi_f = self.config.approach_floor_range
+        self._tune_floor = hi_f > lo_f
+        self._ln_floor = (math.log(lo_f), math.log(hi_f))
+        self._floor_z0 = (float(np.clip((math.log(params.approach_floor) - math.log(lo_f))
+                                        / (math.log(hi_f) - math.log(lo_f)), 0.0, 1.0))
+                          if self._tune_floor else 0.0)
+        self._extra = self._tune_speed or self._tune_floor
         self._warm_virtual: dict[tuple[int, int], tuple[FloatArray, FloatArray]] = {}
         # AvoidanceSettings.virtual of the last `settings` call (None: the scenario's)
         self.last_virtual: FloatArray | None = None
@@ -134,6 +147,11 @@ class RollingOptimizer:
     def _to_z(self, x: FloatArray) -> FloatArray:
         y = np.array([math.log(x[0]), math.log(x[1]), x[2]])
         return np.clip((y - self._lo) / (self._hi - self._lo), 0.0, 1.0)
+
+    def _floor_of(self, z: FloatArray) -> FloatArray:
+        """The hand-over floor f of z ∈ [0, 1] (log scale over approach_floor_range)."""
+        lo, hi = self._ln_floor
+        return np.exp(lo + np.clip(z, 0.0, 1.0) * (hi - lo))
 
     def _from_z(self, z: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         y = self._lo + np.clip(z, 0.0, 1.0) * (self._hi - self._lo)
@@ -260,6 +278,7 @@ class RollingOptimizer:
         self.last_info = {"searched": bool(tune.any()), "in_range": int(near.sum()),
                           "tuned": int(tune.sum()), "evaluations": 0, "best_cost": math.nan}
         self.last_speed_scale = None
+        self.last_approach_floor = None
         self.last_virtual = None
         if not tune.any():
             self._warm.clear()
@@ -289,20 +308,21 @@ class RollingOptimizer:
         tk_c = np.searchsorted(cols, tk)   # shared θ's columns (tuned obstacles are in cols)
         nc = cols.size
         z_def = np.broadcast_to(self._default_z, z0.shape)
-        if self._tune_speed:
-            # one more column per UAV: its speed scale in z[..., nc, 0] (1, 2 unused)
+        if self._extra:
+            # one more column per UAV: its speed scale in z[..., nc, 0], its hand-over
+            # floor in z[..., nc, 1] (2 unused), each where tuned
             zs = np.full((u_n, 1, 3), 0.5)
             zs[:, 0, 0] = self._speed_z0
+            zs[:, 0, 1] = self._floor_z0
+            z_def = np.concatenate([z_def, zs.copy()], axis=1)     # the defaults
             ss = np.full((u_n, 1, 3), cfg.init_std)
             for i, (zw, sw) in self._warm_speed.items():
                 zs[i, 0], ss[i, 0] = zw, sw
-            z_def = np.concatenate([z_def, np.full((u_n, 1, 3), self._speed_z0)],
-                                   axis=1)
             z0 = np.concatenate([z0, zs], axis=1)
             std0 = np.concatenate([std0, ss], axis=1)
             mask = np.concatenate([mask, np.ones((u_n, 1), dtype=bool)], axis=1)
         lo_v, hi_v = cfg.speed_scale_range
-        vc0 = nc + int(self._tune_speed)
+        vc0 = nc + int(self._extra)
         n_v = u_n - 1 if cfg.tune_virtual else 0
         if n_v > 0:
             # columns vc0 + j: ρ, σ, θ of UAV j's virtual sphere at UAV i (j < i), searched
@@ -347,11 +367,13 @@ class RollingOptimizer:
             zb[:, fi, fk] = zb[:, fi, lead_c]
             scale = (lo_v + np.clip(zb[:, :, nc, 0], 0.0, 1.0) * (hi_v - lo_v)
                      if self._tune_speed else None)
+            floor = self._floor_of(zb[:, :, nc, 1]) if self._tune_floor else None
             virt = virtual_of(zb)
             zb = zb[:, :, :nc]
             r, s, t = self._from_z(zb[:, :n_uavs] if n_uavs else zb)
             ro = rollout(p, pos, vel, sub_r, field_r, r[..., rc], s[..., rc], t[..., rc],
-                         dt_s, cfg.substeps, n_uavs, speed_scale=scale, virtual=virt)
+                         dt_s, cfg.substeps, n_uavs, speed_scale=scale, virtual=virt,
+                         approach_floor=floor)
             if n_probe:
                 end = ro.positions_m[:, :, -2:]
                 v_end = (end[:, :, 1] - end[:, :, 0]) * (cfg.substeps / dt_s)
@@ -405,9 +427,12 @@ class RollingOptimizer:
             self.last_virtual = np.where(v_mask[None], vals, dflt)
         else:
             self._warm_virtual = {}
-        if self._tune_speed:
+        if self._extra:
             self._warm_speed = {i: (z[i, nc].copy(), std[i, nc].copy()) for i in range(u_n)}
+        if self._tune_speed:
             self.last_speed_scale = lo_v + np.clip(z[:, nc, 0], 0.0, 1.0) * (hi_v - lo_v)
+        if self._tune_floor:
+            self.last_approach_floor = self._floor_of(z[:, nc, 1])
         z, std = z[:, :nc], std[:, :nc]       # the real obstacles' columns
         z[ti, tk_c, 2] = z[t_own, tk_c, 2]
         z[fi, fk] = z[fi, lead_c]
@@ -452,7 +477,8 @@ def make_settings_fn(sc: Any, *, horizon: int | None = None,
         tp = target_predictor(float(snap.t_s), n, dt) if target_predictor else None
         pred = predict_world(snap, n, dt, known, tp)
         rho, sigma, theta = opt.settings(snap, pred, dt)
-        return AvoidanceSettings(rho, sigma, theta, opt.last_speed_scale, opt.last_virtual)
+        return AvoidanceSettings(rho, sigma, theta, opt.last_speed_scale, opt.last_virtual,
+                                 opt.last_approach_floor)
 
     settings_fn.optimizer = opt  # type: ignore[attr-defined]
     return settings_fn

@@ -48,6 +48,9 @@ class RollingConfig:
     blockwise: bool = True
     speed_scale_range: tuple[float, float] = (1.0, 1.0)
     w_speed_scale: float = 0.0
+    # f of the approach-weighted hand-over searched per UAV within (lo, hi) (handover.py;
+    # lo = hi: not searched, PlannerParams.approach_floor flies)
+    approach_floor_range: tuple[float, float] = (1.0, 1.0)
     tune_virtual: bool = False
     share_theta: bool = False
     # θ only level (−π, 0, π) on obstacles spanning the altitude band (rolling_level)
@@ -77,6 +80,10 @@ class RollingConfig:
         if not 0.0 < lo_v <= 1.0 <= hi_v:
             raise ValueError(f"RollingConfig.speed_scale_range must be (lo, hi) with "
                              f"0 < lo ≤ 1 ≤ hi, got {self.speed_scale_range!r}")
+        lo_f, hi_f = self.approach_floor_range
+        if not 0.0 < lo_f <= hi_f <= 1.0:
+            raise ValueError(f"RollingConfig.approach_floor_range must be (lo, hi) with "
+                             f"0 < lo ≤ hi ≤ 1, got {self.approach_floor_range!r}")
         if self.w_cohesion < 0 or (self.cohesion_lookahead_s is not None
                                    and self.cohesion_lookahead_s < 0):
             raise ValueError("RollingConfig: need w_cohesion ≥ 0 and cohesion_lookahead_s "

@@ -33,7 +33,7 @@ from companion.planner.cooperation import (
     saturate,
     switch,
 )
-from companion.planner.handover import approach_weights
+from companion.planner.handover import Floor, approach_weights, check_floor, floor_off
 from companion.planner.iifds import (
     METHODS,
     NEAR_GAMMA,
@@ -140,17 +140,19 @@ class _RealGeometry:
 
     def __init__(self, real: ObstacleField, center_m: FloatArray, vel_mps: FloatArray,
                  pos_m: FloatArray, pre: tuple, method: str, moving_decay: float,
-                 approach_floor: float = 1.0) -> None:
+                 approach_floor: Floor = 1.0) -> None:
         gam, n_hat = _gamma_normal_at(real, center_m, pos_m)       # (B, U, W), (.., 3)
         self.gam, self.n_hat = gam, n_hat
         # the approach-weighted hand-over (handover.py): ω̃ and v depend on the flow, so
         # `modulate` computes them per UAV
-        self.floor, self.vel = approach_floor, vel_mps
+        # approach_floor: a float or (B, U), one f per candidate and UAV
+        self.floor, self.vel = np.asarray(approach_floor, dtype=np.float64), vel_mps
+        self.off = floor_off(approach_floor)
         self.any_vel = bool(vel_mps.any())
-        if approach_floor == 1.0:
+        if self.off:
             self.omega = weights(gam)
         self.lam = moving_decay
-        if self.any_vel and approach_floor == 1.0:
+        if self.any_vel and self.off:
             self.v = moving_velocity(gam, self.omega, vel_mps, moving_decay)[1]
         self.moving = np.abs(vel_mps).sum(axis=-1) > 0.0                       # (W,)
         # `flyable` acts only where the dominant obstacle's Γ < NEAR_GAMMA (per UAV)
@@ -172,12 +174,13 @@ class _RealGeometry:
         """`iifds.modulate` of flow u (B, 3) by the real obstacles at UAV i, with limits
         (`flyable`, heading_mps (B, 3) the UAV's velocity now)."""
         gam, n_hat = self.gam[:, i], self.n_hat[:, i]
-        if self.floor == 1.0:
+        if self.off:
             omega = self.omega[:, i]
             if self.any_vel:
                 v = self.v[:, i]
         else:
-            omega = approach_weights(gam, n_hat, u[:, None, :] - self.vel, self.floor)
+            f = self.floor[:, i] if self.floor.ndim else self.floor
+            omega = approach_weights(gam, n_hat, u[:, None, :] - self.vel, f)
             if self.any_vel:
                 v = moving_velocity(gam, omega, self.vel, self.lam)[1]
         if self.any_vel:
@@ -236,7 +239,8 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
             theta: FloatArray, dt_s: float, substeps: int, n_uavs: int | None = None,
             probe_steps: int = 0, probe_dt_s: float = 2.0,
             speed_scale: FloatArray | None = None,
-            virtual: FloatArray | None = None) -> Rollout:
+            virtual: FloatArray | None = None,
+            approach_floor: FloatArray | None = None) -> Rollout:
     """Fly the first `n_uavs` UAVs N = len(pred) − 1 steps for B candidate settings.
 
     positions/velocities (U, 3) now; rho/sigma/theta (B, U, W) per UAV, per real obstacle.
@@ -244,7 +248,9 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
     plan's end (`probe`) as the cost-to-go's evidence. speed_scale (B, U) or None: the
     LGVF speed is clip(s · v_i) as in `Planner` (AvoidanceSettings.speed_scale).
     virtual (3, B, U, U − 1) or None: ρ, σ, θ of the virtual spheres
-    (AvoidanceSettings.virtual; None: the scenario's).
+    (AvoidanceSettings.virtual; None: the scenario's). approach_floor (B, U) or None:
+    each candidate's f of the hand-over per UAV (AvoidanceSettings.approach_floor; None:
+    PlannerParams.approach_floor).
     """
     p = params
     u_n = positions_m.shape[0] if n_uavs is None else n_uavs
@@ -261,6 +267,8 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
     scale = None if speed_scale is None else speed_scale[:, :u_n]
     law_out = None if scale is None else np.empty((b, u_n, n_sub))
     w_real = real.size
+    floor = (np.full((b, u_n), p.approach_floor) if approach_floor is None
+             else check_floor(approach_floor[:, :u_n], "rollout"))
     gam_out = np.zeros((b, u_n, n_sub, w_real))
     gains = np.asarray(p.phase_gains[: max(u_n - 1, 0)], dtype=np.float64)
     n_team = positions_m.shape[0]
@@ -324,7 +332,7 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
         ubar = np.zeros((b, u_n, 3))
         center_real = real.center_m + (ocen - pred.obstacle_m[0])            # (W, 3)
         geo = (_RealGeometry(real, center_real, ovel, pos, pre_real, p.method, p.moving_decay,
-                             p.approach_floor) if pre_real is not None else None)
+                             floor) if pre_real is not None else None)
         if geo is not None and not geo.ok:
             geo = None     # a vertical normal somewhere: t̂1 from u, the general path
         team = _Team(p, pos, v_range) if u_n > 1 else None
@@ -368,7 +376,7 @@ def rollout(params: PlannerParams, positions_m: FloatArray, velocities_mps: Floa
             ubar[:, i] = saturate(modulate(pos[:, i], u_i, fld, r_i, s_i, t_i,  # type: ignore[arg-type]
                                            p.method, p.moving_decay, p.limits, vel[:, i],
                                            p.speed_keep_band, p.speed_keep_turn_cap,
-                                           g_only if k else None, p.approach_floor),
+                                           g_only if k else None, floor[:, i]),
                                   p.v_max_mps)
         if finite and np.isfinite(ubar).all():   # limit_velocity's NaN/inf fallbacks
             # are then no-ops (the state stays finite once it starts finite)

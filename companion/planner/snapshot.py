@@ -72,13 +72,18 @@ class AvoidanceSettings:
 
     speed_scale (N,) > 0 or None: UAV i's LGVF speed is clip(s_i · v_i, v_min, v_max)
     with v_i the phase law (eqs. 14/15, already clipped); None (or all 1) is the phase
-    law itself. The rolling search bounds it (RollingConfig.speed_scale_range)."""
+    law itself. The rolling search bounds it (RollingConfig.speed_scale_range).
+
+    approach_floor (N,) in (0, 1] or None: UAV i's f of the approach-weighted hand-over
+    (`companion.planner.handover`) instead of PlannerParams.approach_floor; None: the
+    scenario's. The rolling search bounds it (RollingConfig.approach_floor_range)."""
 
     rho: FloatArray
     sigma: FloatArray
     theta_rad: FloatArray
     speed_scale: FloatArray | None = None
     virtual: FloatArray | None = None
+    approach_floor: FloatArray | None = None
 
     def __post_init__(self) -> None:
         rho = np.asarray(self.rho, dtype=np.float64)
@@ -103,6 +108,12 @@ class AvoidanceSettings:
             if (virt[:2] <= 0).any():
                 raise ValueError("AvoidanceSettings.virtual: rho and sigma must be > 0")
             object.__setattr__(self, "virtual", virt)
+        if self.approach_floor is not None:
+            f = _array(self.approach_floor, (rho.shape[0],), "AvoidanceSettings.approach_floor")
+            if not ((f > 0).all() and (f <= 1).all()):
+                raise ValueError(f"AvoidanceSettings.approach_floor must lie in (0, 1], got "
+                                 f"{f.tolist()}")
+            object.__setattr__(self, "approach_floor", f)
 
     @classmethod
     def uniform(cls, n_uavs: int, n_obstacles: int, rho: float, sigma: float,

@@ -217,3 +217,109 @@ def test_shared_geometry_is_the_reference_bit_for_bit_with_the_option(method):
     for name in ("positions_m", "speeds_cmd_mps", "gamma_real"):
         np.testing.assert_array_equal(getattr(out[1], name), getattr(out[0], name),
                                       err_msg=name)
+
+
+# --- the floor per UAV (AvoidanceSettings.approach_floor, searched by the rolling
+# search within RollingConfig.approach_floor_range)
+
+def test_a_floor_per_row_is_each_row_with_its_own():
+    rng = np.random.default_rng(3)
+    gam = rng.uniform(1.0, 4.0, (6, 3))
+    n, rel = _normals_and_flows(4, 3)
+    floors = np.array([1.0, 0.1, 0.25, 0.5, 0.9, 1.0])
+    got = approach_weights(gam, n, rel, floors)
+    for b, f in enumerate(floors):
+        np.testing.assert_array_equal(got[b], approach_weights(gam[b], n, rel, float(f)))
+    with pytest.raises(ValueError, match="floor must lie in"):
+        approach_weights(gam, n, rel, np.array([1.0, 0.0, 0.5, 0.5, 0.5, 0.5]))
+    fld = _pair_field()
+    pts = np.column_stack([rng.uniform(-600, 600, 6), rng.uniform(500, 1100, 6),
+                           np.full(6, 1000.0)])
+    u = rng.uniform(-60.0, 60.0, (6, 3))
+    out = modulate(pts, u, fld, 1.5, 1.2, 0.3, approach_floor=floors)
+    for b, f in enumerate(floors):
+        np.testing.assert_array_equal(
+            out[b], modulate(pts[b], u[b], fld, 1.5, 1.2, 0.3, approach_floor=float(f)))
+
+
+def test_a_settings_floor_equal_to_the_scenarios_is_the_scenarios():
+    vel0 = np.array([[50.0, 0.0, 0.0], [50.0, -10.0, 0.0], [50.0, 5.0, 0.0]])
+    rho, sigma, theta = (x[0] for x in _candidates(2, 1))
+    snap = _snapshot(0.0, START, vel0)
+    a = Planner(PARAMS).step(snap, 0.5, AvoidanceSettings(rho, sigma, theta))
+    b = Planner(PARAMS).step(snap, 0.5, AvoidanceSettings(
+        rho, sigma, theta, approach_floor=np.full(3, PARAMS.approach_floor)))
+    np.testing.assert_array_equal(a.velocity_mps, b.velocity_mps)
+    c = Planner(replace(PARAMS, approach_floor=1.0)).step(snap, 0.5, AvoidanceSettings(
+        rho, sigma, theta, approach_floor=np.ones(3)))
+    d = Planner(PARAMS).step(snap, 0.5, AvoidanceSettings(
+        rho, sigma, theta, approach_floor=np.ones(3)))
+    np.testing.assert_array_equal(c.velocity_mps, d.velocity_mps)   # settings win
+    assert np.abs(a.velocity_mps - d.velocity_mps).max() > 1e-3
+    for bad in (np.array([1.0, 0.0, 0.5]), np.array([1.0, 1.2, 0.5]), np.ones(2)):
+        with pytest.raises(ValueError, match="approach_floor"):
+            AvoidanceSettings(rho, sigma, theta, approach_floor=bad)
+
+
+@pytest.mark.parametrize("shared", [True, False])
+def test_the_rollout_follows_planner_step_with_a_floor_per_uav(shared):
+    """A different f per UAV (one at Table 1's, one at 0.1): the rollout, by its shared
+    geometry and by the reference path, flies what Planner.step flies with those
+    settings, and that differs from the scenario's single f."""
+    k_sub, steps, dt = 7, 5, 1.0
+    h = dt / k_sub
+    vel0 = np.array([[50.0, 0.0, 0.0], [50.0, -10.0, 0.0], [50.0, 5.0, 0.0]])
+    rho, sigma, theta = (x[0] for x in _candidates(0, 1))
+    floors = np.array([1.0, 0.1, 0.5])
+    expect = _fly(PARAMS, AvoidanceSettings(rho, sigma, theta, approach_floor=floors), vel0,
+                  steps * k_sub, h)
+    same = _fly(PARAMS, AvoidanceSettings(rho, sigma, theta), vel0, steps * k_sub, h)
+    snap0 = _snapshot(0.0, START, vel0)
+    pred = constant_velocity_prediction(snap0, steps, dt)
+    fld = build_field(snap0.obstacles, PARAMS.expansion, PARAMS.buffer_m)
+    rr._SHARED_GEOMETRY = shared
+    try:
+        ro = rr.rollout(PARAMS, START, vel0, pred, fld, rho[None], sigma[None], theta[None],
+                        dt, k_sub, approach_floor=floors[None])
+    finally:
+        rr._SHARED_GEOMETRY = True
+    np.testing.assert_allclose(np.moveaxis(ro.positions_m[0], 1, 0), expect,
+                               rtol=0, atol=1e-6)
+    assert np.abs(same - expect).max() > 1.0
+
+
+def test_the_search_keeps_its_floor_in_range_and_never_worse_than_the_defaults():
+    """RollingConfig.approach_floor_range: the settings carry one f per UAV inside the
+    range, and the chosen settings never cost more on the rollout than the defaults
+    (Table 2's ρ, σ, θ with the scenario's f); the default config searches no f."""
+    from companion.planner.rolling import RollingConfig, RollingOptimizer, rollout_cost
+    vel0 = np.array([[50.0, 0.0, 0.0], [50.0, -10.0, 0.0], [50.0, 5.0, 0.0]])
+    snap = _snapshot(0.0, START, vel0)
+    pred = constant_velocity_prediction(snap, 5, 1.0)
+    fld = build_field(snap.obstacles, PARAMS.expansion, PARAMS.buffer_m)
+    plain = RollingOptimizer(PARAMS, RollingConfig(horizon=5, population=16))
+    plain.settings(snap, pred, 1.0)
+    assert plain.last_info["searched"] and plain.last_approach_floor is None
+    cfg = RollingConfig(horizon=5, population=16, approach_floor_range=(0.1, 1.0))
+    opt = RollingOptimizer(PARAMS, cfg)
+
+    def cost(r, s, t, f):
+        ro = rr.rollout(PARAMS, START, vel0, pred, fld, r[None], s[None], t[None], 1.0,
+                        cfg.substeps, approach_floor=None if f is None else f[None])
+        return float(rollout_cost(PARAMS, cfg, ro, pred, vel0, 1.0)[0])
+
+    w = fld.size
+    default = cost(np.full((3, w), PARAMS.rho), np.full((3, w), PARAMS.sigma),
+                   np.full((3, w), PARAMS.theta_rad), None)
+    seen = []
+    for _ in range(4):
+        r, s, t = opt.settings(snap, pred, 1.0)
+        f = opt.last_approach_floor
+        assert f is not None and f.shape == (3,)
+        assert np.all((f >= 0.1 - 1e-12) & (f <= 1.0 + 1e-12))
+        assert cost(r, s, t, f) <= default + 1e-9
+        seen.append(f)
+    assert not np.allclose(np.array(seen), PARAMS.approach_floor)   # f is searched
+    for bad in ((0.0, 1.0), (0.5, 0.2), (0.1, 1.5)):
+        with pytest.raises(ValueError, match="approach_floor_range"):
+            RollingConfig(approach_floor_range=bad)
