@@ -71,6 +71,7 @@ from companion.planner.params import PlannerParams
 from companion.planner.rolling_cohesion import NO_IDX, cohesion_term, shared_theta
 from companion.planner.rolling_config import MODES, RollingConfig
 from companion.planner.rolling_cost import rollout_cost
+from companion.planner.rolling_extra import PerUavVariables
 from companion.planner.rolling_level import level_z, snap_level, spans_band
 from companion.planner.rolling_probe import probe
 from companion.planner.rolling_release import release
@@ -109,24 +110,10 @@ class RollingOptimizer:
         self.config = config or RollingConfig()
         self._rng = np.random.default_rng(self.config.seed)
         self._warm: dict[tuple[int, str], tuple[FloatArray, FloatArray]] = {}
-        # the per-UAV column (speed scale in entry 0, hand-over floor in entry 1)
-        self._warm_speed: dict[int, tuple[FloatArray, FloatArray]] = {}
         # the last scaled (ρ, σ, θ) flown per (UAV, obstacle id) searched or being released
         self._held: dict[tuple[int, str], FloatArray] = {}
-        # AvoidanceSettings.speed_scale of the last `settings` call (None: the phase law)
-        self.last_speed_scale: FloatArray | None = None
-        lo_v, hi_v = self.config.speed_scale_range
-        self._tune_speed = hi_v > lo_v and params.guidance != "goal"
-        self._speed_z0 = (1.0 - lo_v) / (hi_v - lo_v) if self._tune_speed else 0.0
-        # AvoidanceSettings.approach_floor of the last `settings` call (None: the scenario's)
-        self.last_approach_floor: FloatArray | None = None
-        lo_f, hi_f = self.config.approach_floor_range
-        self._tune_floor = hi_f > lo_f
-        self._ln_floor = (math.log(lo_f), math.log(hi_f))
-        self._floor_z0 = (float(np.clip((math.log(params.approach_floor) - math.log(lo_f))
-                                        / (math.log(hi_f) - math.log(lo_f)), 0.0, 1.0))
-                          if self._tune_floor else 0.0)
-        self._extra = self._tune_speed or self._tune_floor
+        # the per-UAV variables (speed scale, hand-over floor; off by default)
+        self.extra = PerUavVariables(params, self.config)
         self._warm_virtual: dict[tuple[int, int], tuple[FloatArray, FloatArray]] = {}
         # AvoidanceSettings.virtual of the last `settings` call (None: the scenario's)
         self.last_virtual: FloatArray | None = None
@@ -147,11 +134,6 @@ class RollingOptimizer:
     def _to_z(self, x: FloatArray) -> FloatArray:
         y = np.array([math.log(x[0]), math.log(x[1]), x[2]])
         return np.clip((y - self._lo) / (self._hi - self._lo), 0.0, 1.0)
-
-    def _floor_of(self, z: FloatArray) -> FloatArray:
-        """The hand-over floor f of z ∈ [0, 1] (log scale over approach_floor_range)."""
-        lo, hi = self._ln_floor
-        return np.exp(lo + np.clip(z, 0.0, 1.0) * (hi - lo))
 
     def _from_z(self, z: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         y = self._lo + np.clip(z, 0.0, 1.0) * (self._hi - self._lo)
@@ -277,12 +259,11 @@ class RollingOptimizer:
                         z_full[i, k, 2] = team[0]
         self.last_info = {"searched": bool(tune.any()), "in_range": int(near.sum()),
                           "tuned": int(tune.sum()), "evaluations": 0, "best_cost": math.nan}
-        self.last_speed_scale = None
-        self.last_approach_floor = None
+        self.extra.unset()
         self.last_virtual = None
         if not tune.any():
             self._warm.clear()
-            self._warm_speed.clear()
+            self.extra.forget()
             self._warm_virtual.clear()
             self._held = released
             return self._from_z(z_full)
@@ -308,21 +289,15 @@ class RollingOptimizer:
         tk_c = np.searchsorted(cols, tk)   # shared θ's columns (tuned obstacles are in cols)
         nc = cols.size
         z_def = np.broadcast_to(self._default_z, z0.shape)
-        if self._extra:
-            # one more column per UAV: its speed scale in z[..., nc, 0], its hand-over
-            # floor in z[..., nc, 1] (2 unused), each where tuned
-            zs = np.full((u_n, 1, 3), 0.5)
-            zs[:, 0, 0] = self._speed_z0
-            zs[:, 0, 1] = self._floor_z0
-            z_def = np.concatenate([z_def, zs.copy()], axis=1)     # the defaults
-            ss = np.full((u_n, 1, 3), cfg.init_std)
-            for i, (zw, sw) in self._warm_speed.items():
-                zs[i, 0], ss[i, 0] = zw, sw
+        extra = self.extra
+        if extra.active:
+            # one more column per UAV, z[..., nc, :] (rolling_extra)
+            zd, zs, ss = extra.columns(u_n)
+            z_def = np.concatenate([z_def, zd], axis=1)
             z0 = np.concatenate([z0, zs], axis=1)
             std0 = np.concatenate([std0, ss], axis=1)
             mask = np.concatenate([mask, np.ones((u_n, 1), dtype=bool)], axis=1)
-        lo_v, hi_v = cfg.speed_scale_range
-        vc0 = nc + int(self._extra)
+        vc0 = nc + int(extra.active)
         n_v = u_n - 1 if cfg.tune_virtual else 0
         if n_v > 0:
             # columns vc0 + j: ρ, σ, θ of UAV j's virtual sphere at UAV i (j < i), searched
@@ -365,9 +340,8 @@ class RollingOptimizer:
             zb = zb.copy()
             zb[:, ti, tk_c, 2] = zb[:, t_own, tk_c, 2]
             zb[:, fi, fk] = zb[:, fi, lead_c]
-            scale = (lo_v + np.clip(zb[:, :, nc, 0], 0.0, 1.0) * (hi_v - lo_v)
-                     if self._tune_speed else None)
-            floor = self._floor_of(zb[:, :, nc, 1]) if self._tune_floor else None
+            scale = extra.scale_of(zb[:, :, nc]) if extra.active else None
+            floor = extra.floor_of(zb[:, :, nc]) if extra.active else None
             virt = virtual_of(zb)
             zb = zb[:, :, :nc]
             r, s, t = self._from_z(zb[:, :n_uavs] if n_uavs else zb)
@@ -386,9 +360,8 @@ class RollingOptimizer:
                                     cfg.w_cohesion * steps, t_look, cfg.cohesion_abeam,
                                     cfg.cohesion_cap)
                 cost = cost + (c_u[:, only] if only is not None else c_u.sum(axis=1))
-            if scale is not None and cfg.w_speed_scale:
-                # the phase law is the default: a scale pays N·w·((s − 1)/half range)²
-                dev = ((scale - 1.0) / (0.5 * (hi_v - lo_v))) ** 2 * (steps * cfg.w_speed_scale)
+            dev = extra.prior(scale, steps)
+            if dev is not None:
                 cost = cost + (dev[:, only] if only is not None
                                else dev[:, :n_uavs].sum(axis=1) if n_uavs else dev.sum(axis=1))
             return cost, viol
@@ -427,12 +400,8 @@ class RollingOptimizer:
             self.last_virtual = np.where(v_mask[None], vals, dflt)
         else:
             self._warm_virtual = {}
-        if self._extra:
-            self._warm_speed = {i: (z[i, nc].copy(), std[i, nc].copy()) for i in range(u_n)}
-        if self._tune_speed:
-            self.last_speed_scale = lo_v + np.clip(z[:, nc, 0], 0.0, 1.0) * (hi_v - lo_v)
-        if self._tune_floor:
-            self.last_approach_floor = self._floor_of(z[:, nc, 1])
+        if extra.active:
+            extra.keep(z[:, nc], std[:, nc])
         z, std = z[:, :nc], std[:, :nc]       # the real obstacles' columns
         z[ti, tk_c, 2] = z[t_own, tk_c, 2]
         z[fi, fk] = z[fi, lead_c]
@@ -477,8 +446,8 @@ def make_settings_fn(sc: Any, *, horizon: int | None = None,
         tp = target_predictor(float(snap.t_s), n, dt) if target_predictor else None
         pred = predict_world(snap, n, dt, known, tp)
         rho, sigma, theta = opt.settings(snap, pred, dt)
-        return AvoidanceSettings(rho, sigma, theta, opt.last_speed_scale, opt.last_virtual,
-                                 opt.last_approach_floor)
+        return AvoidanceSettings(rho, sigma, theta, opt.extra.last_speed_scale,
+                                 opt.last_virtual, opt.extra.last_approach_floor)
 
     settings_fn.optimizer = opt  # type: ignore[attr-defined]
     return settings_fn

@@ -299,7 +299,7 @@ def test_the_search_keeps_its_floor_in_range_and_never_worse_than_the_defaults()
     fld = build_field(snap.obstacles, PARAMS.expansion, PARAMS.buffer_m)
     plain = RollingOptimizer(PARAMS, RollingConfig(horizon=5, population=16))
     plain.settings(snap, pred, 1.0)
-    assert plain.last_info["searched"] and plain.last_approach_floor is None
+    assert plain.last_info["searched"] and plain.extra.last_approach_floor is None
     cfg = RollingConfig(horizon=5, population=16, approach_floor_range=(0.1, 1.0))
     opt = RollingOptimizer(PARAMS, cfg)
 
@@ -314,7 +314,7 @@ def test_the_search_keeps_its_floor_in_range_and_never_worse_than_the_defaults()
     seen = []
     for _ in range(4):
         r, s, t = opt.settings(snap, pred, 1.0)
-        f = opt.last_approach_floor
+        f = opt.extra.last_approach_floor
         assert f is not None and f.shape == (3,)
         assert np.all((f >= 0.1 - 1e-12) & (f <= 1.0 + 1e-12))
         assert cost(r, s, t, f) <= default + 1e-9

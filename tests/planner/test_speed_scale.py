@@ -110,7 +110,7 @@ def test_the_defaults_search_neither_speed_nor_virtual_spheres():
     opt = RollingOptimizer(PARAMS, cfg)
     opt.settings(snap, pred, 1.0)
     assert opt.last_info["searched"]
-    assert opt.last_speed_scale is None and opt.last_virtual is None
+    assert opt.extra.last_speed_scale is None and opt.last_virtual is None
 
 
 def _search_case(cfg, extra):
@@ -139,7 +139,7 @@ def test_searched_scale_stays_in_range_and_is_never_worse_than_the_defaults(mode
     scales = []
     for _ in range(4):
         r, s, t = opt.settings(snap, pred, 1.0)
-        scale = opt.last_speed_scale
+        scale = opt.extra.last_speed_scale
         assert scale is not None and scale.shape == (3,)
         assert np.all((scale >= 0.8 - 1e-12) & (scale <= 1.2 + 1e-12))
         assert cost(r, s, t, scale) <= default + 1e-9
