@@ -259,9 +259,13 @@ def _mean_over_seeds(runs, n, key):
 
 @pytest.mark.slow
 def test_64_one_step_is_rougher_and_mean_gs_falls_with_n(runs_64):
+    """uav2's GS mean over the seeds is highest at N = 1. Over search seeds 0–31
+    (docs/rolling.md, Results) GS is 31.3 / 29.4 / 29.4 / 27.0° at N = 1 / 3 / 5 / 7,
+    paired GS(1) − GS(3) +1.9 ± 0.9°, GS(1) − GS(5) +2.0 ± 0.9°, GS(1) − GS(7)
+    +4.3 ± 1.0°; N = 3 and 5 do not differ (+0.1 ± 0.9°), so no order between them and
+    no margin is asserted (seeds 0–3 alone gave N = 5 a lucky 25.3°)."""
     gs = {n: _mean_over_seeds(runs_64, n, "global_smoothness_deg") for n in (1, 3, 5)}
-    assert gs[1] > gs[3] > gs[5], gs
-    assert gs[1] > 1.1 * gs[5], gs
+    assert gs[1] > gs[3] and gs[1] > gs[5], gs
 
 
 @pytest.mark.slow
