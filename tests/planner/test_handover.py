@@ -288,7 +288,8 @@ def test_the_rollout_follows_planner_step_with_a_floor_per_uav(shared):
     assert np.abs(same - expect).max() > 1.0
 
 
-def test_the_search_keeps_its_floor_in_range_and_never_worse_than_the_defaults():
+@pytest.mark.parametrize("mode", ["joint", "leader_first"])
+def test_the_search_keeps_its_floor_in_range_and_never_worse_than_the_defaults(mode):
     """RollingConfig.approach_floor_range: the settings carry one f per UAV inside the
     range, and the chosen settings never cost more on the rollout than the defaults
     (Table 2's ρ, σ, θ with the scenario's f); the default config searches no f."""
@@ -300,7 +301,7 @@ def test_the_search_keeps_its_floor_in_range_and_never_worse_than_the_defaults()
     plain = RollingOptimizer(PARAMS, RollingConfig(horizon=5, population=16))
     plain.settings(snap, pred, 1.0)
     assert plain.last_info["searched"] and plain.extra.last_approach_floor is None
-    cfg = RollingConfig(horizon=5, population=16, approach_floor_range=(0.1, 1.0))
+    cfg = RollingConfig(horizon=5, population=16, mode=mode, approach_floor_range=(0.1, 1.0))
     opt = RollingOptimizer(PARAMS, cfg)
 
     def cost(r, s, t, f):
