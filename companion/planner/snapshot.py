@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from companion.planner.handover import check_floor
 from companion.planner.obstacles import ObstacleState
 
 FloatArray = NDArray[np.float64]
@@ -109,10 +110,8 @@ class AvoidanceSettings:
                 raise ValueError("AvoidanceSettings.virtual: rho and sigma must be > 0")
             object.__setattr__(self, "virtual", virt)
         if self.approach_floor is not None:
-            f = _array(self.approach_floor, (rho.shape[0],), "AvoidanceSettings.approach_floor")
-            if not ((f > 0).all() and (f <= 1).all()):
-                raise ValueError(f"AvoidanceSettings.approach_floor must lie in (0, 1], got "
-                                 f"{f.tolist()}")
+            name = "AvoidanceSettings.approach_floor"
+            f = check_floor(_array(self.approach_floor, (rho.shape[0],), name), name)
             object.__setattr__(self, "approach_floor", f)
 
     @classmethod
